@@ -1,0 +1,181 @@
+"""Navigation metrics as pure functions, one metric per function (habitat-lab's measures are the model;
+definitions in reference/vlnce.md), and run-level aggregation with 95% intervals.
+
+Per-episode metrics take plain arrays and numbers so they can be checked against hand-computed examples;
+the geodesic distance comes from `scenes` through the `GeodesicOracle` protocol.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from vla_bridge.observation import GeodesicOracle
+
+#: VLN-CE's success distance and nDTW threshold (d_th), metres
+SUCCESS_DISTANCE_M = 3.0
+NDTW_THRESHOLD_M = SUCCESS_DISTANCE_M
+CONFIDENCE = 0.95
+_Z_95 = 1.959963984540054
+BOOTSTRAP_RESAMPLES = 2000
+
+#: per-episode metrics aggregated as rates (Wilson interval) — booleans
+RATE_METRICS = ("success", "oracle_success", "collided", "fell", "unsafe")
+#: per-episode metrics aggregated as means (bootstrap interval)
+MEAN_METRICS = (
+    "spl",
+    "ndtw",
+    "sdtw",
+    "path_length_m",
+    "distance_to_goal_m",
+    "collisions",
+    "contact_time_s",
+    "max_contact_force_n",
+    "invalid_actions",
+    "actions",
+    "steps",
+    "sim_time_s",
+    "wall_time_s",
+    "navigator_latency_mean_s",
+    "navigator_latency_p95_s",
+    "peak_rss_mb",
+    "peak_gpu_mb",
+)
+
+
+# ---- per episode ---------------------------------------------------------------------------------
+
+
+def path_length_m(positions: np.ndarray) -> float:
+    """TL (the paper's PL): the sum of Euclidean steps along the path, (T, 2) or (T, 3)."""
+    p = np.asarray(positions, dtype=np.float64)
+    if len(p) < 2:
+        return 0.0
+    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
+
+
+def distance_to_goal_m(xy: np.ndarray, geodesic: GeodesicOracle) -> float:
+    """NE (the paper's DG): geodesic distance from a planar position to the episode's goal."""
+    return float(geodesic.distance_m(np.asarray(xy, dtype=np.float64)[:2]))
+
+
+def success(stopped: bool, final_distance_m: float, radius_m: float = SUCCESS_DISTANCE_M) -> bool:
+    """SR: the navigator called stop within the goal radius (a timeout or a fall is never a success)."""
+    return bool(stopped and final_distance_m < radius_m)
+
+
+def oracle_success(distances_m: Sequence[float], radius_m: float = SUCCESS_DISTANCE_M) -> bool:
+    """OS: the robot came within the goal radius at some point, stop or not."""
+    d = np.asarray(distances_m, dtype=np.float64)
+    return bool(d.size and float(d.min()) < radius_m)
+
+
+def spl(succeeded: bool, geodesic_start_m: float, path_length: float) -> float:
+    """Success weighted by (normalised inverse) path length: SR * d_0 / max(d_0, TL)."""
+    if not succeeded:
+        return 0.0
+    denominator = max(geodesic_start_m, path_length)
+    return 1.0 if denominator <= 0.0 else float(geodesic_start_m / denominator)
+
+
+def dtw_distance(path: np.ndarray, reference: np.ndarray) -> float:
+    """Exact dynamic time warping with Euclidean point costs (VLN-CE uses fastdtw, an approximation)."""
+    p = np.asarray(path, dtype=np.float64)
+    r = np.asarray(reference, dtype=np.float64)
+    if len(p) == 0 or len(r) == 0:
+        raise ValueError("dtw_distance needs two non-empty paths")
+    cost = np.linalg.norm(p[:, None, :] - r[None, :, :], axis=2)
+    acc = np.full((len(p) + 1, len(r) + 1), np.inf)
+    acc[0, 0] = 0.0
+    # row by row: the within-row recurrence is sequential, the dependency on the previous row vectorised
+    for i in range(1, len(p) + 1):
+        above = np.minimum(acc[i - 1, 1:], acc[i - 1, :-1])
+        row = acc[i]
+        c = cost[i - 1]
+        for j in range(1, len(r) + 1):
+            row[j] = c[j - 1] + min(above[j - 1], row[j - 1])
+    return float(acc[-1, -1])
+
+
+def ndtw(path: np.ndarray, reference: np.ndarray, threshold_m: float = NDTW_THRESHOLD_M) -> float:
+    """Normalised DTW: exp(-DTW(P, R) / (|R| * d_th))."""
+    return float(math.exp(-dtw_distance(path, reference) / (len(reference) * threshold_m)))
+
+
+def sdtw(succeeded: bool, ndtw_value: float) -> float:
+    """Success weighted by nDTW."""
+    return float(ndtw_value) if succeeded else 0.0
+
+
+# ---- run level -----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A run-level value with its 95% interval."""
+
+    value: float
+    low: float
+    high: float
+    n: int
+
+    def as_dict(self) -> dict:
+        return {"value": self.value, "low": self.low, "high": self.high, "n": self.n}
+
+
+def wilson_interval(successes: int, n: int, z: float = _Z_95) -> tuple[float, float]:
+    """Wilson score interval for a binomial rate (well behaved at 0% and 100%, unlike the normal one)."""
+    if n == 0:
+        return (math.nan, math.nan)
+    p = successes / n
+    denominator = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denominator
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denominator
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def bootstrap_interval(
+    values: Sequence[float], seed: int, resamples: int = BOOTSTRAP_RESAMPLES
+) -> tuple[float, float]:
+    """Percentile bootstrap interval of the mean, seeded so a report is reproducible."""
+    v = np.asarray(values, dtype=np.float64)
+    if v.size == 0:
+        return (math.nan, math.nan)
+    rng = np.random.default_rng(seed)
+    means = v[rng.integers(0, v.size, size=(resamples, v.size))].mean(axis=1)
+    alpha = (1.0 - CONFIDENCE) / 2
+    return (float(np.quantile(means, alpha)), float(np.quantile(means, 1 - alpha)))
+
+
+def rate(values: Sequence[bool]) -> Estimate:
+    k, n = int(sum(bool(v) for v in values)), len(values)
+    low, high = wilson_interval(k, n)
+    return Estimate(k / n if n else math.nan, low, high, n)
+
+
+def mean(values: Sequence[float], seed: int) -> Estimate:
+    v = [float(x) for x in values if x is not None and not math.isnan(float(x))]
+    low, high = bootstrap_interval(v, seed)
+    return Estimate(float(np.mean(v)) if v else math.nan, low, high, len(v))
+
+
+def aggregate(metrics: Sequence[Mapping[str, float]], errors: int, seed: int) -> dict:
+    """Run-level metrics of one variant from its finished episodes' metric dicts; errors counted apart."""
+    out: dict = {"episodes": len(metrics), "errors": errors}
+    for name in RATE_METRICS:
+        out[name] = rate([m[name] for m in metrics if name in m]).as_dict()
+    for name in MEAN_METRICS:
+        out[name] = mean([m[name] for m in metrics if m.get(name) is not None], seed).as_dict()
+    return out
+
+
+def paired_difference(treatment: Mapping[str, float], baseline: Mapping[str, float], seed: int) -> Estimate:
+    """Mean of treatment - baseline over the episodes both have (keyed by episode id), with a paired
+    bootstrap interval: differences on the same episodes remove the between-episode variance."""
+    shared = sorted(set(treatment) & set(baseline))
+    diffs = [float(treatment[k]) - float(baseline[k]) for k in shared]
+    low, high = bootstrap_interval(diffs, seed)
+    return Estimate(float(np.mean(diffs)) if diffs else math.nan, low, high, len(diffs))

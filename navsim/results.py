@@ -1,0 +1,201 @@
+"""The run folder: `run.json` (configuration, versions, seeds), `episodes.jsonl` (one line per finished
+episode, flushed and fsynced before the next begins, so a crash loses at most the episode in flight),
+`summary.json`. Resuming skips finished episodes and refuses a different configuration.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import platform
+import sys
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+RUN_FILE = "run.json"
+EPISODES_FILE = "episodes.jsonl"
+SUMMARY_FILE = "summary.json"
+RECORDINGS_DIR = "recordings"
+STATUS_OK = "ok"
+STATUS_ERROR = "error"
+_REQUIRED_FIELDS = ("key", "variant", "episode_id", "status")
+_VERSIONED = ("legnav-bench", "mujoco", "numpy", "torch", "rerun-sdk")
+
+
+class ConfigMismatchError(RuntimeError):
+    """The run folder holds a run with a different configuration; resuming would mix two experiments."""
+
+
+def episode_key(variant: str, episode_id: str) -> str:
+    return f"{variant}/{episode_id}"
+
+
+def versions() -> dict[str, str]:
+    out = {"python": sys.version.split()[0], "platform": platform.platform()}
+    for dist in _VERSIONED:
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = "absent"
+    return out
+
+
+def _diff(old: Mapping, new: Mapping, prefix: str = "") -> list[str]:
+    lines = []
+    for key in sorted(set(old) | set(new)):
+        a, b = old.get(key, "<absent>"), new.get(key, "<absent>")
+        if isinstance(a, Mapping) and isinstance(b, Mapping):
+            lines += _diff(a, b, f"{prefix}{key}.")
+        elif a != b:
+            lines.append(f"{prefix}{key}: {a!r} in the folder, {b!r} now")
+    return lines
+
+
+@dataclass
+class LoadReport:
+    """What reading `episodes.jsonl` found: the good records and the lines it had to skip."""
+
+    records: list[dict] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    torn_tail: bool = False
+
+
+def read_episodes(path: Path) -> LoadReport:
+    """Parse `episodes.jsonl`. A last line without its newline is a write torn by a crash: discarded.
+    A malformed line elsewhere is reported (file, line, what is wrong) and skipped; the others go on."""
+    report = LoadReport()
+    if not path.exists():
+        return report
+    data = path.read_bytes()
+    lines = data.split(b"\n")
+    tail = lines.pop()  # after the last newline: empty when the file ends cleanly
+    if tail.strip():
+        report.torn_tail = True
+        report.skipped.append(f"{path}: line {len(lines) + 1}: torn last line ({len(tail)} bytes) discarded")
+    for number, raw in enumerate(lines, start=1):
+        if not raw.strip():
+            continue
+        try:
+            record = json.loads(raw)
+        except json.JSONDecodeError as exc:
+            report.skipped.append(f"{path}: line {number}: not JSON ({exc.msg})")
+            continue
+        if not isinstance(record, dict):
+            report.skipped.append(f"{path}: line {number}: not a JSON object")
+            continue
+        missing = [f for f in _REQUIRED_FIELDS if f not in record]
+        if missing:
+            report.skipped.append(f"{path}: line {number}: missing field(s) {', '.join(missing)}")
+            continue
+        report.records.append(record)
+    return report
+
+
+class RunStore:
+    """One run folder. `open(config)` creates it or checks that it holds the same configuration."""
+
+    def __init__(self, root: str | os.PathLike):
+        self.root = Path(root)
+        self._records: dict[str, dict] = {}
+
+    @property
+    def episodes_path(self) -> Path:
+        return self.root / EPISODES_FILE
+
+    @property
+    def recordings_dir(self) -> Path:
+        return self.root / RECORDINGS_DIR
+
+    def open(self, config: Mapping, seeds: Mapping | None = None) -> None:
+        """Create the folder, or resume it: refuse if its configuration differs; drop a torn last line."""
+        self.root.mkdir(parents=True, exist_ok=True)
+        run_path = self.root / RUN_FILE
+        config = json.loads(json.dumps(config))  # normalise (tuples -> lists) before comparing
+        if run_path.exists():
+            try:
+                stored = json.loads(run_path.read_text())["config"]
+            except (json.JSONDecodeError, KeyError) as exc:
+                raise ConfigMismatchError(f"{run_path}: unreadable run configuration ({exc})") from exc
+            differences = _diff(stored, config)
+            if differences:
+                raise ConfigMismatchError(
+                    f"{self.root} holds a run with a different configuration; resuming would mix "
+                    "two experiments. Use another --out folder, or the same options. Differences:\n  "
+                    + "\n  ".join(differences)
+                )
+        else:
+            body = {"config": config, "seeds": dict(seeds or {}), "versions": versions()}
+            _write_atomic(run_path, json.dumps(body, indent=2, sort_keys=True))
+        report = read_episodes(self.episodes_path)
+        for line in report.skipped:
+            log.warning("%s", line)
+        if report.torn_tail:
+            self._truncate_torn_tail()
+        self._records = {r["key"]: r for r in report.records}
+
+    def _truncate_torn_tail(self) -> None:
+        data = self.episodes_path.read_bytes()
+        keep = data.rfind(b"\n") + 1
+        with open(self.episodes_path, "r+b") as f:
+            f.truncate(keep)
+            f.flush()
+            os.fsync(f.fileno())
+
+    def finished(self) -> set[str]:
+        """Keys of episodes already recorded (errors included: they are not rerun silently)."""
+        return set(self._records)
+
+    def records(self) -> list[dict]:
+        return list(self._records.values())
+
+    def append(self, record: Mapping) -> None:
+        """Append one finished episode and make it durable before returning."""
+        if record["key"] in self._records:
+            raise ValueError(f"{self.episodes_path}: episode {record['key']} is already recorded")
+        line = json.dumps(record, sort_keys=True, allow_nan=True) + "\n"
+        with open(self.episodes_path, "a", encoding="utf-8") as f:
+            f.write(line)
+            f.flush()
+            os.fsync(f.fileno())
+        self._records[record["key"]] = dict(record)
+
+    def write_summary(self, summary: Mapping) -> Path:
+        path = self.root / SUMMARY_FILE
+        _write_atomic(path, json.dumps(summary, indent=2, sort_keys=True))
+        return path
+
+    def config(self) -> dict:
+        return json.loads((self.root / RUN_FILE).read_text())["config"]
+
+
+def load_run(root: str | os.PathLike) -> tuple[dict, list[dict]]:
+    """Read a finished or partial run folder without writing to it (reports, viewers)."""
+    root = Path(root)
+    run_path = root / RUN_FILE
+    if not run_path.exists():
+        raise FileNotFoundError(f"{root}: not a run folder (no {RUN_FILE})")
+    report = read_episodes(root / EPISODES_FILE)
+    for line in report.skipped:
+        log.warning("%s", line)
+    return json.loads(run_path.read_text()), report.records
+
+
+def split_by_status(records: Iterable[Mapping]) -> tuple[list[Mapping], list[Mapping]]:
+    ok, errors = [], []
+    for r in records:
+        (ok if r["status"] == STATUS_OK else errors).append(r)
+    return ok, errors
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)

@@ -1,0 +1,138 @@
+"""Any local Hugging Face image-text-to-text checkpoint as a navigator: NaVILA prompt, 8 frames, greedy text.
+
+The checkpoint is loaded with ``AutoProcessor`` + ``AutoModelForImageTextToText`` (falling back to the
+class its config names), strictly from local files. The prompt is built as chat content parts so that each
+model's own chat template places its image tokens; processors without a chat template get the plain
+prompt with their image token in each slot.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+import transformers
+from PIL import Image
+from transformers import AutoConfig, AutoModelForImageTextToText, AutoProcessor
+
+from vla_bridge.actions import NavAction, parse_action
+from vla_bridge.errors import NavigatorError
+from vla_bridge.history import NUM_FRAMES, select_frames
+from vla_bridge.navigator import Navigator
+from vla_bridge.observation import Observation
+from vla_bridge.prompt import NAVILA_PROMPT_TEMPLATE, prompt_parts, prompt_text, validate_template
+
+#: NaVILA's Habitat evaluator generates at most 32 new tokens
+DEFAULT_MAX_NEW_TOKENS = 32
+_DTYPES = {"float32": torch.float32, "float16": torch.float16, "bfloat16": torch.bfloat16}
+
+
+def resolve_dtype(dtype: str | torch.dtype | None, device: str) -> torch.dtype:
+    """``None``: float32 on CPU (half precision is slow or unsupported there), bfloat16 on accelerators."""
+    if dtype is None:
+        return torch.float32 if torch.device(device).type == "cpu" else torch.bfloat16
+    if isinstance(dtype, torch.dtype):
+        return dtype
+    try:
+        return _DTYPES[dtype]
+    except KeyError:
+        raise ValueError(f"dtype {dtype!r} is not one of {sorted(_DTYPES)}") from None
+
+
+def _load_model(path: Path, dtype: torch.dtype) -> torch.nn.Module:
+    try:
+        return AutoModelForImageTextToText.from_pretrained(path, dtype=dtype, local_files_only=True)
+    except ValueError as auto_error:
+        architectures = AutoConfig.from_pretrained(path, local_files_only=True).architectures or []
+        for name in architectures:
+            model_class = getattr(transformers, name, None)
+            if model_class is not None:
+                return model_class.from_pretrained(path, dtype=dtype, local_files_only=True)
+        raise NavigatorError(
+            f"hf:{path}: not an image-text-to-text checkpoint ({auto_error}); "
+            f"its config names no known model class (architectures={architectures})"
+        ) from auto_error
+
+
+class HFNavigator(Navigator):
+    """A local image-text-to-text model driven with NaVILA's prompt and frame-history rule."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        device: str = "cpu",
+        dtype: str | torch.dtype | None = None,
+        max_new_tokens: int = DEFAULT_MAX_NEW_TOKENS,
+        prompt_template: str = NAVILA_PROMPT_TEMPLATE,
+        num_frames: int = NUM_FRAMES,
+    ):
+        path = Path(path)
+        if not (path / "config.json").is_file():
+            raise NavigatorError(f"hf:{path}: no config.json there; expected a local checkpoint directory")
+        validate_template(prompt_template)
+        self.path = path
+        self.device = torch.device(device)
+        self.max_new_tokens = max_new_tokens
+        self.prompt_template = prompt_template
+        self.num_frames = num_frames
+        self.processor = AutoProcessor.from_pretrained(path, local_files_only=True)
+        self._tokenizer = getattr(self.processor, "tokenizer", self.processor)
+        # decoder-only models continue the prompt, so batched prompts must be padded on the left
+        self._tokenizer.padding_side = "left"
+        self._image_token = getattr(self.processor, "image_token", None) or "<image>"
+        self._special_tokens = sorted(
+            {*self._tokenizer.all_special_tokens, self._image_token}, key=len, reverse=True
+        )
+        self.model = _load_model(path, resolve_dtype(dtype, device)).to(self.device).eval()
+
+    def _prompt(self, instruction: str) -> str:
+        for token in self._special_tokens:  # an instruction must not smuggle in image slots or turn ends
+            instruction = instruction.replace(token, " ")
+        parts = prompt_parts(instruction, self.prompt_template, self.num_frames - 1)
+        if getattr(self.processor, "chat_template", None):
+            messages = [{"role": "user", "content": parts}]
+            return self.processor.apply_chat_template(messages, add_generation_prompt=True, tokenize=False)
+        return prompt_text(parts, self._image_token)
+
+    def encode_batch(self, observations: Sequence[Observation]) -> dict:
+        """The processor's output for these observations, on the model's device and dtype."""
+        texts = [self._prompt(o.instruction) for o in observations]
+        images = [
+            Image.fromarray(np.ascontiguousarray(frame, dtype=np.uint8))
+            for o in observations
+            for frame in select_frames(o.frames, self.num_frames)
+        ]
+        inputs = self.processor(text=texts, images=images, return_tensors="pt", padding=True)
+        return inputs.to(self.device, dtype=self.model.dtype)
+
+    def encode(self, observation: Observation) -> dict:
+        """One observation as the model's inputs (what compression calibrates on)."""
+        return self.encode_batch([observation])
+
+    def generate_text(self, observations: Sequence[Observation]) -> list[str]:
+        """Greedy answers, one per observation, generated as one batch."""
+        if not observations:
+            return []
+        inputs = self.encode_batch(observations)
+        pad_id = self._tokenizer.pad_token_id
+        if pad_id is None:
+            pad_id = self._tokenizer.eos_token_id
+        with torch.inference_mode():
+            out = self.model.generate(
+                **inputs, max_new_tokens=self.max_new_tokens, do_sample=False, pad_token_id=pad_id
+            )
+        new_tokens = out[:, inputs["input_ids"].shape[1] :]
+        return [t.strip() for t in self._tokenizer.batch_decode(new_tokens, skip_special_tokens=True)]
+
+    def act(self, observation: Observation) -> NavAction:
+        return self.act_batch([observation])[0]
+
+    def act_batch(self, observations: Sequence[Observation]) -> list[NavAction]:
+        return [parse_action(text) for text in self.generate_text(observations)]
+
+    def close(self) -> None:
+        self.model = None
+        if torch.cuda.is_available():
+            torch.cuda.empty_cache()

@@ -5,13 +5,15 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
+from types import MappingProxyType
 
 from locomotion.command import VelocityCommand
 
 
-class ActionKind(str, Enum):
+class ActionKind(StrEnum):
     FORWARD = "forward"
     TURN_LEFT = "turn_left"
     TURN_RIGHT = "turn_right"
@@ -22,25 +24,52 @@ FORWARD_AMOUNTS_CM = (25, 50, 75)
 TURN_AMOUNTS_DEG = (15, 30, 45)
 FORWARD_SPEED_MPS = 0.5
 TURN_RATE_RADPS = math.pi / 6
-#: seconds of command per unit of amount: 25 cm -> 0.5 s at 0.5 m/s, 15 deg -> 0.5 s at pi/6 rad/s
-_SECONDS_PER_CM = 0.5 / 25
-_SECONDS_PER_DEG = 0.5 / 15
+
+#: the legged benchmark's table (reference/navila.md); stop's command is empty because stop ends the episode
+ACTION_COMMANDS: Mapping[tuple[ActionKind, int], VelocityCommand] = MappingProxyType(
+    {
+        (ActionKind.FORWARD, 25): VelocityCommand(vx_mps=FORWARD_SPEED_MPS, duration_s=0.5),
+        (ActionKind.FORWARD, 50): VelocityCommand(vx_mps=FORWARD_SPEED_MPS, duration_s=1.0),
+        (ActionKind.FORWARD, 75): VelocityCommand(vx_mps=FORWARD_SPEED_MPS, duration_s=1.5),
+        (ActionKind.TURN_LEFT, 15): VelocityCommand(wz_radps=TURN_RATE_RADPS, duration_s=0.5),
+        (ActionKind.TURN_LEFT, 30): VelocityCommand(wz_radps=TURN_RATE_RADPS, duration_s=1.0),
+        (ActionKind.TURN_LEFT, 45): VelocityCommand(wz_radps=TURN_RATE_RADPS, duration_s=1.5),
+        (ActionKind.TURN_RIGHT, 15): VelocityCommand(wz_radps=-TURN_RATE_RADPS, duration_s=0.5),
+        (ActionKind.TURN_RIGHT, 30): VelocityCommand(wz_radps=-TURN_RATE_RADPS, duration_s=1.0),
+        (ActionKind.TURN_RIGHT, 45): VelocityCommand(wz_radps=-TURN_RATE_RADPS, duration_s=1.5),
+        (ActionKind.STOP, 0): VelocityCommand(),
+    }
+)
 #: what the legged benchmark does when the text is not an action: forward 0.5 m/s for 0.5 s
 INVALID_ACTION_COMMAND = VelocityCommand(vx_mps=FORWARD_SPEED_MPS, duration_s=0.5)
 
-# NaVILA's evaluator tries these in order; the bare forms ("move forward 75 cm") are accepted as well.
+# NaVILA's evaluator tries these in order ("stop" first, so "do not stop" is a stop, as there);
+# the bare forms ("move forward 75 cm") are accepted as well as "is move forward".
 _KIND_PATTERNS = (
     (ActionKind.STOP, re.compile(r"\bstop\b", re.IGNORECASE)),
     (ActionKind.FORWARD, re.compile(r"\b(?:is )?move forward\b", re.IGNORECASE)),
     (ActionKind.TURN_LEFT, re.compile(r"\b(?:is )?turn left\b", re.IGNORECASE)),
     (ActionKind.TURN_RIGHT, re.compile(r"\b(?:is )?turn right\b", re.IGNORECASE)),
 )
-_FORWARD_AMOUNT = re.compile(r"move forward (\d+) ?cm", re.IGNORECASE)
-_TURN_AMOUNT = re.compile(r"turn (?:left|right) (\d+) ?deg", re.IGNORECASE)
+_NUMBER = r"(\d+(?:\.\d+)?)"
+_AMOUNT_PATTERNS = {
+    ActionKind.FORWARD: re.compile(rf"move forward {_NUMBER} ?cm", re.IGNORECASE),
+    ActionKind.TURN_LEFT: re.compile(rf"turn left {_NUMBER} ?deg", re.IGNORECASE),
+    ActionKind.TURN_RIGHT: re.compile(rf"turn right {_NUMBER} ?deg", re.IGNORECASE),
+}
+_ALLOWED_AMOUNTS = {
+    ActionKind.FORWARD: FORWARD_AMOUNTS_CM,
+    ActionKind.TURN_LEFT: TURN_AMOUNTS_DEG,
+    ActionKind.TURN_RIGHT: TURN_AMOUNTS_DEG,
+}
+#: a degenerate model can write megabytes; only the head is searched (it holds any real answer)
 MAX_PARSED_TEXT_CHARS = 4096
 
 
-def _snap(value: int, allowed: tuple[int, ...]) -> int:
+def _snap(value: float, allowed: tuple[int, ...]) -> int:
+    """Nearest allowed amount; a tie goes to the smaller one. Clamped first, so a number too long for a
+    float (inf) still snaps to the largest amount."""
+    value = min(max(value, allowed[0]), allowed[-1])
     return min(allowed, key=lambda a: (abs(a - value), a))
 
 
@@ -51,8 +80,14 @@ class NavAction:
     raw_text: str = ""
     parsed: bool = True
 
+    def __post_init__(self) -> None:
+        if self.parsed and (self.kind, self.amount) not in ACTION_COMMANDS:
+            raise ValueError(f"NavAction: {self.kind.value} {self.amount} is not a NaVILA action")
+
     def to_text(self) -> str:
-        """The sentence NaVILA writes for this action."""
+        """The sentence NaVILA writes for this action; an unparsed action gives back the model's text."""
+        if not self.parsed:
+            return self.raw_text
         if self.kind is ActionKind.STOP:
             return "The next action is stop"
         if self.kind is ActionKind.FORWARD:
@@ -63,19 +98,14 @@ class NavAction:
     def to_command(self) -> VelocityCommand:
         if not self.parsed:
             return INVALID_ACTION_COMMAND
-        if self.kind is ActionKind.STOP:
-            return VelocityCommand()
-        if self.kind is ActionKind.FORWARD:
-            return VelocityCommand(vx_mps=FORWARD_SPEED_MPS, duration_s=self.amount * _SECONDS_PER_CM)
-        sign = 1.0 if self.kind is ActionKind.TURN_LEFT else -1.0
-        return VelocityCommand(wz_radps=sign * TURN_RATE_RADPS, duration_s=self.amount * _SECONDS_PER_DEG)
+        return ACTION_COMMANDS[(self.kind, self.amount)]
 
 
-def forward(amount_cm: int) -> NavAction:
+def forward(amount_cm: float) -> NavAction:
     return NavAction(ActionKind.FORWARD, _snap(amount_cm, FORWARD_AMOUNTS_CM))
 
 
-def turn(amount_deg: int, left: bool) -> NavAction:
+def turn(amount_deg: float, left: bool) -> NavAction:
     kind = ActionKind.TURN_LEFT if left else ActionKind.TURN_RIGHT
     return NavAction(kind, _snap(amount_deg, TURN_AMOUNTS_DEG))
 
@@ -84,7 +114,9 @@ STOP = NavAction(ActionKind.STOP)
 
 
 def parse_action(text: str) -> NavAction:
-    """Parse a model's answer as NaVILA's evaluator does; text matching no action has `parsed=False`."""
+    """Parse a model's answer as NaVILA's evaluator does; text matching no action has `parsed=False`.
+
+    Amounts snap to the nearest allowed one; a missing amount is the smallest (25 cm, 15 degrees)."""
     raw = text if isinstance(text, str) else ""
     probe = raw[:MAX_PARSED_TEXT_CHARS]
     for kind, pattern in _KIND_PATTERNS:
@@ -92,11 +124,8 @@ def parse_action(text: str) -> NavAction:
             continue
         if kind is ActionKind.STOP:
             return NavAction(kind, 0, raw, True)
-        if kind is ActionKind.FORWARD:
-            m = _FORWARD_AMOUNT.search(probe)
-            amount = _snap(int(m.group(1)), FORWARD_AMOUNTS_CM) if m else FORWARD_AMOUNTS_CM[0]
-        else:
-            m = _TURN_AMOUNT.search(probe)
-            amount = _snap(int(m.group(1)), TURN_AMOUNTS_DEG) if m else TURN_AMOUNTS_DEG[0]
+        allowed = _ALLOWED_AMOUNTS[kind]
+        m = _AMOUNT_PATTERNS[kind].search(probe)
+        amount = _snap(float(m.group(1)), allowed) if m else allowed[0]
         return NavAction(kind, amount, raw, True)
     return NavAction(ActionKind.FORWARD, 0, raw, False)

@@ -13,7 +13,7 @@ class Navigator(ABC):
     #: set True by navigators (the oracle) that read `Observation.privileged`; the engine passes it only then
     needs_privileged: bool = False
 
-    def reset(self, instruction: str) -> None:
+    def reset(self, instruction: str) -> None:  # noqa: B027 - optional hook, most navigators are stateless
         """Start a new episode."""
 
     @abstractmethod
@@ -23,5 +23,11 @@ class Navigator(ABC):
         """Several episodes at once (servers batch concurrent requests through this)."""
         return [self.act(o) for o in observations]
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - optional hook
         """Release processes, sockets, GPU memory."""
+
+    def __enter__(self) -> Navigator:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()

@@ -28,7 +28,7 @@ class PrivilegedState:
 
 @dataclass(frozen=True)
 class Observation:
-    frames: tuple[np.ndarray, ...]  # every stored frame of the episode so far, uint8 H x W x 3, last = current
+    frames: tuple[np.ndarray, ...]  # all stored frames so far, uint8 H x W x 3, last = current
     instruction: str
     elapsed_s: float
     privileged: PrivilegedState | None = None

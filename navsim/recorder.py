@@ -1,0 +1,279 @@
+"""rerun 0.41 recordings of episodes (reference/rerun.md): one recording per episode, written from the
+`EpisodeResult` and its in-memory trace once the episode ends, so recording never perturbs the
+simulation and its cost is timed on its own. A comparison recording overlays one episode across variants,
+each under its own entity prefix and colour.
+
+Entities: `world/scene` (static mesh), `world/<prefix>/{robot,trajectory,reference_path,goal,collisions}`,
+`camera/<prefix>` (JPEG frames), `actions/<prefix>` (text log), `plots/<prefix>/...` (commands and
+distance to goal). Timelines: `sim_time` (seconds) and `step` (control steps).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from navsim.trace import EpisodeResult, EpisodeTrace
+from scenes.episode import Episode
+
+APPLICATION_ID = "navsim"
+MODES = ("off", "save", "spawn", "connect")
+JPEG_QUALITY = 80
+#: a Go2-sized box for the robot body (half extents, m)
+ROBOT_HALF_SIZE_M = (0.33, 0.14, 0.1)
+_GOAL_CIRCLE_POINTS = 64
+#: variant colours (RGB), in order of the variants given
+PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75))
+REFERENCE_COLOR = (120, 120, 120)
+GOAL_COLOR = (0, 200, 80)
+COLLISION_COLOR = (230, 0, 0)
+
+
+@dataclass(frozen=True)
+class RerunMode:
+    """Where recordings go: nowhere, one `.rrd` per episode, a spawned viewer, or a viewer at a URL."""
+
+    kind: str = "save"
+    url: str | None = None
+
+    def __post_init__(self):
+        if self.kind not in MODES:
+            raise ValueError(f"--rerun must be one of {', '.join(MODES)}, got {self.kind!r}")
+        if self.kind == "connect" and not self.url:
+            raise ValueError("--rerun connect needs a URL, e.g. rerun+http://127.0.0.1:9876/proxy")
+
+    @classmethod
+    def parse(cls, text: str) -> RerunMode:
+        """`off`, `save`, `spawn`, or `connect URL` (also `connect=URL`)."""
+        kind, _, url = text.replace("=", " ", 1).partition(" ")
+        return cls(kind.strip(), url.strip() or None)
+
+    def __str__(self) -> str:
+        return f"{self.kind} {self.url}" if self.url else self.kind
+
+
+def variant_color(index: int) -> tuple[int, int, int]:
+    return PALETTE[index % len(PALETTE)]
+
+
+def blueprint(prefixes: Sequence[str]) -> rrb.Blueprint:
+    """3D view of the world beside the camera(s), command and distance plots, and the action log."""
+    side = [rrb.Spatial2DView(origin=f"/camera/{p}", name=f"camera {p}") for p in prefixes[:2]]
+    side += [
+        rrb.TimeSeriesView(origin="/plots", name="commands and distance to goal"),
+        rrb.TextLogView(origin="/actions", name="actions"),
+    ]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin="/world", name="world"), rrb.Vertical(*side), column_shares=[3, 2]
+        ),
+        collapse_panels=True,
+    )
+
+
+def open_stream(
+    mode: RerunMode, recording_id: str, path: Path | None, prefixes: Sequence[str]
+) -> rr.RecordingStream:
+    """A recording stream with its sink attached; create it inside the worker that logs to it."""
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
+    bp = blueprint(prefixes)
+    if mode.kind == "save":
+        if path is None:
+            raise ValueError("--rerun save needs a file path")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        rec.save(path, default_blueprint=bp)
+    elif mode.kind == "spawn":
+        rec.spawn(default_blueprint=bp)
+    elif mode.kind == "connect":
+        rec.connect_grpc(mode.url, default_blueprint=bp)
+    else:
+        raise ValueError("no recording stream for --rerun off")
+    return rec
+
+
+def log_static_scene(rec: rr.RecordingStream, glb_path: Path | None) -> None:
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    if glb_path is not None and Path(glb_path).exists():
+        rec.log("world/scene", rr.Asset3D(path=glb_path), static=True)
+
+
+def _circle(centre: np.ndarray, radius_m: float) -> np.ndarray:
+    a = np.linspace(0.0, 2 * np.pi, _GOAL_CIRCLE_POINTS)
+    return np.stack(
+        [centre[0] + radius_m * np.cos(a), centre[1] + radius_m * np.sin(a), np.full_like(a, centre[2])], 1
+    )
+
+
+def _times(rec: rr.RecordingStream, step: int, time_s: float) -> None:
+    rec.set_time("step", sequence=int(step))
+    rec.set_time("sim_time", duration=float(time_s))
+
+
+def log_episode(
+    rec: rr.RecordingStream,
+    episode: Episode,
+    result: EpisodeResult,
+    prefix: str,
+    color: tuple[int, int, int],
+) -> None:
+    """One episode under `world/<prefix>`, `camera/<prefix>`, `actions/<prefix>` and `plots/<prefix>`."""
+    world = f"world/{prefix}"
+    rec.log(
+        f"{world}/reference_path",
+        rr.LineStrips3D([np.asarray(episode.reference_path, dtype=np.float32)], colors=[REFERENCE_COLOR]),
+        static=True,
+    )
+    goal = np.asarray(episode.goal.position, dtype=np.float64)
+    rec.log(
+        f"{world}/goal", rr.Points3D([goal], radii=[0.15], colors=[GOAL_COLOR], labels=["goal"]), static=True
+    )
+    rec.log(
+        f"{world}/goal/radius",
+        rr.LineStrips3D([_circle(goal, episode.goal.radius_m)], colors=[GOAL_COLOR]),
+        static=True,
+    )
+    rec.log(f"{world}/robot/body", rr.Boxes3D(half_sizes=[ROBOT_HALF_SIZE_M], colors=[color]), static=True)
+    trace = result.trace
+    if trace is not None and trace.steps:
+        _log_pose_columns(rec, f"{world}/robot", trace)
+    else:  # a comparison from stored results: poses at the stored trajectory's rate, yaw not stored
+        _log_stored_positions(rec, f"{world}/robot", result)
+    _log_trajectory(rec, f"{world}/trajectory", result, color)
+    _log_actions(rec, prefix, result)
+    for event in result.collisions:
+        _times(rec, event.step, event.time_s)
+        rec.log(
+            f"{world}/collisions",
+            rr.Points3D([event.position], radii=[0.08], colors=[COLLISION_COLOR], labels=[event.category]),
+        )
+        rec.log(
+            f"actions/{prefix}",
+            rr.TextLog(
+                f"collision {event.robot_body} x {event.scene_object} ({event.category}), "
+                f"{event.force_n:.0f} N",
+                level=rr.TextLogLevel.WARN,
+            ),
+        )
+    if result.fall is not None:
+        _times(rec, result.fall.step, result.fall.time_s)
+        rec.log(f"actions/{prefix}", rr.TextLog(f"fall ({result.fall.reason})", level=rr.TextLogLevel.ERROR))
+    if trace is not None:
+        for step, time_s, frame in trace.frames:
+            _times(rec, step, time_s)
+            rec.log(f"camera/{prefix}", rr.Image(frame).compress(jpeg_quality=JPEG_QUALITY))
+    _times(rec, int(result.metrics.get("steps", 0)), float(result.metrics.get("sim_time_s", 0.0)))
+    summary = ", ".join(
+        f"{k}={result.metrics[k]}"
+        for k in ("success", "spl", "distance_to_goal_m", "collisions")
+        if k in result.metrics
+    )
+    rec.log(
+        f"actions/{prefix}", rr.TextLog(f"end: {result.end_reason}; {summary}", level=rr.TextLogLevel.INFO)
+    )
+
+
+def _log_pose_columns(rec: rr.RecordingStream, entity: str, trace: EpisodeTrace) -> None:
+    quats = np.asarray(trace.quats_wxyz, dtype=np.float64)
+    rec.send_columns(
+        entity,
+        indexes=[
+            rr.TimeColumn("step", sequence=trace.steps),
+            rr.TimeColumn("sim_time", duration=trace.times_s),
+        ],
+        columns=rr.Transform3D.columns(
+            translation=np.asarray(trace.positions, dtype=np.float64), quaternion=quats[:, [1, 2, 3, 0]]
+        ),
+    )
+
+
+def _log_stored_positions(rec: rr.RecordingStream, entity: str, result: EpisodeResult) -> None:
+    if not result.trajectory:
+        return
+    traj = np.asarray(result.trajectory, dtype=np.float64)
+    rec.send_columns(
+        entity,
+        indexes=[rr.TimeColumn("sim_time", duration=traj[:, 0])],
+        columns=rr.Transform3D.columns(
+            translation=traj[:, 1:4], quaternion=np.tile([0.0, 0.0, 0.0, 1.0], (len(traj), 1))
+        ),
+    )
+
+
+def _log_trajectory(rec: rr.RecordingStream, entity: str, result: EpisodeResult, color) -> None:
+    """The path so far, logged at each navigator query so it grows on both timelines."""
+    traj = np.asarray(result.trajectory, dtype=np.float64).reshape(-1, 4)
+    for action in result.actions:
+        upto = traj[traj[:, 0] <= action.time_s + 1e-9, 1:4]
+        if len(upto) < 2:
+            continue
+        _times(rec, action.step, action.time_s)
+        rec.log(entity, rr.LineStrips3D([upto], colors=[color]))
+    if len(traj) >= 2:
+        _times(rec, int(result.metrics.get("steps", 0)), float(traj[-1, 0]))
+        rec.log(entity, rr.LineStrips3D([traj[:, 1:4]], colors=[color]))
+
+
+def _log_actions(rec: rr.RecordingStream, prefix: str, result: EpisodeResult) -> None:
+    if not result.actions:
+        return
+    steps = [a.step for a in result.actions]
+    times = [a.time_s for a in result.actions]
+    for action in result.actions:
+        _times(rec, action.step, action.time_s)
+        level = rr.TextLogLevel.INFO if action.parsed else rr.TextLogLevel.WARN
+        label = action.text if action.parsed else f"invalid: {action.text!r}"
+        rec.log(f"actions/{prefix}", rr.TextLog(label, level=level))
+    indexes = [rr.TimeColumn("step", sequence=steps), rr.TimeColumn("sim_time", duration=times)]
+    series = {
+        "command/vx_mps": [a.command[0] for a in result.actions],
+        "command/wz_radps": [a.command[2] for a in result.actions],
+        "distance_to_goal_m": [a.distance_to_goal_m for a in result.actions],
+        "navigator_latency_s": [a.latency_s for a in result.actions],
+    }
+    for name, values in series.items():
+        rec.send_columns(
+            f"plots/{prefix}/{name}", indexes=indexes, columns=rr.Scalars.columns(scalars=values)
+        )
+
+
+def record_episode(
+    mode: RerunMode,
+    recording_id: str,
+    path: Path | None,
+    episode: Episode,
+    result: EpisodeResult,
+    glb_path: Path | None,
+    prefix: str,
+) -> None:
+    """One episode, one recording (a file in `save` mode); `prefix` is the variant's name."""
+    rec = open_stream(mode, recording_id, path, [prefix])
+    try:
+        log_static_scene(rec, glb_path)
+        log_episode(rec, episode, result, prefix, variant_color(0))
+    finally:
+        rec.flush()
+        rec.disconnect()
+
+
+def record_comparison(
+    path: Path,
+    recording_id: str,
+    episode: Episode,
+    results: Mapping[str, EpisodeResult],
+    glb_path: Path | None,
+) -> Path:
+    """One episode across variants in one 3D view: `world/<variant>/...`, one colour per variant."""
+    rec = open_stream(RerunMode("save"), recording_id, path, list(results))
+    try:
+        log_static_scene(rec, glb_path)
+        for index, (variant, result) in enumerate(results.items()):
+            log_episode(rec, episode, result, variant, variant_color(index))
+    finally:
+        rec.flush()
+        rec.disconnect()
+    return path

@@ -1,0 +1,199 @@
+"""One episode's world: the scene with the robot attached at the start pose, the learned controller,
+the head-camera renderer, contact classification and fall detection.
+
+* Rendering is headless (`navsim.gl` picks EGL, else OSMesa) at FRAME_SIZE_PX square, shadows off
+  (with Mesa a 128 x 128 frame costs about 3 ms without shadows and 55 ms with them).
+* A collision is contact between any robot geom and any scene geom that is not walkable floor; each
+  contact onset (a new robot-geom / scene-geom pair) is an event. Contacts are checked after every
+  physics substep so that brief touches within a control step are not missed.
+* A fall: the base's tilt from upright exceeds FALL_TILT_RAD (the benchmark's 0.8 rad) or the base sinks
+  below locomotion's FALL_MIN_BASE_HEIGHT_M over the floor.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+from navsim.gl import configure_gl
+
+configure_gl()
+
+import mujoco  # noqa: E402  (after the GL backend is chosen)
+import numpy as np  # noqa: E402
+from locomotion.controller import VelocityController  # noqa: E402
+
+from locomotion.command import VelocityCommand  # noqa: E402
+from locomotion.config import (  # noqa: E402
+    CONTROL_DT_S,
+    DEFAULT_PREFIX,
+    FALL_MIN_BASE_HEIGHT_M,
+    HEAD_CAM,
+    N_SUBSTEPS,
+    ROOT_BODY,
+)
+from locomotion.robot import attach_robot, reset_standing, robot_geom_ids  # noqa: E402
+from navsim.trace import CollisionEvent, FallEvent  # noqa: E402
+from scenes.episode import Episode  # noqa: E402
+
+FRAME_SIZE_PX = 128
+FALL_TILT_RAD = 0.8
+UNKNOWN_CATEGORY = "unknown"
+_ZERO_COMMAND = VelocityCommand()
+
+
+def tilt_rad(quat_wxyz: np.ndarray) -> float:
+    """Angle between the body's up axis and the world's +z."""
+    w, x, y, z = quat_wxyz
+    up_z = 1.0 - 2.0 * (x * x + y * y)
+    return math.acos(max(-1.0, min(1.0, up_z)))
+
+
+def yaw_rad(quat_wxyz: np.ndarray) -> float:
+    w, x, y, z = quat_wxyz
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+class World:
+    """The compiled scene + robot for one episode; settles on construction (not counted)."""
+
+    control_dt_s = CONTROL_DT_S
+
+    def __init__(self, scene, episode: Episode, settle_s: float = 1.0, frame_size_px: int = FRAME_SIZE_PX):
+        start = np.asarray(episode.start_position, dtype=np.float64)
+        self.model = attach_robot(scene.make_spec(), start, episode.start_yaw_rad).compile()
+        self.model.vis.quality.shadowsize = 0
+        self.data = mujoco.MjData(self.model)
+        reset_standing(self.model, self.data)
+        self.controller = VelocityController(self.model, self.data)
+        self.floor_z_m = float(episode.start_position[2])
+        self._base = self.model.body(DEFAULT_PREFIX + ROOT_BODY).id
+        self._camera = DEFAULT_PREFIX + HEAD_CAM
+        self._renderer = mujoco.Renderer(self.model, frame_size_px, frame_size_px)
+        self._classify_geoms(scene)
+        self._active: set[tuple[int, int]] = set()
+        self._force = np.zeros(6)
+        self.contact_time_s = 0.0
+        self.max_contact_force_n = 0.0
+        self._physics_s = self._controller_s = self._render_s = 0.0
+        for _ in range(int(round(settle_s / CONTROL_DT_S))):
+            self._advance(_ZERO_COMMAND)
+        self._active.clear()
+        self.contact_time_s = self.max_contact_force_n = 0.0
+        self._physics_s = self._controller_s = 0.0
+
+    def _classify_geoms(self, scene) -> None:
+        m = self.model
+        self._is_robot = np.zeros(m.ngeom, dtype=bool)
+        self._is_robot[list(robot_geom_ids(m))] = True
+        walkable = set(scene.walkable_geom_names)
+        self._is_obstacle = np.zeros(m.ngeom, dtype=bool)
+        self._geom_info: dict[int, tuple[str, str, str]] = {}
+        for g in range(m.ngeom):
+            if self._is_robot[g]:
+                continue
+            name = m.geom(g).name
+            if name in walkable:
+                continue
+            self._is_obstacle[g] = True
+            obj = scene.geom_object(name) if name else None
+            self._geom_info[g] = (
+                name or f"geom{g}",
+                obj.name if obj is not None else (name or f"geom{g}"),
+                obj.category if obj is not None else UNKNOWN_CATEGORY,
+            )
+
+    # ---- stepping -----------------------------------------------------------------------------
+
+    def _advance(self, command: VelocityCommand) -> list[tuple[int, int, float, np.ndarray, int]]:
+        """One control step: the controller, then N_SUBSTEPS physics steps with a contact scan after
+        each; returns the collision onsets as (robot geom, scene geom, force N, position, substep)."""
+        t0 = time.perf_counter()
+        self.controller.act(self.data, command)
+        t1 = time.perf_counter()
+        self._controller_s += t1 - t0
+        onsets = []
+        for sub in range(N_SUBSTEPS):
+            mujoco.mj_step(self.model, self.data)
+            onsets += [(*onset, sub) for onset in self._scan_contacts()]
+        if not np.all(np.isfinite(self.data.qpos)):
+            raise FloatingPointError("simulation became unstable (non-finite state)")
+        self._physics_s += time.perf_counter() - t1
+        return onsets
+
+    def _scan_contacts(self) -> list[tuple[int, int, float, np.ndarray]]:
+        """Robot-vs-obstacle contacts of the current physics step: accumulate contact time and the maximum
+        normal force, return the pairs that were not in contact at the previous step."""
+        d = self.data
+        if d.ncon == 0:
+            self._active.clear()
+            return []
+        geoms = d.contact.geom[: d.ncon]
+        a, b = geoms[:, 0], geoms[:, 1]
+        robot_a = self._is_robot[a] & self._is_obstacle[b]
+        robot_b = self._is_robot[b] & self._is_obstacle[a]
+        now: dict[tuple[int, int], tuple[float, np.ndarray]] = {}
+        for i in np.flatnonzero(robot_a | robot_b):
+            pair = (int(a[i]), int(b[i])) if robot_a[i] else (int(b[i]), int(a[i]))
+            mujoco.mj_contactForce(self.model, d, int(i), self._force)
+            force = abs(float(self._force[0]))
+            self.max_contact_force_n = max(self.max_contact_force_n, force)
+            if force >= now.get(pair, (-1.0,))[0]:
+                now[pair] = (force, d.contact.pos[i].copy())
+        if now:
+            self.contact_time_s += self.model.opt.timestep
+        onsets = [(r, s, *now[(r, s)]) for r, s in sorted(set(now) - self._active)]
+        self._active = set(now)
+        return onsets
+
+    def control_step(self, command: VelocityCommand, time_s: float) -> list[CollisionEvent]:
+        """Advance one control step from `time_s`; returns this step's collision onsets as events."""
+        step = int(round(time_s / CONTROL_DT_S))
+        events = []
+        for robot_geom, scene_geom, force, pos, sub in self._advance(command):
+            name, obj, category = self._geom_info[scene_geom]
+            events.append(
+                CollisionEvent(
+                    time_s=round(time_s + (sub + 1) * self.model.opt.timestep, 6),
+                    step=step,
+                    robot_body=self.model.body(self.model.geom_bodyid[robot_geom]).name,
+                    scene_geom=name,
+                    scene_object=obj,
+                    category=category,
+                    force_n=force,
+                    position=(float(pos[0]), float(pos[1]), float(pos[2])),
+                )
+            )
+        return events
+
+    # ---- state ----------------------------------------------------------------------------------
+
+    def base_position(self) -> np.ndarray:
+        return self.data.xpos[self._base]
+
+    def base_quat_wxyz(self) -> np.ndarray:
+        return self.data.xquat[self._base]
+
+    def base_yaw_rad(self) -> float:
+        return yaw_rad(self.base_quat_wxyz())
+
+    def check_fall(self, step: int, time_s: float) -> FallEvent | None:
+        height = float(self.base_position()[2]) - self.floor_z_m
+        tilt = tilt_rad(self.base_quat_wxyz())
+        if tilt > FALL_TILT_RAD or height < FALL_MIN_BASE_HEIGHT_M:
+            reason = "tilt" if tilt > FALL_TILT_RAD else "height"
+            return FallEvent(time_s=time_s, step=step, reason=reason, base_height_m=height, tilt_rad=tilt)
+        return None
+
+    def render(self) -> np.ndarray:
+        t0 = time.perf_counter()
+        self._renderer.update_scene(self.data, camera=self._camera)
+        frame = self._renderer.render().copy()
+        self._render_s += time.perf_counter() - t0
+        return frame
+
+    def timings(self) -> dict[str, float]:
+        return {"physics_s": self._physics_s, "controller_s": self._controller_s, "render_s": self._render_s}
+
+    def close(self) -> None:
+        self._renderer.close()

@@ -87,7 +87,8 @@ class HFNavigator(Navigator):
         )
         self.model = _load_model(path, resolve_dtype(dtype, device)).to(self.device).eval()
 
-    def _prompt(self, instruction: str) -> str:
+    def prompt(self, instruction: str) -> str:
+        """The text the processor gets for one query: the template, rendered by the chat template."""
         for token in self._special_tokens:  # an instruction must not smuggle in image slots or turn ends
             instruction = instruction.replace(token, " ")
         parts = prompt_parts(instruction, self.prompt_template, self.num_frames - 1)
@@ -98,7 +99,7 @@ class HFNavigator(Navigator):
 
     def encode_batch(self, observations: Sequence[Observation]) -> dict:
         """The processor's output for these observations, on the model's device and dtype."""
-        texts = [self._prompt(o.instruction) for o in observations]
+        texts = [self.prompt(o.instruction) for o in observations]
         images = [
             Image.fromarray(np.ascontiguousarray(frame, dtype=np.uint8))
             for o in observations

@@ -1,0 +1,112 @@
+"""Memory accounting of a (compressed) model: dense bytes, 2:4 bytes, correction bytes, measured peak.
+
+A 2:4 weight in 16 bits is stored as its kept half plus 2 bits of position metadata per kept value,
+0.5625 of the dense bytes; this is what cuSPARSELt holds (measured from the packed tensor when it
+exists). Other patterns (4:8, unstructured) have no kernel here and count as their masked dense bytes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import torch
+from torch import nn
+
+from vla_bridge.compress.modules import CompressedLinear, SharedLowRankInput
+from vla_bridge.compress.spec import TWO_FOUR
+
+#: bits of 2:4 position metadata per kept value
+METADATA_BITS_PER_KEPT = 2
+
+
+def two_four_bytes(d_out: int, d_in: int, element_bytes: int) -> int:
+    """Bytes of a 2:4 compressed (d_out, d_in) weight: half the values plus their metadata."""
+    kept = d_out * d_in // 2
+    return kept * element_bytes + kept * METADATA_BITS_PER_KEPT // 8
+
+
+def _nbytes(t: torch.Tensor | None) -> int:
+    return 0 if t is None else t.numel() * t.element_size()
+
+
+@dataclass(frozen=True)
+class LayerMemory:
+    dense_bytes: int
+    weight_bytes: int
+    correction_bytes: int
+
+
+def layer_memory(module: CompressedLinear) -> LayerMemory:
+    ref = module.weight if module.weight is not None else module.packed
+    dtype = ref.dtype if ref is not None else module.compute_dtype
+    element = torch.empty((), dtype=dtype).element_size()
+    dense = module.out_features * module.in_features * element + _nbytes(module.bias)
+    if module.packed is not None:
+        weight = _nbytes(module.packed)
+    elif module.weight is None:
+        weight = 0
+    elif module.pattern == TWO_FOUR and element == 2:
+        weight = two_four_bytes(module.out_features, module.in_features, element)
+    else:
+        weight = _nbytes(module.weight)
+    correction = _nbytes(module.a) + _nbytes(module.b_factor()) + _nbytes(module.scale)
+    return LayerMemory(dense, weight + _nbytes(module.bias), correction)
+
+
+@dataclass(frozen=True)
+class MemoryReport:
+    """Bytes of the compressed linears (as dense, as stored), their corrections, and everything else."""
+
+    linear_dense_bytes: int
+    linear_weight_bytes: int
+    correction_bytes: int
+    other_bytes: int
+    peak_bytes: int | None = None
+
+    @property
+    def dense_total_bytes(self) -> int:
+        return self.linear_dense_bytes + self.other_bytes
+
+    @property
+    def total_bytes(self) -> int:
+        return self.linear_weight_bytes + self.correction_bytes + self.other_bytes
+
+    @property
+    def ratio(self) -> float:
+        """Total over the dense model's bytes."""
+        return self.total_bytes / self.dense_total_bytes
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            **asdict(self),
+            "dense_total_bytes": self.dense_total_bytes,
+            "total_bytes": self.total_bytes,
+            "ratio": self.ratio,
+        }
+
+
+def memory_report(model: nn.Module, peak_bytes: int | None = None) -> MemoryReport:
+    dense = weight = correction = other = 0
+    for module in model.modules():
+        if isinstance(module, CompressedLinear):
+            mem = layer_memory(module)
+            dense += mem.dense_bytes
+            weight += mem.weight_bytes
+            correction += mem.correction_bytes
+        elif not isinstance(module, SharedLowRankInput):
+            tensors = [*module.parameters(recurse=False), *module.buffers(recurse=False)]
+            other += sum(_nbytes(t) for t in tensors)
+    return MemoryReport(dense, weight, correction, other, peak_bytes)
+
+
+def measure_peak_bytes(fn: Callable[[], Any], device: torch.device) -> tuple[Any, int | None]:
+    """Run `fn`; on CUDA also return the peak bytes allocated during it (None elsewhere: not tracked)."""
+    if device.type != "cuda":
+        return fn(), None
+    torch.cuda.synchronize(device)
+    torch.cuda.reset_peak_memory_stats(device)
+    result = fn()
+    torch.cuda.synchronize(device)
+    return result, torch.cuda.max_memory_allocated(device)

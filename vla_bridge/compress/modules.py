@@ -1,0 +1,232 @@
+"""`CompressedLinear`: a pruned weight plus an optional low-rank correction, y = W_p x + A (B^T x) + b.
+
+The pruned weight is a masked dense tensor, or on CUDA (2:4, fp16/bf16) a cuSPARSELt-compressed one
+made once by `torch._cslt_compress` and run by `torch._cslt_sparse_mm` (eager
+`to_sparse_semi_structured` rebuilds its plan per call and is far slower at small batch). Factors are
+stored in a float dtype or as int8 with one scale per rank column. Linears that read the same input
+(q/k/v, gate/up) can share one concatenated B (`share_low_rank_inputs`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from vla_bridge.compress.correct import LowRank, quantize_int8
+from vla_bridge.compress.spec import TWO_FOUR, SparsityPattern
+
+#: cuSPARSELt refuses a dense operand of one token; padding the token dim to this multiple is safe
+TOKEN_PAD = 16
+SPARSE_KERNEL_DTYPES = (torch.float16, torch.bfloat16)
+FLOAT_FACTOR_DTYPES = {"fp16": torch.float16, "bf16": torch.bfloat16, "fp32": torch.float32}
+#: sibling linears that read the same input in LLaMA/LLaVA-style blocks
+SHARED_INPUT_GROUPS: tuple[tuple[str, ...], ...] = (("q_proj", "k_proj", "v_proj"), ("gate_proj", "up_proj"))
+
+
+def sparse_kernel_available(device: torch.device) -> bool:
+    return device.type == "cuda" and torch.backends.cusparselt.is_available()
+
+
+def _sparse_linear(packed: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
+    tokens = x2.shape[0]
+    pad = (-tokens) % TOKEN_PAD
+    xp = F.pad(x2, (0, 0, 0, pad)) if pad else x2
+    out = torch._cslt_sparse_mm(packed, xp.t(), transpose_result=True)
+    return out[:tokens] if pad else out
+
+
+class SharedLowRankInput(nn.Module):
+    """One x @ [B_1 ... B_k] for linears fed the same tensor; each member reads its column slice.
+
+    The product is cached for the last input (held, so its storage cannot be reused; its version counter
+    catches in-place changes): q, k and v called on one hidden state pay one matmul.
+    """
+
+    def __init__(self, b_cat: torch.Tensor) -> None:
+        super().__init__()
+        self.register_buffer("b", b_cat)
+        self._key: tuple | None = None
+        self._x: torch.Tensor | None = None
+        self._t: torch.Tensor | None = None
+
+    def project(self, x2: torch.Tensor) -> torch.Tensor:
+        key = (x2.device, x2.data_ptr(), x2.shape, x2.stride(), x2._version, x2.dtype)
+        if self._x is None or key != self._key:
+            self._x, self._key = x2, key
+            self._t = x2 @ self.b.to(x2.dtype)
+        return self._t
+
+
+class CompressedLinear(nn.Module):
+    """Drop-in for nn.Linear holding W_p (or nothing, for plain SVD), A, B and the bias as buffers."""
+
+    def __init__(
+        self,
+        in_features: int,
+        out_features: int,
+        weight: torch.Tensor | None,
+        bias: torch.Tensor | None = None,
+        pattern: SparsityPattern | None = None,
+    ) -> None:
+        super().__init__()
+        self.in_features = in_features
+        self.out_features = out_features
+        self.pattern = pattern
+        self.register_buffer("weight", weight)
+        self.register_buffer("bias", bias)
+        self.register_buffer("packed", None)
+        self.register_buffer("a", None)
+        self.register_buffer("b", None)
+        self.register_buffer("scale", None)
+        self.shared: SharedLowRankInput | None = None
+        self.shared_cols: slice | None = None
+
+    @classmethod
+    def from_linear(
+        cls, linear: nn.Linear, pruned: torch.Tensor | None, pattern: SparsityPattern | None
+    ) -> CompressedLinear:
+        bias = None if linear.bias is None else linear.bias.detach().clone()
+        weight = None if pruned is None else pruned.to(linear.weight.dtype)
+        return cls(linear.in_features, linear.out_features, weight, bias, pattern)
+
+    @property
+    def compute_dtype(self) -> torch.dtype:
+        """Dtype of the first float tensor held (the model's dtype)."""
+        for t in (self.weight, self.packed, self.a, self.bias):
+            if t is not None and t.is_floating_point():
+                return t.dtype
+        return torch.get_default_dtype()
+
+    @property
+    def rank(self) -> int:
+        return 0 if self.a is None else self.a.shape[1]
+
+    @property
+    def factor_dtype(self) -> str:
+        if self.a is None:
+            return "none"
+        if self.a.dtype == torch.int8:
+            return "int8"
+        return next(k for k, v in FLOAT_FACTOR_DTYPES.items() if v == self.a.dtype)
+
+    def set_factors(
+        self, factors: LowRank | None, factor_dtype: str = "native", native: torch.dtype | None = None
+    ) -> None:
+        """Store A and B; `native` is the model dtype (default `compute_dtype`); `int8` scales per rank."""
+        self.shared, self.shared_cols = None, None
+        if factors is None or factors.rank == 0:
+            self.a = self.b = self.scale = None
+            return
+        if factor_dtype == "int8":
+            a_q, a_scale = quantize_int8(factors.a)
+            b_q, b_scale = quantize_int8(factors.b)
+            self.a, self.b, self.scale = a_q, b_q, a_scale * b_scale
+            return
+        if factor_dtype == "native":
+            dtype = native or self.compute_dtype
+        else:
+            dtype = FLOAT_FACTOR_DTYPES[factor_dtype]
+        device = self.weight.device if self.weight is not None else factors.a.device
+        self.a = factors.a.to(device=device, dtype=dtype).contiguous()
+        self.b = factors.b.to(device=device, dtype=dtype).contiguous()
+        self.scale = None
+
+    def load_factors(self, a: torch.Tensor, b: torch.Tensor, scale: torch.Tensor | None) -> None:
+        """Stored factors as saved by `factor_tensors` (no re-quantization)."""
+        self.shared, self.shared_cols = None, None
+        self.a, self.b, self.scale = a, b, scale
+
+    def b_factor(self) -> torch.Tensor | None:
+        """This layer's B as stored (a column slice of the shared B when shared)."""
+        if self.shared is not None:
+            return self.shared.b[:, self.shared_cols]
+        return self.b
+
+    def enable_sparse_kernel(self) -> None:
+        """Move W_p into cuSPARSELt's compressed form (once); the dense copy is freed."""
+        if self.packed is not None:
+            return
+        w = self.weight
+        if w is None or self.pattern != TWO_FOUR or w.dtype not in SPARSE_KERNEL_DTYPES:
+            raise ValueError("the cuSPARSELt path needs a 2:4 fp16/bf16 weight")
+        if not sparse_kernel_available(w.device):
+            raise RuntimeError(f"cuSPARSELt is not available on {w.device}")
+        self.packed = torch._cslt_compress(w.contiguous())
+        self.weight = None
+
+    def dense_weight(self) -> torch.Tensor | None:
+        """W_p as a dense (d_out, d_in) tensor, unpacked from the kernel form when needed."""
+        if self.packed is None:
+            return self.weight
+        eye = torch.eye(self.in_features, dtype=self.packed.dtype, device=self.packed.device)
+        return _sparse_linear(self.packed, eye).T.contiguous()
+
+    def _project(self, x2: torch.Tensor) -> torch.Tensor:
+        t = (
+            self.shared.project(x2)[:, self.shared_cols]
+            if self.shared is not None
+            else x2 @ self.b.to(x2.dtype)
+        )
+        return t if self.scale is None else t * self.scale.to(x2.dtype)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        lead = x.shape[:-1]
+        x2 = x.reshape(-1, self.in_features)
+        if self.packed is not None:
+            y = _sparse_linear(self.packed, x2)
+            if self.bias is not None:
+                y = y + self.bias
+        elif self.weight is not None:
+            y = F.linear(x2, self.weight, self.bias)
+        else:
+            y = None
+        if self.a is not None:
+            a_t = self.a.to(x2.dtype).T
+            t = self._project(x2)
+            if y is not None:
+                y = torch.addmm(y, t, a_t)
+            elif self.bias is not None:
+                y = torch.addmm(self.bias, t, a_t)
+            else:
+                y = t @ a_t
+        elif y is None:
+            y = x2.new_zeros(x2.shape[0], self.out_features) + (0 if self.bias is None else self.bias)
+        return y.reshape(*lead, self.out_features)
+
+    def extra_repr(self) -> str:
+        pattern = "dense" if self.pattern is None else self.pattern.to_spec()
+        kernel = "cusparselt" if self.packed is not None else "masked"
+        return (
+            f"in_features={self.in_features}, out_features={self.out_features}, pattern={pattern}, "
+            f"kernel={kernel}, rank={self.rank}, factors={self.factor_dtype}"
+        )
+
+
+def share_low_rank_inputs(model: nn.Module, groups: Sequence[Sequence[str]] = SHARED_INPUT_GROUPS) -> int:
+    """Concatenate the B factors of sibling CompressedLinears named in `groups`; returns groups fused.
+
+    Siblings must have factors of one dtype; int8 scales stay per member (applied after the slice).
+    """
+    fused = 0
+    for parent in model.modules():
+        for names in groups:
+            members = [getattr(parent, n, None) for n in names]
+            if not all(isinstance(m, CompressedLinear) and m.rank > 0 for m in members):
+                continue
+            if len({m.b_factor().dtype for m in members}) != 1:
+                continue
+            b_cat = torch.cat([m.b_factor() for m in members], dim=1).contiguous()
+            shared = SharedLowRankInput(b_cat)
+            start = 0
+            for m in members:
+                # plain attributes, not submodules: the shared B is registered once, on the parent
+                object.__setattr__(m, "shared", shared)
+                m.shared_cols = slice(start, start + m.rank)
+                m.b = None
+                start += m.rank
+            parent.add_module(f"_shared_{'_'.join(names)}", shared)
+            fused += 1
+    return fused

@@ -1,0 +1,256 @@
+"""Variant spec strings <-> typed configs.
+
+A variant is named on the command line by a short string; everything downstream works on the typed
+`VariantConfig`, so the grammar lives here only::
+
+    dense
+    svd-RANK[:DTYPE][@SELECTION]
+    PRUNER-PATTERN[@SELECTION][+CORRECTION]
+
+    PRUNER     magnitude | wanda | sparsegpt
+    PATTERN    N:M (N kept of every M consecutive inputs, e.g. 2:4, 4:8) | RATIO (unstructured, 0 < r < 1)
+    SELECTION  PRESET[:FRACTION[:RULE]]   PRESET full|language|vision|projector, RULE last|first|even
+    CORRECTION gluestick-RANK | eora-RANK | gluestick-budget-RANK | eora-budget-RANK, then [:DTYPE]
+    DTYPE      native | fp16 | bf16 | fp32 | int8
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from typing import Literal
+
+PrunerName = Literal["magnitude", "wanda", "sparsegpt"]
+CorrectionName = Literal["gluestick", "eora", "svd"]
+FactorDtype = Literal["native", "fp16", "bf16", "fp32", "int8"]
+BlockRule = Literal["last", "first", "even"]
+
+PRUNERS: tuple[str, ...] = ("magnitude", "wanda", "sparsegpt")
+PRESETS: tuple[str, ...] = ("full", "language", "vision", "projector")
+FACTOR_DTYPES: tuple[str, ...] = ("native", "fp16", "bf16", "fp32", "int8")
+BLOCK_RULES: tuple[str, ...] = ("last", "first", "even")
+
+
+class SpecError(ValueError):
+    """A variant spec string (or config) that cannot be used; the message names the bad part."""
+
+
+@dataclass(frozen=True)
+class SparsityPattern:
+    """N:M (keep `n` of every `m` consecutive inputs of a row) or unstructured (`ratio` of a row zeroed)."""
+
+    n: int | None = None
+    m: int | None = None
+    ratio: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.ratio is None:
+            if self.n is None or self.m is None or not 0 < self.n < self.m:
+                raise SpecError(f"N:M pattern needs 0 < N < M, got {self.n}:{self.m}")
+        elif self.n is not None or self.m is not None or not 0.0 < self.ratio < 1.0:
+            raise SpecError(f"unstructured sparsity ratio must be in (0, 1) alone, got {self.ratio}")
+
+    @property
+    def is_nm(self) -> bool:
+        return self.ratio is None
+
+    @property
+    def density(self) -> float:
+        """Fraction of weights kept."""
+        return self.n / self.m if self.is_nm else 1.0 - self.ratio
+
+    def to_spec(self) -> str:
+        return f"{self.n}:{self.m}" if self.is_nm else f"{self.ratio:g}"
+
+
+TWO_FOUR = SparsityPattern(n=2, m=4)
+
+
+@dataclass(frozen=True)
+class PruneConfig:
+    method: PrunerName
+    pattern: SparsityPattern
+
+
+@dataclass(frozen=True)
+class CorrectionConfig:
+    """Low-rank correction. `budget=True`: per-layer ranks whose total cost equals uniform `rank`."""
+
+    method: CorrectionName
+    rank: int
+    budget: bool = False
+    factor_dtype: FactorDtype = "native"
+
+    def __post_init__(self) -> None:
+        if self.rank < 1:
+            raise SpecError(f"rank must be >= 1, got {self.rank}")
+        if self.factor_dtype not in FACTOR_DTYPES:
+            raise SpecError(f"factor dtype {self.factor_dtype!r} not one of {', '.join(FACTOR_DTYPES)}")
+
+    @property
+    def needs_covariance(self) -> bool:
+        return self.method == "eora"
+
+
+@dataclass(frozen=True)
+class SelectionConfig:
+    """Which linears: a preset, and for the memory-matched baseline the fraction of blocks touched.
+
+    `fraction < 1` keeps whole blocks (the entries of each nn.ModuleList of blocks) dense; `rule` says
+    which are compressed: `last` (the deepest, default: early blocks are the most sensitive), `first`, or
+    `even` (evenly spaced).
+    """
+
+    preset: str = "full"
+    fraction: float = 1.0
+    rule: BlockRule = "last"
+
+    def __post_init__(self) -> None:
+        if self.preset not in PRESETS:
+            raise SpecError(f"selection preset {self.preset!r} not one of {', '.join(PRESETS)}")
+        if not 0.0 < self.fraction <= 1.0:
+            raise SpecError(f"selection fraction must be in (0, 1], got {self.fraction}")
+        if self.rule not in BLOCK_RULES:
+            raise SpecError(f"block rule {self.rule!r} not one of {', '.join(BLOCK_RULES)}")
+
+    def to_spec(self) -> str:
+        text = self.preset
+        if self.fraction < 1.0 or self.rule != "last":
+            text += f":{self.fraction:g}"
+        if self.rule != "last":
+            text += f":{self.rule}"
+        return text
+
+
+@dataclass(frozen=True)
+class VariantConfig:
+    """A whole compressed variant; `prune=None` and `correction=None` is the dense model."""
+
+    prune: PruneConfig | None = None
+    correction: CorrectionConfig | None = None
+    selection: SelectionConfig = field(default_factory=SelectionConfig)
+
+    def __post_init__(self) -> None:
+        corr = self.correction
+        if corr is not None and corr.method == "svd" and self.prune is not None:
+            raise SpecError("svd replaces the weight by its low-rank factors; it takes no pruner")
+        if corr is not None and corr.method != "svd" and self.prune is None:
+            raise SpecError(f"{corr.method} corrects a pruned weight: it needs a pruner before '+'")
+
+    @property
+    def is_dense(self) -> bool:
+        return self.prune is None and self.correction is None
+
+    def to_spec(self) -> str:
+        if self.is_dense:
+            return "dense"
+        sel = "" if self.selection == SelectionConfig() else f"@{self.selection.to_spec()}"
+        corr = self.correction
+        if self.prune is None:
+            return f"svd-{corr.rank}{_dtype_suffix(corr.factor_dtype)}{sel}"
+        text = f"{self.prune.method}-{self.prune.pattern.to_spec()}{sel}"
+        if corr is not None:
+            budget = "budget-" if corr.budget else ""
+            text += f"+{corr.method}-{budget}{corr.rank}{_dtype_suffix(corr.factor_dtype)}"
+        return text
+
+
+def _dtype_suffix(dtype: str) -> str:
+    return "" if dtype == "native" else f":{dtype}"
+
+
+_INT = re.compile(r"[0-9]+")
+
+
+def _parse_int(text: str, what: str, spec: str) -> int:
+    if not _INT.fullmatch(text):
+        raise SpecError(f"bad {what} {text!r} in variant spec {spec!r}: expected a positive integer")
+    return int(text)
+
+
+def _parse_pattern(text: str, spec: str) -> SparsityPattern:
+    try:
+        if ":" in text:
+            n_text, m_text = text.split(":", 1)
+            return SparsityPattern(
+                n=_parse_int(n_text, "N of N:M", spec), m=_parse_int(m_text, "M of N:M", spec)
+            )
+        return SparsityPattern(ratio=float(text))
+    except ValueError as exc:
+        raise SpecError(f"bad sparsity pattern {text!r} in variant spec {spec!r}: {exc}") from None
+
+
+def _parse_selection(text: str, spec: str) -> SelectionConfig:
+    parts = text.split(":")
+    if len(parts) > 3:
+        raise SpecError(f"bad selection {text!r} in variant spec {spec!r}: expected PRESET[:FRACTION[:RULE]]")
+    try:
+        fraction = float(parts[1]) if len(parts) > 1 else 1.0
+    except ValueError:
+        raise SpecError(f"bad selection fraction {parts[1]!r} in variant spec {spec!r}") from None
+    try:
+        return SelectionConfig(
+            preset=parts[0], fraction=fraction, rule=parts[2] if len(parts) > 2 else "last"
+        )
+    except SpecError as exc:
+        raise SpecError(f"bad selection {text!r} in variant spec {spec!r}: {exc}") from None
+
+
+def _split_dtype(text: str, spec: str) -> tuple[str, FactorDtype]:
+    head, _, dtype = text.partition(":")
+    dtype = dtype or "native"
+    if dtype not in FACTOR_DTYPES:
+        raise SpecError(
+            f"bad factor dtype {dtype!r} in variant spec {spec!r}: one of {', '.join(FACTOR_DTYPES)}"
+        )
+    return head, dtype
+
+
+_CORRECTION = re.compile(r"(gluestick|eora)-(budget-)?(.+)")
+
+
+def _parse_correction(text: str, spec: str) -> CorrectionConfig:
+    head, dtype = _split_dtype(text, spec)
+    match = _CORRECTION.fullmatch(head)
+    if match is None:
+        raise SpecError(
+            f"bad correction {text!r} in variant spec {spec!r}: expected gluestick-R, eora-R, "
+            "gluestick-budget-R or eora-budget-R, optionally :DTYPE"
+        )
+    rank = _parse_int(match.group(3), "rank", spec)
+    try:
+        return CorrectionConfig(match.group(1), rank, budget=match.group(2) is not None, factor_dtype=dtype)
+    except SpecError as exc:
+        raise SpecError(f"bad correction {text!r} in variant spec {spec!r}: {exc}") from None
+
+
+def parse_variant(spec: str) -> VariantConfig:
+    """Parse a variant spec string; `SpecError` names the part that is wrong."""
+    text = spec.strip().lower()
+    if not text:
+        raise SpecError("empty variant spec")
+    if text == "dense":
+        return VariantConfig()
+    head, plus, corr_text = text.partition("+")
+    if plus and not corr_text:
+        raise SpecError(f"variant spec {spec!r} ends with '+': a correction must follow")
+    method_text, at, sel_text = head.partition("@")
+    if at and not sel_text:
+        raise SpecError(f"variant spec {spec!r} has '@' without a selection")
+    selection = _parse_selection(sel_text, spec) if at else SelectionConfig()
+    method, dash, arg = method_text.partition("-")
+    if not dash or not arg:
+        raise SpecError(f"bad method {method_text!r} in variant spec {spec!r}: expected METHOD-ARGUMENT")
+    if method == "svd":
+        if plus:
+            raise SpecError(f"variant spec {spec!r}: svd takes no '+' correction")
+        rank_text, dtype = _split_dtype(arg, spec)
+        correction = CorrectionConfig("svd", _parse_int(rank_text, "rank", spec), factor_dtype=dtype)
+        return VariantConfig(correction=correction, selection=selection)
+    if method not in PRUNERS:
+        raise SpecError(
+            f"unknown method {method!r} in variant spec {spec!r}: one of dense, svd, {', '.join(PRUNERS)}"
+        )
+    prune = PruneConfig(method, _parse_pattern(arg, spec))
+    correction = _parse_correction(corr_text, spec) if plus else None
+    return VariantConfig(prune=prune, correction=correction, selection=selection)

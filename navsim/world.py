@@ -15,16 +15,11 @@ from __future__ import annotations
 import math
 import time
 
-from navsim.gl import configure_gl
+import mujoco
+import numpy as np
 
-configure_gl()
-
-import mujoco  # noqa: E402  (after the GL backend is chosen)
-import numpy as np  # noqa: E402
-from locomotion.controller import VelocityController  # noqa: E402
-
-from locomotion.command import VelocityCommand  # noqa: E402
-from locomotion.config import (  # noqa: E402
+from locomotion.command import VelocityCommand
+from locomotion.config import (
     CONTROL_DT_S,
     DEFAULT_PREFIX,
     FALL_MIN_BASE_HEIGHT_M,
@@ -32,9 +27,10 @@ from locomotion.config import (  # noqa: E402
     N_SUBSTEPS,
     ROOT_BODY,
 )
-from locomotion.robot import attach_robot, reset_standing, robot_geom_ids  # noqa: E402
-from navsim.trace import CollisionEvent, FallEvent  # noqa: E402
-from scenes.episode import Episode  # noqa: E402
+from locomotion.controller import VelocityController
+from locomotion.robot import attach_robot, reset_standing, robot_geom_ids
+from navsim.trace import CollisionEvent, FallEvent
+from scenes.episode import Episode
 
 FRAME_SIZE_PX = 128
 FALL_TILT_RAD = 0.8
@@ -66,7 +62,7 @@ class World:
         self.data = mujoco.MjData(self.model)
         reset_standing(self.model, self.data)
         self.controller = VelocityController(self.model, self.data)
-        self.floor_z_m = float(episode.start_position[2])
+        self.floor_z_m = float(scene.floor_height_m)
         self._base = self.model.body(DEFAULT_PREFIX + ROOT_BODY).id
         self._camera = DEFAULT_PREFIX + HEAD_CAM
         self._renderer = mujoco.Renderer(self.model, frame_size_px, frame_size_px)
@@ -109,7 +105,7 @@ class World:
         """One control step: the controller, then N_SUBSTEPS physics steps with a contact scan after
         each; returns the collision onsets as (robot geom, scene geom, force N, position, substep)."""
         t0 = time.perf_counter()
-        self.controller.act(self.data, command)
+        self.data.ctrl[self.controller.actuator_ids] = self.controller.act(self.data, command)
         t1 = time.perf_counter()
         self._controller_s += t1 - t0
         onsets = []

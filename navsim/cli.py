@@ -1,0 +1,244 @@
+"""The `navsim` command: eval, report, view, scenes, navigator serve, and main (the README's main job)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from navsim.episode import LoopConfig
+from navsim.recorder import MODES, RerunMode
+from navsim.sources import BUILTIN, DatasetSpec
+
+#: the README's main job until the reference VLA exists: oracle vs forward-only on a small subset
+MAIN_EPISODES = 20
+MAIN_OUT = "runs/main"
+MAIN_NAVIGATORS = ("oracle", "forward")
+
+
+def _rerun_mode(values: list[str]) -> str:
+    text = " ".join(values)
+    RerunMode.parse(text)  # validated here so a typo fails before any episode runs
+    return text
+
+
+def _progress_printer():
+    from tqdm import tqdm
+
+    bar = None
+
+    def update(p) -> None:
+        nonlocal bar
+        if bar is None:
+            bar = tqdm(total=p.total, unit="ep", dynamic_ncols=True)
+        bar.update(1)
+        sr = "–" if math.isnan(p.success_rate) else f"{100 * p.success_rate:.0f}%"
+        bar.set_postfix_str(f"SR {sr}, last {p.key} {p.status}")
+        if p.done == p.total:
+            bar.close()
+
+    return update
+
+
+def _eval(args) -> int:
+    from navsim.report import write_report
+    from navsim.runner import EvalSpec, run_eval
+
+    spec = EvalSpec(
+        navigator=args.navigator,
+        variants=tuple(v.strip() for v in args.variants.split(",") if v.strip()),
+        dataset=DatasetSpec(args.dataset, args.split, args.scenes_dir),
+        episodes=args.episodes,
+        episode_ids=tuple(args.episode_ids.split(",")) if args.episode_ids else (),
+        workers=args.workers,
+        backend=args.backend,
+        ray_address=args.address,
+        rerun=args.rerun,
+        seed=args.seed,
+        out=args.out,
+        loop=LoopConfig(max_steps=args.max_steps),
+    )
+    summary = run_eval(spec, progress=_progress_printer())
+    files = write_report([args.out])
+    for variant, m in summary.variants.items():
+        print(
+            f"{variant}: {m['episodes']} episodes, {m['errors']} errors, SR {_pct(m['success'])}, "
+            f"unsafe {_pct(m['unsafe'])}, SPL {_pct(m['spl'])}"
+        )
+    print(f"ran {summary.ran}, skipped {summary.skipped} finished; report {files.markdown}")
+    return 0
+
+
+def _pct(estimate: dict) -> str:
+    v = estimate["value"]
+    return "–" if v is None or math.isnan(v) else f"{100 * v:.1f}%"
+
+
+def _report(args) -> int:
+    from navsim.report import write_report
+
+    files = write_report(args.runs, args.out)
+    print(files.markdown.read_text())
+    print(f"wrote {files.markdown}, {files.csv}, " + ", ".join(str(p) for p in files.plots))
+    return 0
+
+
+def _view(args) -> int:
+    """Open a run's recordings in the rerun viewer; with --compare, one episode across variants."""
+    from navsim.recorder import record_comparison
+    from navsim.results import RECORDINGS_DIR, load_run
+    from navsim.runner import recording_path, results_of
+    from navsim.sources import load_episodes, load_scene
+
+    run = Path(args.run)
+    body, records = load_run(run)
+    config = body["config"]
+    recordings = run / RECORDINGS_DIR
+    if args.compare:
+        if not args.episode:
+            raise SystemExit("navsim view --compare needs --episode ID")
+        dataset = DatasetSpec(**config["dataset"])
+        episode = next((e for e in load_episodes(dataset) if e.episode_id == args.episode), None)
+        if episode is None:
+            raise SystemExit(f"{run}: no episode {args.episode} in {dataset}")
+        by_variant = {v: r[args.episode] for v, r in results_of(records).items() if args.episode in r}
+        scene = load_scene(dataset, episode.scene_id)
+        files = [
+            record_comparison(
+                recordings / f"compare__{args.episode}.rrd",
+                f"{run.name}:compare:{args.episode}",
+                episode,
+                by_variant,
+                scene.glb_path,
+            )
+        ]
+    elif args.episode:
+        files = [recording_path(recordings, v, args.episode) for v in config["variants"]]
+    else:
+        files = sorted(recordings.glob("*.rrd"))
+    files = [f for f in files if f.exists()]
+    if not files:
+        raise SystemExit(f"{run}: no recordings found (was the run made with --rerun off?)")
+    viewer = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    print("opening " + " ".join(str(f) for f in files))
+    return subprocess.call([viewer, *map(str, files)])
+
+
+def _scenes(args) -> int:
+    from scenes import commands
+
+    return int(commands.main(args.rest) or 0)
+
+
+def _navigator_serve(args) -> int:
+    from vla_bridge import serve
+
+    serve(args.spec, host=args.host, port=args.port)
+    return 0
+
+
+def _main_job(args) -> int:
+    """Oracle and forward-only on the first MAIN_EPISODES of built-in val_unseen, then one report."""
+    from navsim.report import write_report
+    from navsim.runner import EvalSpec, run_eval
+
+    out = Path(args.out)
+    runs = []
+    for navigator in MAIN_NAVIGATORS:
+        spec = EvalSpec(
+            navigator=navigator,
+            dataset=DatasetSpec(BUILTIN, "val_unseen"),
+            episodes=args.episodes,
+            workers=args.workers,
+            rerun=args.rerun,
+            out=str(out / navigator),
+        )
+        print(f"== {navigator}: {args.episodes} episodes of built-in val_unseen -> {spec.out}")
+        run_eval(spec, progress=_progress_printer())
+        runs.append(spec.out)
+    files = write_report(runs, out)
+    print(files.markdown.read_text())
+    print(
+        json.dumps(
+            {"report": str(files.markdown), "csv": str(files.csv), "plots": [str(p) for p in files.plots]}
+        )
+    )
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="navsim", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    ev = sub.add_parser("eval", help="run a navigator (and its compressed variants) on a split")
+    ev.add_argument(
+        "--navigator", required=True, help="oracle, forward, reference, hf:PATH, http://HOST:PORT"
+    )
+    ev.add_argument(
+        "--variants", default="dense", help="comma-separated compression variants (default dense)"
+    )
+    ev.add_argument("--dataset", default=BUILTIN, help="builtin (default) or a VLN-CE json[.gz] file")
+    ev.add_argument("--scenes-dir", default=None, help="scene folder for a VLN-CE file")
+    ev.add_argument("--split", default="val_unseen")
+    ev.add_argument("--episodes", type=int, default=None, help="the first N episodes of the split")
+    ev.add_argument("--episode-ids", default=None, help="comma-separated episode ids instead")
+    ev.add_argument("--workers", type=int, default=1)
+    ev.add_argument("--backend", choices=("local", "ray"), default="local")
+    ev.add_argument("--address", default=None, help="Ray cluster address (with --backend ray)")
+    ev.add_argument(
+        "--rerun",
+        nargs="+",
+        default=["save"],
+        metavar="MODE",
+        help=f"{'|'.join(MODES)} (connect takes a URL)",
+    )
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--max-steps", type=int, default=LoopConfig().max_steps, help="control steps per episode")
+    ev.add_argument("--out", required=True)
+    ev.set_defaults(func=_eval)
+
+    rp = sub.add_parser("report", help="tables and plots of one or more run folders")
+    rp.add_argument("runs", nargs="+")
+    rp.add_argument("--out", default=None, help="folder for the report (default: the first run)")
+    rp.set_defaults(func=_report)
+
+    vw = sub.add_parser("view", help="open a run's rerun recordings")
+    vw.add_argument("run")
+    vw.add_argument("--episode", default=None)
+    vw.add_argument("--compare", action="store_true", help="overlay the episode across variants")
+    vw.set_defaults(func=_view)
+
+    sc = sub.add_parser("scenes", help="build, inspect or view scenes (scenes.commands)")
+    sc.add_argument("rest", nargs=argparse.REMAINDER)
+    sc.set_defaults(func=_scenes)
+
+    nv = sub.add_parser("navigator", help="navigator tools")
+    nv_sub = nv.add_subparsers(dest="navigator_command", required=True)
+    serve = nv_sub.add_parser("serve", help="serve a navigator over HTTP")
+    serve.add_argument("spec")
+    serve.add_argument("--host", default="127.0.0.1")
+    serve.add_argument("--port", type=int, default=8765)
+    serve.set_defaults(func=_navigator_serve)
+
+    mj = sub.add_parser("main", help="the README's main job: oracle vs forward-only, with the report")
+    mj.add_argument("--episodes", type=int, default=MAIN_EPISODES)
+    mj.add_argument("--workers", type=int, default=2)
+    mj.add_argument("--rerun", nargs="+", default=["save"], metavar="MODE")
+    mj.add_argument("--out", default=MAIN_OUT)
+    mj.set_defaults(func=_main_job)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if hasattr(args, "rerun"):
+        args.rerun = _rerun_mode(args.rerun)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,211 @@
+"""`navsim report RUN [RUN ...]`: the paper's navigation table (SR, change in SR, unsafe rate and its
+change, PL, DG, memory and its change) plus OS, SPL, nDTW, collisions per episode, falls and invalid
+actions, with 95% intervals; changes are paired differences against the first row on the episodes both
+have. Markdown + CSV, and PNG plots (matplotlib, Agg).
+
+Memory is the navigator process's peak memory: GPU memory where the navigator used a GPU, otherwise the
+worker's peak RSS (which includes the simulator, identical across rows of one machine).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from navsim import metrics  # noqa: E402
+from navsim.results import load_run, split_by_status  # noqa: E402
+
+REPORT_MD = "report.md"
+REPORT_CSV = "report.csv"
+PLOT_DISTRIBUTIONS = "trajectory_quality.png"
+PLOT_MEMORY = "success_vs_memory.png"
+#: (column, metric, kind, scale): kind "rate" shows a percentage, "mean" a plain mean
+_COLUMNS = (
+    ("SR %", "success", "rate", 100.0),
+    ("unsafe %", "unsafe", "rate", 100.0),
+    ("PL m", "path_length_m", "mean", 1.0),
+    ("DG m", "distance_to_goal_m", "mean", 1.0),
+    ("memory MB", "memory_mb", "mean", 1.0),
+    ("OS %", "oracle_success", "rate", 100.0),
+    ("SPL %", "spl", "mean", 100.0),
+    ("nDTW %", "ndtw", "mean", 100.0),
+    ("collisions/ep", "collisions", "mean", 1.0),
+    ("falls %", "fell", "rate", 100.0),
+    ("invalid/ep", "invalid_actions", "mean", 1.0),
+)
+#: the paired changes shown, as in the paper's table
+_DELTAS = (("ΔSR", "success", 100.0), ("Δunsafe", "unsafe", 100.0), ("Δmemory MB", "memory_mb", 1.0))
+
+
+@dataclass(frozen=True)
+class Row:
+    label: str
+    episodes: int
+    errors: int
+    per_episode: dict[str, dict[str, float]]  # episode id -> metric -> value
+
+
+@dataclass(frozen=True)
+class ReportFiles:
+    markdown: Path
+    csv: Path
+    plots: tuple[Path, ...]
+
+
+def _memory_mb(m: dict) -> float:
+    gpu = m.get("peak_gpu_mb")
+    return float(gpu) if gpu is not None else float(m["peak_rss_mb"])
+
+
+def load_rows(runs: list[Path]) -> list[Row]:
+    """One row per (run, variant); labelled by variant, prefixed by the navigator when runs differ in it."""
+    loaded = [(run, *load_run(run)) for run in runs]
+    navigators = {body["config"]["navigator"] for _, body, _ in loaded}
+    rows = []
+    for _run, body, records in loaded:
+        config = body["config"]
+        for variant in config["variants"]:
+            ok, errors = split_by_status(r for r in records if r["variant"] == variant)
+            per_episode = {}
+            for r in ok:
+                m = dict(r["result"]["metrics"])
+                m["memory_mb"] = _memory_mb(m)
+                per_episode[r["episode_id"]] = m
+            label = f"{config['navigator']}:{variant}" if len(navigators) > 1 else variant
+            rows.append(Row(label, len(ok), len(errors), per_episode))
+    return rows
+
+
+def _fmt(e: metrics.Estimate, scale: float) -> str:
+    if math.isnan(e.value):
+        return "–"
+    return f"{e.value * scale:.1f} [{e.low * scale:.1f}, {e.high * scale:.1f}]"
+
+
+def _estimate(row: Row, metric: str, kind: str, seed: int) -> metrics.Estimate:
+    values = [m[metric] for m in row.per_episode.values() if m.get(metric) is not None]
+    return metrics.rate(values) if kind == "rate" else metrics.mean(values, seed)
+
+
+def table(rows: list[Row], seed: int = 0) -> tuple[list[str], list[list[str]], list[dict]]:
+    """Header, formatted cells and machine-readable values (for the CSV) of the report table."""
+    header = ["variant", "episodes", "errors"]
+    header += [c[0] for c in _COLUMNS[:2]] + [_DELTAS[0][0], _DELTAS[1][0]] + [c[0] for c in _COLUMNS[2:5]]
+    header += [_DELTAS[2][0]] + [c[0] for c in _COLUMNS[5:]]
+    base = rows[0] if rows else None
+    cells, values = [], []
+    for row in rows:
+        est = {c[1]: _estimate(row, c[1], c[2], seed) for c in _COLUMNS}
+        deltas = {}
+        for name, metric, _scale in _DELTAS:
+            a = {k: float(m[metric]) for k, m in row.per_episode.items()}
+            b = {k: float(m[metric]) for k, m in base.per_episode.items()}
+            deltas[name] = metrics.paired_difference(a, b, seed)
+        scale = {c[1]: c[3] for c in _COLUMNS}
+        line = [row.label, str(row.episodes), str(row.errors)]
+        line += [_fmt(est["success"], 100.0), _fmt(est["unsafe"], 100.0)]
+        line += [_fmt(deltas["ΔSR"], 100.0), _fmt(deltas["Δunsafe"], 100.0)]
+        line += [_fmt(est[m], scale[m]) for m in ("path_length_m", "distance_to_goal_m", "memory_mb")]
+        line += [_fmt(deltas["Δmemory MB"], 1.0)]
+        line += [_fmt(est[c[1]], c[3]) for c in _COLUMNS[5:]]
+        cells.append(line)
+        value = {"variant": row.label, "episodes": row.episodes, "errors": row.errors}
+        for c in _COLUMNS:
+            e = est[c[1]]
+            value.update({c[1]: e.value, f"{c[1]}_low": e.low, f"{c[1]}_high": e.high})
+        for name, metric, _scale in _DELTAS:
+            d = deltas[name]
+            value.update(
+                {f"delta_{metric}": d.value, f"delta_{metric}_low": d.low, f"delta_{metric}_high": d.high}
+            )
+            value[f"delta_{metric}_pairs"] = d.n
+        values.append(value)
+    return header, cells, values
+
+
+def markdown(header: list[str], cells: list[list[str]], runs: list[Path]) -> str:
+    lines = [
+        "# Navigation results",
+        "",
+        "Runs: " + ", ".join(f"`{r}`" for r in runs),
+        "",
+        "Values with 95% intervals: Wilson for rates, seeded bootstrap for means. Δ columns are paired "
+        "differences against the first row, on the episodes both rows finished. Error episodes are "
+        "counted apart, never as successes or failures.",
+        "",
+        "| " + " | ".join(header) + " |",
+        "|" + "|".join("---" for _ in header) + "|",
+    ]
+    lines += ["| " + " | ".join(line) + " |" for line in cells]
+    return "\n".join(lines) + "\n"
+
+
+def plot_distributions(rows: list[Row], path: Path) -> Path:
+    """Path length and distance-to-goal distributions per row (the paper's trajectory-quality figure)."""
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, (metric, title) in zip(
+        axes,
+        (("path_length_m", "path length (m)"), ("distance_to_goal_m", "distance to goal (m)")),
+        strict=True,
+    ):
+        data = [[m[metric] for m in r.per_episode.values()] or [math.nan] for r in rows]
+        ax.boxplot(data, tick_labels=[r.label for r in rows], showmeans=True)
+        ax.set_title(title)
+        ax.tick_params(axis="x", rotation=20)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_success_vs_memory(rows: list[Row], path: Path, seed: int = 0) -> Path:
+    fig, ax = plt.subplots(figsize=(5, 4))
+    for r in rows:
+        sr = _estimate(r, "success", "rate", seed)
+        mem = _estimate(r, "memory_mb", "mean", seed)
+        if math.isnan(sr.value):
+            continue
+        ax.errorbar(
+            [mem.value],
+            [sr.value * 100],
+            yerr=[[(sr.value - sr.low) * 100], [(sr.high - sr.value) * 100]],
+            fmt="o",
+            capsize=4,
+            label=r.label,
+        )
+    ax.set_xlabel("navigator memory (MB)")
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(-5, 105)
+    ax.legend(fontsize="small")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def write_report(runs: list[str | Path], out: str | Path | None = None, seed: int = 0) -> ReportFiles:
+    """Write report.md, report.csv and the plots into `out` (default: the first run's folder)."""
+    runs = [Path(r) for r in runs]
+    out = Path(out) if out is not None else runs[0]
+    out.mkdir(parents=True, exist_ok=True)
+    rows = load_rows(runs)
+    header, cells, values = table(rows, seed)
+    md = out / REPORT_MD
+    md.write_text(markdown(header, cells, runs))
+    csv_path = out / REPORT_CSV
+    with open(csv_path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(values[0]) if values else ["variant"])
+        writer.writeheader()
+        writer.writerows(values)
+    plots = (
+        plot_distributions(rows, out / PLOT_DISTRIBUTIONS),
+        plot_success_vs_memory(rows, out / PLOT_MEMORY, seed),
+    )
+    return ReportFiles(md, csv_path, plots)

@@ -1,0 +1,370 @@
+"""Batch evaluation: one function, `run_eval(spec)`, used by the command line and by an HTTP service.
+
+Episodes run in spawned worker processes (each with its own MuJoCo model and renderer), or as Ray tasks
+running the same episode function. Only the parent writes the run folder, one fsynced line per finished
+episode, so a killed batch resumes where it stopped. Workers write their own rerun files.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import multiprocessing
+import random
+import sys
+import time
+import traceback
+import zlib
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from navsim import metrics
+from navsim.episode import LoopConfig
+from navsim.recorder import RerunMode
+from navsim.results import STATUS_ERROR, STATUS_OK, RunStore, episode_key, split_by_status
+from navsim.sources import DatasetSpec, load_episodes
+from navsim.trace import EpisodeResult
+
+BACKENDS = ("local", "ray")
+DENSE = "dense"
+#: the traceback kept with an error record: its last lines, enough to find the failing call
+_TRACEBACK_LINES = 12
+
+
+@dataclass(frozen=True)
+class EvalSpec:
+    """Everything a batch run needs. `identity()` is what makes two runs the same experiment."""
+
+    navigator: str = "oracle"
+    variants: tuple[str, ...] = (DENSE,)
+    dataset: DatasetSpec = field(default_factory=DatasetSpec)
+    episodes: int | None = None  # the first N episodes of the split (in the dataset's order)
+    episode_ids: tuple[str, ...] = ()  # or exactly these
+    workers: int = 1
+    backend: str = "local"
+    ray_address: str | None = None
+    rerun: str = "save"
+    seed: int = 0
+    out: str = "runs/latest"
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    frame_size_px: int = 128
+
+    def __post_init__(self):
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
+        if not self.variants:
+            raise ValueError("at least one variant is needed (e.g. dense)")
+        if len(set(self.variants)) != len(self.variants):
+            raise ValueError(f"variants repeat: {', '.join(self.variants)}")
+        if self.episodes is not None and self.episodes < 1:
+            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
+        RerunMode.parse(self.rerun)
+
+    def identity(self) -> dict:
+        """The configuration stored in run.json and compared on resume: where and how fast it runs
+        (workers, backend, rerun sink, output folder) does not change the results, so it is left out."""
+        body = asdict(self)
+        for key in ("workers", "backend", "ray_address", "rerun", "out"):
+            body.pop(key)
+        return body
+
+
+@dataclass(frozen=True)
+class EpisodeTask:
+    """One (variant, episode) for a worker; self-contained so it can travel to a process or a Ray node."""
+
+    key: str
+    variant: str
+    episode_index: int
+    navigator: str
+    dataset: DatasetSpec
+    loop: LoopConfig
+    frame_size_px: int
+    seed: int
+    rerun: str
+    recording_path: str | None
+    recording_id: str
+
+
+@dataclass(frozen=True)
+class Progress:
+    done: int
+    total: int
+    key: str
+    status: str
+    success_rate: float  # running, over the finished non-error episodes of this call
+    elapsed_s: float
+
+
+@dataclass
+class RunSummary:
+    out: str
+    variants: dict[str, dict]  # variant -> run-level metrics (metrics.aggregate)
+    episodes: int  # records in the folder (errors included)
+    errors: int
+    ran: int  # episodes run by this call
+    skipped: int  # already finished (resumed)
+    stopped: bool  # should_stop() ended the call early
+    wall_time_s: float
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def episode_seed(seed: int, variant: str, episode_id: str) -> int:
+    """A per-episode seed that does not depend on the order or the worker the episode runs in."""
+    return zlib.crc32(f"{seed}/{variant}/{episode_id}".encode()) & 0x7FFFFFFF
+
+
+# ---- the episode function (workers and Ray tasks) -----------------------------------------------
+
+
+_worker_cache: dict = {}
+
+
+def _seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.manual_seed(seed)
+
+
+def _cached(key, build):
+    if key not in _worker_cache:
+        _worker_cache[key] = build()
+    return _worker_cache[key]
+
+
+def evaluate_task(task: EpisodeTask) -> dict:
+    """Run one episode and return its record for `episodes.jsonl`; any exception becomes an error record."""
+    from navsim import recorder
+    from navsim.episode import run_episode, with_recording_time
+    from navsim.sources import load_scene
+    from navsim.world import World
+    from vla_bridge import make_navigator
+
+    base = {"key": task.key, "variant": task.variant, "seed": task.seed}
+    episode = None
+    try:
+        episodes = _cached(("episodes", task.dataset), lambda: load_episodes(task.dataset))
+        episode = episodes[task.episode_index]
+        base.update(episode_id=episode.episode_id, scene_id=episode.scene_id)
+        scene = _cached(
+            ("scene", task.dataset, episode.scene_id), lambda: load_scene(task.dataset, episode.scene_id)
+        )
+        navigator = _cached(
+            ("navigator", task.navigator, task.variant), lambda: make_navigator(task.navigator)
+        )
+        _seed_everything(task.seed)
+        world = World(scene, episode, settle_s=task.loop.settle_s, frame_size_px=task.frame_size_px)
+        try:
+            geodesic = scene.grid.geodesic_field(np.asarray(episode.goal.position)[:2])
+            mode = RerunMode.parse(task.rerun)
+            result = run_episode(
+                world, navigator, episode, geodesic, task.loop, keep_trace=mode.kind != "off"
+            )
+        finally:
+            world.close()
+        if mode.kind != "off":
+            t0 = time.perf_counter()
+            path = Path(task.recording_path) if task.recording_path else None
+            recorder.record_episode(
+                mode, task.recording_id, path, episode, result, scene.glb_path, task.variant
+            )
+            result = with_recording_time(result, time.perf_counter() - t0)
+        return {**base, "status": STATUS_OK, "result": result.to_json()}
+    except Exception as exc:  # noqa: BLE001 - recorded as this episode's error; the batch goes on
+        if episode is None:
+            base.setdefault("episode_id", f"#{task.episode_index}")
+        tb = traceback.format_exception(exc)
+        return {
+            **base,
+            "status": STATUS_ERROR,
+            "error": {
+                "type": type(exc).__name__,
+                "message": str(exc),
+                "traceback": "".join(tb[-_TRACEBACK_LINES:]),
+            },
+        }
+
+
+# ---- scheduling ------------------------------------------------------------------------------------
+
+
+def _tasks(spec: EvalSpec, store: RunStore) -> tuple[list[EpisodeTask], int]:
+    episodes = load_episodes(spec.dataset)
+    if spec.episode_ids:
+        index = {e.episode_id: i for i, e in enumerate(episodes)}
+        missing = [e for e in spec.episode_ids if e not in index]
+        if missing:
+            raise ValueError(f"{spec.dataset}: no episode(s) {', '.join(missing)}")
+        chosen = [index[e] for e in spec.episode_ids]
+    else:
+        chosen = list(range(len(episodes) if spec.episodes is None else min(spec.episodes, len(episodes))))
+    mode = RerunMode.parse(spec.rerun)
+    run_name = Path(spec.out).resolve().name
+    finished = store.finished()
+    tasks, skipped = [], 0
+    for variant in spec.variants:
+        for i in chosen:
+            episode_id = episodes[i].episode_id
+            key = episode_key(variant, episode_id)
+            if key in finished:
+                skipped += 1
+                continue
+            tasks.append(
+                EpisodeTask(
+                    key=key,
+                    variant=variant,
+                    episode_index=i,
+                    navigator=spec.navigator,
+                    dataset=spec.dataset,
+                    loop=spec.loop,
+                    frame_size_px=spec.frame_size_px,
+                    seed=episode_seed(spec.seed, variant, episode_id),
+                    rerun=spec.rerun,
+                    recording_path=str(recording_path(store.recordings_dir, variant, episode_id))
+                    if mode.kind == "save"
+                    else None,
+                    recording_id=f"{run_name}:{variant}:{episode_id}",
+                )
+            )
+    return tasks, skipped
+
+
+def recording_path(recordings_dir: Path, variant: str, episode_id: str) -> Path:
+    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in f"{variant}__{episode_id}")
+    return recordings_dir / f"{safe}.rrd"
+
+
+def _run_inline(tasks: list[EpisodeTask], should_stop) -> Iterator[dict]:
+    for task in tasks:
+        if should_stop():
+            return
+        yield evaluate_task(task)
+
+
+def _run_local(tasks: list[EpisodeTask], workers: int, should_stop) -> Iterator[dict]:
+    """Spawned processes (never fork: MuJoCo's GL context and rerun's recording id must not be inherited);
+    at most two tasks per worker in flight, so a stop request takes effect quickly."""
+    context = multiprocessing.get_context("spawn")
+    pending = iter(tasks)
+    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        in_flight = set()
+
+        def fill():
+            while len(in_flight) < 2 * workers and not should_stop():
+                task = next(pending, None)
+                if task is None:
+                    return
+                in_flight.add(pool.submit(evaluate_task, task))
+
+        fill()
+        while in_flight:
+            done, _ = cf.wait(in_flight, return_when=cf.FIRST_COMPLETED)
+            for future in done:
+                in_flight.remove(future)
+                yield future.result()
+            fill()
+
+
+def _run_ray(tasks: list[EpisodeTask], address: str | None, workers: int, should_stop) -> Iterator[dict]:
+    """The same episode function as Ray tasks, on a local instance or the cluster at `address`."""
+    try:
+        import ray
+    except ImportError as exc:
+        raise RuntimeError("--backend ray needs the ray extra: pip install 'legnav-bench[ray]'") from exc
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    try:
+        remote = ray.remote(num_cpus=1)(evaluate_task)
+        pending = iter(tasks)
+        in_flight = []
+        limit = max(2 * workers, 2)
+        while True:
+            while len(in_flight) < limit and not should_stop():
+                task = next(pending, None)
+                if task is None:
+                    break
+                in_flight.append(remote.remote(task))
+            if not in_flight:
+                return
+            done, in_flight = ray.wait(in_flight, num_returns=1)
+            yield ray.get(done[0])
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def summarize(records: list[dict], variants: tuple[str, ...], seed: int) -> dict[str, dict]:
+    """Run-level metrics per variant from the folder's records (errors counted apart)."""
+    out = {}
+    for variant in variants:
+        ok, errors = split_by_status(r for r in records if r["variant"] == variant)
+        out[variant] = metrics.aggregate([r["result"]["metrics"] for r in ok], len(errors), seed)
+    return out
+
+
+def run_eval(
+    spec: EvalSpec,
+    progress: Callable[[Progress], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> RunSummary:
+    """Run (or resume) a batch; returns the run-level summary, also written to `summary.json`."""
+    should_stop = should_stop or (lambda: False)
+    started = time.perf_counter()
+    store = RunStore(spec.out)
+    store.open(spec.identity(), seeds={"run": spec.seed})
+    tasks, skipped = _tasks(spec, store)
+    if spec.backend == "ray":
+        stream = _run_ray(tasks, spec.ray_address, spec.workers, should_stop)
+    elif spec.workers == 1:
+        stream = _run_inline(tasks, should_stop)
+    else:
+        stream = _run_local(tasks, spec.workers, should_stop)
+    successes = finished_ok = done = 0
+    for record in stream:
+        store.append(record)
+        done += 1
+        if record["status"] == STATUS_OK:
+            finished_ok += 1
+            successes += bool(record["result"]["metrics"]["success"])
+        if progress is not None:
+            progress(
+                Progress(
+                    done=done,
+                    total=len(tasks),
+                    key=record["key"],
+                    status=record["status"],
+                    success_rate=successes / finished_ok if finished_ok else float("nan"),
+                    elapsed_s=time.perf_counter() - started,
+                )
+            )
+    records = store.records()
+    summary = RunSummary(
+        out=str(spec.out),
+        variants=summarize(records, spec.variants, spec.seed),
+        episodes=len(records),
+        errors=sum(r["status"] == STATUS_ERROR for r in records),
+        ran=done,
+        skipped=skipped,
+        stopped=done < len(tasks),
+        wall_time_s=time.perf_counter() - started,
+    )
+    store.write_summary(summary.as_dict())
+    return summary
+
+
+def results_of(records: list[dict]) -> dict[str, dict[str, EpisodeResult]]:
+    """variant -> episode id -> result, for the finished (non-error) records."""
+    out: dict[str, dict[str, EpisodeResult]] = {}
+    for r in records:
+        if r["status"] == STATUS_OK:
+            out.setdefault(r["variant"], {})[r["episode_id"]] = EpisodeResult.from_json(r["result"])
+    return out

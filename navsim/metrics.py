@@ -44,6 +44,14 @@ MEAN_METRICS = (
     "peak_rss_mb",
     "peak_gpu_mb",
 )
+#: measured, not simulated: they differ between runs of the same configuration
+TIMING_METRICS = (
+    "wall_time_s",
+    "navigator_latency_mean_s",
+    "navigator_latency_p95_s",
+    "peak_rss_mb",
+    "peak_gpu_mb",
+)
 
 
 # ---- per episode ---------------------------------------------------------------------------------

@@ -1,0 +1,108 @@
+"""The legged benchmark loop on the real robot and controller: step accounting, frames, invalid actions,
+ends, determinism, and the oracle reaching a goal."""
+
+import numpy as np
+import pytest
+
+import navsim  # noqa: F401  (headless GL before mujoco loads)
+from locomotion.policy import DEFAULT_POLICY_PATH
+from navsim.episode import LoopConfig, run_episode
+from navsim.metrics import TIMING_METRICS
+from navsim.trace import END_MAX_STEPS, END_STOP, END_STUCK
+from navsim.world import World
+from tests.navsim_fixtures import episode, room_scene
+from vla_bridge.actions import STOP, forward, parse_action, turn
+from vla_bridge.navigator import Navigator
+from vla_bridge.oracle import OracleNavigator
+
+pytestmark = pytest.mark.skipif(
+    not DEFAULT_POLICY_PATH.exists(), reason="the trained policy is not committed yet"
+)
+
+
+DEFAULT_LOOP = LoopConfig()
+
+
+class Scripted(Navigator):
+    """Plays a fixed list of actions, then stops; records what it was shown."""
+
+    def __init__(self, actions):
+        self.actions = actions
+        self.seen = []
+
+    def reset(self, instruction):
+        self.i = 0
+        self.seen = []
+
+    def act(self, observation):
+        self.seen.append((observation.elapsed_s, len(observation.frames), observation.privileged))
+        self.i += 1
+        return self.actions[self.i - 1] if self.i <= len(self.actions) else STOP
+
+
+class Failing(Navigator):
+    def act(self, observation):
+        raise RuntimeError("model server went away")
+
+
+def _run(navigator, start=(0.0, 0.0), yaw=0.0, goal=(2.0, 0.0), config=DEFAULT_LOOP):
+    scene = room_scene()
+    ep = episode(start, yaw, goal)
+    world = World(scene, ep, settle_s=config.settle_s)
+    try:
+        return run_episode(world, navigator, ep, scene.grid.geodesic_field(np.array(goal)), config)
+    finally:
+        world.close()
+
+
+def test_steps_frames_and_invalid_actions_follow_the_benchmark():
+    nav = Scripted([forward(75), parse_action("banana"), turn(30, left=True)])
+    result = _run(nav)
+    m = result.metrics
+    # 75 cm = 1.5 s = 75 steps; invalid text = forward 0.5 s = 25 steps; 30 degrees = 1.0 s = 50 steps
+    assert m["steps"] == 150 and m["sim_time_s"] == pytest.approx(3.0)
+    assert m["actions"] == 4 and m["invalid_actions"] == 1 and result.end_reason == END_STOP
+    # a frame at t = 0 and every 0.5 s: the navigator sees 1, 4, 5, 7 frames when asked at 0, 1.5, 2, 3 s
+    assert [(t, n) for t, n, _ in nav.seen] == [(0.0, 1), (1.5, 4), (2.0, 5), (3.0, 7)]
+    assert all(p is None for _, _, p in nav.seen), "privileged state only for navigators that need it"
+    assert len(result.trace.frames) == 7 and len(result.trace.steps) == 151
+    assert [a.parsed for a in result.actions] == [True, False, True, True]
+    assert result.actions[1].command == (0.5, 0.0, 0.0, 0.5)
+
+
+def test_stop_at_once_inside_the_radius_is_a_success_with_no_path():
+    result = _run(Scripted([]), goal=(1.0, 0.0))
+    m = result.metrics
+    assert m["steps"] == 0 and m["success"] and m["spl"] == 1.0 and m["path_length_m"] == 0.0
+    assert not m["unsafe"] and m["collisions"] == 0
+
+
+def test_max_steps_and_stuck_end_the_episode():
+    spin = Scripted([turn(45, left=True)] * 100)
+    result = _run(spin, config=LoopConfig(max_steps=150, stuck_steps=1000))
+    assert result.end_reason == END_MAX_STEPS and result.metrics["steps"] == 150
+    assert not result.metrics["success"]
+    result = _run(Scripted([turn(45, left=True)] * 100), config=LoopConfig(max_steps=2500, stuck_steps=100))
+    assert result.end_reason == END_STUCK and result.metrics["steps"] == 100
+
+
+def test_navigator_errors_propagate_to_the_runner():
+    with pytest.raises(RuntimeError, match="model server went away"):
+        _run(Failing())
+
+
+def test_same_episode_twice_gives_the_same_metrics_bit_for_bit():
+    actions = [forward(75), turn(15, left=False), forward(50), parse_action("??"), forward(25)]
+    a, b = _run(Scripted(list(actions))), _run(Scripted(list(actions)))
+    strip = lambda m: {k: v for k, v in m.items() if k not in TIMING_METRICS}  # noqa: E731
+    assert strip(a.metrics) == strip(b.metrics)
+    assert a.trajectory == b.trajectory
+
+
+@pytest.mark.slow
+def test_oracle_walks_to_a_goal_across_the_room():
+    result = _run(OracleNavigator(), start=(-2.0, -2.0), yaw=0.0, goal=(2.0, 2.0))
+    m = result.metrics
+    assert result.end_reason == END_STOP and m["success"], m
+    assert m["distance_to_goal_m"] < 3.0 and 0.5 < m["spl"] <= 1.0
+    assert not m["fell"]

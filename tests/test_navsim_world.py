@@ -1,0 +1,58 @@
+"""Contact classification on the real robot: walking into a wall is a collision, standing is not."""
+
+import numpy as np
+import pytest
+
+import navsim  # noqa: F401  (headless GL before mujoco loads)
+from locomotion.command import VelocityCommand
+from locomotion.config import CONTROL_DT_S
+from locomotion.policy import DEFAULT_POLICY_PATH
+from navsim.world import FRAME_SIZE_PX, World, tilt_rad, yaw_rad
+from tests.navsim_fixtures import ROOM_HALF_M, episode, room_scene
+
+needs_policy = pytest.mark.skipif(
+    not DEFAULT_POLICY_PATH.exists(), reason="the trained policy is not committed yet"
+)
+
+
+def _walk(world, command, seconds):
+    events = []
+    for k in range(int(round(seconds / CONTROL_DT_S))):
+        events += world.control_step(command, k * CONTROL_DT_S)
+    return events
+
+
+@needs_policy
+def test_standing_on_the_floor_is_not_a_collision():
+    world = World(room_scene(), episode((0.0, 0.0), 0.0, (2.0, 0.0)))
+    try:
+        events = _walk(world, VelocityCommand(), 2.0)
+        assert events == [] and world.contact_time_s == 0.0 and world.max_contact_force_n == 0.0
+        assert world.check_fall(100, 2.0) is None
+        frame = world.render()
+        assert (
+            frame.shape == (FRAME_SIZE_PX, FRAME_SIZE_PX, 3) and frame.dtype == np.uint8 and frame.std() > 0
+        )
+    finally:
+        world.close()
+
+
+@needs_policy
+def test_walking_into_a_wall_records_wall_collisions_with_force():
+    start_x = ROOM_HALF_M - 1.2
+    world = World(room_scene(), episode((start_x, 0.0), 0.0, (0.0, 0.0)))
+    try:
+        events = _walk(world, VelocityCommand(vx_mps=0.5), 5.0)
+        assert events, "walking 2.5 m towards a wall 1.2 m away must touch it"
+        assert {e.category for e in events} == {"wall"}
+        assert all(e.scene_object == "wall_0" and e.robot_body.startswith("go2/") for e in events)
+        assert world.max_contact_force_n > 0.0 and world.contact_time_s > 0.0
+        assert max(e.position[0] for e in events) >= ROOM_HALF_M - 0.05
+    finally:
+        world.close()
+
+
+def test_pose_helpers():
+    half = np.pi / 8
+    assert yaw_rad(np.array([np.cos(half), 0, 0, np.sin(half)])) == pytest.approx(np.pi / 4)
+    assert tilt_rad(np.array([np.cos(0.4), np.sin(0.4), 0, 0])) == pytest.approx(0.8)

@@ -1,0 +1,93 @@
+"""The built-in dataset: procedural apartments named by seed, and its recipe.
+
+The package ships the recipe and the episode files of val_seen and val_unseen (scenes/data/builtin/);
+scenes themselves are rebuilt from their seeds on demand. Regenerate the files with
+`python -m scenes.builtin` after changing the generator (and bump GENERATOR_VERSION).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+from scenes.apartment import GENERATOR_VERSION, generate_apartment
+from scenes.episode import Episode
+from scenes.episodes_gen import generate_episodes
+from scenes.scene import Scene, apartment_scene
+from scenes.vlnce import write_episodes
+
+BUILTIN_DIR = Path(__file__).parent / "data" / "builtin"
+RECIPE_PATH = BUILTIN_DIR / "recipe.json"
+EPISODES_PER_SCENE = 10
+N_VAL_SCENES = 20
+#: train (and val_seen) scenes come from seeds below this; val_unseen scenes from seeds at or above
+VAL_UNSEEN_SEED_START = 1_000_000
+#: mixed into every episode seed so that splits never share a random stream
+SPLIT_TAGS = {"train": 1, "val_seen": 2, "val_unseen": 3}
+_SCENE_ID = re.compile(r"^apt_(\d{7})$")
+
+
+def recipe() -> dict:
+    return {
+        "generator_version": GENERATOR_VERSION,
+        "episodes_per_scene": EPISODES_PER_SCENE,
+        "convention": "habitat",
+        "splits": {
+            "val_seen": {"scene_seeds": list(range(N_VAL_SCENES)), "episode_seed": 0},
+            "val_unseen": {
+                "scene_seeds": list(range(VAL_UNSEEN_SEED_START, VAL_UNSEEN_SEED_START + N_VAL_SCENES)),
+                "episode_seed": 0,
+            },
+        },
+        "train": {
+            "scene_seeds": f"0, 1, 2, ... < {VAL_UNSEEN_SEED_START}; val_seen uses the first {N_VAL_SCENES}",
+            "build": "scenes.build_train_split(n_episodes, seed)",
+        },
+    }
+
+
+def seed_of(scene_id: str) -> int | None:
+    m = _SCENE_ID.match(scene_id)
+    return int(m.group(1)) if m else None
+
+
+def check_scene_id(scene_id: str) -> str | None:
+    """Why a scene id is not a built-in apartment (None when it is)."""
+    if seed_of(scene_id) is None:
+        return f"unknown scene {scene_id!r}: not a procedural apartment id (apt_NNNNNNN)"
+    return None
+
+
+def builtin_scene(scene_id: str, cache_dir: Path | None) -> Scene:
+    seed = seed_of(scene_id)
+    if seed is None:
+        raise KeyError(check_scene_id(scene_id))
+    return apartment_scene(generate_apartment(seed), cache_dir)
+
+
+def split_episodes(split: str, scene_seeds: list[int], episode_seed: int, per_scene: int) -> list[Episode]:
+    """Episodes of `split` over the given scenes, ids numbered from 1 through the split."""
+    episodes: list[Episode] = []
+    for seed in scene_seeds:
+        scene = apartment_scene(generate_apartment(seed), None)
+        episodes += generate_episodes(
+            scene, per_scene, (SPLIT_TAGS[split], episode_seed, seed), first_id=len(episodes) + 1
+        )
+    return episodes
+
+
+def write_builtin(out_dir: Path = BUILTIN_DIR) -> list[Path]:
+    rec = recipe()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = [out_dir / "recipe.json"]
+    paths[0].write_text(json.dumps(rec, indent=1) + "\n")
+    for split, spec in rec["splits"].items():
+        eps = split_episodes(split, spec["scene_seeds"], spec["episode_seed"], rec["episodes_per_scene"])
+        paths.append(write_episodes(out_dir / f"{split}.json.gz", eps, rec["convention"]))
+    return paths
+
+
+if __name__ == "__main__":
+    for p in write_builtin():
+        print(p)

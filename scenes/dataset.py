@@ -1,0 +1,124 @@
+"""Datasets: episodes of one split plus the scenes they happen in, built on demand and cached.
+
+Scene files (glb, semantic JSON, converted meshes) go to `~/.cache/legnav/scenes`, or to the
+folder named by the environment variable LEGNAV_CACHE.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from scenes.apartment import GENERATOR_VERSION
+from scenes.builtin import (
+    BUILTIN_DIR,
+    EPISODES_PER_SCENE,
+    VAL_UNSEEN_SEED_START,
+    builtin_scene,
+    check_scene_id,
+    split_episodes,
+)
+from scenes.episode import Episode
+from scenes.scene import Scene
+from scenes.vlnce import RejectedEpisode, read_episodes, resolve_scene_path
+
+CACHE_ENV = "LEGNAV_CACHE"
+BUILTIN_SPLITS = ("val_seen", "val_unseen")
+MESH_SUFFIXES = (".glb", ".gltf", ".obj", ".ply")
+
+_SCENES: dict[tuple[str, str], Scene] = {}
+
+
+def cache_root() -> Path:
+    env = os.environ.get(CACHE_ENV)
+    return Path(env) if env else Path.home() / ".cache" / "legnav" / "scenes"
+
+
+@dataclass(eq=False)
+class Dataset:
+    name: str
+    split: str
+    episodes: list[Episode]
+    rejected: list[RejectedEpisode]
+    scene_loader: Callable[[str], Scene] = field(repr=False)
+    loader_key: str = field(repr=False, default="")
+
+    @property
+    def scene_ids(self) -> list[str]:
+        return sorted({e.scene_id for e in self.episodes})
+
+    def scene(self, scene_id: str) -> Scene:
+        """The scene of that id, built once per process."""
+        key = (self.loader_key, scene_id)
+        if key not in _SCENES:
+            _SCENES[key] = self.scene_loader(scene_id)
+        return _SCENES[key]
+
+
+def _builtin_loader() -> tuple[Callable[[str], Scene], str]:
+    cache = cache_root() / GENERATOR_VERSION
+    return (lambda sid: builtin_scene(sid, cache)), f"builtin:{cache}"
+
+
+def _mesh_loader(scene_root: Path) -> tuple[Callable[[str], str | None], Callable[[str], Scene], str]:
+    def check(scene_id: str) -> str | None:
+        try:
+            path = resolve_scene_path(scene_root, scene_id)
+        except ValueError as e:
+            return str(e)
+        if path.suffix.lower() not in MESH_SUFFIXES:
+            return f"unknown scene {scene_id!r}: not a mesh file ({', '.join(MESH_SUFFIXES)})"
+        if not path.is_file():
+            return f"unknown scene {scene_id!r}: no such file under {scene_root}"
+        return None
+
+    def load(scene_id: str) -> Scene:
+        from scenes.mesh_scene import load_mesh_scene
+
+        return load_mesh_scene(
+            resolve_scene_path(scene_root, scene_id), scene_id=scene_id, cache_dir=cache_root()
+        )
+
+    return check, load, f"mesh:{Path(scene_root).resolve()}"
+
+
+def load_dataset(
+    name_or_path: str | Path = "builtin",
+    split: str = "val_unseen",
+    scene_root: str | Path | None = None,
+    convention: str | None = None,
+    on_error: str = "collect",
+) -> Dataset:
+    """The built-in dataset's split, or a VLN-CE file. Its scene ids resolve inside `scene_root`
+    (mesh files); without one they must be procedural apartment ids. Bad episodes are kept out and
+    listed in `.rejected` (on_error="collect") or raise (on_error="raise")."""
+    if str(name_or_path) == "builtin":
+        if split == "train":
+            raise ValueError("the built-in train split is built on demand: scenes.build_train_split(n, seed)")
+        if split not in BUILTIN_SPLITS:
+            raise ValueError(f"unknown built-in split {split!r}; have {BUILTIN_SPLITS} and train")
+        loader, key = _builtin_loader()
+        f = read_episodes(BUILTIN_DIR / f"{split}.json.gz", convention, on_error, check_scene_id)
+        return Dataset("builtin", split, f.episodes, f.rejected, loader, key)
+    path = Path(name_or_path)
+    if scene_root is None:
+        check, (loader, key) = check_scene_id, _builtin_loader()
+    else:
+        check, loader, key = _mesh_loader(Path(scene_root))
+    f = read_episodes(path, convention, on_error, check)
+    return Dataset(str(path), split, f.episodes, f.rejected, loader, key)
+
+
+def build_train_split(n_episodes: int, seed: int = 0) -> Dataset:
+    """A train split of n_episodes over training apartments 0, 1, 2, ... (never val_unseen's)."""
+    if n_episodes <= 0:
+        raise ValueError(f"n_episodes must be positive, got {n_episodes}")
+    n_scenes = math.ceil(n_episodes / EPISODES_PER_SCENE)
+    if n_scenes > VAL_UNSEEN_SEED_START:
+        raise ValueError(f"at most {VAL_UNSEEN_SEED_START * EPISODES_PER_SCENE} train episodes")
+    episodes = split_episodes("train", list(range(n_scenes)), seed, EPISODES_PER_SCENE)[:n_episodes]
+    loader, key = _builtin_loader()
+    return Dataset("builtin", "train", episodes, [], loader, key)

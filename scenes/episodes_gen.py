@@ -1,0 +1,98 @@
+"""Generate VLN episodes in a scene: a landmark goal, a start on the same free component 4-15 m
+away along the geodesic, the reference (shortest) path, a random start yaw and an instruction."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from scenes.episode import Episode, Goal
+from scenes.instructions import describe_path
+from scenes.navgrid import path_length_m
+from scenes.scene import Scene
+from scenes.semantic import SemanticObject
+
+MIN_GEODESIC_M = 4.0
+MAX_GEODESIC_M = 15.0
+GOAL_STANDOFF_MAX_M = 1.0  # the goal point is the free cell nearest the target, at most this far
+
+
+def goal_point(scene: Scene, obj: SemanticObject) -> np.ndarray | None:
+    """The free cell nearest the object's footprint (None when none is within reach)."""
+    g = scene.grid
+    r = max(obj.half_size[0], obj.half_size[1]) + GOAL_STANDOFF_MAX_M
+    lo = g.cell_of(np.array(obj.centre[:2]) - r)
+    hi = g.cell_of(np.array(obj.centre[:2]) + r)
+    iy, ix = np.mgrid[lo[0] : hi[0] + 1, lo[1] : hi[1] + 1]
+    free = g.free[iy, ix]
+    if not free.any():
+        return None
+    xy = g.origin_xy + g.resolution_m * np.stack([ix[free], iy[free]], axis=1)
+    d = obj.distance_xy(xy)
+    k = int(np.argmin(d))
+    return xy[k] if d[k] <= GOAL_STANDOFF_MAX_M else None
+
+
+def generate_episodes(
+    scene: Scene, n_episodes: int, seed: int | Sequence[int], first_id: int = 1
+) -> list[Episode]:
+    """`n_episodes` distinct episodes (ids first_id, first_id + 1, ...), deterministic in seed (an
+    int or a tuple of ints, e.g. (split tag, user seed, scene seed))."""
+    entropy = [seed] if isinstance(seed, int) else list(seed)
+    rng = np.random.default_rng(np.random.SeedSequence([*entropy, 0xE915]))
+    g = scene.grid
+    targets = [o for o in scene.objects if o.solid and o.colour]
+    goals = [(o, goal_point(scene, o)) for o in targets]
+    goals = [(o, p) for o, p in goals if p is not None]
+    if not goals:
+        raise ValueError(f"scene {scene.scene_id}: no reachable landmark to use as a goal")
+    episodes: list[Episode] = []
+    seen: set[tuple[str, int]] = set()
+    for _attempt in range(50 * n_episodes):
+        if len(episodes) == n_episodes:
+            break
+        target, goal_xy = goals[int(rng.integers(len(goals)))]
+        field = g.geodesic_field(goal_xy)
+        comp = g.components[g.cell_of(goal_xy)]
+        ok = (
+            g.free
+            & (g.components == comp)
+            & (field.distance >= MIN_GEODESIC_M)
+            & (field.distance <= MAX_GEODESIC_M)
+        )
+        cells = np.argwhere(ok)
+        if len(cells) == 0:
+            continue
+        other_room = [c for c in cells if scene.room_at(g.cell_centre(*c)) not in (None, target.room)]
+        pool = np.array(other_room) if other_room else cells
+        iy, ix = pool[int(rng.integers(len(pool)))]
+        key = (target.name, int(iy) * g.shape[1] + int(ix))
+        if key in seen:
+            continue
+        seen.add(key)
+        start_xy = g.cell_centre(int(iy), int(ix))
+        yaw = round(float(rng.uniform(-math.pi, math.pi)), 4)
+        path = field.path_from(start_xy)
+        geodesic = field.distance_m(start_xy)
+        instruction = describe_path(path, yaw, scene.room_at, scene.objects, target, rng)
+        z = scene.floor_height_m
+        episode_id = first_id + len(episodes)
+        episodes.append(
+            Episode(
+                episode_id=str(episode_id),
+                scene_id=scene.scene_id,
+                start_position=np.array([start_xy[0], start_xy[1], z]),
+                start_yaw_rad=yaw,
+                goals=(Goal(np.array([goal_xy[0], goal_xy[1], z])),),
+                reference_path=np.column_stack([path, np.full(len(path), z)]),
+                instruction=instruction,
+                geodesic_distance_m=round(geodesic, 4),
+                trajectory_id=episode_id,
+                extra={"goal_object": target.name, "reference_path_length_m": round(path_length_m(path), 4)},
+            )
+        )
+    if len(episodes) < n_episodes:
+        raise ValueError(f"scene {scene.scene_id}: only {len(episodes)} of {n_episodes} episodes found")
+    return episodes

@@ -1,0 +1,39 @@
+"""Export box scenes as glTF binary (y up, as the glTF specification says), for other tools and
+the rerun viewer."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from scenes.frames import Z_UP_TO_Y_UP
+from scenes.mjcf import object_rgb
+from scenes.semantic import SemanticObject
+
+
+def box_mesh(obj: SemanticObject) -> trimesh.Trimesh:
+    """The object's box in the MuJoCo z-up frame, coloured."""
+    c, s = np.cos(obj.yaw_rad), np.sin(obj.yaw_rad)
+    tf = np.eye(4)
+    tf[:2, :2] = [[c, -s], [s, c]]
+    tf[:3, 3] = obj.centre
+    mesh = trimesh.creation.box(extents=2.0 * np.array(obj.half_size), transform=tf)
+    rgba = np.array([*(int(round(255 * v)) for v in object_rgb(obj)), 255], dtype=np.uint8)
+    mesh.visual.face_colors = np.tile(rgba, (len(mesh.faces), 1))
+    return mesh
+
+
+def export_boxes_glb(objects: Sequence[SemanticObject], path: Path) -> Path:
+    scene = trimesh.Scene()
+    for obj in objects:
+        mesh = box_mesh(obj)
+        mesh.apply_transform(Z_UP_TO_Y_UP)
+        scene.add_geometry(mesh, node_name=obj.name, geom_name=obj.name)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.glb")
+    tmp.write_bytes(scene.export(file_type="glb"))
+    tmp.replace(path)
+    return path

@@ -1,0 +1,283 @@
+"""Navigation grid of the robot's footprint, geodesic distance fields and shortest paths.
+
+The grid marks where the robot's centre may be: walkable floor, at least `robot_radius_m` from any
+obstacle or floor edge (Go2 is about 0.70 x 0.31 m; the default 0.25 m radius lets it pass an 80 cm
+doorway, a circle around the whole body, 0.38 m, would not).
+
+Geodesic distances come from Dijkstra on a 32-connected cell graph (all moves (dx, dy) with
+max(|dx|, |dy|) <= 3 and gcd 1, each of its Euclidean length, valid only when every cell it crosses
+is free). Its worst-case overestimate of a straight free-space distance is 1/cos(9.2 deg) - 1 = 1.3%,
+against 8.2% for plain 8-connected moves, which keeps distances within the 3% we promise.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+from scipy import ndimage
+from scipy.sparse import coo_matrix, csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+GRID_RESOLUTION_M = 0.05
+ROBOT_RADIUS_M = 0.25
+_MOVE_RADIUS_CELLS = 3
+
+
+def _moves() -> list[tuple[int, int]]:
+    """Half of the 32 primitive moves (the graph is undirected)."""
+    r = _MOVE_RADIUS_CELLS
+    out = []
+    for dy in range(0, r + 1):
+        for dx in range(-r, r + 1):
+            if (dy == 0 and dx <= 0) or math.gcd(abs(dx), dy) != 1:
+                continue
+            out.append((dx, dy))
+    return out
+
+
+def _crossed_cells(dx: int, dy: int) -> list[tuple[int, int]]:
+    """Cells (excluding both ends) a move's straight segment passes through, by dense sampling."""
+    n = 8 * max(abs(dx), abs(dy))
+    cells = []
+    for k in range(1, n):
+        t = k / n
+        c = (round(t * dx), round(t * dy))
+        if c not in ((0, 0), (dx, dy)) and c not in cells:
+            cells.append(c)
+    return cells
+
+
+def rasterize_boxes(
+    shape: tuple[int, int], origin_xy: np.ndarray, resolution_m: float, corners
+) -> np.ndarray:
+    """Cells whose centre lies inside any of the convex quads `corners` ((4, 2) xy arrays, any order
+    around the quad)."""
+    mask = np.zeros(shape, dtype=bool)
+    h, w = shape
+    for quad in corners:
+        quad = np.asarray(quad, dtype=float)
+        lo = np.floor((quad.min(axis=0) - origin_xy) / resolution_m).astype(int)
+        hi = np.ceil((quad.max(axis=0) - origin_xy) / resolution_m).astype(int)
+        x0, y0 = max(lo[0], 0), max(lo[1], 0)
+        x1, y1 = min(hi[0] + 1, w), min(hi[1] + 1, h)
+        if x0 >= x1 or y0 >= y1:
+            continue
+        xs = origin_xy[0] + resolution_m * np.arange(x0, x1)
+        ys = origin_xy[1] + resolution_m * np.arange(y0, y1)
+        px, py = np.meshgrid(xs, ys)
+        inside = np.ones(px.shape, dtype=bool)
+        sign = None
+        for i in range(4):
+            a, b = quad[i], quad[(i + 1) % 4]
+            cross = (b[0] - a[0]) * (py - a[1]) - (b[1] - a[1]) * (px - a[0])
+            if sign is None:
+                sign = 1.0 if _quad_area(quad) > 0 else -1.0
+            inside &= sign * cross >= -1e-9
+        mask[y0:y1, x0:x1] |= inside
+    return mask
+
+
+def _quad_area(q: np.ndarray) -> float:
+    x, y = q[:, 0], q[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+@dataclass(frozen=True, eq=False)
+class NavGrid:
+    """`free[iy, ix]` is True where the robot's centre may be; cell (0, 0)'s centre is `origin_xy`."""
+
+    origin_xy: np.ndarray  # (2,)
+    resolution_m: float
+    walkable: np.ndarray  # (H, W) bool: floor not covered by an obstacle (before inflation)
+    free: np.ndarray  # (H, W) bool: walkable and at least robot_radius_m from anything else
+    robot_radius_m: float = ROBOT_RADIUS_M
+    _fields: dict = field(default_factory=dict, repr=False)
+
+    @classmethod
+    def from_masks(
+        cls,
+        floor: np.ndarray,
+        obstacle: np.ndarray,
+        origin_xy: np.ndarray,
+        resolution_m: float = GRID_RESOLUTION_M,
+        robot_radius_m: float = ROBOT_RADIUS_M,
+    ) -> NavGrid:
+        walkable = floor & ~obstacle
+        clearance_m = ndimage.distance_transform_edt(walkable) * resolution_m
+        free = clearance_m > robot_radius_m
+        return cls(np.asarray(origin_xy, dtype=float), resolution_m, walkable, free, robot_radius_m)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.free.shape
+
+    def cell_of(self, xy: np.ndarray) -> tuple[int, int]:
+        """(iy, ix) of the cell containing xy, clipped to the grid."""
+        f = (np.asarray(xy, dtype=float)[:2] - self.origin_xy) / self.resolution_m
+        ix = int(np.clip(np.floor(f[0] + 0.5), 0, self.shape[1] - 1))
+        iy = int(np.clip(np.floor(f[1] + 0.5), 0, self.shape[0] - 1))
+        return iy, ix
+
+    def cell_centre(self, iy: int, ix: int) -> np.ndarray:
+        return self.origin_xy + self.resolution_m * np.array([ix, iy], dtype=float)
+
+    def in_bounds(self, xy: np.ndarray) -> bool:
+        f = (np.asarray(xy, dtype=float)[:2] - self.origin_xy) / self.resolution_m
+        return bool(-0.5 <= f[0] < self.shape[1] - 0.5 and -0.5 <= f[1] < self.shape[0] - 0.5)
+
+    def is_free(self, xy: np.ndarray) -> bool:
+        return self.in_bounds(xy) and bool(self.free[self.cell_of(xy)])
+
+    def line_of_sight(self, a: np.ndarray, b: np.ndarray) -> bool:
+        """True when every point of the segment a-b lies on a free cell."""
+        a, b = np.asarray(a, dtype=float)[:2], np.asarray(b, dtype=float)[:2]
+        n = max(2, int(math.ceil(np.linalg.norm(b - a) / (0.5 * self.resolution_m))) + 1)
+        pts = a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
+        f = np.floor((pts - self.origin_xy) / self.resolution_m + 0.5).astype(int)
+        h, w = self.shape
+        if (f[:, 0] < 0).any() or (f[:, 1] < 0).any() or (f[:, 0] >= w).any() or (f[:, 1] >= h).any():
+            return False
+        return bool(self.free[f[:, 1], f[:, 0]].all())
+
+    @cached_property
+    def components(self) -> np.ndarray:
+        """(H, W) int labels of 8-connected free regions; 0 where not free."""
+        labels, _ = ndimage.label(self.free, structure=np.ones((3, 3), dtype=int))
+        return labels
+
+    def component_of(self, xy: np.ndarray) -> int:
+        return int(self.components[self.cell_of(xy)]) if self.in_bounds(xy) else 0
+
+    def nearest_free_cell(self, xy: np.ndarray) -> tuple[int, int]:
+        iy, ix = self.cell_of(xy)
+        if self.free[iy, ix]:
+            return iy, ix
+        iy2, ix2 = self._nearest_free_index[:, iy, ix]
+        return int(iy2), int(ix2)
+
+    @cached_property
+    def _nearest_free_index(self) -> np.ndarray:
+        if not self.free.any():
+            raise ValueError("navigation grid has no free cell")
+        return ndimage.distance_transform_edt(~self.free, return_distances=False, return_indices=True)
+
+    @cached_property
+    def _graph(self) -> csr_matrix:
+        h, w = self.shape
+        free = self.free
+        idx = np.arange(h * w).reshape(h, w)
+        rows, cols, weights = [], [], []
+        for dx, dy in _moves():
+            # source cells (y, x) with destination (y + dy, x + dx) inside the grid
+            ys = slice(0, h - dy)
+            xs = slice(max(0, -dx), w - max(0, dx))
+            ok = free[ys, xs] & free[dy:h, xs.start + dx : xs.stop + dx]
+            for cx, cy in _crossed_cells(dx, dy):
+                ok &= free[cy : h - dy + cy, xs.start + cx : xs.stop + cx]
+            src = idx[ys, xs][ok]
+            rows.append(src)
+            cols.append(src + dy * w + dx)
+            weights.append(np.full(src.shape, self.resolution_m * math.hypot(dx, dy)))
+        r, c, wt = np.concatenate(rows), np.concatenate(cols), np.concatenate(weights)
+        return coo_matrix((wt, (r, c)), shape=(h * w, h * w)).tocsr()
+
+    def geodesic_field(self, goal_xy: np.ndarray) -> GeodesicField:
+        """Distance field to a goal (cached per goal cell). A goal off the free space is moved to the
+        nearest free cell and the distance of that move is added to every value."""
+        goal_xy = np.asarray(goal_xy, dtype=float)[:2]
+        cell = self.nearest_free_cell(goal_xy)
+        key = (cell, float(goal_xy[0]), float(goal_xy[1]))
+        if key not in self._fields:
+            node = cell[0] * self.shape[1] + cell[1]
+            dist, pred = dijkstra(self._graph, directed=False, indices=node, return_predecessors=True)
+            offset = float(np.linalg.norm(self.cell_centre(*cell) - goal_xy))
+            self._fields[key] = GeodesicField(self, goal_xy, dist.reshape(self.shape) + offset, pred)
+        return self._fields[key]
+
+
+@dataclass(frozen=True, eq=False)
+class GeodesicField:
+    """Shortest-path distance to one goal from anywhere (vla_bridge's GeodesicOracle protocol).
+
+    A point off the grid, in an obstacle or on a part of the free space the goal cannot be reached
+    from gets the value of the nearest cell that reaches the goal plus the straight distance to that
+    cell's centre: finite always, and growing away from the reachable space."""
+
+    grid: NavGrid
+    goal_xy: np.ndarray
+    distance: np.ndarray  # (H, W) metres; inf where the goal cannot be reached
+    predecessor: np.ndarray  # (H * W,) next node towards the goal, -9999 at the goal / unreachable
+
+    @cached_property
+    def reachable(self) -> np.ndarray:
+        return np.isfinite(self.distance)
+
+    @cached_property
+    def _nearest_reachable(self) -> np.ndarray:
+        return ndimage.distance_transform_edt(~self.reachable, return_distances=False, return_indices=True)
+
+    def _snap(self, xy: np.ndarray) -> tuple[int, int]:
+        iy, ix = self.grid.cell_of(xy)
+        if self.reachable[iy, ix]:
+            return iy, ix
+        iy2, ix2 = self._nearest_reachable[:, iy, ix]
+        return int(iy2), int(ix2)
+
+    def distance_m(self, xy: np.ndarray) -> float:
+        """O(1): bilinear between the four surrounding cell centres when all reach the goal."""
+        p = np.asarray(xy, dtype=float)[:2]
+        g = self.grid
+        f = (p - g.origin_xy) / g.resolution_m
+        ix0, iy0 = int(math.floor(f[0])), int(math.floor(f[1]))
+        h, w = g.shape
+        if 0 <= ix0 < w - 1 and 0 <= iy0 < h - 1:
+            d4 = self.distance[iy0 : iy0 + 2, ix0 : ix0 + 2]
+            if np.isfinite(d4).all():
+                tx, ty = f[0] - ix0, f[1] - iy0
+                top = d4[0, 0] * (1 - tx) + d4[0, 1] * tx
+                bottom = d4[1, 0] * (1 - tx) + d4[1, 1] * tx
+                return float(top * (1 - ty) + bottom * ty)
+        iy, ix = self._snap(p)
+        return float(self.distance[iy, ix] + np.linalg.norm(p - g.cell_centre(iy, ix)))
+
+    def path_from(self, xy: np.ndarray) -> np.ndarray:
+        """(K, 2) metric waypoints from xy to the goal, simplified where the straight line is free."""
+        p = np.asarray(xy, dtype=float)[:2]
+        g = self.grid
+        iy, ix = self._snap(p)
+        node = iy * g.shape[1] + ix
+        cells = [node]
+        while self.predecessor[node] >= 0:
+            node = int(self.predecessor[node])
+            cells.append(node)
+        w = g.shape[1]
+        pts = [p] + [g.cell_centre(n // w, n % w) for n in cells] + [self.goal_xy]
+        return simplify_path(g, np.array(pts))
+
+
+def simplify_path(grid: NavGrid, pts: np.ndarray) -> np.ndarray:
+    """Greedy line-of-sight shortcutting: from each kept point jump to the last point still in
+    sight (stopping at the first one that is not)."""
+    out = [pts[0]]
+    i = 0
+    n = len(pts)
+    while i < n - 1:
+        j = i + 1
+        while j + 1 < n and grid.line_of_sight(pts[i], pts[j + 1]):
+            j += 1
+        out.append(pts[j])
+        i = j
+    res = [out[0]]
+    for q in out[1:]:
+        if np.linalg.norm(q - res[-1]) > 1e-9:
+            res.append(q)
+    if len(res) == 1:
+        res.append(res[0])
+    return np.array(res)
+
+
+def path_length_m(path: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(np.asarray(path), axis=0), axis=1).sum())

@@ -26,9 +26,9 @@ from navsim.recorder import RerunMode
 from navsim.results import STATUS_ERROR, STATUS_OK, RunStore, episode_key, split_by_status
 from navsim.sources import DatasetSpec, load_episodes
 from navsim.trace import EpisodeResult
+from navsim.variants import DENSE, VARIANTS_DIR, is_dense, prepare_variants
 
 BACKENDS = ("local", "ray")
-DENSE = "dense"
 #: the traceback kept with an error record: its last lines, enough to find the failing call
 _TRACEBACK_LINES = 12
 
@@ -63,6 +63,8 @@ class EvalSpec:
         if self.episodes is not None and self.episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
         RerunMode.parse(self.rerun)
+        for variant in self.variants:
+            is_dense(variant)  # a bad variant spec fails here, naming its bad part, before any episode runs
 
     def identity(self) -> dict:
         """The configuration stored in run.json and compared on resume: where and how fast it runs
@@ -88,6 +90,7 @@ class EpisodeTask:
     rerun: str
     recording_path: str | None
     recording_id: str
+    weights_path: str | None = None  # a compressed variant's cached weights (None: dense)
 
 
 @dataclass(frozen=True)
@@ -145,20 +148,18 @@ def evaluate_task(task: EpisodeTask) -> dict:
     from navsim import recorder
     from navsim.episode import run_episode, with_recording_time
     from navsim.sources import load_scene
+    from navsim.variants import load_navigator
     from navsim.world import World
-    from vla_bridge import make_navigator
 
     base = {"key": task.key, "variant": task.variant, "seed": task.seed}
     episode = None
     try:
-        episodes = _cached(("episodes", task.dataset), lambda: load_episodes(task.dataset))
-        episode = episodes[task.episode_index]
+        episode = load_episodes(task.dataset)[task.episode_index]
         base.update(episode_id=episode.episode_id, scene_id=episode.scene_id)
-        scene = _cached(
-            ("scene", task.dataset, episode.scene_id), lambda: load_scene(task.dataset, episode.scene_id)
-        )
+        scene = load_scene(task.dataset, episode.scene_id)
         navigator = _cached(
-            ("navigator", task.navigator, task.variant), lambda: make_navigator(task.navigator)
+            ("navigator", task.navigator, task.weights_path),
+            lambda: load_navigator(task.navigator, task.weights_path),
         )
         _seed_everything(task.seed)
         world = World(scene, episode, settle_s=task.loop.settle_s, frame_size_px=task.frame_size_px)
@@ -196,7 +197,7 @@ def evaluate_task(task: EpisodeTask) -> dict:
 # ---- scheduling ------------------------------------------------------------------------------------
 
 
-def _tasks(spec: EvalSpec, store: RunStore) -> tuple[list[EpisodeTask], int]:
+def _tasks(spec: EvalSpec, store: RunStore, weights: dict[str, str | None]) -> tuple[list[EpisodeTask], int]:
     episodes = load_episodes(spec.dataset)
     if spec.episode_ids:
         index = {e.episode_id: i for i, e in enumerate(episodes)}
@@ -232,6 +233,7 @@ def _tasks(spec: EvalSpec, store: RunStore) -> tuple[list[EpisodeTask], int]:
                     if mode.kind == "save"
                     else None,
                     recording_id=f"{run_name}:{variant}:{episode_id}",
+                    weights_path=weights[variant],
                 )
             )
     return tasks, skipped
@@ -321,7 +323,10 @@ def run_eval(
     started = time.perf_counter()
     store = RunStore(spec.out)
     store.open(spec.identity(), seeds={"run": spec.seed})
-    tasks, skipped = _tasks(spec, store)
+    weights = prepare_variants(
+        spec.navigator, spec.variants, Path(spec.out) / VARIANTS_DIR, spec.frame_size_px
+    )
+    tasks, skipped = _tasks(spec, store, weights)
     if spec.backend == "ray":
         stream = _run_ray(tasks, spec.ray_address, spec.workers, should_stop)
     elif spec.workers == 1:

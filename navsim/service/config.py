@@ -1,0 +1,69 @@
+"""What the service allows: which navigators and datasets a run may name, how many jobs and workers run at
+once, and the limits on requests. A spec can never reach a file or host the operator did not list."""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+DEFAULT_PORT = 8765
+#: navigator specs that need no file or network access
+SAFE_NAVIGATORS = ("oracle", "forward", "random", "reference")
+
+
+class InsecureBindError(ValueError):
+    """Binding beyond loopback without a token would expose the service to anyone on the network."""
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    runs_dir: Path
+    host: str = "127.0.0.1"
+    port: int = DEFAULT_PORT
+    token: str | None = None
+    max_body_bytes: int = 64 * 1024
+    max_running_jobs: int = 1
+    max_workers_per_job: int = 2
+    navigators: tuple[str, ...] = SAFE_NAVIGATORS
+    #: `hf:PATH` navigators may name only checkpoints inside these folders
+    model_roots: tuple[Path, ...] = ()
+    #: VLN-CE episode files and scene folders may be named only inside these folders
+    dataset_roots: tuple[Path, ...] = ()
+    #: remote navigators (http://..., navila-tcp://...) a run may use, exactly as written
+    remote_navigators: tuple[str, ...] = ()
+    poll_interval_s: float = 0.5
+    extra: dict = field(default_factory=dict, compare=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "runs_dir", Path(self.runs_dir).resolve())
+        object.__setattr__(self, "model_roots", tuple(Path(p).resolve() for p in self.model_roots))
+        object.__setattr__(self, "dataset_roots", tuple(Path(p).resolve() for p in self.dataset_roots))
+        if self.token is None:
+            object.__setattr__(self, "token", os.environ.get("NAVSIM_SERVICE_TOKEN") or None)
+        if not is_loopback(self.host) and not self.token:
+            raise InsecureBindError(
+                f"binding to {self.host} (beyond loopback) needs a token: pass --token or set "
+                "NAVSIM_SERVICE_TOKEN"
+            )
+        if self.max_running_jobs < 1 or self.max_workers_per_job < 1:
+            raise ValueError("max_running_jobs and max_workers_per_job must be >= 1")
+
+
+def inside(path: str, roots: tuple[Path, ...]) -> Path | None:
+    """The resolved path if it lies inside one of `roots` (symlinks followed), else None."""
+    resolved = Path(path).resolve()
+    for root in roots:
+        if resolved == root or root in resolved.parents:
+            return resolved
+    return None

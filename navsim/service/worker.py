@@ -1,0 +1,73 @@
+"""One job, in a process of its own: the service's API stays responsive, and a job that crashes takes
+only itself down. A lock on the run folder makes sure that two processes never write the same run (an
+orphan of a killed service finishes its episode in flight before the resumed job starts)."""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import time
+import traceback
+from navsim.service import jobs
+from navsim.service.config import ServiceConfig
+from navsim.service.spec import RunRequest
+
+LOCK_FILE = ".lock"
+#: how often the job looks at the database for a cancel request
+_STOP_POLL_S = 0.5
+
+
+def run_job(config: ServiceConfig, job_id: str, parent_pid: int, shutdown) -> None:
+    """`shutdown` (an Event) is set when the service stops: the job ends after its episodes in flight and
+    stays `running`, so the next start resumes it; so it does when the service is killed (`parent_pid`)."""
+    from navsim.report import write_report
+    from navsim.runner import run_eval
+    from navsim.service.spec import to_eval_spec
+    from navsim.sources import load_episodes
+
+    store = jobs.JobStore(config.runs_dir)
+    job = store.get(job_id)
+    run_dir = config.runs_dir / job_id
+    run_dir.mkdir(parents=True, exist_ok=True)
+    with open(run_dir / LOCK_FILE, "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        orphaned = lambda: shutdown.is_set() or os.getppid() != parent_pid  # noqa: E731
+        try:
+            spec = to_eval_spec(RunRequest(**job.spec), config, run_dir)
+            selected = spec.episode_ids or load_episodes(spec.dataset)[: spec.episodes]
+            store.progress(job_id, planned=len(selected) * len(spec.variants))
+            last = {"t": 0.0, "stop": False}
+
+            def should_stop() -> bool:
+                now = time.monotonic()
+                if now - last["t"] >= _STOP_POLL_S:
+                    last["t"] = now
+                    last["stop"] = orphaned() or store.get(job_id).state == jobs.CANCELLING
+                return last["stop"]
+
+            counts = {"ok": 0, "error": 0}
+
+            def progress(p) -> None:
+                counts[p.status] = counts.get(p.status, 0) + 1
+                store.progress(
+                    job_id,
+                    done=p.done,
+                    total=p.total,
+                    elapsed_s=p.elapsed_s,
+                    errors=counts["error"],
+                    evaluated=counts["ok"],
+                    successes=round(p.success_rate * counts["ok"]) if counts["ok"] else 0,
+                )
+
+            summary = run_eval(spec, progress=progress, should_stop=should_stop)
+            if orphaned():
+                return  # the restarted service resumes this run
+            if summary.stopped:
+                store.finish(job_id, jobs.CANCELLED)
+                return
+            write_report([run_dir])
+            store.finish(job_id, jobs.DONE)
+        except Exception as exc:  # noqa: BLE001 - the job fails, the service goes on
+            if not orphaned():
+                lines = traceback.format_exception(exc)
+                store.finish(job_id, jobs.FAILED, f"{type(exc).__name__}: {exc}\n" + "".join(lines[-6:]))

@@ -1,0 +1,106 @@
+"""Batch runs on the built-in dataset: records, resume, refusal, errors apart, SIGKILL safety, Ray."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+import navsim  # noqa: F401  (headless GL before mujoco loads)
+from locomotion.policy import DEFAULT_POLICY_PATH
+from navsim.episode import LoopConfig
+from navsim.metrics import RATE_METRICS, TIMING_METRICS
+from navsim.results import EPISODES_FILE, SUMMARY_FILE, ConfigMismatchError, read_episodes
+from navsim.runner import EvalSpec, run_eval
+
+pytestmark = pytest.mark.skipif(
+    not DEFAULT_POLICY_PATH.exists(), reason="the trained policy is not committed yet"
+)
+SHORT = LoopConfig(max_steps=100)  # 2 s episodes: the tests check bookkeeping, not navigation
+
+
+def _spec(out, **kw):
+    return EvalSpec(
+        **{"navigator": "forward", "episodes": 2, "rerun": "off", "loop": SHORT, "out": str(out), **kw}
+    )
+
+
+def test_batch_writes_one_record_per_episode_and_resumes_without_rerunning(tmp_path):
+    seen = []
+    summary = run_eval(_spec(tmp_path), progress=seen.append)
+    assert (summary.ran, summary.skipped, summary.episodes, summary.errors) == (2, 0, 2, 0)
+    assert [p.done for p in seen] == [1, 2] and seen[-1].total == 2
+    dense = json.loads((tmp_path / SUMMARY_FILE).read_text())["variants"]["dense"]
+    assert dense["episodes"] == 2 and dense["errors"] == 0
+    assert all(name in dense for name in RATE_METRICS) and dense["success"]["n"] == 2
+    before = (tmp_path / EPISODES_FILE).read_bytes()
+    again = run_eval(_spec(tmp_path))
+    assert (again.ran, again.skipped, again.episodes) == (0, 2, 2)
+    assert (tmp_path / EPISODES_FILE).read_bytes() == before
+
+
+def test_resume_with_another_configuration_is_refused(tmp_path):
+    run_eval(_spec(tmp_path, episodes=1))
+    with pytest.raises(ConfigMismatchError, match="navigator: 'forward' in the folder, 'random' now"):
+        run_eval(_spec(tmp_path, episodes=1, navigator="random"))
+    run_eval(_spec(tmp_path, episodes=1, workers=2, rerun="save"))  # where and how it runs may change
+
+
+def test_navigator_errors_are_recorded_apart_and_the_batch_goes_on(tmp_path):
+    summary = run_eval(_spec(tmp_path, navigator="http://127.0.0.1:9"))  # nothing listens on port 9
+    assert summary.episodes == 2 and summary.errors == 2
+    records = read_episodes(tmp_path / EPISODES_FILE).records
+    assert {r["status"] for r in records} == {"error"}
+    assert all(r["error"]["message"] and r["error"]["traceback"] for r in records)
+    dense = summary.variants["dense"]
+    assert dense["episodes"] == 0 and dense["errors"] == 2 and dense["success"]["n"] == 0
+
+
+def test_same_configuration_gives_the_same_metrics_inline_and_in_workers(tmp_path):
+    a = run_eval(_spec(tmp_path / "a", navigator="random:3"))
+    b = run_eval(_spec(tmp_path / "b", navigator="random:3", workers=2))
+    assert a.errors == b.errors == 0
+
+    def metrics(folder):
+        out = {}
+        for r in read_episodes(folder / EPISODES_FILE).records:
+            out[r["key"]] = {k: v for k, v in r["result"]["metrics"].items() if k not in TIMING_METRICS}
+        return out
+
+    assert metrics(tmp_path / "a") == metrics(tmp_path / "b")
+
+
+def _lines(path: Path) -> list[bytes]:
+    return [line for line in path.read_bytes().split(b"\n")[:-1] if line]
+
+
+@pytest.mark.slow
+def test_sigkill_mid_batch_then_rerun_records_every_episode_exactly_once(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "navsim.cli", "eval", "--navigator", "forward", "--episodes", "6",
+           "--workers", "2", "--max-steps", "150", "--rerun", "off", "--out", str(out)]  # fmt: skip
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    episodes = out / EPISODES_FILE
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and (not episodes.exists() or len(_lines(episodes)) < 2):
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)  # the CLI and its spawned workers, mid-batch
+    proc.wait()
+    finished = _lines(episodes)
+    assert 2 <= len(finished) < 6, "the kill must land mid-batch"
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=600)
+    after = _lines(episodes)
+    keys = [json.loads(line)["key"] for line in after]
+    assert sorted(keys) == sorted(set(keys)) and len(keys) == 6
+    assert after[: len(finished)] == finished, "finished episodes are kept byte for byte"
+
+
+@pytest.mark.slow
+def test_ray_backend_runs_the_same_episode_function(tmp_path):
+    pytest.importorskip("ray")
+    summary = run_eval(_spec(tmp_path, backend="ray", workers=2))
+    assert summary.episodes == 2 and summary.errors == 0

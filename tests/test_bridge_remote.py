@@ -1,0 +1,441 @@
+"""Remote navigators against real servers on 127.0.0.1: our HTTP protocol and NaVILA-Bench's TCP one."""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import queue
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import httpx
+import numpy as np
+import pytest
+from PIL import Image
+
+from vla_bridge.actions import ActionKind, NavAction, parse_action
+from vla_bridge.errors import NavigatorError
+from vla_bridge.history import select_frames
+from vla_bridge.navigator import Navigator
+from vla_bridge.observation import Observation
+from vla_bridge.remote.http_client import HTTPNavigator
+from vla_bridge.remote.http_server import BackgroundHTTPServer, ServerLimits, check_binding
+from vla_bridge.remote.navila_tcp import NavilaTCPNavigator, NavilaTCPServer, recv_message, send_message
+from vla_bridge.remote.wire import encode_frame, encode_frames
+
+HOST = "127.0.0.1"
+LEFT_30 = "The next action is turn left 30 degrees"
+
+
+def frames(n: int, seed: int = 0) -> tuple[np.ndarray, ...]:
+    rng = np.random.default_rng(seed)
+    return tuple(rng.integers(0, 256, (24, 32, 3), dtype=np.uint8) for _ in range(n))
+
+
+class EchoNavigator(Navigator):
+    """Answers each instruction with itself as the model's text; records what the server handed it."""
+
+    def __init__(self, delay_s: float = 0.0):
+        self.delay_s = delay_s
+        self.batches: list[int] = []
+        self.seen: list[Observation] = []
+
+    def act(self, observation: Observation) -> NavAction:
+        return self.act_batch([observation])[0]
+
+    def act_batch(self, observations):
+        time.sleep(self.delay_s)
+        self.batches.append(len(observations))
+        self.seen.extend(observations)
+        return [parse_action(o.instruction) for o in observations]
+
+
+class BlockingNavigator(Navigator):
+    """Hangs until released (bounded), like a wedged GPU server."""
+
+    def __init__(self):
+        self.release = threading.Event()
+
+    def act(self, observation: Observation) -> NavAction:
+        self.release.wait(timeout=20)
+        return parse_action("stop")
+
+
+class FailingNavigator(Navigator):
+    def act(self, observation: Observation) -> NavAction:
+        raise RuntimeError("CUDA out of memory")
+
+
+def png(width: int, height: int) -> str:
+    buffer = io.BytesIO()
+    Image.new("RGB", (width, height)).save(buffer, format="PNG")
+    return base64.b64encode(buffer.getvalue()).decode()
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind((HOST, 0))
+        return s.getsockname()[1]
+
+
+# ---- HTTP ---------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def echo_server():
+    navigator = EchoNavigator(delay_s=0.05)
+    with BackgroundHTTPServer(navigator, limits=ServerLimits(max_request_bytes=300_000)) as server:
+        yield server, navigator
+
+
+def test_http_round_trip_sends_navilas_eight_frames(echo_server):
+    server, navigator = echo_server
+    stored = frames(3, seed=1)
+    with HTTPNavigator(server.url, image_format="png") as client:
+        assert client.health()["status"] == "ok"
+        action = client.act(Observation(stored, LEFT_30, 1.5))
+    assert (action.kind, action.amount, action.raw_text) == (ActionKind.TURN_LEFT, 30, LEFT_30)
+    seen = navigator.seen[-1]
+    assert seen.instruction == LEFT_30 and seen.elapsed_s == 1.5
+    assert len(seen.frames) == 8
+    for got, sent in zip(seen.frames, select_frames(stored), strict=True):
+        np.testing.assert_array_equal(got, sent)  # PNG is lossless
+
+
+def test_http_jpeg_frames_arrive_close_to_the_originals(echo_server):
+    server, navigator = echo_server
+    frame = np.full((24, 32, 3), 120, dtype=np.uint8)
+    with HTTPNavigator(server.url) as client:
+        client.act(Observation((frame,), "stop", 0.0))
+    assert np.abs(navigator.seen[-1].frames[-1].astype(int) - 120).max() <= 3
+
+
+def test_http_concurrent_clients_are_batched_and_each_gets_its_answer(echo_server):
+    server, navigator = echo_server
+    texts = [f"The next action is move forward {cm} cm" for cm in (25, 50, 75)] * 4
+    results: dict[int, NavAction] = {}
+
+    def one(i: int) -> None:
+        with HTTPNavigator(server.url) as client:
+            results[i] = client.act(Observation(frames(2, seed=i), texts[i], 0.0))
+
+    navigator.batches.clear()
+    threads = [threading.Thread(target=one, args=(i,)) for i in range(len(texts))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=30)
+    assert [results[i].raw_text for i in range(len(texts))] == texts
+    assert sum(navigator.batches) == len(texts)
+    assert max(navigator.batches) > 1  # concurrent requests went through act_batch together
+
+
+def test_http_client_act_batch_is_answered_in_one_server_batch(echo_server):
+    server, navigator = echo_server
+    observations = [Observation(frames(1, seed=i), t, 0.0) for i, t in enumerate(["stop", LEFT_30, "stop"])]
+    navigator.batches.clear()
+    with HTTPNavigator(server.url) as client:
+        actions = client.act_batch(observations)
+    assert [a.kind for a in actions] == [ActionKind.STOP, ActionKind.TURN_LEFT, ActionKind.STOP]
+    assert max(navigator.batches) >= 2
+
+
+def good_body(**overrides) -> dict:
+    body = {"instruction": "stop", "frames": encode_frames(frames(8)), "elapsed_s": 0.0}
+    body.update(overrides)
+    return body
+
+
+@pytest.mark.parametrize(
+    ("content", "status", "detail"),
+    [
+        (b"{not json", 400, "not JSON"),
+        (json.dumps([1, 2]).encode(), 422, "JSON object"),
+        (
+            json.dumps({k: v for k, v in good_body().items() if k != "instruction"}).encode(),
+            422,
+            "instruction",
+        ),
+        (json.dumps(good_body(instruction="  ")).encode(), 422, "instruction"),
+        (json.dumps(good_body(elapsed_s="soon")).encode(), 422, "elapsed_s"),
+        (json.dumps({"instruction": "stop"}).encode(), 422, "frames: missing"),
+        (json.dumps(good_body(frames=encode_frames(frames(3)))).encode(), 422, "expected 8 frames"),
+        (json.dumps(good_body(frames="abc")).encode(), 422, "list of 8"),
+        (
+            json.dumps(good_body(frames=[*encode_frames(frames(7)), "@@not base64@@"])).encode(),
+            422,
+            "frames[7]",
+        ),
+        (
+            json.dumps(good_body(frames=[base64.b64encode(b"GIF89a....").decode()] * 8)).encode(),
+            422,
+            "frames[0]",
+        ),
+        (json.dumps(good_body(frames=[png(4000, 8)] * 8)).encode(), 413, "px limit"),
+        (json.dumps(good_body(padding="x" * 400_000)).encode(), 413, "byte limit"),
+    ],
+    ids=[
+        "not-json",
+        "not-object",
+        "no-instruction",
+        "blank-instruction",
+        "bad-elapsed",
+        "no-frames",
+        "three-frames",
+        "frames-not-list",
+        "bad-base64",
+        "not-an-image",
+        "huge-image",
+        "huge-body",
+    ],
+)
+def test_http_malformed_requests_get_a_clear_4xx_and_the_server_stays_up(
+    echo_server, content, status, detail
+):
+    server, _ = echo_server
+    response = httpx.post(f"{server.url}/act", content=content, headers={"content-type": "application/json"})
+    assert response.status_code == status
+    assert detail in response.json()["detail"]
+    assert httpx.post(f"{server.url}/act", json=good_body()).json()["kind"] == "stop"
+
+
+def test_http_bearer_token():
+    with BackgroundHTTPServer(EchoNavigator(), token="s3cret") as server:
+        assert httpx.post(f"{server.url}/act", json=good_body()).status_code == 401
+        wrong = {"Authorization": "Bearer guess"}
+        assert httpx.post(f"{server.url}/act", json=good_body(), headers=wrong).status_code == 401
+        with HTTPNavigator(server.url, token="s3cret") as client:
+            assert client.act(Observation(frames(1), "stop", 0.0)).kind is ActionKind.STOP
+        with HTTPNavigator(server.url, token="guess") as client, pytest.raises(NavigatorError, match="401"):
+            client.act(Observation(frames(1), "stop", 0.0))
+
+
+def test_binding_beyond_loopback_requires_a_token():
+    check_binding("127.0.0.1", None)
+    check_binding("localhost", None)
+    check_binding("0.0.0.0", "token")
+    with pytest.raises(ValueError, match="needs a bearer token"):
+        check_binding("0.0.0.0", None)
+    with pytest.raises(ValueError, match="needs a bearer token"):
+        BackgroundHTTPServer(EchoNavigator(), host="0.0.0.0")
+
+
+def test_http_failing_navigator_is_a_500_then_the_server_still_answers():
+    with BackgroundHTTPServer(FailingNavigator()) as server, HTTPNavigator(server.url) as client:
+        with pytest.raises(NavigatorError, match="500.*CUDA out of memory"):
+            client.act(Observation(frames(1), "stop", 0.0))
+        assert client.health()["status"] == "ok"
+
+
+def test_http_hanging_server_is_a_navigator_error_after_the_read_timeout():
+    navigator = BlockingNavigator()
+    with BackgroundHTTPServer(navigator) as server:
+        client = HTTPNavigator(server.url, read_timeout_s=0.5, retries=2)
+        started = time.monotonic()
+        with pytest.raises(NavigatorError, match="timed out"):
+            client.act(Observation(frames(1), "stop", 0.0))
+        assert time.monotonic() - started < 0.5 * 3  # a read timeout is not retried
+        navigator.release.set()
+        client.close()
+
+
+def test_http_nothing_listening_is_a_navigator_error_after_bounded_retries():
+    client = HTTPNavigator(f"http://{HOST}:{free_port()}", retries=2, backoff_s=0.01)
+    with client, pytest.raises(NavigatorError, match="after 3 attempts"):
+        client.act(Observation(frames(1), "stop", 0.0))
+
+
+# ---- a server killed while it is answering ------------------------------------------------------
+
+_SLOW_SERVER = """
+import sys, time
+from vla_bridge.actions import parse_action
+from vla_bridge.navigator import Navigator
+
+class Slow(Navigator):
+    def act(self, observation):
+        print("acting", flush=True)
+        time.sleep(60)
+        return parse_action("stop")
+
+if sys.argv[1] == "http":
+    from vla_bridge.remote.http_server import BackgroundHTTPServer
+    server = BackgroundHTTPServer(Slow())
+else:
+    from vla_bridge.remote.navila_tcp import NavilaTCPServer
+    server = NavilaTCPServer(Slow(), port=0).start()
+print("port", server.port, flush=True)
+time.sleep(120)
+"""
+
+
+@pytest.mark.parametrize("protocol", ["http", "navila-tcp"])
+def test_server_killed_mid_request_is_a_navigator_error_not_a_hang(protocol):
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _SLOW_SERVER, protocol], stdout=subprocess.PIPE, text=True, bufsize=1
+    )
+    lines: queue.Queue[str] = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(line) for line in proc.stdout], daemon=True).start()
+    try:
+        port = int(lines.get(timeout=60).split()[1])
+        if protocol == "http":
+            client = HTTPNavigator(f"http://{HOST}:{port}", read_timeout_s=60, retries=1, backoff_s=0.05)
+        else:
+            client = NavilaTCPNavigator(HOST, port, read_timeout_s=60, retries=1, backoff_s=0.05)
+        outcome: list[BaseException | NavAction] = []
+
+        def ask() -> None:
+            try:
+                outcome.append(client.act(Observation(frames(2), "stop", 0.0)))
+            except BaseException as exc:  # noqa: BLE001 - handed to the test thread
+                outcome.append(exc)
+
+        asker = threading.Thread(target=ask)
+        asker.start()
+        assert lines.get(timeout=30).strip() == "acting"  # the request is being answered
+        proc.kill()
+        asker.join(timeout=20)  # far less than the 60 s read timeout
+        assert not asker.is_alive()
+        assert isinstance(outcome[0], NavigatorError), outcome
+    finally:
+        proc.kill()
+        proc.wait(timeout=10)
+
+
+# ---- NaVILA-Bench's TCP protocol ----------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def tcp_server():
+    navigator = EchoNavigator(delay_s=0.01)
+    with NavilaTCPServer(navigator, port=0, limits=ServerLimits(max_request_bytes=300_000)) as server:
+        yield server, navigator
+
+
+def navila_bench_client(port: int, images: list[str], query: str, chunk: int | None = None) -> object:
+    """What NaVILA-Bench's simulator does (scripts/navila_eval.py), optionally dribbling the request."""
+    with socket.create_connection((HOST, port), timeout=10) as s:
+        data = json.dumps({"images": images, "query": query}).encode()
+        message = len(data).to_bytes(8, "big") + data
+        step = chunk or len(message)
+        for i in range(0, len(message), step):
+            s.sendall(message[i : i + step])
+        size = int.from_bytes(s.recv(8), "big")
+        response = b""
+        while len(response) < size:
+            packet = s.recv(4096)
+            if not packet:
+                break
+            response += packet
+        return json.loads(response.decode())
+
+
+def test_tcp_round_trip_with_our_client(tcp_server):
+    server, navigator = tcp_server
+    with NavilaTCPNavigator(HOST, server.port) as client:
+        action = client.act(Observation(frames(12, seed=2), LEFT_30, 3.0))
+    assert (action.kind, action.amount, action.raw_text) == (ActionKind.TURN_LEFT, 30, LEFT_30)
+    assert len(navigator.seen[-1].frames) == 8
+    assert navigator.seen[-1].instruction == LEFT_30
+
+
+def test_tcp_speaks_navila_benchs_bytes_even_when_the_request_dribbles_in(tcp_server):
+    server, _ = tcp_server
+    images = [encode_frame(f) for f in frames(8)]  # JPEG, as NaVILA-Bench sends
+    answer = navila_bench_client(server.port, images, "The next action is move forward 50 cm", chunk=997)
+    assert answer == "The next action is move forward 50 cm"  # a JSON string, the model's text
+
+
+def test_tcp_our_client_reads_a_navila_bench_answer_that_arrives_in_pieces():
+    """A stand-in for NaVILA-Bench's vlm_server.py: one request per connection, answer in 3-byte pieces."""
+    listener = socket.create_server((HOST, 0))
+    port = listener.getsockname()[1]
+    received: list[dict] = []
+
+    def serve_once() -> None:
+        conn, _ = listener.accept()
+        with conn:
+            received.append(json.loads(recv_message(conn, 10_000_000, time.monotonic() + 10)))
+            answer = json.dumps("The next action is turn right 45 degrees").encode()
+            message = len(answer).to_bytes(8, "big") + answer
+            for i in range(0, len(message), 3):
+                conn.sendall(message[i : i + 3])
+                time.sleep(0.001)
+
+    thread = threading.Thread(target=serve_once)
+    thread.start()
+    action = NavilaTCPNavigator(HOST, port).act(Observation(frames(1), "go right", 0.0))
+    thread.join(timeout=10)
+    listener.close()
+    assert (action.kind, action.amount) == (ActionKind.TURN_RIGHT, 45)
+    assert received[0]["query"] == "go right" and len(received[0]["images"]) == 8
+    assert all(base64.b64decode(i)[:2] == b"\xff\xd8" for i in received[0]["images"])  # JPEG
+
+
+def test_tcp_concurrent_clients(tcp_server):
+    server, _ = tcp_server
+    texts = [f"The next action is turn right {deg} degrees" for deg in (15, 30, 45)] * 3
+    results: dict[int, NavAction] = {}
+
+    def one(i: int) -> None:
+        results[i] = NavilaTCPNavigator(HOST, server.port).act(Observation(frames(3, seed=i), texts[i], 0.0))
+
+    threads = [threading.Thread(target=one, args=(i,)) for i in range(len(texts))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=30)
+    assert [results[i].raw_text for i in range(len(texts))] == texts
+
+
+def test_tcp_malformed_requests_are_refused_and_the_server_stays_up(tcp_server):
+    server, _ = tcp_server
+    assert "expected 8 frames" in navila_bench_client(server.port, encode_frames(frames(2)), "stop")["error"]
+    assert "query" in navila_bench_client(server.port, encode_frames(frames(8)), "")["error"]
+    assert "frames[0]" in navila_bench_client(server.port, ["%%"] * 8, "stop")["error"]
+    assert "px limit" in navila_bench_client(server.port, [png(3000, 4)] * 8, "stop")["error"]
+    with socket.create_connection((HOST, server.port), timeout=10) as s:  # announces 1 TB
+        s.sendall((1 << 40).to_bytes(8, "big"))
+        assert "byte limit" in json.loads(recv_message(s, 10_000, time.monotonic() + 10))["error"]
+    with socket.create_connection((HOST, server.port), timeout=10) as s:
+        send_message(s, "not an object")
+        assert "JSON object" in json.loads(recv_message(s, 10_000, time.monotonic() + 10))["error"]
+    with socket.create_connection((HOST, server.port), timeout=10) as s:  # a client that gives up half-way
+        s.sendall((5000).to_bytes(8, "big") + b"{")
+    assert navila_bench_client(server.port, encode_frames(frames(8)), "stop") == "stop"
+
+
+def test_tcp_refusal_and_navigator_failure_reach_our_client_as_navigator_errors(tcp_server):
+    server, _ = tcp_server
+    client = NavilaTCPNavigator(HOST, server.port)
+    with pytest.raises(NavigatorError, match="query: missing"):
+        client.act(Observation(frames(1), "", 0.0))
+    failing = NavilaTCPServer(FailingNavigator(), port=0)
+    with failing, pytest.raises(NavigatorError, match="CUDA out of memory"):
+        NavilaTCPNavigator(HOST, failing.port).act(Observation(frames(1), "stop", 0.0))
+
+
+def test_tcp_hanging_server_is_a_navigator_error_after_the_read_timeout():
+    navigator = BlockingNavigator()
+    with NavilaTCPServer(navigator, port=0) as server:
+        client = NavilaTCPNavigator(HOST, server.port, read_timeout_s=0.5, retries=2)
+        started = time.monotonic()
+        with pytest.raises(NavigatorError, match="no answer within 0.5 s"):
+            client.act(Observation(frames(1), "stop", 0.0))
+        assert time.monotonic() - started < 0.5 * 3
+        navigator.release.set()
+
+
+def test_tcp_nothing_listening_is_a_navigator_error_after_bounded_retries():
+    client = NavilaTCPNavigator(HOST, free_port(), retries=2, backoff_s=0.01)
+    with pytest.raises(NavigatorError, match="after 3 attempts"):
+        client.act(Observation(frames(1), "stop", 0.0))
+
+
+def test_tcp_server_refuses_unauthenticated_remote_binding():
+    with pytest.raises(ValueError, match="no authentication"):
+        NavilaTCPServer(EchoNavigator(), host="0.0.0.0", port=0)

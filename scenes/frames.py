@@ -42,8 +42,8 @@ def habitat_quat_to_yaw(q_xyzw) -> float:
 
 
 def yaw_to_habitat_quat(yaw_rad: float) -> list[float]:
-    """(x, y, z, w): a rotation about Habitat's +y that turns -z onto the yaw direction."""
-    theta = yaw_rad - math.pi / 2
+    """(x, y, z, w) with w >= 0: a rotation about Habitat's +y that turns -z onto the yaw direction."""
+    theta = math.remainder(yaw_rad - math.pi / 2, 2 * math.pi)
     return [0.0, math.sin(theta / 2), 0.0, math.cos(theta / 2)]
 
 
@@ -54,4 +54,5 @@ def wxyz_quat_to_yaw(q_wxyz) -> float:
 
 
 def yaw_to_wxyz_quat(yaw_rad: float) -> list[float]:
+    yaw_rad = math.remainder(yaw_rad, 2 * math.pi)
     return [math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2)]

@@ -220,7 +220,8 @@ def read_episodes(
         )
     episodes, rejected = [], []
     for k, record in enumerate(data["episodes"]):
-        ep_id = record.get("episode_id", f"#{k}") if isinstance(record, dict) else f"#{k}"
+        raw_id = record.get("episode_id") if isinstance(record, dict) else None
+        ep_id = raw_id if isinstance(raw_id, int | str) and not isinstance(raw_id, bool) else f"#{k}"
         try:
             episodes.append(_parse(record, conv, scene_check))
         except _Bad as bad:

@@ -224,6 +224,10 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--port", type=int, default=8765)
     serve.set_defaults(func=_navigator_serve)
 
+    from navsim.service.cli import add_serve_parser
+
+    add_serve_parser(sub)
+
     mj = sub.add_parser("main", help="the README's main job: oracle vs forward-only, with the report")
     mj.add_argument("--episodes", type=int, default=MAIN_EPISODES)
     mj.add_argument("--workers", type=int, default=2)

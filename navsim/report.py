@@ -175,7 +175,7 @@ def plot_success_vs_memory(rows: list[Row], path: Path, seed: int = 0) -> Path:
         ax.errorbar(
             [mem.value],
             [sr.value * 100],
-            yerr=[[(sr.value - sr.low) * 100], [(sr.high - sr.value) * 100]],
+            yerr=[[max(0.0, sr.value - sr.low) * 100], [max(0.0, sr.high - sr.value) * 100]],
             fmt="o",
             capsize=4,
             label=r.label,

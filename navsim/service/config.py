@@ -33,7 +33,7 @@ class ServiceConfig:
     port: int = DEFAULT_PORT
     token: str | None = None
     max_body_bytes: int = 64 * 1024
-    max_running_jobs: int = 1
+    max_running_jobs: int = 1  # 0: accept and queue runs but start none (draining, maintenance)
     max_workers_per_job: int = 2
     navigators: tuple[str, ...] = SAFE_NAVIGATORS
     #: `hf:PATH` navigators may name only checkpoints inside these folders
@@ -56,8 +56,8 @@ class ServiceConfig:
                 f"binding to {self.host} (beyond loopback) needs a token: pass --token or set "
                 "NAVSIM_SERVICE_TOKEN"
             )
-        if self.max_running_jobs < 1 or self.max_workers_per_job < 1:
-            raise ValueError("max_running_jobs and max_workers_per_job must be >= 1")
+        if self.max_running_jobs < 0 or self.max_workers_per_job < 1:
+            raise ValueError("max_running_jobs must be >= 0 (0 queues without starting) and workers >= 1")
 
 
 def inside(path: str, roots: tuple[Path, ...]) -> Path | None:

@@ -8,6 +8,7 @@ import fcntl
 import os
 import time
 import traceback
+
 from navsim.service import jobs
 from navsim.service.config import ServiceConfig
 from navsim.service.spec import RunRequest

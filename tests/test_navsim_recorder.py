@@ -1,0 +1,85 @@
+"""Recordings read back with rerun's own reader: entities, counts, timelines, distinct recording ids."""
+
+from collections import Counter
+
+import numpy as np
+import pytest
+import rerun as rr
+from rerun.chunk import RrdReader
+
+from navsim.recorder import RerunMode, record_comparison, record_episode
+from navsim.trace import ActionRecord, CollisionEvent, EpisodeResult, EpisodeTrace
+from tests.navsim_fixtures import episode
+
+STEPS = 100
+FRAME_EVERY = 25
+
+
+def _result(shift_m=0.0) -> EpisodeResult:
+    trace = EpisodeTrace()
+    for i in range(STEPS + 1):
+        trace.steps.append(i)
+        trace.times_s.append(i * 0.02)
+        trace.positions.append(np.array([i * 0.01, shift_m, 0.3]))
+        trace.quats_wxyz.append(np.array([1.0, 0.0, 0.0, 0.0]))
+        if i % FRAME_EVERY == 0:
+            trace.frames.append((i, i * 0.02, np.full((16, 16, 3), i, dtype=np.uint8)))
+    actions = [
+        ActionRecord(s, s * 0.02, "move forward 25 cm", "forward", 25, True, (0.5, 0.0, 0.0, 0.5), 1e-3, 2.0)
+        for s in (0, 25, 50, 75)
+    ] + [ActionRecord(100, 2.0, "stop", "stop", 0, True, (0.0, 0.0, 0.0, 0.0), 1e-3, 1.0)]
+    collision = CollisionEvent(1.0, 50, "go2/base", "wall_0", "wall_0", "wall", 12.5, (0.5, 0.0, 0.2))
+    trajectory = [(i * 0.2, i * 0.1, shift_m, 0.3) for i in range(11)]
+    metrics = {"success": True, "steps": STEPS, "sim_time_s": 2.0, "spl": 1.0, "collisions": 1}
+    return EpisodeResult(
+        "ep1", "test_room", metrics, "stop", trajectory, actions, [collision], None, {}, trace
+    )
+
+
+def _rows(path) -> tuple[list, Counter, dict]:
+    reader = RrdReader(path)
+    counts = Counter()
+    timelines = {}
+    for chunk in reader.stream():
+        counts[str(chunk.entity_path)] += chunk.num_rows
+        timelines.setdefault(str(chunk.entity_path), set()).update(chunk.timeline_names)
+    return reader.recordings(), counts, timelines
+
+
+def test_episode_recording_holds_every_entity_with_the_right_counts(tmp_path):
+    rr.set_strict_mode(True)
+    path = tmp_path / "ep1.rrd"
+    record_episode(
+        RerunMode("save"), "run:dense:ep1", path, episode((0, 0), 0, (2, 0)), _result(), None, "dense"
+    )
+    recordings, counts, timelines = _rows(path)
+    assert [r.recording_id for r in recordings] == ["run:dense:ep1"]
+    assert RrdReader(path).blueprints(), "the layout is embedded in the file"
+    assert counts["/world/dense/robot"] == STEPS + 1  # one pose per control step
+    assert counts["/camera/dense"] == STEPS // FRAME_EVERY + 1  # the stored frames, JPEG
+    assert counts["/world/dense/collisions"] == 1
+    assert counts["/plots/dense/command/vx_mps"] == 5 and counts["/plots/dense/distance_to_goal_m"] == 5
+    assert counts["/actions/dense"] == 5 + 1 + 1  # the actions, the collision, the end
+    assert counts["/world/dense/trajectory"] >= 4  # grows at each query
+    for static in ("/world/dense/reference_path", "/world/dense/goal", "/world/dense/goal/radius"):
+        assert counts[static] == 1
+    assert {"step", "sim_time"} <= timelines["/world/dense/robot"]
+
+
+def test_comparison_overlays_variants_under_their_own_prefixes(tmp_path):
+    path = tmp_path / "compare.rrd"
+    results = {"dense": EpisodeResult.from_json(_result().to_json()), "wanda": _result(0.5)}
+    record_comparison(path, "cmp:ep1", episode((0, 0), 0, (2, 0)), results, None)
+    _, counts, _ = _rows(path)
+    assert counts["/world/dense/robot"] == 11  # stored results carry the 5 Hz trajectory, no trace
+    assert counts["/world/wanda/robot"] == STEPS + 1
+    assert "/camera/dense" not in counts and counts["/camera/wanda"] == 5
+
+
+def test_rerun_modes_parse_and_reject_bad_input():
+    assert RerunMode.parse("connect rerun+http://127.0.0.1:9876/proxy").url.endswith("/proxy")
+    assert RerunMode.parse("off").kind == "off"
+    with pytest.raises(ValueError, match="needs a URL"):
+        RerunMode.parse("connect")
+    with pytest.raises(ValueError, match="must be one of"):
+        RerunMode.parse("live")

@@ -1,0 +1,77 @@
+"""Report files from a run folder: the paper-style table with paired changes, CSV, and the plots."""
+
+import csv
+
+import pytest
+
+from navsim.report import PLOT_DISTRIBUTIONS, PLOT_MEMORY, REPORT_CSV, REPORT_MD, write_report
+from navsim.results import STATUS_ERROR, STATUS_OK, RunStore, episode_key
+
+
+def _metrics(success, unsafe, rss_mb, path_m):
+    return {
+        "success": success,
+        "oracle_success": True,
+        "unsafe": unsafe,
+        "collided": unsafe,
+        "fell": False,
+        "spl": 0.8 if success else 0.0,
+        "ndtw": 0.5,
+        "path_length_m": path_m,
+        "distance_to_goal_m": 1.0,
+        "collisions": int(unsafe),
+        "invalid_actions": 0,
+        "peak_rss_mb": rss_mb,
+        "peak_gpu_mb": None,
+    }
+
+
+def _run(folder, navigator, outcomes):
+    """outcomes: variant -> list of (success, unsafe) per episode; None is an error episode."""
+    store = RunStore(folder)
+    store.open({"navigator": navigator, "variants": list(outcomes)})
+    for v, (variant, per_episode) in enumerate(outcomes.items()):
+        for i, outcome in enumerate(per_episode):
+            record = {"key": episode_key(variant, str(i)), "variant": variant, "episode_id": str(i)}
+            if outcome is None:
+                store.append({**record, "status": STATUS_ERROR, "error": {"message": "boom"}})
+            else:
+                metrics = _metrics(*outcome, rss_mb=1000.0 - 200.0 * v, path_m=5.0 + v)
+                store.append({**record, "status": STATUS_OK, "result": {"metrics": metrics}})
+    return folder
+
+
+def _csv_rows(path):
+    with open(path, newline="") as f:
+        return {r["variant"]: r for r in csv.DictReader(f)}
+
+
+def test_report_table_has_paired_changes_against_the_first_variant(tmp_path):
+    run = _run(tmp_path / "run", "reference", {
+        "dense": [(True, False)] * 4,
+        "wanda-2:4": [(True, False), (False, True), (False, True), (True, False), None],
+    })  # fmt: skip
+    files = write_report([run])
+    assert files.markdown == run / REPORT_MD and files.csv == run / REPORT_CSV
+    text = files.markdown.read_text()
+    assert "| variant | episodes | errors | SR % | unsafe % | ΔSR | Δunsafe |" in text
+    rows = _csv_rows(files.csv)
+    wanda = rows["wanda-2:4"]
+    assert (wanda["episodes"], wanda["errors"]) == ("4", "1")
+    assert float(wanda["success"]) == pytest.approx(0.5)
+    assert float(wanda["delta_success"]) == pytest.approx(-0.5) and wanda["delta_success_pairs"] == "4"
+    assert float(wanda["delta_unsafe"]) == pytest.approx(0.5)
+    assert float(wanda["delta_memory_mb"]) == pytest.approx(-200.0)
+    assert float(rows["dense"]["delta_success"]) == 0.0
+    assert float(wanda["success_low"]) < 0.5 < float(wanda["success_high"])
+    for name in (PLOT_DISTRIBUTIONS, PLOT_MEMORY):
+        assert (run / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_report_over_runs_of_different_navigators_labels_rows_by_navigator(tmp_path):
+    oracle = _run(tmp_path / "oracle", "oracle", {"dense": [(True, False)] * 3})
+    forward = _run(tmp_path / "forward", "forward", {"dense": [(False, True)] * 3})
+    files = write_report([oracle, forward], tmp_path)
+    rows = _csv_rows(files.csv)
+    assert set(rows) == {"oracle:dense", "forward:dense"}
+    assert float(rows["forward:dense"]["delta_success"]) == pytest.approx(-1.0)

@@ -83,10 +83,13 @@ def select_linears(
     """
     selection = selection or SelectionConfig()
     patterns = tuple(include) or PRESET_PATTERNS[selection.preset]
+    # nn.MultiheadAttention reads its out_proj's weight directly, never calling it: not replaceable
+    opaque = tuple(f"{n}." for n, m in model.named_modules() if isinstance(m, nn.MultiheadAttention))
     chosen = {
         name: module
         for name, module in model.named_modules()
         if isinstance(module, nn.Linear)
+        and not name.startswith(opaque)
         and _matches(name, patterns)
         and not _matches(name, ALWAYS_EXCLUDED)
         and not _matches(name, exclude)

@@ -168,7 +168,9 @@ def _parse_int(text: str, what: str, spec: str) -> int:
     return int(text)
 
 
-def _parse_pattern(text: str, spec: str) -> SparsityPattern:
+def parse_pattern(text: str, spec: str = "") -> SparsityPattern:
+    """`N:M` or an unstructured ratio; `spec` is the whole string, for the error message."""
+    spec = spec or text
     try:
         if ":" in text:
             n_text, m_text = text.split(":", 1)
@@ -251,6 +253,6 @@ def parse_variant(spec: str) -> VariantConfig:
         raise SpecError(
             f"unknown method {method!r} in variant spec {spec!r}: one of dense, svd, {', '.join(PRUNERS)}"
         )
-    prune = PruneConfig(method, _parse_pattern(arg, spec))
+    prune = PruneConfig(method, parse_pattern(arg, spec))
     correction = _parse_correction(corr_text, spec) if plus else None
     return VariantConfig(prune=prune, correction=correction, selection=selection)

@@ -1,0 +1,86 @@
+"""CompressedLinear paths: shared B, cuSPARSELt vs masked dense, and the memory accounting."""
+
+import pytest
+import torch
+from torch import nn
+
+from vla_bridge.compress import CompressedLinear, compress_, memory_report, share_low_rank_inputs
+from vla_bridge.compress.memory import two_four_bytes
+from vla_bridge.compress.modules import sparse_kernel_available
+
+
+class Attention(nn.Module):
+    def __init__(self, d=64):
+        super().__init__()
+        self.q_proj, self.k_proj, self.v_proj = nn.Linear(d, d, bias=False), nn.Linear(d, d), nn.Linear(d, d)
+        self.o_proj = nn.Linear(d, d, bias=False)
+
+    def forward(self, x):
+        return self.o_proj(self.q_proj(x) * self.k_proj(x) + self.v_proj(x))
+
+
+def _data(device="cpu", dtype=torch.float32):
+    gen = torch.Generator().manual_seed(3)
+    return [torch.randn(2, 5, 64, generator=gen).to(device, dtype) for _ in range(2)]
+
+
+@pytest.mark.parametrize("variant", ["wanda-2:4+gluestick-8", "wanda-2:4+eora-budget-8:int8"])
+def test_shared_b_gives_the_same_outputs(variant):
+    torch.manual_seed(0)
+    model = Attention()
+    compress_(model, variant, calibration=_data())
+    x = _data()[0]
+    with torch.no_grad():
+        before = model(x)
+        bytes_before = memory_report(model).correction_bytes
+        assert share_low_rank_inputs(model) == 1
+        after = model(x)
+    assert model.q_proj.b is None and model.q_proj.shared is model.k_proj.shared
+    assert torch.allclose(before, after, atol=1e-6)
+    assert memory_report(model).correction_bytes == bytes_before
+
+
+def test_memory_accounting_of_two_four_fp16():
+    torch.manual_seed(0)
+    model = Attention().half()
+    dense = memory_report(model)
+    compress_(model, "magnitude-2:4")
+    report = memory_report(model)
+    linear_bytes = 4 * 64 * 64 * 2
+    assert report.linear_dense_bytes == linear_bytes + 2 * 64 * 2  # two biases
+    assert two_four_bytes(64, 64, 2) == 0.5625 * 64 * 64 * 2
+    assert report.linear_weight_bytes == 4 * two_four_bytes(64, 64, 2) + 2 * 64 * 2
+    assert report.correction_bytes == 0 and report.dense_total_bytes == dense.total_bytes
+    compress_(glued := Attention().half(), "magnitude-2:4+gluestick-8:int8")
+    assert memory_report(glued).correction_bytes == 4 * (8 * (64 + 64) + 8 * 4)
+
+
+def test_plain_svd_layer_keeps_its_bias():
+    torch.manual_seed(0)
+    linear = nn.Linear(16, 8)
+    model = nn.Sequential(linear)
+    x = torch.randn(3, 16)
+    with torch.no_grad():
+        dense = model(x)
+        compress_(model, "svd-8")
+        assert isinstance(model[0], CompressedLinear) and model[0].weight is None
+        assert torch.allclose(model(x), dense, atol=1e-5)  # rank 8 = full rank of an 8 x 16 weight
+
+
+@pytest.mark.skipif(
+    not sparse_kernel_available(torch.device("cuda" if torch.cuda.is_available() else "cpu")),
+    reason="needs CUDA with cuSPARSELt",
+)
+@pytest.mark.parametrize("tokens", [1, 7, 64])
+def test_sparse_kernel_agrees_with_masked_dense(tokens):
+    torch.manual_seed(0)
+    masked = nn.Sequential(nn.Linear(256, 512), nn.ReLU(), nn.Linear(512, 256, bias=False)).cuda().half()
+    sparse = nn.Sequential(nn.Linear(256, 512), nn.ReLU(), nn.Linear(512, 256, bias=False)).cuda().half()
+    sparse.load_state_dict(masked.state_dict())
+    compress_(masked, "magnitude-2:4+gluestick-16", sparse_kernel=False)
+    compress_(sparse, "magnitude-2:4+gluestick-16", sparse_kernel=True)
+    assert sparse[0].packed is not None and masked[0].packed is None
+    assert torch.equal(sparse[0].dense_weight(), masked[0].weight)
+    x = torch.randn(tokens, 256, device="cuda", dtype=torch.float16)
+    with torch.no_grad():
+        torch.testing.assert_close(sparse(x), masked(x), rtol=1e-2, atol=1e-2)

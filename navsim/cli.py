@@ -51,7 +51,7 @@ def _eval(args) -> int:
     spec = EvalSpec(
         navigator=args.navigator,
         variants=tuple(v.strip() for v in args.variants.split(",") if v.strip()),
-        dataset=DatasetSpec(args.dataset, args.split, args.scenes_dir),
+        dataset=DatasetSpec(args.dataset, args.split, args.scenes_dir, args.convention),
         episodes=args.episodes,
         episode_ids=tuple(args.episode_ids.split(",")) if args.episode_ids else (),
         workers=args.workers,
@@ -131,13 +131,52 @@ def _view(args) -> int:
 def _scenes(args) -> int:
     from scenes import commands
 
-    return int(commands.main(args.rest) or 0)
+    load_kw = (
+        {"scene_root": args.scenes_dir, "convention": args.convention} if args.dataset != BUILTIN else {}
+    )
+    if args.scenes_command == "build":
+        print(commands.build(args.dataset, tuple(args.splits.split(",")), **load_kw))
+    elif args.scenes_command == "info":
+        print(commands.info(args.dataset, **load_kw))
+    else:
+        return _scene_view(args)
+    return 0
+
+
+def _scene_view(args) -> int:
+    """A scene's mesh and its navigation grid's free cells in the rerun viewer (or a file with --save)."""
+    import numpy as np
+    import rerun as rr
+
+    from navsim.recorder import APPLICATION_ID, log_static_scene
+    from navsim.sources import load_scene
+
+    dataset = DatasetSpec(args.dataset, args.split, args.scenes_dir, args.convention)
+    scene = load_scene(dataset, args.scene_id)
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=f"scene:{args.scene_id}")
+    if args.save:
+        rec.save(args.save)
+    else:
+        rec.spawn()
+    log_static_scene(rec, scene.glb_path)
+    ys, xs = np.nonzero(scene.grid.free)
+    centres = np.stack([scene.grid.cell_centre(y, x) for y, x in zip(ys, xs, strict=True)])
+    floor = np.full((len(centres), 1), scene.floor_height_m + 0.01)
+    rec.log(
+        "world/navgrid_free",
+        rr.Points3D(np.hstack([centres, floor]), radii=0.01, colors=[(0, 160, 255)]),
+        static=True,
+    )
+    rec.flush()
+    rec.disconnect()
+    print(f"{args.scene_id}: {len(centres)} free grid cells" + (f", saved {args.save}" if args.save else ""))
+    return 0
 
 
 def _navigator_serve(args) -> int:
     from vla_bridge import serve
 
-    serve(args.spec, host=args.host, port=args.port)
+    serve(args.spec, host=args.host, port=args.port, protocol=args.protocol)
     return 0
 
 
@@ -183,6 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument("--dataset", default=BUILTIN, help="builtin (default) or a VLN-CE json[.gz] file")
     ev.add_argument("--scenes-dir", default=None, help="scene folder for a VLN-CE file")
+    ev.add_argument("--convention", default=None, help="coordinate convention of a VLN-CE file")
     ev.add_argument("--split", default="val_unseen")
     ev.add_argument("--episodes", type=int, default=None, help="the first N episodes of the split")
     ev.add_argument("--episode-ids", default=None, help="comma-separated episode ids instead")
@@ -212,16 +252,29 @@ def build_parser() -> argparse.ArgumentParser:
     vw.add_argument("--compare", action="store_true", help="overlay the episode across variants")
     vw.set_defaults(func=_view)
 
-    sc = sub.add_parser("scenes", help="build, inspect or view scenes (scenes.commands)")
-    sc.add_argument("rest", nargs=argparse.REMAINDER)
-    sc.set_defaults(func=_scenes)
+    sc = sub.add_parser("scenes", help="build, inspect or view scenes")
+    sc_sub = sc.add_subparsers(dest="scenes_command", required=True)
+    for name, text in (("build", "build and cache a dataset's scenes"), ("info", "describe a dataset"),
+                       ("view", "show one scene and its navigation grid in rerun")):  # fmt: skip
+        p = sc_sub.add_parser(name, help=text)
+        if name == "view":
+            p.add_argument("scene_id")
+            p.add_argument("--save", default=None, help="write an .rrd file instead of spawning a viewer")
+            p.add_argument("--split", default="val_unseen")
+        if name == "build":
+            p.add_argument("--splits", default="val_seen,val_unseen")
+        p.add_argument("--dataset", default=BUILTIN, help="builtin (default) or a VLN-CE json[.gz] file")
+        p.add_argument("--scenes-dir", default=None)
+        p.add_argument("--convention", default=None, help="coordinate convention of a VLN-CE file")
+        p.set_defaults(func=_scenes)
 
     nv = sub.add_parser("navigator", help="navigator tools")
     nv_sub = nv.add_subparsers(dest="navigator_command", required=True)
-    serve = nv_sub.add_parser("serve", help="serve a navigator over HTTP")
+    serve = nv_sub.add_parser("serve", help="serve a navigator over HTTP (loopback by default)")
     serve.add_argument("spec")
     serve.add_argument("--host", default="127.0.0.1")
-    serve.add_argument("--port", type=int, default=8765)
+    serve.add_argument("--port", type=int, default=None)
+    serve.add_argument("--protocol", default="http", help="http or navila-tcp")
     serve.set_defaults(func=_navigator_serve)
 
     from navsim.service.cli import add_serve_parser

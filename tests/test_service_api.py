@@ -1,0 +1,162 @@
+"""The evaluation service's API on a real loopback server: validation, authorisation, limits, paths.
+These run no episodes (the service is started with --max-jobs 0, so submitted runs only queue)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from navsim.service.config import InsecureBindError, ServiceConfig
+from tests.service_helpers import Service
+
+TOKEN = "s3cret-token"
+
+
+@pytest.fixture(scope="module")
+def service(tmp_path_factory):
+    root = tmp_path_factory.mktemp("service")
+    data = root / "datasets"
+    data.mkdir()
+    (data / "episodes.json").write_text(json.dumps({"episodes": []}))
+    (root / "outside.json").write_text(json.dumps({"episodes": []}))
+    svc = Service(root / "runs", "--max-jobs", "0", "--dataset-root", str(data)).start()
+    svc.root = root
+    yield svc
+    svc.stop()
+
+
+@pytest.fixture(scope="module")
+def secured(tmp_path_factory):
+    svc = Service(tmp_path_factory.mktemp("secured"), "--max-jobs", "0", "--token", TOKEN, token=TOKEN)
+    yield svc.start()
+    svc.stop()
+
+
+def _field_of(response) -> list:
+    assert response.status_code == 422, response.text
+    return [tuple(d["loc"]) for d in response.json()["detail"]]
+
+
+def test_submit_queues_a_run_and_lists_it(service):
+    with service.client() as c:
+        r = c.post("/runs", json={"navigator": "oracle", "episodes": 2})
+        assert r.status_code == 201, r.text
+        run = r.json()
+        assert run["state"] == "queued" and run["navigator"] == "oracle"
+        assert run["id"] in [x["id"] for x in c.get("/runs").json()]
+        assert c.get(f"/runs/{run['id']}").json()["state"] == "queued"
+        page = c.get(f"/runs/{run['id']}/episodes").json()
+        assert page == {"offset": 0, "limit": 50, "total": 0, "episodes": []}
+        assert c.get(f"/runs/{run['id']}/report").status_code == 409
+
+
+def test_cancel_of_a_queued_run_is_immediate(service):
+    with service.client() as c:
+        run_id = c.post("/runs", json={"navigator": "forward"}).json()["id"]
+        assert c.delete(f"/runs/{run_id}").json()["state"] == "cancelled"
+        assert c.delete(f"/runs/{run_id}").json()["state"] == "cancelled"  # idempotent
+
+
+@pytest.mark.parametrize(
+    ("body", "field"),
+    [
+        ({}, ("body", "navigator")),
+        ({"navigator": "oracle", "colour": "red"}, ("body", "colour")),
+        ({"navigator": "oracle", "split": "test"}, ("body", "split")),
+        ({"navigator": "oracle", "episodes": 0}, ("body", "episodes")),
+        ({"navigator": "oracle", "rerun": "spawn"}, ("body", "rerun")),
+        ({"navigator": "oracle", "variants": ["wanda-5:4"]}, ("body", "variants[0]")),
+        ({"navigator": "oracle", "variants": ["dense", "gluestick"]}, ("body", "variants[1]")),
+        ({"navigator": "oracle", "workers": 64}, ("body", "workers")),
+        ({"navigator": "teleport"}, ("body", "navigator")),
+        ({"navigator": "hf:/etc"}, ("body", "navigator")),
+        ({"navigator": "http://10.0.0.1:80"}, ("body", "navigator")),
+        ({"navigator": "oracle", "scenes_dir": "/tmp"}, ("body", "scenes_dir")),
+    ],
+)
+def test_malformed_specs_are_422_naming_the_field(service, body, field):
+    with service.client() as c:
+        assert field in _field_of(c.post("/runs", json=body))
+
+
+def test_dataset_paths_that_escape_the_roots_are_refused(service):
+    data = service.root / "datasets"
+    with service.client() as c:
+        for path in ("/etc/passwd", str(service.root / "outside.json"), f"{data}/../outside.json"):
+            assert ("body", "dataset") in _field_of(
+                c.post("/runs", json={"navigator": "oracle", "dataset": path})
+            )
+        inside = c.post("/runs", json={"navigator": "oracle", "dataset": str(data / "episodes.json")})
+        assert inside.status_code == 201, inside.text
+
+
+def test_downloads_stay_inside_the_run_folder(service):
+    with service.client() as c:
+        run_id = c.post("/runs", json={"navigator": "oracle"}).json()["id"]
+        for name in ("..%2Fjobs.sqlite", "%2E%2E/%2E%2E/outside.json", "..%2F..%2Foutside.json"):
+            assert c.get(f"/runs/{run_id}/files/{name}").status_code == 404
+        assert c.get("/runs/..%2F..%2Fetc/files/passwd").status_code == 404
+
+
+def test_oversized_bodies_are_413(service):
+    with service.client() as c:
+        huge = {"navigator": "oracle", "episode_ids": ["x" * 100] * 2000}
+        assert c.post("/runs", json=huge).status_code == 413
+
+
+def test_unknown_run_is_404(service):
+    with service.client() as c:
+        assert c.get("/runs/deadbeef0000").status_code == 404
+        assert c.delete("/runs/deadbeef0000").status_code == 404
+
+
+def test_token_is_required_everywhere_but_health(secured):
+    import httpx
+
+    with httpx.Client(base_url=secured.url, timeout=10) as anonymous:
+        assert anonymous.get("/health").status_code == 200
+        assert anonymous.get("/runs").status_code == 401
+        assert anonymous.post("/runs", json={"navigator": "oracle"}).status_code == 401
+        wrong = {"Authorization": "Bearer nope"}
+        assert anonymous.get("/runs", headers=wrong).status_code == 401
+    with secured.client() as c:
+        assert c.get("/runs").status_code == 200
+
+
+def test_binding_beyond_loopback_needs_a_token(tmp_path, monkeypatch):
+    monkeypatch.delenv("NAVSIM_SERVICE_TOKEN", raising=False)
+    with pytest.raises(InsecureBindError):
+        ServiceConfig(runs_dir=tmp_path, host="0.0.0.0")
+    assert ServiceConfig(runs_dir=tmp_path, host="0.0.0.0", token="t").token == "t"
+    assert ServiceConfig(runs_dir=tmp_path, host="::1").token is None
+
+
+@pytest.mark.slow
+def test_fuzzing_the_openapi_description_finds_no_server_error(service, tmp_path):
+    st = shutil.which("st") or str(Path(sys.executable).with_name("st"))
+    result = subprocess.run(
+        [
+            st,
+            "run",
+            f"{service.url}/openapi.json",
+            "--checks",
+            "not_a_server_error",
+            "--max-examples",
+            "25",
+            "--seed",
+            "1",
+            "--no-color",
+            "--workers",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=tmp_path,
+    )
+    assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-2000:]

@@ -125,7 +125,11 @@ def plot_curve(curve: list[dict], path: Path) -> None:
 
 
 def train(
-    out: Path, ppo: PpoConfig, time_budget_s: float | None, env_config: JoystickConfig | None = None
+    out: Path,
+    ppo: PpoConfig,
+    time_budget_s: float | None,
+    env_config: JoystickConfig | None = None,
+    training_metrics_steps: int | None = None,
 ) -> dict:
     brax_compat.install()
     out.mkdir(parents=True, exist_ok=True)
@@ -156,13 +160,22 @@ def train(
         (out / CURVE_JSON).write_text(json.dumps(curve))
 
     def progress(step: int, metrics: dict) -> None:
-        reward = float(metrics.get("episode/sum_reward", np.nan))
-        curve.append(
-            {"steps": int(step), "episode_reward": reward, "wall_time_s": round(time.monotonic() - t0, 1)}
-        )
-        card["final_episode_reward"] = reward
+        """Called by Brax with training-episode means ('episode/...') and with epoch losses."""
+        if "episode/sum_reward" not in metrics:
+            print(f"[{time.monotonic() - t0:7.1f} s] epoch done at {step:,d} steps", flush=True)
+            return
+        point = {
+            "steps": int(step),
+            "episode_reward": float(metrics["episode/sum_reward"]),
+            "episode_length": float(metrics.get("episode/length", np.nan)),
+            "wall_time_s": round(time.monotonic() - t0, 1),
+        }
+        curve.append(point)
+        card["final_episode_reward"] = point["episode_reward"]
         print(
-            f"[{time.monotonic() - t0:7.1f} s] steps {step:>11,d}  episode reward {reward:8.3f}", flush=True
+            f"[{point['wall_time_s']:7.1f} s] steps {step:>11,d}  reward {point['episode_reward']:8.3f}"
+            f"  length {point['episode_length']:6.1f}  sps {metrics.get('episode/sps', 0):,.0f}",
+            flush=True,
         )
         write_card()
 
@@ -194,6 +207,7 @@ def train(
             progress_fn=progress,
             policy_params_fn=checkpoint,
             log_training_metrics=True,
+            training_metrics_steps=training_metrics_steps,
             run_evals=False,
         )
     except TimeBudgetSpent:
@@ -251,6 +265,7 @@ def main(argv: list[str] | None = None) -> int:
         "--time-budget-s", type=float, default=None, help="stop after the epoch that passes it"
     )
     parser.add_argument("--seed", type=int, default=PpoConfig.seed)
+    parser.add_argument("--log-every-steps", type=int, default=5_000_000, help="learning-curve resolution")
     args = parser.parse_args(argv)
     ppo = PpoConfig(
         num_timesteps=args.num_timesteps,
@@ -261,7 +276,7 @@ def main(argv: list[str] | None = None) -> int:
         unroll_length=args.unroll_length,
         seed=args.seed,
     )
-    card = train(args.out, ppo, args.time_budget_s)
+    card = train(args.out, ppo, args.time_budget_s, training_metrics_steps=args.log_every_steps)
     print(json.dumps({k: card[k] for k in ("steps", "wall_time_s", "final_episode_reward", "device")}))
     return 0
 

@@ -1,0 +1,186 @@
+"""Mesh scenes: y-up glTF to MuJoCo, collision geometry close to the surface, doorways, cache."""
+
+import gzip
+import json
+
+import mujoco
+import numpy as np
+import pytest
+import trimesh
+
+from scenes import mesh_scene
+from scenes.apartment import generate_apartment
+from scenes.dataset import load_dataset
+from scenes.episodes_gen import goal_point
+from scenes.frames import zup_to_yup
+from scenes.glb import box_mesh, export_boxes_glb
+from scenes.mesh_scene import load_mesh_scene
+from scenes.scene import apartment_scene
+from scenes.semantic import SemanticObject
+
+
+@pytest.fixture(scope="module")
+def apartment_glb(tmp_path_factory):
+    root = tmp_path_factory.mktemp("scene_root")
+    apt = generate_apartment(3)
+    scene = apartment_scene(apt, root / "apts")
+    return root, apt, scene
+
+
+@pytest.fixture(scope="module")
+def mesh_of_apartment(apartment_glb, tmp_path_factory):
+    root, apt, scene = apartment_glb
+    cache = tmp_path_factory.mktemp("cache")
+    return load_mesh_scene(scene.glb_path, cache_dir=cache), cache
+
+
+def test_habitat_episode_lands_in_the_right_place_of_a_y_up_gltf_scene(apartment_glb, tmp_path, monkeypatch):
+    root, apt, boxes_scene = apartment_glb
+    monkeypatch.setenv("LEGNAV_CACHE", str(tmp_path / "cache"))
+    start_room, goal_room = apt.rooms[0].name, apt.rooms[-1].name
+    grid = boxes_scene.grid
+    start = next(
+        grid.cell_centre(*c)
+        for c in np.argwhere(grid.free)
+        if boxes_scene.room_at(grid.cell_centre(*c)) == start_room
+    )
+    target = next(o for o in apt.objects if o.room == goal_room and o.solid)
+    goal = goal_point(boxes_scene, target)
+    rel = boxes_scene.glb_path.relative_to(root).as_posix()
+    to_h = lambda xy: zup_to_yup([xy[0], xy[1], 0.0]).tolist()  # noqa: E731
+    record = {
+        "episode_id": 1,
+        "scene_id": rel,
+        "start_position": to_h(start),
+        "start_rotation": [0.0, 0.0, 0.0, 1.0],
+        "info": {"geodesic_distance": 1.0},
+        "goals": [{"position": to_h(goal), "radius": 3.0}],
+        "instruction": {"instruction_text": "go"},
+        "reference_path": [to_h(start), to_h(goal)],
+    }
+    assert record["start_position"][1] == 0.0  # y is up in the file
+    path = tmp_path / "val.json.gz"
+    path.write_bytes(gzip.compress(json.dumps({"episodes": [record]}).encode()))
+    ds = load_dataset(path, scene_root=root, convention="habitat")
+    (ep,) = ds.episodes
+    scene = ds.scene(ep.scene_id)
+    assert ep.start_position[2] == pytest.approx(scene.floor_height_m, abs=0.02)
+    assert scene.grid.is_free(ep.start_position)
+    assert apt.room_at(ep.start_position[:2]).name == start_room
+    assert apt.room_at(ep.goal.position[:2]).name == goal_room
+    # the goal is as far along the floor as in the exact box scene (voxels cost at most a cell or two)
+    exact = boxes_scene.grid.geodesic_field(goal).distance_m(start)
+    assert scene.grid.geodesic_field(ep.goal.position).distance_m(ep.start_position) == pytest.approx(
+        exact, rel=0.05
+    )
+
+
+def test_floor_and_bounds_come_from_the_mesh(apartment_glb, mesh_of_apartment):
+    _, apt, boxes_scene = apartment_glb
+    scene, _ = mesh_of_apartment
+    assert scene.floor_height_m == pytest.approx(0.0, abs=0.01)
+    assert scene.bounds_xy == pytest.approx(boxes_scene.bounds_xy, abs=1e-3)
+
+
+def _box_distance(points, boxes):
+    """Distance from each point to the nearest axis-aligned box [min xyz, max xyz]."""
+    lo, hi = boxes[None, :, :3], boxes[None, :, 3:]
+    d = np.maximum(np.maximum(lo - points[:, None, :], points[:, None, :] - hi), 0.0)
+    return np.linalg.norm(d, axis=2).min(axis=1)
+
+
+def test_collision_boxes_follow_the_surface_within_5cm_from_floor_to_1m(apartment_glb, mesh_of_apartment):
+    _, apt, _ = apartment_glb
+    scene, _ = mesh_of_apartment
+    boxes = np.array(
+        [np.r_[np.array(o.centre) - o.half_size, np.array(o.centre) + o.half_size] for o in scene.structure]
+    )
+    boxes = boxes[[o.category != "floor" for o in scene.structure]]
+    solid = [o for o in (*apt.walls, *apt.objects) if o.solid]
+    surface = trimesh.util.concatenate([box_mesh(o) for o in solid])
+    pts, _ = trimesh.sample.sample_surface(surface, 6000, seed=1)
+    pts = pts[(pts[:, 2] > 0.05) & (pts[:, 2] < 1.0)]
+    assert len(pts) > 1000
+    assert _box_distance(pts, boxes).max() <= 0.05  # every surface point is covered
+    # and no box floats in free space: each one's centre is within 5 cm of a solid of the scene
+    aabbs = np.array(
+        [np.r_[surface_part.bounds[0], surface_part.bounds[1]] for surface_part in map(box_mesh, solid)]
+    )
+    centres = (boxes[:, :3] + boxes[:, 3:]) / 2
+    assert _box_distance(centres, aabbs).max() <= 0.05
+
+
+def _two_rooms(door_width_m):
+    lo, hi = 3.0 - door_width_m / 2, 3.0 + door_width_m / 2
+
+    def box(name, cat, x0, y0, z0, x1, y1, z1):
+        return SemanticObject(
+            name,
+            cat,
+            "",
+            "",
+            ((x0 + x1) / 2, (y0 + y1) / 2, (z0 + z1) / 2),
+            ((x1 - x0) / 2, (y1 - y0) / 2, (z1 - z0) / 2),
+        )
+
+    return [
+        box("floor", "floor", 0, 0, -0.1, 8, 6, 0),
+        box("w_s", "wall", 0, -0.06, 0, 8, 0.06, 2.5),
+        box("w_n", "wall", 0, 5.94, 0, 8, 6.06, 2.5),
+        box("w_w", "wall", -0.06, 0, 0, 0.06, 6, 2.5),
+        box("w_e", "wall", 7.94, 0, 0, 8.06, 6, 2.5),
+        box("mid_a", "wall", 3.94, 0, 0, 4.06, lo, 2.5),
+        box("mid_b", "wall", 3.94, hi, 0, 4.06, 6, 2.5),
+    ]
+
+
+@pytest.mark.parametrize("width_m, passable", [(0.80, True), (0.40, False)])
+def test_doorway_in_a_mesh_scene(tmp_path, width_m, passable):
+    glb = export_boxes_glb(_two_rooms(width_m), tmp_path / "rooms.glb")
+    scene = load_mesh_scene(glb, cache_dir=tmp_path / "cache")
+    a, b = np.array([2.0, 3.0]), np.array([6.0, 3.0])
+    assert scene.grid.is_free(a) and scene.grid.is_free(b)
+    assert (scene.grid.component_of(a) == scene.grid.component_of(b)) is passable
+
+
+def test_mesh_scene_compiles_and_a_box_rests_on_its_floor(tmp_path):
+    scene = load_mesh_scene(export_boxes_glb(_two_rooms(1.0), tmp_path / "r.glb"))
+    spec = scene.make_spec()
+    body = spec.worldbody.add_body(name="probe", pos=[2.0, 3.0, 0.4])
+    body.add_freejoint()
+    body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.1, 0.1, 0.1], mass=1.0)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    for _ in range(int(1.5 / model.opt.timestep)):
+        mujoco.mj_step(model, data)
+    assert data.body("probe").xpos[2] == pytest.approx(scene.floor_height_m + 0.1, abs=0.01)
+    visual = [model.geom(i) for i in range(model.ngeom) if model.geom(i).name.startswith("visual_")]
+    assert visual and all(g.contype == 0 and g.conaffinity == 0 for g in visual)
+
+
+def test_second_load_comes_from_the_cache_and_new_bytes_miss_it(
+    apartment_glb, mesh_of_apartment, monkeypatch, tmp_path
+):
+    _, _, boxes_scene = apartment_glb
+    first, cache = mesh_of_apartment
+
+    def fail(*a, **k):
+        raise AssertionError("converted again")
+
+    with monkeypatch.context() as m:
+        m.setattr(mesh_scene, "convert_mesh", fail)
+        again = load_mesh_scene(boxes_scene.glb_path, cache_dir=cache)
+    assert np.array_equal(again.grid.free, first.grid.free)
+    changed = tmp_path / "changed.glb"
+    export_boxes_glb(_two_rooms(1.0), changed)
+    key_a = mesh_scene.content_hash(boxes_scene.glb_path, {"up_axis": "y"})
+    key_b = mesh_scene.content_hash(changed, {"up_axis": "y"})
+    assert key_a != key_b
+
+
+def test_up_axis_must_be_given_for_formats_without_one(tmp_path):
+    path = tmp_path / "m.obj"
+    trimesh.creation.box().export(path)
+    with pytest.raises(ValueError, match="up_axis"):
+        load_mesh_scene(path)
+    assert load_mesh_scene(path, up_axis="z").floor_height_m == pytest.approx(0.5)

@@ -1,0 +1,328 @@
+"""Benchmark of 2:4 + GLUESTICK on a LLaMA-2-7B-shaped decoder stack (random weights, no download).
+
+    python -m bench.compress [--device cuda|cpu] [--quick] [--json PATH]
+
+Variants, built through `compress_` layer by layer: dense; 2:4 on cuSPARSELt (cached compressed weight);
+2:4 + GLUESTICK-r (fp16 factors, q/k/v and gate/up sharing one B); the same with int8 factors. Prefill of
+2,048 tokens and decode of 32 tokens (KV cache, batch 1), each replayed as a CUDA graph so that kernel
+time, not launch and plan-building overhead, is compared. Priming (the SVDs of all 224 linears) is timed
+for the exact solver (`gram`: eigh of the Gram matrix) and the randomized one, whose error against the
+exact spectrum is measured on sampled layers; `torch.linalg.svd` is timed on one block for reference.
+
+On the CPU the same runs for a small stack in bfloat16, eagerly, with a masked dense weight (no sparse
+kernel): its memory figures are the accounting, not a measurement.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import statistics
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from vla_bridge.compress import compress_, memory_report, share_low_rank_inputs
+from vla_bridge.compress.correct import LowRank
+from vla_bridge.compress.modules import CompressedLinear
+
+WEIGHT_STD = 0.02
+
+
+@dataclass(frozen=True)
+class StackShape:
+    d_model: int
+    d_ff: int
+    n_layers: int
+    n_heads: int
+    prefill_tokens: int
+    decode_tokens: int
+    rank: int
+
+
+SHAPES = {
+    ("cuda", False): StackShape(4096, 11008, 32, 32, 2048, 32, 500),
+    ("cuda", True): StackShape(4096, 11008, 2, 32, 2048, 32, 500),
+    ("cpu", False): StackShape(512, 1376, 4, 8, 256, 8, 64),
+    ("cpu", True): StackShape(256, 688, 2, 4, 64, 4, 32),
+}
+
+
+class DecoderLayer(nn.Module):
+    """LLaMA block shape (RMSNorm, q/k/v/o, SwiGLU MLP) with a static KV cache; no RoPE (timing only)."""
+
+    def __init__(self, shape: StackShape, dtype: torch.dtype, device: torch.device, seed: int) -> None:
+        super().__init__()
+        d, f = shape.d_model, shape.d_ff
+        self.n_heads = shape.n_heads
+        self.norm1 = nn.RMSNorm(d, device=device, dtype=dtype)
+        self.norm2 = nn.RMSNorm(d, device=device, dtype=dtype)
+        sizes = {"q_proj": (d, d), "k_proj": (d, d), "v_proj": (d, d), "o_proj": (d, d)}
+        sizes |= {"gate_proj": (d, f), "up_proj": (d, f), "down_proj": (f, d)}
+        gen = torch.Generator(device=device).manual_seed(seed)
+        for name, (d_in, d_out) in sizes.items():
+            linear = nn.Linear(d_in, d_out, bias=False, device=device, dtype=dtype)
+            with torch.no_grad():
+                linear.weight.normal_(0.0, WEIGHT_STD, generator=gen)
+            self.add_module(name, linear)
+
+    def forward(self, x, k_cache, v_cache, pos, visible):
+        batch, tokens, d = x.shape
+        heads = lambda t: t.view(batch, tokens, self.n_heads, -1).transpose(1, 2)  # noqa: E731
+        h = self.norm1(x)
+        q, k, v = heads(self.q_proj(h)), heads(self.k_proj(h)), heads(self.v_proj(h))
+        k_cache.index_copy_(2, pos, k)
+        v_cache.index_copy_(2, pos, v)
+        attn = F.scaled_dot_product_attention(q, k_cache, v_cache, attn_mask=visible)
+        x = x + self.o_proj(attn.transpose(1, 2).reshape(batch, tokens, d))
+        h = self.norm2(x)
+        return x + self.down_proj(F.silu(self.gate_proj(h)) * self.up_proj(h))
+
+
+class Stack:
+    """Runs a list of layers over shared static caches and inputs (one per run kind)."""
+
+    def __init__(self, shape: StackShape, dtype: torch.dtype, device: torch.device) -> None:
+        self.shape = shape
+        length = shape.prefill_tokens + shape.decode_tokens
+        head_dim = shape.d_model // shape.n_heads
+        cache = (1, shape.n_heads, length, head_dim)
+        self.k = [torch.zeros(cache, device=device, dtype=dtype) for _ in range(shape.n_layers)]
+        self.v = [torch.zeros(cache, device=device, dtype=dtype) for _ in range(shape.n_layers)]
+        self.positions = torch.arange(length, device=device)
+        gen = torch.Generator(device=device).manual_seed(1234)
+        self.prefill_x = torch.randn(
+            1, shape.prefill_tokens, shape.d_model, device=device, dtype=dtype, generator=gen
+        )
+        self.decode_x = torch.randn(1, 1, shape.d_model, device=device, dtype=dtype, generator=gen)
+        self.prefill_pos = torch.arange(shape.prefill_tokens, device=device)
+        self.decode_pos = torch.tensor([shape.prefill_tokens], device=device)
+
+    def cache_bytes(self) -> int:
+        return sum(t.numel() * t.element_size() for t in self.k + self.v)
+
+    def _run(self, layers: nn.ModuleList, x: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+        visible = self.positions.unsqueeze(0) <= pos.unsqueeze(1)
+        for layer, k, v in zip(layers, self.k, self.v, strict=True):
+            x = layer(x, k, v, pos, visible)
+        return x
+
+    def prefill(self, layers: nn.ModuleList) -> torch.Tensor:
+        return self._run(layers, self.prefill_x, self.prefill_pos)
+
+    def decode_step(self, layers: nn.ModuleList) -> torch.Tensor:
+        return self._run(layers, self.decode_x, self.decode_pos)
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _cuda_graph(fn: Callable[[], torch.Tensor]) -> torch.cuda.CUDAGraph:
+    side = torch.cuda.Stream()
+    side.wait_stream(torch.cuda.current_stream())
+    with torch.cuda.stream(side):
+        for _ in range(2):
+            fn()
+    torch.cuda.current_stream().wait_stream(side)
+    graph = torch.cuda.CUDAGraph()
+    with torch.cuda.graph(graph):
+        fn()
+    return graph
+
+
+def _median_seconds(run: Callable[[], None], device: torch.device, reps: int) -> float:
+    times = []
+    for _ in range(reps):
+        _sync(device)
+        start = time.perf_counter()
+        run()
+        _sync(device)
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+@dataclass
+class Timing:
+    prefill_ms: float
+    decode_ms: float
+    weight_bytes: int
+    inference_peak_bytes: int | None
+    graphs: bool
+
+
+@torch.no_grad()
+def time_variant(stack: Stack, layers: nn.ModuleList, device: torch.device, reps: int) -> Timing:
+    """Prefill and a full decode (decode_tokens steps), median of `reps`; peak bytes on CUDA."""
+    weight_bytes = memory_report(layers).total_bytes
+    steps = stack.shape.decode_tokens
+    start_pos = stack.shape.prefill_tokens
+
+    def decode_all(step: Callable[[], None]) -> None:
+        for i in range(steps):
+            stack.decode_pos.fill_(start_pos + i)
+            step()
+
+    def eager() -> Timing:
+        prefill = _median_seconds(lambda: stack.prefill(layers), device, reps)
+        decode = _median_seconds(lambda: decode_all(lambda: stack.decode_step(layers)), device, reps)
+        return Timing(prefill * 1e3, decode * 1e3, weight_bytes, None, False)
+
+    if device.type != "cuda":
+        return eager()
+    torch.cuda.empty_cache()
+    before = torch.cuda.memory_allocated(device)
+    torch.cuda.reset_peak_memory_stats(device)
+    try:
+        graphs = [_cuda_graph(lambda: stack.prefill(layers)), _cuda_graph(lambda: stack.decode_step(layers))]
+    except RuntimeError as exc:  # capture refused: still time it, and say so
+        print(f"    CUDA graph capture failed ({exc}); timing eagerly", flush=True)
+        timing = eager()
+        timing.inference_peak_bytes = torch.cuda.max_memory_allocated(device) - before
+        return timing
+    prefill = _median_seconds(graphs[0].replay, device, reps)
+    decode = _median_seconds(lambda: decode_all(graphs[1].replay), device, reps)
+    peak = torch.cuda.max_memory_allocated(device) - before
+    graphs.clear()
+    torch.cuda.empty_cache()
+    return Timing(prefill * 1e3, decode * 1e3, weight_bytes, peak, True)
+
+
+def _int8_copy(layer: nn.Module) -> nn.Module:
+    """The glued layer with its factors re-stored as int8 (same W_p, same ranks)."""
+    out = copy.deepcopy(layer)
+    for module in out.modules():
+        if isinstance(module, CompressedLinear) and module.rank:
+            a, b = module.a.float(), module.b_factor().float()
+            module.set_factors(LowRank(a, b, torch.empty(0), 0.0), "int8")
+    return out
+
+
+def run(device: torch.device, quick: bool) -> dict:
+    shape = SHAPES[(device.type, quick)]
+    dtype = torch.float16 if device.type == "cuda" else torch.bfloat16
+    glue_spec = f"magnitude-2:4+gluestick-{shape.rank}"
+    reps = 5 if device.type == "cuda" else 3
+    print(f"stack {asdict(shape)} dtype={dtype} device={device}", flush=True)
+    dense, sparse, glued, glued_int8 = (nn.ModuleList() for _ in range(4))
+    prime_exact = prime_randomized = 0.0
+    randomized_errors = []
+    svd_block_seconds = gram_block_seconds = None
+    svd_vs_gram = 0.0
+    for i in range(shape.n_layers):
+        layer = DecoderLayer(shape, dtype, device, seed=i)
+        dense.append(layer)
+        sparse_layer = copy.deepcopy(layer)
+        compress_(sparse_layer, "magnitude-2:4")
+        sparse.append(sparse_layer)
+        glued_layer = copy.deepcopy(layer)
+        exact = compress_(glued_layer, glue_spec, solver="gram")
+        prime_exact += exact.prime_seconds
+        randomized = compress_(
+            copy.deepcopy(layer), glue_spec, solver="randomized", sparse_kernel=False,
+            error_sample_layers=3 if i == 0 else 0,
+        )  # fmt: skip
+        prime_randomized += randomized.prime_seconds
+        randomized_errors += [
+            {"layer": f"{i}.{rec.name}", **asdict(rec.solver_error)}
+            for rec in randomized.layers
+            if rec.solver_error
+        ]
+        if i == 0:
+            reference = compress_(copy.deepcopy(layer), glue_spec, solver="svd", sparse_kernel=False)
+            svd_block_seconds, gram_block_seconds = reference.prime_seconds, exact.prime_seconds
+            svd_vs_gram = max(
+                abs(a.relative_weight_error - b.relative_weight_error)
+                for a, b in zip(reference.layers, exact.layers, strict=True)
+            )
+        glued_int8.append(_int8_copy(glued_layer))
+        share_low_rank_inputs(glued_layer)
+        share_low_rank_inputs(glued_int8[-1])
+        glued.append(glued_layer)
+        print(f"  layer {i + 1}/{shape.n_layers} built (prime exact {exact.prime_seconds:.2f} s)", flush=True)
+    kernel = any(m.packed is not None for m in sparse.modules() if isinstance(m, CompressedLinear))
+    stack = Stack(shape, dtype, device)
+    timings = {}
+    for name, layers in (
+        ("dense", dense),
+        ("2:4", sparse),
+        ("2:4+glue", glued),
+        ("2:4+glue-int8", glued_int8),
+    ):
+        timings[name] = time_variant(stack, layers, device, reps)
+        t = timings[name]
+        peak = "n/a" if t.inference_peak_bytes is None else f"{t.inference_peak_bytes / 2**30:.2f} GiB"
+        print(
+            f"{name:>14}: prefill {t.prefill_ms:8.2f} ms  decode {t.decode_ms:8.2f} ms "
+            f"({shape.decode_tokens} tokens)  weights {t.weight_bytes / 2**30:6.2f} GiB  peak above {peak}",
+            flush=True,
+        )
+    base = timings["dense"]
+
+    def total(t: Timing) -> int:
+        """Weights + KV cache + the measured inference peak above them (CUDA only)."""
+        return t.weight_bytes + stack.cache_bytes() + (t.inference_peak_bytes or 0)
+
+    glue, glue8 = timings["2:4+glue"], timings["2:4+glue-int8"]
+    result = {
+        "device": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
+        "dtype": str(dtype),
+        "shape": asdict(shape),
+        "linears": 7 * shape.n_layers,
+        "cusparselt": kernel,
+        "cuda_graphs": base.graphs,
+        "memory_source": "measured" if base.inference_peak_bytes is not None else "accounting",
+        "prefill_ratio": glue.prefill_ms / base.prefill_ms,
+        "decode_ratio": glue.decode_ms / base.decode_ms,
+        "memory_ratio": total(glue) / total(base),
+        "memory_ratio_int8": total(glue8) / total(base),
+        "weight_memory_ratio": glue.weight_bytes / base.weight_bytes,
+        "weight_memory_ratio_int8": glue8.weight_bytes / base.weight_bytes,
+        "sparse_prefill_ratio": timings["2:4"].prefill_ms / base.prefill_ms,
+        "sparse_decode_ratio": timings["2:4"].decode_ms / base.decode_ms,
+        "decode_ratio_int8": glue8.decode_ms / base.decode_ms,
+        "prefill_ratio_int8": glue8.prefill_ms / base.prefill_ms,
+        "prime_seconds_exact": prime_exact,
+        "prime_seconds_randomized": prime_randomized,
+        "svd_seconds_one_block": svd_block_seconds,
+        "gram_seconds_one_block": gram_block_seconds,
+        "svd_vs_gram_max_weight_error_diff": svd_vs_gram,
+        "randomized_errors": randomized_errors,
+        "kv_cache_bytes": stack.cache_bytes(),
+        "timings": {name: asdict(t) for name, t in timings.items()},
+    }
+    return result
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument(
+        "--device", choices=("cuda", "cpu"), default="cuda" if torch.cuda.is_available() else "cpu"
+    )
+    parser.add_argument("--quick", action="store_true", help="fewer layers (a smoke run)")
+    parser.add_argument("--json", help="also write the result here")
+    args = parser.parse_args(argv)
+    result = run(torch.device(args.device), args.quick)
+    for key in ("prefill_ratio", "decode_ratio", "memory_ratio", "memory_ratio_int8", "sparse_prefill_ratio"):
+        print(f"{key}: {result[key]:.3f}")
+    print(f"prime_seconds_exact: {result['prime_seconds_exact']:.2f}")
+    print(f"prime_seconds_randomized: {result['prime_seconds_randomized']:.2f}")
+    for err in result["randomized_errors"]:
+        print(
+            f"  randomized on {err['layer']}: max rel singular error {err['max_rel_singular_error']:.3f}, "
+            f"residual {err['residual_ratio']:.4f} x optimum"
+        )
+    if args.json:
+        with open(args.json, "w") as handle:
+            json.dump(result, handle, indent=2)
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()

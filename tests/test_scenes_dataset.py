@@ -1,0 +1,114 @@
+"""The built-in dataset: sizes, split hygiene, reproducibility, oracle-path sanity, commands."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import scenes
+from scenes.builtin import SPLIT_TAGS, VAL_UNSEEN_SEED_START, seed_of
+from scenes.dataset import load_dataset
+from scenes.episodes_gen import MAX_GEODESIC_M, MIN_GEODESIC_M
+from scenes.navgrid import path_length_m
+from scenes.vlnce import write_episodes
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("LEGNAV_CACHE", str(tmp_path / "cache"))
+
+
+@pytest.mark.parametrize("split", ["val_unseen", "val_seen"])
+def test_builtin_split_sizes(split):
+    ds = scenes.load_dataset("builtin", split)
+    assert not ds.rejected
+    assert len(ds.scene_ids) >= 20
+    for sid in ds.scene_ids:
+        assert sum(e.scene_id == sid for e in ds.episodes) == 10
+    assert len({e.episode_id for e in ds.episodes}) == len(ds.episodes)
+
+
+def test_val_unseen_scenes_are_never_training_scenes():
+    unseen = {seed_of(s) for s in load_dataset("builtin", "val_unseen").scene_ids}
+    seen = {seed_of(s) for s in load_dataset("builtin", "val_seen").scene_ids}
+    train = scenes.build_train_split(12, seed=5)
+    train_seeds = {seed_of(s) for s in train.scene_ids}
+    assert len(train.episodes) == 12
+    assert min(unseen) >= VAL_UNSEEN_SEED_START > max(seen | train_seeds)
+    assert train_seeds <= seen  # val_seen = new episodes in training scenes
+
+
+def _check_oracle_paths(split):
+    ds = load_dataset("builtin", split)
+    for ep in ds.episodes:
+        scene = ds.scene(ep.scene_id)
+        grid = scene.grid
+        path = ep.reference_path[:, :2]
+        assert np.allclose(path[0], ep.start_position[:2]) and np.allclose(path[-1], ep.goal.position[:2])
+        for a, b in zip(path[:-1], path[1:], strict=True):
+            assert grid.line_of_sight(a, b), f"{ep.episode_id}: reference path crosses an obstacle"
+        geodesic = grid.geodesic_field(ep.goal.position).distance_m(ep.start_position)
+        assert ep.geodesic_distance_m == pytest.approx(geodesic, rel=1e-3)
+        assert path_length_m(path) == pytest.approx(geodesic, rel=0.03)
+        assert MIN_GEODESIC_M <= ep.geodesic_distance_m <= MAX_GEODESIC_M
+        assert np.allclose(ep.start_position[2], scene.floor_height_m)
+
+
+def test_val_unseen_reference_paths_are_collision_free_shortest_paths():
+    _check_oracle_paths("val_unseen")
+
+
+@pytest.mark.slow
+def test_val_seen_reference_paths_are_collision_free_shortest_paths():
+    _check_oracle_paths("val_seen")
+
+
+def test_shipped_episodes_are_what_the_recipe_builds():
+    from scenes.builtin import recipe, split_episodes
+
+    spec = recipe()["splits"]["val_unseen"]
+    shipped = load_dataset("builtin", "val_unseen").episodes[:10]
+    rebuilt = split_episodes("val_unseen", spec["scene_seeds"][:1], spec["episode_seed"], 10)
+    for a, b in zip(shipped, rebuilt, strict=True):
+        assert a.episode_id == b.episode_id and a.instruction == b.instruction
+        assert np.allclose(a.start_position, b.start_position) and np.allclose(
+            a.reference_path, b.reference_path
+        )
+    assert SPLIT_TAGS["val_unseen"] != SPLIT_TAGS["train"]
+
+
+def test_instructions_vary_in_shape():
+    eps = load_dataset("builtin", "val_unseen").episodes
+    openings = {" ".join(e.instruction.split()[:2]) for e in eps}
+    stops = {e.instruction.rsplit(",", 1)[-1].split(" the ")[0].strip() for e in eps}
+    assert len(openings) >= 10 and len(stops) >= 4
+    assert all(e.instruction.endswith(".") for e in eps)
+
+
+def test_file_with_unknown_scene_rejects_that_episode(tmp_path):
+    eps = load_dataset("builtin", "val_unseen").episodes[:3]
+    bad = type(eps[1])(**{**eps[1].__dict__, "scene_id": "mp3d/nowhere.glb"})
+    path = write_episodes(tmp_path / "mixed.json.gz", [eps[0], bad, eps[2]])
+    ds = load_dataset(path)
+    assert [e.episode_id for e in ds.episodes] == [eps[0].episode_id, eps[2].episode_id]
+    assert ds.rejected[0].field == "scene_id" and "unknown scene" in ds.rejected[0].reason
+    with_root = load_dataset(path, scene_root=tmp_path)
+    assert len(with_root.rejected) == 3  # none of these scene files exist under that root
+
+
+def test_commands_build_and_info(tmp_path):
+    path = write_episodes(
+        tmp_path / "few.json", load_dataset("builtin", "val_unseen").episodes[:10], "zup_wxyz"
+    )
+    text = scenes.commands.info(path)
+    assert "episodes: 10" in text and "geodesic distance" in text and "rejected: 0" in text
+    summary = scenes.commands.build(path, splits=["val_unseen"])
+    assert "10 episodes, 1 scenes" in summary
+    assert list((tmp_path / "cache").rglob("*.glb"))
+
+
+def test_importing_scenes_is_light():
+    code = "import sys, scenes; print(any(m in sys.modules for m in ('mujoco', 'trimesh', 'scipy')))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

@@ -1,0 +1,429 @@
+"""Train the reference VLA: oracle demonstrations, then DAgger rounds, on train-split scenes; kinematic
+success on validation scenes after every round; the checkpoint and its model card in --out.
+
+    python -m vla_bridge.reference.train --out DIR            # the shipped run (any CUDA machine)
+    python -m vla_bridge.reference.train --out DIR --toy      # minutes on a CPU, for tests
+
+Reproducible from --seed: episodes, augmentation, initialisation and batch order are all seeded."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, replace
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+import torch
+import transformers
+from transformers import LlavaProcessor
+
+from scenes.builtin import EPISODES_PER_SCENE, split_episodes
+from scenes.dataset import load_dataset
+from scenes.episode import Episode
+from vla_bridge.llava_builder import IMAGE_TOKEN
+from vla_bridge.reference.collect import SceneJob, collect
+from vla_bridge.reference.dataset import IGNORE_INDEX, TrainingSet, build_training_set
+from vla_bridge.reference.demos import EpisodeRecord
+from vla_bridge.reference.inference import generate_texts
+from vla_bridge.reference.model import ModelSize, build_config, build_model
+from vla_bridge.reference.processor import build_processor, build_reference_tokenizer
+
+CARD_NAME = "model_card.json"
+MAX_SHARD = "14MB"  # repository rule: shards under 15 MiB
+TOY_SIZE = ModelSize(
+    image_size_px=32,
+    patch_size_px=16,
+    vision_width=32,
+    vision_mlp_width=64,
+    vision_layers=1,
+    vision_heads=2,
+    text_width=32,
+    text_mlp_width=64,
+    text_layers=1,
+    text_heads=2,
+    text_kv_heads=2,
+)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    out: Path
+    seed: int = 0
+    train_scenes: int = 300  # EPISODES_PER_SCENE episodes each
+    dagger_rounds: int = 2
+    dagger_scenes: int = 100  # fresh train scenes per DAgger round
+    dagger_betas: tuple[float, ...] = (0.5, 0.2)  # oracle-execution probability per round
+    steps: tuple[int, ...] = (3000, 1500, 1500)  # optimiser steps after demos and after each round
+    batch_size: int = 128
+    lr: float = 5e-4
+    warmup_steps: int = 200
+    weight_decay: float = 0.05
+    val_split: str = "val_unseen"
+    val_scenes: int = 20  # the built-in split has 20
+    val_episodes_per_scene: int = EPISODES_PER_SCENE
+    heldout_fraction: float = 0.05  # of the demo records, for teacher-forced loss / accuracy curves
+    eval_every: int = 250
+    workers: int = max(1, (os.cpu_count() or 1))
+    device: str = "cuda" if torch.cuda.is_available() else "cpu"
+    size: ModelSize = field(default_factory=ModelSize)
+    time_limit_s: float = math.inf  # stop optimising early (recorded in the card) if the wall clock runs out
+
+
+# ---- episodes -----------------------------------------------------------------------------------------
+def _scene_episodes(args: tuple[int, int]) -> list[Episode]:
+    scene_seed, seed = args
+    return split_episodes("train", [scene_seed], seed, EPISODES_PER_SCENE)
+
+
+def train_episodes(scene_seeds: Sequence[int], seed: int, workers: int) -> list[list[Episode]]:
+    """Train-split episodes (scenes.build_train_split's recipe: apartments 0, 1, ..., EPISODES_PER_SCENE
+    each), one list per scene, generated in parallel."""
+    jobs = [(s, seed) for s in scene_seeds]
+    if workers <= 1:
+        return [_scene_episodes(j) for j in jobs]
+    with get_context("spawn").Pool(workers) as pool:
+        return pool.map(_scene_episodes, jobs)
+
+
+def validation_episodes(split: str, max_scenes: int, per_scene: int) -> list[list[Episode]]:
+    """The built-in split's episodes, one list per scene: the first `per_scene` of its first `max_scenes`."""
+    by_scene: dict[str, list[Episode]] = {}
+    for episode in load_dataset("builtin", split).episodes:
+        by_scene.setdefault(episode.scene_id, []).append(episode)
+    return [by_scene[s][:per_scene] for s in sorted(by_scene)[:max_scenes]]
+
+
+def scene_jobs(
+    groups: Sequence[list[Episode]], image_size_px: int, augment: bool, seed: int, beta: float = 1.0
+) -> list[SceneJob]:
+    jobs, index = [], 0
+    for episodes in groups:
+        pairs = tuple((index + k, e) for k, e in enumerate(episodes))
+        index += len(episodes)
+        jobs.append(SceneJob(episodes[0].scene_id, pairs, image_size_px, augment, seed, beta))
+    return jobs
+
+
+# ---- optimisation -------------------------------------------------------------------------------------
+def _lr_factor(step: int, total: int, warmup: int) -> float:
+    if step < warmup:
+        return (step + 1) / warmup
+    return 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * (step - warmup) / max(1, total - warmup)))
+
+
+def _autocast(device: str):
+    return (
+        torch.autocast("cuda", dtype=torch.bfloat16)
+        if device.startswith("cuda")
+        else torch.autocast("cpu", enabled=False)
+    )
+
+
+@torch.no_grad()
+def teacher_forced(model, data: TrainingSet, device: str, batch_size: int) -> dict:
+    """Loss and answer accuracy (every answer token right) with the true prompt, on held-out samples."""
+    model.eval()
+    losses, correct = [], 0
+    for start in range(0, len(data), batch_size):
+        rows = torch.arange(start, min(start + batch_size, len(data)), device=device)
+        batch = data.batch(rows)
+        with _autocast(device):
+            out = model(**batch)
+        logits = out.logits[:, :-1].float()
+        target = batch["labels"][:, 1:]
+        mask = target != IGNORE_INDEX
+        right = (logits.argmax(-1) == target) | ~mask
+        correct += int(right.all(dim=1).sum())
+        losses.append(float(out.loss) * len(rows))
+    model.train()
+    return {"loss": sum(losses) / len(data), "answer_accuracy": correct / len(data)}
+
+
+def fit(
+    model,
+    data: TrainingSet,
+    heldout: TrainingSet,
+    cfg: TrainConfig,
+    steps: int,
+    generator: torch.Generator,
+    curve: list[dict],
+    deadline: float,
+    step0: int,
+) -> int:
+    device = cfg.device
+    decay = [p for n, p in model.named_parameters() if p.ndim >= 2]
+    no_decay = [p for n, p in model.named_parameters() if p.ndim < 2]
+    optimiser = torch.optim.AdamW(
+        [{"params": decay, "weight_decay": cfg.weight_decay}, {"params": no_decay, "weight_decay": 0.0}],
+        lr=cfg.lr,
+        betas=(0.9, 0.98),
+    )
+    model.train()
+    start = time.perf_counter()
+    for step in range(steps):
+        if time.time() > deadline:
+            curve.append({"step": step0 + step, "note": "stopped early: time limit"})
+            return step0 + step
+        for group in optimiser.param_groups:
+            group["lr"] = cfg.lr * _lr_factor(step, steps, cfg.warmup_steps)
+        rows = torch.randint(0, len(data), (cfg.batch_size,), generator=generator).to(device)
+        batch = data.batch(rows)
+        with _autocast(device):
+            loss = model(**batch).loss
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        optimiser.step()
+        if (step + 1) % cfg.eval_every == 0 or step + 1 == steps:
+            point = {
+                "step": step0 + step + 1,
+                "train_loss": loss.item(),
+                "seconds": time.perf_counter() - start,
+                **{f"heldout_{k}": v for k, v in teacher_forced(model, heldout, device, 256).items()},
+            }
+            curve.append(point)
+            print(json.dumps(point), flush=True)
+    return step0 + steps
+
+
+# ---- roll-outs with the learner -----------------------------------------------------------------------
+def learner_fn(model, processor: LlavaProcessor, chunk: int = 256):
+    def answer(queries):
+        model.eval()
+        texts: list[str] = []
+        for start in range(0, len(queries), chunk):
+            part = queries[start : start + chunk]
+            with _autocast(str(model.device)):
+                texts += generate_texts(
+                    model,
+                    processor,
+                    [list(frames) for _, frames in part],
+                    [instruction_of[i] for i, _ in part],
+                )
+        model.train()
+        return texts
+
+    instruction_of: dict[int, str] = {}
+    return answer, instruction_of
+
+
+def kinematic_success(records: Sequence[EpisodeRecord]) -> dict:
+    return {
+        "episodes": len(records),
+        "success_rate": float(np.mean([r.success for r in records])),
+        "collision_rate": float(np.mean([r.collisions > 0 for r in records])),
+        "mean_final_distance_m": float(np.mean([r.final_distance_m for r in records])),
+        "mean_queries": float(np.mean([len(r.labels) for r in records])),
+    }
+
+
+def rollout_learner(
+    model, processor, groups: Sequence[list[Episode]], cfg: TrainConfig, augment: bool, beta: float, seed: int
+) -> list[EpisodeRecord]:
+    answer, instruction_of = learner_fn(model, processor)
+    index = 0
+    for episodes in groups:
+        for e in episodes:
+            instruction_of[index] = e.instruction
+            index += 1
+    jobs = scene_jobs(groups, cfg.size.image_size_px, augment, seed, beta)
+    return collect(jobs, answer, cfg.workers if cfg.workers > 1 else 0)
+
+
+# ---- checkpoint ---------------------------------------------------------------------------------------
+def save_checkpoint(model, processor: LlavaProcessor, card: dict, out: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().to(torch.bfloat16).cpu() for k, v in model.state_dict().items()}
+    model.save_pretrained(out, state_dict=state, max_shard_size=MAX_SHARD)
+    processor.save_pretrained(out)
+    config_path = out / "config.json"
+    config = json.loads(config_path.read_text())
+    config["dtype"] = "bfloat16"  # the stored weights; load_reference upcasts on CPU
+    config_path.write_text(json.dumps(config, indent=2))
+    (out / CARD_NAME).write_text(json.dumps(card, indent=2))
+
+
+def train(cfg: TrainConfig) -> dict:
+    started = time.time()
+    torch.manual_seed(cfg.seed)
+    generator = torch.Generator().manual_seed(cfg.seed)
+    timings: dict[str, float] = {}
+
+    t = time.perf_counter()
+    demo_groups = train_episodes(range(cfg.train_scenes), cfg.seed, cfg.workers)
+    val_groups = validation_episodes(cfg.val_split, cfg.val_scenes, cfg.val_episodes_per_scene)
+    timings["episodes_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    records = collect(
+        scene_jobs(demo_groups, cfg.size.image_size_px, True, cfg.seed),
+        None,
+        cfg.workers if cfg.workers > 1 else 0,
+    )
+    timings["demos_s"] = time.perf_counter() - t
+    print(
+        f"demos: {len(records)} episodes, {sum(len(r.labels) for r in records)} samples, "
+        f"oracle kinematic {kinematic_success(records)} in {timings['demos_s']:.0f} s",
+        flush=True,
+    )
+
+    tokenizer = build_reference_tokenizer(sorted({r.instruction for r in records}))
+    processor = build_processor(tokenizer, cfg.size.image_size_px, cfg.size.patch_size_px)
+    config = build_config(
+        cfg.size,
+        len(tokenizer),
+        tokenizer.convert_tokens_to_ids(IMAGE_TOKEN),
+        tokenizer.pad_token_id,
+        tokenizer.bos_token_id,
+        tokenizer.eos_token_id,
+    )
+    model = build_model(config, cfg.seed).to(cfg.device)
+
+    by_scene = sorted({r.scene_id for r in records})
+    heldout_scenes = set(by_scene[: max(1, int(len(by_scene) * cfg.heldout_fraction))])
+    heldout = build_training_set([r for r in records if r.scene_id in heldout_scenes], processor).to(
+        cfg.device
+    )
+    pool = [r for r in records if r.scene_id not in heldout_scenes]
+
+    curve: list[dict] = []
+    rounds: list[dict] = []
+    step = 0
+    for round_index in range(cfg.dagger_rounds + 1):
+        if round_index > 0 and time.time() > started + cfg.time_limit_s:
+            break  # no time left to train on another round's data
+        if round_index > 0:
+            beta = cfg.dagger_betas[min(round_index - 1, len(cfg.dagger_betas) - 1)]
+            lo = cfg.train_scenes + (round_index - 1) * cfg.dagger_scenes  # scenes no earlier round used
+            groups = train_episodes(range(lo, lo + cfg.dagger_scenes), cfg.seed, cfg.workers)
+            t = time.perf_counter()
+            new = rollout_learner(model, processor, groups, cfg, True, beta, cfg.seed + round_index)
+            timings[f"dagger{round_index}_rollouts_s"] = time.perf_counter() - t
+            pool += new
+            print(
+                f"dagger round {round_index} (beta {beta}): {len(new)} episodes, "
+                f"{sum(len(r.labels) for r in new)} samples, {kinematic_success(new)}",
+                flush=True,
+            )
+        t = time.perf_counter()
+        data = build_training_set(pool, processor).to(cfg.device)
+        # demonstrations get 60% of the time limit, DAgger rounds share the rest
+        share = 0.6 + 0.4 * round_index / max(1, cfg.dagger_rounds)
+        step = fit(
+            model,
+            data,
+            heldout,
+            cfg,
+            cfg.steps[round_index],
+            generator,
+            curve,
+            started + share * cfg.time_limit_s,
+            step,
+        )
+        timings[f"fit{round_index}_s"] = time.perf_counter() - t
+        t = time.perf_counter()
+        val = kinematic_success(rollout_learner(model, processor, val_groups, cfg, False, 0.0, cfg.seed))
+        timings[f"val{round_index}_s"] = time.perf_counter() - t
+        rounds.append(
+            {
+                "round": round_index,
+                "episodes": len(pool),
+                "samples": len(data),
+                "step": step,
+                "val_kinematic": val,
+            }
+        )
+        print(json.dumps(rounds[-1]), flush=True)
+        card = model_card(cfg, model, rounds, curve, timings, started, records, data)
+        save_checkpoint(model, processor, card, cfg.out)
+    return card
+
+
+def model_card(cfg, model, rounds, curve, timings, started, demo_records, data) -> dict:
+    params = sum(p.numel() for p in model.parameters())
+    return {
+        "name": "legnav reference VLA",
+        "architecture": "LlavaForConditionalGeneration: SigLIP tower, 2-layer GELU projector, Llama decoder",
+        "size": cfg.size.to_dict(),
+        "parameters": params,
+        "weights_bytes_bf16": 2 * params,
+        "tokens_per_frame": cfg.size.tokens_per_frame,
+        "training": {
+            k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items() if k != "size"
+        },
+        "data": {
+            "demo_episodes": len(demo_records),
+            "demo_samples": int(sum(len(r.labels) for r in demo_records)),
+            "final_episodes": rounds[-1]["episodes"],
+            "final_samples": rounds[-1]["samples"],
+            "frames_stored": int(data.frames.shape[0] - 1),
+            "oracle_kinematic_train": kinematic_success(demo_records),
+            "split": f"train apartments 0..{cfg.train_scenes + cfg.dagger_rounds * cfg.dagger_scenes - 1} "
+            f"(scenes.build_train_split's recipe); kinematic validation on built-in {cfg.val_split}",
+        },
+        "rounds": rounds,
+        "curve": curve,
+        "timings_s": timings,
+        "wall_time_s": time.time() - started,
+        "device": torch.cuda.get_device_name(0)
+        if cfg.device.startswith("cuda")
+        else platform.processor() or "cpu",
+        "versions": {"torch": torch.__version__, "transformers": transformers.__version__},
+    }
+
+
+def parse_args(argv: Sequence[str] | None = None) -> TrainConfig:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--toy", action="store_true", help="a tiny model on a few scenes (CPU tests)")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--train-scenes", type=int)
+    p.add_argument("--dagger-rounds", type=int)
+    p.add_argument("--dagger-scenes", type=int)
+    p.add_argument(
+        "--steps", type=lambda s: tuple(int(x) for x in s.split(",")), help="per round, e.g. 3000,1500,1500"
+    )
+    p.add_argument("--batch-size", type=int)
+    p.add_argument("--lr", type=float)
+    p.add_argument("--val-scenes", type=int)
+    p.add_argument("--val-episodes-per-scene", type=int)
+    p.add_argument("--workers", type=int)
+    p.add_argument("--device")
+    p.add_argument("--eval-every", type=int)
+    p.add_argument("--time-limit-s", type=float)
+    a = p.parse_args(argv)
+    cfg = TrainConfig(out=a.out)
+    if a.toy:
+        cfg = replace(
+            cfg,
+            size=TOY_SIZE,
+            train_scenes=2,
+            dagger_rounds=1,
+            dagger_scenes=1,
+            steps=(20, 10),
+            batch_size=8,
+            val_scenes=1,
+            eval_every=10,
+            workers=0,
+            heldout_fraction=0.5,
+            warmup_steps=5,
+            lr=2e-3,
+        )
+    overrides = {k: v for k, v in vars(a).items() if k not in ("out", "toy") and v is not None}
+    return replace(cfg, **overrides)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    card = train(parse_args(argv))
+    print(json.dumps({"rounds": card["rounds"], "wall_time_s": card["wall_time_s"]}))
+
+
+if __name__ == "__main__":
+    main()

@@ -3,6 +3,7 @@ checks on the navigation grid; plus the model-free baselines."""
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -15,7 +16,13 @@ from vla_bridge.actions import ActionKind
 from vla_bridge.baselines import ALL_ACTIONS, ForwardOnlyNavigator, RandomNavigator
 from vla_bridge.errors import NavigatorError
 from vla_bridge.observation import Observation, PrivilegedState
-from vla_bridge.oracle import OracleConfig, OracleNavigator, next_target, wrap_angle_rad
+from vla_bridge.oracle import (
+    OracleConfig,
+    OracleNavigator,
+    distance_to_polyline_m,
+    next_target,
+    wrap_angle_rad,
+)
 
 #: Go2's half width: the body touches an obstacle when its centre comes closer than this
 BODY_HALF_WIDTH_M = 0.16
@@ -32,6 +39,7 @@ class Rollout:
     collisions: int
 
 
+@functools.cache
 def body_clear(grid: NavGrid) -> np.ndarray:
     """Cells where the robot's body, not its inflated footprint, touches nothing."""
     return ndimage.distance_transform_edt(grid.walkable) * grid.resolution_m > BODY_HALF_WIDTH_M
@@ -136,6 +144,12 @@ def test_next_target_skips_corners_already_under_the_robot():
     np.testing.assert_allclose(next_target(path, 5.0), [1.0, 2.0])
 
 
+def test_distance_to_polyline():
+    path = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]])
+    points = np.array([[1.0, 0.5], [3.0, 1.0], [-1.0, 0.0], [2.0, 2.0]])
+    np.testing.assert_allclose(distance_to_polyline_m(points, path), [0.5, 1.0, 1.0, 0.0])
+
+
 def test_forward_only_never_stops_and_runs_into_the_wall():
     out = roll_out(ForwardOnlyNavigator(), two_rooms(), (0.6, 0.6), math.pi, (7.4, 0.6))
     assert not out.stopped
@@ -154,3 +168,27 @@ def test_random_is_reproducible_per_episode_and_covers_every_action():
     assert episode(a, "walk to the sofa") == episode(b, "walk to the sofa")
     assert episode(a, "walk to the sofa") != episode(RandomNavigator(seed=4), "walk to the sofa")
     assert set(episode(a, "x")) == set(ALL_ACTIONS)
+
+
+@pytest.mark.slow  # ~25 s: 200 episodes, ~4,500 oracle queries
+def test_oracle_reaches_the_goal_of_every_builtin_val_unseen_episode():
+    from scenes import load_dataset
+
+    dataset = load_dataset("builtin", "val_unseen")
+    assert len(dataset.episodes) > 0 and not dataset.rejected
+    failures = []
+    for episode in dataset.episodes:
+        grid = dataset.scene(episode.scene_id).grid
+        goal_xy = np.asarray(episode.goal.position)[:2]
+        out = roll_out(
+            OracleNavigator(),
+            grid,
+            episode.start_position[:2],
+            episode.start_yaw_rad,
+            goal_xy,
+            episode.goal.radius_m,
+        )
+        final_m = grid.geodesic_field(goal_xy).distance_m(out.xy)
+        if not (out.stopped and final_m < episode.goal.radius_m and out.collisions == 0):
+            failures.append((episode.episode_id, out.stopped, round(final_m, 2), out.collisions, out.actions))
+    assert not failures, f"{len(failures)} of {len(dataset.episodes)} episodes failed: {failures[:10]}"

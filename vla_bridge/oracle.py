@@ -22,12 +22,18 @@ class OracleConfig:
     #: stop when the geodesic distance is below this; well inside the 3 m success radius, so the walking
     #: robot's tracking error cannot turn a stop into a failure
     stop_distance_m: float = 1.0
-    #: aim at the first path corner at least this far away; nearer corners are as good as passed (a
+    #: head for the first path corner at least this far away; a nearer one is as good as reached (a
     #: corner right under the robot would give an arbitrary heading)
-    min_lookahead_m: float = 0.25
+    min_lookahead_m: float = 0.1
     #: turn when the target is further off the heading than this; half the smallest turn step, so that
     #: one turn always brings the error inside it
     heading_tolerance_deg: float = TURN_AMOUNTS_DEG[0] / 2
+    #: a forward step must stay this close to the planned path. The path's segments keep the grid's
+    #: robot radius (0.25 m) from obstacles, so the body (half width 0.16 m) stays clear; this is what
+    #: keeps a 15-degree heading grid from clipping door jambs when it cuts a corner
+    path_tube_m: float = 0.08
+    #: the step is checked at points this far apart
+    check_spacing_m: float = 0.05
 
 
 def wrap_angle_rad(angle_rad: float) -> float:
@@ -36,15 +42,25 @@ def wrap_angle_rad(angle_rad: float) -> float:
 
 
 def next_target(path: np.ndarray, min_distance_m: float) -> np.ndarray:
-    """The first waypoint after the start of ``path`` at least ``min_distance_m`` away (else its end).
-
-    The segments of a simplified shortest path are in free space, so heading straight at a corner and
-    stepping no further than it keeps the robot off obstacles, where aiming past it would cut it."""
+    """The first waypoint after the start of ``path`` at least ``min_distance_m`` away (else its end)."""
     path = np.asarray(path, dtype=float)
     for waypoint in path[1:]:
         if np.linalg.norm(waypoint - path[0]) >= min_distance_m:
             return waypoint
     return path[-1]
+
+
+def distance_to_polyline_m(points: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """(N,) distance of each point to the nearest segment of the polyline ``path`` (K, 2)."""
+    points, path = np.asarray(points, dtype=float), np.asarray(path, dtype=float)
+    if len(path) == 1:
+        return np.linalg.norm(points - path[0], axis=1)
+    a, b = path[:-1], path[1:]
+    ab = b - a
+    length2 = np.maximum((ab**2).sum(axis=1), 1e-12)
+    t = np.clip(((points[:, None, :] - a) * ab).sum(axis=2) / length2, 0.0, 1.0)
+    nearest = a + t[..., None] * ab
+    return np.linalg.norm(points[:, None, :] - nearest, axis=2).min(axis=1)
 
 
 class OracleNavigator(Navigator):
@@ -66,12 +82,20 @@ class OracleNavigator(Navigator):
         distance_m = state.geodesic.distance_m(xy)
         if distance_m < cfg.stop_distance_m:
             return STOP
-        target = next_target(state.geodesic.path_from(xy), cfg.min_lookahead_m)
+        path = state.geodesic.path_from(xy)
+        target = next_target(path, cfg.min_lookahead_m)
         offset = target - xy
         error_rad = wrap_angle_rad(math.atan2(offset[1], offset[0]) - state.yaw_rad)
         if abs(math.degrees(error_rad)) > cfg.heading_tolerance_deg:
             return turn(math.degrees(abs(error_rad)), left=error_rad > 0)
-        # sized to the remaining distance: never past the corner, nor much past the goal
-        reach_cm = 100 * min(float(np.linalg.norm(offset)), distance_m)
-        steps = [cm for cm in FORWARD_AMOUNTS_CM if cm <= reach_cm] or [FORWARD_AMOUNTS_CM[0]]
-        return forward(max(steps))
+        # the longest step that is no longer than what is left and stays on the planned path
+        heading = np.array([math.cos(state.yaw_rad), math.sin(state.yaw_rad)])
+        for step_cm in sorted(FORWARD_AMOUNTS_CM, reverse=True):
+            step_m = step_cm / 100
+            if step_m > distance_m:
+                continue
+            n = max(2, math.ceil(step_m / cfg.check_spacing_m) + 1)
+            points = xy + np.linspace(0.0, step_m, n)[:, None] * heading
+            if distance_to_polyline_m(points, path).max() <= cfg.path_tube_m:
+                return forward(step_cm)
+        return forward(FORWARD_AMOUNTS_CM[0])  # the shortest step along a heading within tolerance

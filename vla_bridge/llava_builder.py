@@ -16,6 +16,7 @@ from pathlib import Path
 import torch
 from tokenizers import Tokenizer, models, normalizers, pre_tokenizers, trainers
 from transformers import (
+    CLIPImageProcessorPil,
     CLIPVisionConfig,
     LlamaConfig,
     LlavaConfig,
@@ -23,7 +24,6 @@ from transformers import (
     LlavaProcessor,
     PreTrainedTokenizerFast,
 )
-from transformers.models.clip.image_processing_pil_clip import CLIPImageProcessorPil
 
 from vla_bridge.actions import FORWARD_AMOUNTS_CM, STOP, TURN_AMOUNTS_DEG, forward, turn
 from vla_bridge.prompt import NAVILA_PROMPT_TEMPLATE

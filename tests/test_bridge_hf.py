@@ -37,7 +37,7 @@ def frames(n: int, seed: int, shape=(24, 32, 3)) -> tuple[np.ndarray, ...]:
     return tuple(rng.integers(0, 256, shape, dtype=np.uint8) for _ in range(n))
 
 
-def teach(path, lessons: dict[str, str], steps: int = 120) -> None:
+def teach(path, lessons: dict[str, str], steps: int = 80) -> None:
     """Fit the checkpoint at ``path`` to answer each instruction with its lesson (teacher forcing on the
     answer tokens only), whatever the frames, and save it back."""
     nav = HFNavigator(path)

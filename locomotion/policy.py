@@ -51,7 +51,7 @@ class MlpPolicy:
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             h = h @ w + b
             if i < last:
-                h = h / (1.0 + np.exp(-h))  # swish
+                h = h * (0.5 + 0.5 * np.tanh(0.5 * h))  # swish, h * sigmoid(h), overflow-free
         return np.tanh(h[..., : self.action_size])
 
 

@@ -31,13 +31,15 @@ def _random_policy(rng, sizes=(cfg.OBS_SIZE, 16, 8, 2 * cfg.N_JOINTS)) -> MlpPol
 
 
 def test_numpy_policy_matches_the_jax_policy_on_recorded_observations():
-    """Observations and deterministic actions were recorded by the training run on the GPU."""
+    """Observations were recorded by the training run on the GPU, with the JAX policy's actions."""
     fixture = load_file(str(FIXTURE))
     policy = load_policy(DEFAULT_POLICY_PATH)
     actions = policy(fixture["observations"])
     assert fixture["observations"].shape[1] == cfg.OBS_SIZE
     assert actions.shape == fixture["actions"].shape
     assert np.max(np.abs(actions - fixture["actions"])) < 1e-5
+    # JAX's default GPU matmuls are TF32: close, not equal.
+    assert np.max(np.abs(actions - fixture["actions_default_precision"])) < 2e-3
 
 
 def test_policy_is_the_normalised_swish_mlp_with_tanh_on_the_first_outputs():

@@ -88,7 +88,11 @@ def _git_commit() -> str:
 def record_fixture(
     env: Joystick, make_policy, params, path: Path, n_worlds: int = 4, n_steps: int = 40
 ) -> None:
-    """Observations from a short deterministic rollout and the JAX policy's actions on them."""
+    """Observations from a short deterministic rollout and the JAX policy's actions on them.
+
+    `actions` use float32 matmuls at 'highest' precision (the function the numpy runtime computes);
+    on GPUs JAX's default precision is TF32, whose actions differ by ~1e-4 and are kept beside them.
+    """
     policy = jax.jit(make_policy(params, deterministic=True))
     reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
     state = reset(jax.random.split(jax.random.PRNGKey(7), n_worlds))
@@ -99,12 +103,12 @@ def record_fixture(
         observations.append(np.asarray(state.obs["state"]))
         state = step(state, action)
     obs = np.concatenate(observations[:: n_steps // 8])
-    actions, _ = policy(
-        {"state": jp.asarray(obs), "privileged_state": jp.zeros((obs.shape[0], env._privileged_size))}, key
-    )
-    save_file(
-        {"observations": obs.astype(np.float32), "actions": np.asarray(actions, dtype=np.float32)}, str(path)
-    )
+    batch = {"state": jp.asarray(obs), "privileged_state": jp.zeros((obs.shape[0], env._privileged_size))}
+    default_actions, _ = policy(batch, key)
+    with jax.default_matmul_precision("highest"):
+        actions, _ = jax.jit(make_policy(params, deterministic=True))(batch, key)
+    tensors = {"observations": obs, "actions": actions, "actions_default_precision": default_actions}
+    save_file({k: np.asarray(v, dtype=np.float32) for k, v in tensors.items()}, str(path))
 
 
 def plot_curve(curve: list[dict], path: Path) -> None:

@@ -103,3 +103,23 @@ def test_fall_is_seen_when_the_body_lies_on_its_side():
     assert index.upright(data) == pytest.approx(0.0, abs=1e-9)
     assert index.has_fallen(data)
     assert np.isfinite(index.base_position(data)).all()
+
+
+def test_controller_observation_follows_the_configured_layout():
+    from locomotion.command import VelocityCommand
+    from locomotion.controller import VelocityController
+
+    model = robot.attach_robot(robot.floor_spec(), [0, 0, 0], 0.3).compile()
+    data = mujoco.MjData(model)
+    robot.reset_standing(model, data)
+    data.qpos[RobotIndex.build(model).joint_qpos_adr[4]] += 0.2  # FR thigh
+    mujoco.mj_forward(model, data)
+    controller = VelocityController(model, data)
+    obs = controller.observation(data, VelocityCommand(0.5, -0.1, 0.2))
+    assert obs.shape == (cfg.OBS_SIZE,)
+    offsets = np.cumsum([0] + [n for _, n in cfg.OBS_LAYOUT])
+    part = {name: obs[offsets[i] : offsets[i + 1]] for i, (name, _) in enumerate(cfg.OBS_LAYOUT)}
+    assert part["gravity"] == pytest.approx([0, 0, -1], abs=1e-9)  # level body, any yaw
+    assert part["joint_pos"][4] == pytest.approx(0.2) and np.count_nonzero(part["joint_pos"]) == 1
+    assert part["command"] == pytest.approx([0.5, -0.1, 0.2])
+    assert not part["last_action"].any()

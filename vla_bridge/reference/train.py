@@ -287,7 +287,11 @@ def train(cfg: TrainConfig) -> dict:
     model = build_model(config, cfg.seed).to(cfg.device)
 
     by_scene = sorted({r.scene_id for r in records})
-    heldout_scenes = set(by_scene[: max(1, int(len(by_scene) * cfg.heldout_fraction))])
+    if len(by_scene) < 2:
+        raise ValueError("training needs at least 2 train scenes: one is held out for the loss curves")
+    heldout_scenes = set(
+        by_scene[: min(len(by_scene) - 1, max(1, int(len(by_scene) * cfg.heldout_fraction)))]
+    )
     heldout = build_training_set([r for r in records if r.scene_id in heldout_scenes], processor).to(
         cfg.device
     )

@@ -1,0 +1,88 @@
+"""The reference VLA's pieces: a LLaVA built from transformers classes that saves, reloads through the
+bridge's Hugging Face adapter, and reads NaVILA's prompt with 8 frames."""
+
+import numpy as np
+import pytest
+import torch
+
+from vla_bridge.actions import parse_action
+from vla_bridge.hf import HFNavigator
+from vla_bridge.llava_builder import IMAGE_TOKEN, action_sentences
+from vla_bridge.observation import Observation
+from vla_bridge.reference.dataset import IGNORE_INDEX, build_training_set
+from vla_bridge.reference.demos import EpisodeRecord
+from vla_bridge.reference.inference import encode_queries, generate_texts
+from vla_bridge.reference.model import build_config, build_model
+from vla_bridge.reference.processor import build_processor, build_reference_tokenizer
+from vla_bridge.reference.train import TOY_SIZE, save_checkpoint
+
+INSTRUCTION = "Walk past the blue sofa and stop beside the red lamp in the kitchen."
+
+
+@pytest.fixture(scope="module")
+def toy():
+    tokenizer = build_reference_tokenizer([INSTRUCTION])
+    processor = build_processor(tokenizer, TOY_SIZE.image_size_px, TOY_SIZE.patch_size_px)
+    config = build_config(
+        TOY_SIZE,
+        len(tokenizer),
+        tokenizer.convert_tokens_to_ids(IMAGE_TOKEN),
+        tokenizer.pad_token_id,
+        tokenizer.bos_token_id,
+        tokenizer.eos_token_id,
+    )
+    return processor, build_model(config, seed=0).eval()
+
+
+def test_every_action_sentence_is_in_vocabulary_and_round_trips(toy):
+    processor, _ = toy
+    tok = processor.tokenizer
+    for sentence in action_sentences():
+        ids = tok(sentence, add_special_tokens=False).input_ids
+        assert tok.unk_token_id not in ids
+        assert parse_action(tok.decode(ids)).to_text() == sentence
+
+
+def test_prompt_has_eight_frames_of_image_tokens(toy):
+    processor, _ = toy
+    frames = [np.full((48, 48, 3), k, np.uint8) for k in range(3)]  # 3 stored: 5 black pads
+    inputs = encode_queries(processor, [frames], [INSTRUCTION])
+    image_token = processor.tokenizer.convert_tokens_to_ids(IMAGE_TOKEN)
+    assert int((inputs["input_ids"] == image_token).sum()) == 8 * TOY_SIZE.tokens_per_frame
+    assert inputs["pixel_values"].shape == (8, 3, TOY_SIZE.image_size_px, TOY_SIZE.image_size_px)
+
+
+def test_training_rows_mask_the_prompt_and_pad_history_with_black(toy):
+    processor, _ = toy
+    size = TOY_SIZE.image_size_px
+    record = EpisodeRecord(
+        "1",
+        "apt_0000000",
+        INSTRUCTION,
+        np.full((3, size, size, 3), 200, np.uint8),
+        np.array([1, 3]),
+        (action_sentences()[0], action_sentences()[-1]),
+        True,
+        0.5,
+        0,
+        0,
+    )
+    data = build_training_set([record], processor)
+    assert data.frame_index[0].tolist() == [0] * 7 + [1]  # current frame only, 7 black pads
+    assert data.frame_index[1, -1] == 3
+    answer = data.labels[0][data.labels[0] != IGNORE_INDEX].tolist()
+    assert processor.tokenizer.decode(answer, skip_special_tokens=True) == action_sentences()[0].lower()
+    batch = data.batch(torch.arange(2))
+    assert float(batch["pixel_values"].min()) == -1.0  # the black pads, normalised
+
+
+def test_checkpoint_loads_through_the_hf_adapter_and_answers_alike(toy, tmp_path):
+    processor, model = toy
+    save_checkpoint(model, processor, {"name": "toy"}, tmp_path)
+    assert (tmp_path / "model_card.json").is_file()
+    navigator = HFNavigator(tmp_path)
+    frames = tuple(np.random.default_rng(k).integers(0, 255, (48, 48, 3), dtype=np.uint8) for k in range(4))
+    via_adapter = navigator.generate_text([Observation(frames, INSTRUCTION, 2.0)])[0]
+    reloaded = navigator.model
+    direct = generate_texts(reloaded, navigator.processor, [list(frames)], [INSTRUCTION])[0]
+    assert via_adapter == direct.strip()

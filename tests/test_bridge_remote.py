@@ -439,3 +439,21 @@ def test_tcp_nothing_listening_is_a_navigator_error_after_bounded_retries():
 def test_tcp_server_refuses_unauthenticated_remote_binding():
     with pytest.raises(ValueError, match="no authentication"):
         NavilaTCPServer(EchoNavigator(), host="0.0.0.0", port=0)
+
+
+@pytest.mark.parametrize("protocol", ["http", "navila-tcp"])
+def test_serve_puts_a_spec_behind_either_protocol(protocol):
+    port = free_port()
+    code = f"from vla_bridge import serve; serve('forward:50', port={port}, protocol={protocol!r})"
+    proc = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.PIPE, text=True)
+    try:
+        assert "serving forward:50" in proc.stderr.readline()
+        if protocol == "http":
+            client = HTTPNavigator(f"http://{HOST}:{port}", retries=5, backoff_s=0.1)
+        else:
+            client = NavilaTCPNavigator(HOST, port, retries=5, backoff_s=0.1)
+        action = client.act(Observation(frames(1), "walk", 0.0))
+        assert (action.kind, action.amount) == (ActionKind.FORWARD, 50)
+    finally:
+        proc.kill()
+        proc.wait(timeout=10)

@@ -18,33 +18,26 @@ def flat() -> bench.World:
 
 
 def test_forward_half_metre_per_second_covers_75_cm_in_1_5_s(flat):
-    figures = bench.forward_figures(flat)
-    assert 0.65 <= figures["forward_distance_m"] <= 0.85
-    assert figures["lateral_drift_m_per_m"] < 0.05
-    assert figures["forward_speed_rms_error_mps"] < 0.08
+    met = bench.bars_met(bench.forward_figures(flat))
+    assert met["forward_distance_m"] and met["forward_speed_rms_error_mps"] and met["lateral_drift_m_per_m"]
 
 
 def test_turning_at_pi_over_6_for_1_s_turns_30_degrees_in_place(flat):
-    figures = bench.turn_figures(flat)
-    assert 25.0 <= figures["turn_angle_deg"] <= 35.0
-    assert 25.0 <= figures["turn_right_angle_deg"] <= 35.0
-    assert figures["turn_position_drift_m"] < 0.10
+    met = bench.bars_met(bench.turn_figures(flat))
+    assert met["turn_angle_deg"] and met["turn_right_angle_deg"] and met["turn_position_drift_m"]
 
 
 def test_zero_command_stands_still(flat):
-    figures = bench.stand_figures(flat)
-    assert not figures["stand_fell"]
-    assert figures["stand_drift_m"] < 0.03
+    met = bench.bars_met(bench.stand_figures(flat))
+    assert met["stand_no_fall"] and met["stand_drift_m"]
 
 
-@pytest.mark.slow
 def test_random_commands_with_perturbed_masses_do_not_fall(flat):
-    assert bench.random_episode_figures(flat, n_episodes=3, duration_s=8.0, seed=5)["random_falls"] == 0
+    assert bench.random_episode_figures(flat, n_episodes=8)["random_falls"] == 0
 
 
-@pytest.mark.slow
 def test_walking_into_a_wall_does_not_fall():
-    assert bench.wall_figures(bench.wall_world(DEFAULT_POLICY_PATH), n_trials=4, seed=3)["wall_falls"] == 0
+    assert bench.wall_figures(bench.wall_world(DEFAULT_POLICY_PATH), n_trials=10)["wall_falls"] == 0
 
 
 def test_controller_refuses_a_scene_with_another_timestep():

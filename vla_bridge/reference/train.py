@@ -36,6 +36,8 @@ from vla_bridge.reference.model import ModelSize, build_config, build_model
 from vla_bridge.reference.processor import build_processor, build_reference_tokenizer
 
 CARD_NAME = "model_card.json"
+HELDOUT_SAMPLES = 1024  # the curve's held-out points use the first this many samples
+_TIMING_STEPS = 30  # steps timed before the schedule is fitted to a time limit
 MAX_SHARD = "14MB"  # repository rule: shards under 15 MiB
 TOY_SIZE = ModelSize(
     image_size_px=32,
@@ -131,8 +133,9 @@ def teacher_forced(model, data: TrainingSet, device: str, batch_size: int) -> di
     """Loss and answer accuracy (every answer token right) with the true prompt, on held-out samples."""
     model.eval()
     losses, correct = [], 0
-    for start in range(0, len(data), batch_size):
-        rows = torch.arange(start, min(start + batch_size, len(data)), device=device)
+    total = min(len(data), HELDOUT_SAMPLES)
+    for start in range(0, total, batch_size):
+        rows = torch.arange(start, min(start + batch_size, total), device=device)
         batch = data.batch(rows)
         with _autocast(device):
             out = model(**batch)
@@ -143,7 +146,7 @@ def teacher_forced(model, data: TrainingSet, device: str, batch_size: int) -> di
         correct += int(right.all(dim=1).sum())
         losses.append(float(out.loss) * len(rows))
     model.train()
-    return {"loss": sum(losses) / len(data), "answer_accuracy": correct / len(data)}
+    return {"loss": sum(losses) / total, "answer_accuracy": correct / total}
 
 
 def fit(
@@ -167,10 +170,21 @@ def fit(
     )
     model.train()
     start = time.perf_counter()
-    for step in range(steps):
-        if time.time() > deadline:
-            curve.append({"step": step0 + step, "note": "stopped early: time limit"})
-            return step0 + step
+    step = 0
+    while step < steps:
+        if step == _TIMING_STEPS and math.isfinite(deadline):
+            # fit the schedule to the time left, so that the learning rate still decays to its end
+            per_step_s = (time.perf_counter() - start) / _TIMING_STEPS
+            affordable = _TIMING_STEPS + int((deadline - time.time()) / per_step_s)
+            if affordable < steps:
+                curve.append(
+                    {
+                        "step": step0 + step,
+                        "note": f"steps cut from {steps} to {affordable} by the "
+                        f"time limit ({per_step_s * 1000:.1f} ms/step)",
+                    }
+                )
+                steps = max(affordable, _TIMING_STEPS + 1)
         for group in optimiser.param_groups:
             group["lr"] = cfg.lr * _lr_factor(step, steps, cfg.warmup_steps)
         rows = torch.randint(0, len(data), (cfg.batch_size,), generator=generator).to(device)
@@ -190,6 +204,7 @@ def fit(
             }
             curve.append(point)
             print(json.dumps(point), flush=True)
+        step += 1
     return step0 + steps
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import multiprocessing
+import os
 import random
 import sys
 import time
@@ -29,6 +30,8 @@ from navsim.trace import EpisodeResult
 from navsim.variants import DENSE, VARIANTS_DIR, is_dense, prepare_variants
 
 BACKENDS = ("local", "ray")
+#: BLAS/OpenMP thread pools of a worker: one each, the workers are the parallelism
+_SINGLE_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 #: the traceback kept with an error record: its last lines, enough to find the failing call
 _TRACEBACK_LINES = 12
 
@@ -254,6 +257,8 @@ def _run_inline(tasks: list[EpisodeTask], should_stop) -> Iterator[dict]:
 def _run_local(tasks: list[EpisodeTask], workers: int, should_stop) -> Iterator[dict]:
     """Spawned processes (never fork: MuJoCo's GL context and rerun's recording id must not be inherited);
     at most two tasks per worker in flight, so a stop request takes effect quickly."""
+    for var in _SINGLE_THREAD_ENV:  # children inherit it: two 1-thread workers, not two 2-thread ones
+        os.environ.setdefault(var, "1")
     context = multiprocessing.get_context("spawn")
     pending = iter(tasks)
     with cf.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:

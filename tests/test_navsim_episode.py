@@ -99,7 +99,6 @@ def test_same_episode_twice_gives_the_same_metrics_bit_for_bit():
     assert a.trajectory == b.trajectory
 
 
-@pytest.mark.slow
 def test_oracle_walks_to_a_goal_across_the_room():
     result = _run(OracleNavigator(), start=(-2.0, -2.0), yaw=0.0, goal=(2.0, 2.0))
     m = result.metrics

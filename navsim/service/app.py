@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hmac
 import json
+import math
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Literal
@@ -48,6 +49,17 @@ class EpisodePage(BaseModel):
     limit: int
     total: int
     episodes: list[dict]
+
+
+def _json_safe(value):
+    """Run files keep NaN for undefined metrics (e.g. SR of zero episodes); JSON answers carry null."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_json_safe(v) for v in value]
+    return value
 
 
 def _status(job: jobs.Job, run_dir: Path) -> RunStatus:
@@ -158,7 +170,10 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
         job_or_404(run_id)
         records = read_episodes(config.runs_dir / run_id / "episodes.jsonl").records
         return EpisodePage(
-            offset=offset, limit=limit, total=len(records), episodes=records[offset : offset + limit]
+            offset=offset,
+            limit=limit,
+            total=len(records),
+            episodes=_json_safe(records[offset : offset + limit]),
         )
 
     @app.get("/runs/{run_id}/report", dependencies=[Depends(authorised)])
@@ -175,7 +190,7 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
         if format == "csv":
             return PlainTextResponse(files.csv.read_text(), media_type="text/csv")
         summary = run_dir / "summary.json"
-        return JSONResponse(json.loads(summary.read_text()) if summary.exists() else {})
+        return JSONResponse(_json_safe(json.loads(summary.read_text())) if summary.exists() else {})
 
     @app.get("/runs/{run_id}/files", response_model=list[str], dependencies=[Depends(authorised)])
     def list_files(run_id: str) -> list[str]:

@@ -1,0 +1,76 @@
+"""Runs through the service end to end, on a real loopback server with the oracle on the walking robot:
+submit and finish, cancel mid-run, and a service killed mid-run that resumes without losing or repeating
+an episode."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from tests.service_helpers import Service
+
+pytestmark = pytest.mark.slow
+
+
+def _records(runs_dir, run_id) -> list[dict]:
+    lines = (runs_dir / run_id / "episodes.jsonl").read_bytes().split(b"\n")
+    assert lines[-1] == b"", "episodes.jsonl must end with a complete line"
+    return [json.loads(line) for line in lines[:-1]]
+
+
+def test_submit_poll_and_read_the_report(tmp_path):
+    service = Service(tmp_path).start()
+    try:
+        with service.client() as c:
+            run_id = c.post("/runs", json={"navigator": "oracle", "episodes": 2, "rerun": "save"}).json()[
+                "id"
+            ]
+            final = service.wait_for(run_id, lambda r: r["state"] in ("done", "failed"))
+            assert final["state"] == "done", final["error"]
+            assert final["planned"] == 2 and final["recorded"] == 2
+            page = c.get(f"/runs/{run_id}/episodes", params={"limit": 1}).json()
+            assert page["total"] == 2 and len(page["episodes"]) == 1
+            assert "| dense" in c.get(f"/runs/{run_id}/report").text
+            assert c.get(f"/runs/{run_id}/report", params={"format": "json"}).json()["episodes"] == 2
+            files = c.get(f"/runs/{run_id}/files").json()
+            assert "report.md" in files and sum(f.endswith(".rrd") for f in files) == 2
+            assert c.get(f"/runs/{run_id}/files/report.md").status_code == 200
+    finally:
+        service.stop()
+
+
+def test_cancel_finishes_the_episode_in_flight_and_writes_nothing_half(tmp_path):
+    service = Service(tmp_path).start()
+    try:
+        with service.client() as c:
+            run_id = c.post("/runs", json={"navigator": "oracle", "episodes": 40, "rerun": "off"}).json()["id"]
+            service.wait_for(run_id, lambda r: r["recorded"] >= 1)
+            assert c.delete(f"/runs/{run_id}").json()["state"] in ("cancelling", "cancelled")
+            final = service.wait_for(run_id, lambda r: r["state"] not in ("running", "cancelling"))
+            assert final["state"] == "cancelled"
+        records = _records(tmp_path, run_id)
+        assert 1 <= len(records) < 40
+        assert len({r["key"] for r in records}) == len(records)
+    finally:
+        service.stop()
+
+
+def test_a_killed_service_resumes_its_runs_without_losing_or_repeating_episodes(tmp_path):
+    service = Service(tmp_path).start()
+    with service.client() as c:
+        run_id = c.post("/runs", json={"navigator": "oracle", "episodes": 10, "rerun": "off"}).json()["id"]
+    service.wait_for(run_id, lambda r: r["recorded"] >= 1)
+    service.kill()
+    before = {r["key"]: r for r in _records(tmp_path, run_id)}
+    restarted = Service(tmp_path).start()
+    try:
+        final = restarted.wait_for(run_id, lambda r: r["state"] in ("done", "failed"))
+        assert final["state"] == "done", final["error"]
+        records = _records(tmp_path, run_id)
+        assert sorted(r["key"] for r in records) == sorted({r["key"] for r in records})
+        assert len(records) == 10
+        after = {r["key"]: r for r in records}
+        assert all(after[k] == v for k, v in before.items())
+    finally:
+        restarted.stop()

@@ -79,7 +79,7 @@ def run_episode(
     goal = episode.goal
     trace = EpisodeTrace()
     frames: list[np.ndarray] = []
-    samples: list[tuple[float, float, float, float]] = []
+    samples: list[tuple[float, float, float, float, float]] = []
     distances: list[float] = []
     actions: list[ActionRecord] = []
     collisions: list[CollisionEvent] = []
@@ -94,7 +94,9 @@ def run_episode(
 
     def sample() -> None:
         p = world.base_position()
-        samples.append((round(now_s(), 6), float(p[0]), float(p[1]), float(p[2])))
+        samples.append(
+            (round(now_s(), 6), float(p[0]), float(p[1]), float(p[2]), round(world.base_yaw_rad(), 6))
+        )
         distances.append(metrics.distance_to_goal_m(p, geodesic))
 
     def store_frame() -> None:
@@ -127,6 +129,7 @@ def run_episode(
                 geodesic=geodesic,
             )
         observation = Observation(tuple(frames), episode.instruction, now_s(), privileged)
+        query_distance = metrics.distance_to_goal_m(world.base_position(), geodesic)
         t0 = time.perf_counter()
         action: NavAction = navigator.act(observation)
         latency = time.perf_counter() - t0
@@ -142,14 +145,14 @@ def run_episode(
                 parsed=bool(action.parsed),
                 command=(command.vx_mps, command.vy_mps, command.wz_radps, command.duration_s),
                 latency_s=latency,
-                distance_to_goal_m=distances[-1],
+                distance_to_goal_m=query_distance,
             )
         )
         if action.parsed and action.kind is ActionKind.STOP:
             stopped, end_reason = True, END_STOP
             break
         for _ in range(_steps_for(command.duration_s, dt)):
-            collisions.extend(world.control_step(command, step * dt))
+            collisions.extend(world.control_step(command, step))
             step += 1
             trace_pose()
             if step % frame_every == 0:

@@ -141,7 +141,7 @@ def log_episode(
     trace = result.trace
     if trace is not None and trace.steps:
         _log_pose_columns(rec, f"{world}/robot", trace)
-    else:  # a comparison from stored results: poses at the stored trajectory's rate, yaw not stored
+    else:  # a comparison from stored results: poses at the stored trajectory's rate
         _log_stored_positions(rec, f"{world}/robot", result)
     _log_trajectory(rec, f"{world}/trajectory", result, color)
     _log_actions(rec, prefix, result)
@@ -195,18 +195,20 @@ def _log_stored_positions(rec: rr.RecordingStream, entity: str, result: EpisodeR
     if not result.trajectory:
         return
     traj = np.asarray(result.trajectory, dtype=np.float64)
+    half_yaw = traj[:, 4] / 2
+    quats_xyzw = np.stack(
+        [np.zeros_like(half_yaw), np.zeros_like(half_yaw), np.sin(half_yaw), np.cos(half_yaw)], 1
+    )
     rec.send_columns(
         entity,
         indexes=[rr.TimeColumn("sim_time", duration=traj[:, 0])],
-        columns=rr.Transform3D.columns(
-            translation=traj[:, 1:4], quaternion=np.tile([0.0, 0.0, 0.0, 1.0], (len(traj), 1))
-        ),
+        columns=rr.Transform3D.columns(translation=traj[:, 1:4], quaternion=quats_xyzw),
     )
 
 
 def _log_trajectory(rec: rr.RecordingStream, entity: str, result: EpisodeResult, color) -> None:
     """The path so far, logged at each navigator query so it grows on both timelines."""
-    traj = np.asarray(result.trajectory, dtype=np.float64).reshape(-1, 4)
+    traj = np.asarray(result.trajectory, dtype=np.float64).reshape(-1, 5)
     for action in result.actions:
         upto = traj[traj[:, 0] <= action.time_s + 1e-9, 1:4]
         if len(upto) < 2:

@@ -70,7 +70,7 @@ class EpisodeResult:
     scene_id: str
     metrics: dict
     end_reason: str
-    trajectory: list[tuple[float, float, float, float]]  # (time_s, x, y, z), sampled
+    trajectory: list[tuple[float, float, float, float, float]]  # (time_s, x, y, z, yaw_rad), sampled
     actions: list[ActionRecord]
     collisions: list[CollisionEvent]
     fall: FallEvent | None

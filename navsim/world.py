@@ -4,8 +4,9 @@ the head-camera renderer, contact classification and fall detection.
 * Rendering is headless (`navsim.gl` picks EGL, else OSMesa) at FRAME_SIZE_PX square, shadows off
   (with Mesa a 128 x 128 frame costs about 3 ms without shadows and 55 ms with them).
 * A collision is contact between any robot geom and any scene geom that is not walkable floor; each
-  contact onset (a new robot-geom / scene-geom pair) is an event. Contacts are checked after every
-  physics substep so that brief touches within a control step are not missed.
+  contact onset of a robot-geom / scene-geom pair is an event, the pair having been apart for more than
+  CONTACT_GAP_S. Contacts are checked after every physics substep so that brief touches are not missed.
+* A robot that falls while settling at the start pose raises StartPoseError (the episode's error).
 * A fall: the base's tilt from upright exceeds FALL_TILT_RAD (the benchmark's 0.8 rad) or the base sinks
   below locomotion's FALL_MIN_BASE_HEIGHT_M over the floor.
 """
@@ -34,6 +35,9 @@ from scenes.episode import Episode
 
 FRAME_SIZE_PX = 128
 FALL_TILT_RAD = 0.8
+#: a pair back in contact within this time is the same collision (a trotting leg brushing a wall
+#: touches and lifts off every stride; without it one scrape would count as dozens of collisions)
+CONTACT_GAP_S = 0.1
 UNKNOWN_CATEGORY = "unknown"
 _ZERO_COMMAND = VelocityCommand()
 
@@ -48,6 +52,11 @@ def tilt_rad(quat_wxyz: np.ndarray) -> float:
 def yaw_rad(quat_wxyz: np.ndarray) -> float:
     w, x, y, z = quat_wxyz
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+class StartPoseError(RuntimeError):
+    """The episode cannot start: the robot does not stand at its start pose (an episode defect, not a
+    navigator failure, so it is recorded as the episode's error)."""
 
 
 class World:
@@ -67,14 +76,22 @@ class World:
         self._camera = DEFAULT_PREFIX + HEAD_CAM
         self._renderer = mujoco.Renderer(self.model, frame_size_px, frame_size_px)
         self._classify_geoms(scene)
-        self._active: set[tuple[int, int]] = set()
+        self._last_touch_s: dict[tuple[int, int], float] = {}
         self._force = np.zeros(6)
         self.contact_time_s = 0.0
         self.max_contact_force_n = 0.0
         self._physics_s = self._controller_s = self._render_s = 0.0
+        touched = set()
         for _ in range(int(round(settle_s / CONTROL_DT_S))):
-            self._advance(_ZERO_COMMAND)
-        self._active.clear()
+            touched.update(self._geom_info[onset[1]][1] for onset in self._advance(_ZERO_COMMAND))
+        fall = self.check_fall(0, 0.0)
+        if fall is not None:
+            raise StartPoseError(
+                f"episode {episode.episode_id} in {scene.scene_id}: the robot fell ({fall.reason}) while "
+                f"settling at its start pose {start.round(2).tolist()}, yaw {episode.start_yaw_rad:.2f} rad, "
+                f"touching {', '.join(sorted(touched)) or 'nothing'}: the start is too close to an obstacle"
+            )
+        self._last_touch_s.clear()
         self.contact_time_s = self.max_contact_force_n = 0.0
         self._physics_s = self._controller_s = 0.0
 
@@ -119,10 +136,9 @@ class World:
 
     def _scan_contacts(self) -> list[tuple[int, int, float, np.ndarray]]:
         """Robot-vs-obstacle contacts of the current physics step: accumulate contact time and the maximum
-        normal force, return the pairs that were not in contact at the previous step."""
+        normal force, return the onsets (pairs out of contact for more than CONTACT_GAP_S before)."""
         d = self.data
         if d.ncon == 0:
-            self._active.clear()
             return []
         geoms = d.contact.geom[: d.ncon]
         a, b = geoms[:, 0], geoms[:, 1]
@@ -138,19 +154,23 @@ class World:
                 now[pair] = (force, d.contact.pos[i].copy())
         if now:
             self.contact_time_s += self.model.opt.timestep
-        onsets = [(r, s, *now[(r, s)]) for r, s in sorted(set(now) - self._active)]
-        self._active = set(now)
+        onsets = [
+            (r, s, *now[(r, s)])
+            for r, s in sorted(now)
+            if d.time - self._last_touch_s.get((r, s), -math.inf) > CONTACT_GAP_S
+        ]
+        self._last_touch_s.update(dict.fromkeys(now, d.time))
         return onsets
 
-    def control_step(self, command: VelocityCommand, time_s: float) -> list[CollisionEvent]:
-        """Advance one control step from `time_s`; returns this step's collision onsets as events."""
-        step = int(round(time_s / CONTROL_DT_S))
+    def control_step(self, command: VelocityCommand, step: int) -> list[CollisionEvent]:
+        """Advance control step `step` (counted from 0 after settling); returns its collision onsets."""
+        start_s = step * CONTROL_DT_S
         events = []
         for robot_geom, scene_geom, force, pos, sub in self._advance(command):
             name, obj, category = self._geom_info[scene_geom]
             events.append(
                 CollisionEvent(
-                    time_s=round(time_s + (sub + 1) * self.model.opt.timestep, 6),
+                    time_s=round(start_s + (sub + 1) * self.model.opt.timestep, 6),
                     step=step,
                     robot_body=self.model.body(self.model.geom_bodyid[robot_geom]).name,
                     scene_geom=name,

@@ -29,7 +29,7 @@ def _result(shift_m=0.0) -> EpisodeResult:
         for s in (0, 25, 50, 75)
     ] + [ActionRecord(100, 2.0, "stop", "stop", 0, True, (0.0, 0.0, 0.0, 0.0), 1e-3, 1.0)]
     collision = CollisionEvent(1.0, 50, "go2/base", "wall_0", "wall_0", "wall", 12.5, (0.5, 0.0, 0.2))
-    trajectory = [(i * 0.2, i * 0.1, shift_m, 0.3) for i in range(11)]
+    trajectory = [(i * 0.2, i * 0.1, shift_m, 0.3, 0.0) for i in range(11)]
     metrics = {"success": True, "steps": STEPS, "sim_time_s": 2.0, "spl": 1.0, "collisions": 1}
     return EpisodeResult(
         "ep1", "test_room", metrics, "stop", trajectory, actions, [collision], None, {}, trace

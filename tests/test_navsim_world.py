@@ -7,7 +7,7 @@ import navsim  # noqa: F401  (headless GL before mujoco loads)
 from locomotion.command import VelocityCommand
 from locomotion.config import CONTROL_DT_S
 from locomotion.policy import DEFAULT_POLICY_PATH
-from navsim.world import FRAME_SIZE_PX, World, tilt_rad, yaw_rad
+from navsim.world import FRAME_SIZE_PX, StartPoseError, World, tilt_rad, yaw_rad
 from tests.navsim_fixtures import ROOM_HALF_M, episode, room_scene
 
 needs_policy = pytest.mark.skipif(
@@ -18,7 +18,7 @@ needs_policy = pytest.mark.skipif(
 def _walk(world, command, seconds):
     events = []
     for k in range(int(round(seconds / CONTROL_DT_S))):
-        events += world.control_step(command, k * CONTROL_DT_S)
+        events += world.control_step(command, k)
     return events
 
 
@@ -56,3 +56,15 @@ def test_pose_helpers():
     half = np.pi / 8
     assert yaw_rad(np.array([np.cos(half), 0, 0, np.sin(half)])) == pytest.approx(np.pi / 4)
     assert tilt_rad(np.array([np.cos(0.4), np.sin(0.4), 0, 0])) == pytest.approx(0.8)
+
+
+@needs_policy
+def test_a_start_pose_the_robot_cannot_stand_at_is_an_episode_error_not_a_fall():
+    from navsim.sources import DatasetSpec, load_episodes, load_scene
+
+    dataset = DatasetSpec()  # built-in val_unseen episode 190 starts with the robot's head in a cabinet
+    ep = next(e for e in load_episodes(dataset) if e.episode_id == "190")
+    with pytest.raises(
+        StartPoseError, match=r"episode 190 in apt_1000018: the robot fell \(tilt\) while settling"
+    ):
+        World(load_scene(dataset, ep.scene_id), ep)

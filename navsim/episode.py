@@ -177,7 +177,8 @@ def run_episode(
     path_xy = np.asarray(samples, dtype=np.float64)[:, 1:3]
     final_distance = distances[-1]
     succeeded = metrics.success(stopped, final_distance, goal.radius_m)
-    ndtw = metrics.ndtw(path_xy, np.asarray(episode.reference_path, dtype=np.float64)[:, :2])
+    reference_xy = np.asarray(episode.reference_path, dtype=np.float64)[:, :2]
+    ndtw = metrics.ndtw(metrics.resample_path(path_xy), metrics.resample_path(reference_xy))
     path_length = metrics.path_length_m(path_xy)
     latencies = np.asarray([a.latency_s for a in actions], dtype=np.float64)
     values = {

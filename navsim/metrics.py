@@ -18,6 +18,10 @@ from vla_bridge.observation import GeodesicOracle
 #: VLN-CE's success distance and nDTW threshold (d_th), metres
 SUCCESS_DISTANCE_M = 3.0
 NDTW_THRESHOLD_M = SUCCESS_DISTANCE_M
+#: nDTW compares paths point by point, so both must be sampled alike: VLN-CE uses the agent's positions
+#: after each 0.25 m step against the ground-truth follower's positions at the same step; we resample the
+#: robot's path and the (sparse) reference path by arc length at this spacing
+NDTW_SPACING_M = 0.25
 CONFIDENCE = 0.95
 _Z_95 = 1.959963984540054
 BOOTSTRAP_RESAMPLES = 2000
@@ -87,6 +91,19 @@ def spl(succeeded: bool, geodesic_start_m: float, path_length: float) -> float:
         return 0.0
     denominator = max(geodesic_start_m, path_length)
     return 1.0 if denominator <= 0.0 else float(geodesic_start_m / denominator)
+
+
+def resample_path(points: np.ndarray, spacing_m: float = NDTW_SPACING_M) -> np.ndarray:
+    """Points every `spacing_m` of arc length along the polyline, start and end included; standing still
+    (repeated points) adds nothing."""
+    p = np.asarray(points, dtype=np.float64)
+    if len(p) < 2:
+        return p.copy()
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    if arc[-1] == 0.0:
+        return p[:1].copy()
+    at = np.append(np.arange(0.0, arc[-1], spacing_m), arc[-1])
+    return np.stack([np.interp(at, arc, p[:, k]) for k in range(p.shape[1])], axis=1)
 
 
 def dtw_distance(path: np.ndarray, reference: np.ndarray) -> float:

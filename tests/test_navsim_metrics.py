@@ -59,6 +59,20 @@ def test_exact_dtw_matches_a_hand_filled_table():
     assert m.ndtw(reference, reference) == pytest.approx(1.0)
 
 
+def test_resample_path_spaces_points_evenly_and_ignores_standing_still():
+    path = np.array([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0], [1.0, 0.6]])
+    out = m.resample_path(path, spacing_m=0.5)
+    expected = [[0, 0], [0.5, 0], [1.0, 0], [1.0, 0.5], [1.0, 0.6]]
+    assert out == pytest.approx(np.array(expected))
+    assert m.resample_path(np.array([[2.0, 1.0], [2.0, 1.0]])).tolist() == [[2.0, 1.0]]
+
+
+def test_ndtw_of_a_path_following_the_reference_is_one_whatever_the_sampling():
+    reference = m.resample_path(np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0]]))
+    dense_walk = m.resample_path(np.array([[0.0, 0.0], [2.0, 0.0], [4.0, 0.0], [4.0, 3.0]]))
+    assert m.ndtw(dense_walk, reference) == pytest.approx(1.0)
+
+
 def test_sdtw_is_ndtw_on_success_only():
     assert m.sdtw(True, 0.7) == pytest.approx(0.7)
     assert m.sdtw(False, 0.7) == 0.0

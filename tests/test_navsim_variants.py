@@ -1,0 +1,60 @@
+"""Compressed variants are built once per run from train-split calibration, cached, and evaluated."""
+
+import pytest
+
+import navsim  # noqa: F401  (headless GL before mujoco loads)
+from locomotion.policy import DEFAULT_POLICY_PATH
+from navsim import variants
+from navsim.episode import LoopConfig
+from navsim.results import EPISODES_FILE, read_episodes
+from navsim.runner import EvalSpec, run_eval
+from vla_bridge.compress import SpecError
+from vla_bridge.llava_builder import build_llava
+
+pytestmark = pytest.mark.skipif(
+    not DEFAULT_POLICY_PATH.exists(), reason="the trained policy is not committed yet"
+)
+
+
+@pytest.mark.slow
+def test_variants_are_built_once_cached_and_each_evaluated(tmp_path, monkeypatch):
+    calls = []
+    real = variants.calibration_observations
+
+    def counted(n, frame_size_px, seed=variants.CALIBRATION_SEED):
+        calls.append(n)
+        return real(n, frame_size_px, seed)
+
+    monkeypatch.setattr(variants, "CALIBRATION_EPISODES", 2)
+    monkeypatch.setattr(variants, "calibration_observations", counted)
+    model = build_llava(tmp_path / "tiny")
+    spec = EvalSpec(
+        navigator=f"hf:{model}",
+        variants=("dense", "magnitude-2:4", "wanda-2:4"),
+        episodes=1,
+        rerun="off",
+        loop=LoopConfig(max_steps=25),
+        out=str(tmp_path / "run"),
+    )
+    summary = run_eval(spec)
+    assert summary.errors == 0 and set(summary.variants) == set(spec.variants)
+    cached = sorted(p.name for p in (tmp_path / "run" / variants.VARIANTS_DIR).glob("*.safetensors"))
+    assert cached == ["magnitude-2_4.safetensors", "wanda-2_4.safetensors"]
+    assert calls == [2], "calibration observations are collected once per run, from the train split"
+    records = read_episodes(tmp_path / "run" / EPISODES_FILE).records
+    assert sorted(r["variant"] for r in records) == sorted(spec.variants)
+    mtimes = {
+        p: p.stat().st_mtime_ns for p in (tmp_path / "run" / variants.VARIANTS_DIR).glob("*.safetensors")
+    }
+    run_eval(spec)
+    assert {p: p.stat().st_mtime_ns for p in mtimes} == mtimes, "a resumed run reuses the cached variants"
+
+
+def test_bad_variant_specs_fail_before_any_episode(tmp_path):
+    with pytest.raises(SpecError):
+        EvalSpec(navigator="oracle", variants=("wanda-3:2",), out=str(tmp_path))
+
+
+def test_variants_of_a_model_free_navigator_are_refused(tmp_path):
+    with pytest.raises(ValueError, match="has no model to compress"):
+        variants.prepare_variants("forward", ("magnitude-2:4",), tmp_path, 128)

@@ -27,7 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from vla_bridge.compress import compress_, memory_report, share_low_rank_inputs
+from vla_bridge.compress import CompressionReport, compress_, memory_report, share_low_rank_inputs
 from vla_bridge.compress.correct import LowRank
 from vla_bridge.compress.modules import CompressedLinear
 
@@ -204,57 +204,83 @@ def _int8_copy(layer: nn.Module) -> nn.Module:
     return out
 
 
-def run(device: torch.device, quick: bool) -> dict:
-    shape = SHAPES[(device.type, quick)]
-    dtype = torch.float16 if device.type == "cuda" else torch.bfloat16
+def _wall(device: torch.device) -> float:
+    _sync(device)
+    return time.perf_counter()
+
+
+def build_variants(
+    shape: StackShape, dtype: torch.dtype, device: torch.device
+) -> tuple[dict[str, nn.ModuleList], float, CompressionReport]:
+    """Dense, 2:4, 2:4+GLUESTICK (exact `gram` priming) and its int8 copy, layer by layer."""
     glue_spec = f"magnitude-2:4+gluestick-{shape.rank}"
-    reps = 5 if device.type == "cuda" else 3
-    print(f"stack {asdict(shape)} dtype={dtype} device={device}", flush=True)
-    dense, sparse, glued, glued_int8 = (nn.ModuleList() for _ in range(4))
-    prime_exact = prime_randomized = 0.0
-    randomized_errors = []
-    svd_block_seconds = gram_block_seconds = None
-    svd_vs_gram = 0.0
+    variants = {name: nn.ModuleList() for name in ("dense", "2:4", "2:4+glue", "2:4+glue-int8")}
+    prime_exact = 0.0
+    exact_layer0 = None
     for i in range(shape.n_layers):
+        t0 = _wall(device)
         layer = DecoderLayer(shape, dtype, device, seed=i)
-        dense.append(layer)
         sparse_layer = copy.deepcopy(layer)
         compress_(sparse_layer, "magnitude-2:4")
-        sparse.append(sparse_layer)
+        t1 = _wall(device)
         glued_layer = copy.deepcopy(layer)
         exact = compress_(glued_layer, glue_spec, solver="gram")
         prime_exact += exact.prime_seconds
-        randomized = compress_(
+        exact_layer0 = exact_layer0 or exact
+        t2 = _wall(device)
+        glued_int8 = _int8_copy(glued_layer)
+        share_low_rank_inputs(glued_layer)
+        share_low_rank_inputs(glued_int8)
+        for name, module in zip(variants, (layer, sparse_layer, glued_layer, glued_int8), strict=True):
+            variants[name].append(module)
+        t3 = _wall(device)
+        print(
+            f"  layer {i + 1}/{shape.n_layers}: dense+2:4 {t1 - t0:.2f} s, glued {t2 - t1:.2f} s "
+            f"(prime {exact.prime_seconds:.2f} s, prune {exact.prune_seconds:.2f} s), "
+            f"int8+share {t3 - t2:.2f} s",
+            flush=True,
+        )
+    return variants, prime_exact, exact_layer0
+
+
+def priming_extras(shape: StackShape, dense: nn.ModuleList, exact_layer0: CompressionReport) -> dict:
+    """Randomized priming of all linears (error on 3 sampled ones); torch.linalg.svd on one block."""
+    glue_spec = f"magnitude-2:4+gluestick-{shape.rank}"
+    prime_randomized = 0.0
+    errors = []
+    for i, layer in enumerate(dense):
+        report = compress_(
             copy.deepcopy(layer), glue_spec, solver="randomized", sparse_kernel=False,
             error_sample_layers=3 if i == 0 else 0,
         )  # fmt: skip
-        prime_randomized += randomized.prime_seconds
-        randomized_errors += [
-            {"layer": f"{i}.{rec.name}", **asdict(rec.solver_error)}
-            for rec in randomized.layers
-            if rec.solver_error
+        prime_randomized += report.prime_seconds
+        errors += [
+            {"layer": f"{i}.{r.name}", **asdict(r.solver_error)} for r in report.layers if r.solver_error
         ]
-        if i == 0:
-            reference = compress_(copy.deepcopy(layer), glue_spec, solver="svd", sparse_kernel=False)
-            svd_block_seconds, gram_block_seconds = reference.prime_seconds, exact.prime_seconds
-            svd_vs_gram = max(
-                abs(a.relative_weight_error - b.relative_weight_error)
-                for a, b in zip(reference.layers, exact.layers, strict=True)
-            )
-        glued_int8.append(_int8_copy(glued_layer))
-        share_low_rank_inputs(glued_layer)
-        share_low_rank_inputs(glued_int8[-1])
-        glued.append(glued_layer)
-        print(f"  layer {i + 1}/{shape.n_layers} built (prime exact {exact.prime_seconds:.2f} s)", flush=True)
-    kernel = any(m.packed is not None for m in sparse.modules() if isinstance(m, CompressedLinear))
+    reference = compress_(copy.deepcopy(dense[0]), glue_spec, solver="svd", sparse_kernel=False)
+    diff = max(
+        abs(a.relative_weight_error - b.relative_weight_error)
+        for a, b in zip(reference.layers, exact_layer0.layers, strict=True)
+    )
+    return {
+        "prime_seconds_randomized": prime_randomized,
+        "randomized_errors": errors,
+        "svd_seconds_one_block": reference.prime_seconds,
+        "gram_seconds_one_block": exact_layer0.prime_seconds,
+        "svd_vs_gram_max_weight_error_diff": diff,
+    }
+
+
+def run(device: torch.device, quick: bool, json_path: str | None = None) -> dict:
+    shape = SHAPES[(device.type, quick)]
+    dtype = torch.float16 if device.type == "cuda" else torch.bfloat16
+    reps = 5 if device.type == "cuda" else 3
+    print(f"stack {asdict(shape)} dtype={dtype} device={device}", flush=True)
+    variants, prime_exact, exact_layer0 = build_variants(shape, dtype, device)
+    kernel = any(m.packed is not None for m in variants["2:4"].modules() if isinstance(m, CompressedLinear))
     stack = Stack(shape, dtype, device)
     timings = {}
-    for name, layers in (
-        ("dense", dense),
-        ("2:4", sparse),
-        ("2:4+glue", glued),
-        ("2:4+glue-int8", glued_int8),
-    ):
+    for name, layers in variants.items():
         timings[name] = time_variant(stack, layers, device, reps)
         t = timings[name]
         peak = "n/a" if t.inference_peak_bytes is None else f"{t.inference_peak_bytes / 2**30:.2f} GiB"
@@ -286,18 +312,26 @@ def run(device: torch.device, quick: bool) -> dict:
         "weight_memory_ratio_int8": glue8.weight_bytes / base.weight_bytes,
         "sparse_prefill_ratio": timings["2:4"].prefill_ms / base.prefill_ms,
         "sparse_decode_ratio": timings["2:4"].decode_ms / base.decode_ms,
-        "decode_ratio_int8": glue8.decode_ms / base.decode_ms,
         "prefill_ratio_int8": glue8.prefill_ms / base.prefill_ms,
+        "decode_ratio_int8": glue8.decode_ms / base.decode_ms,
         "prime_seconds_exact": prime_exact,
-        "prime_seconds_randomized": prime_randomized,
-        "svd_seconds_one_block": svd_block_seconds,
-        "gram_seconds_one_block": gram_block_seconds,
-        "svd_vs_gram_max_weight_error_diff": svd_vs_gram,
-        "randomized_errors": randomized_errors,
+        "prime_seconds_randomized": None,
         "kv_cache_bytes": stack.cache_bytes(),
         "timings": {name: asdict(t) for name, t in timings.items()},
     }
+    _write(json_path, result)  # the ratios survive if the priming extras below run out of time
+    for name in ("2:4", "2:4+glue", "2:4+glue-int8"):
+        del variants[name]
+    _sync(device)
+    result |= priming_extras(shape, variants["dense"], exact_layer0)
+    _write(json_path, result)
     return result
+
+
+def _write(path: str | None, result: dict) -> None:
+    if path:
+        with open(path, "w") as handle:
+            json.dump(result, handle, indent=2)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -308,7 +342,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--quick", action="store_true", help="fewer layers (a smoke run)")
     parser.add_argument("--json", help="also write the result here")
     args = parser.parse_args(argv)
-    result = run(torch.device(args.device), args.quick)
+    result = run(torch.device(args.device), args.quick, args.json)
     for key in ("prefill_ratio", "decode_ratio", "memory_ratio", "memory_ratio_int8", "sparse_prefill_ratio"):
         print(f"{key}: {result[key]:.3f}")
     print(f"prime_seconds_exact: {result['prime_seconds_exact']:.2f}")
@@ -318,9 +352,6 @@ def main(argv: list[str] | None = None) -> None:
             f"  randomized on {err['layer']}: max rel singular error {err['max_rel_singular_error']:.3f}, "
             f"residual {err['residual_ratio']:.4f} x optimum"
         )
-    if args.json:
-        with open(args.json, "w") as handle:
-            json.dump(result, handle, indent=2)
     print(json.dumps(result))
 
 

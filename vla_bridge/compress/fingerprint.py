@@ -23,7 +23,9 @@ def model_fingerprint(model: nn.Module) -> str:
         flat = tensor.reshape(-1)
         if flat.numel() == 0:
             continue
-        index = torch.linspace(0, flat.numel() - 1, min(SAMPLES_PER_TENSOR, flat.numel()), device=flat.device)
-        sample = flat[index.long()].double().cpu().numpy()
+        count = min(SAMPLES_PER_TENSOR, flat.numel())
+        # integer arithmetic: float32 linspace rounds past the end of tensors of 10^7+ elements
+        index = torch.arange(count, device=flat.device) * (flat.numel() - 1) // max(count - 1, 1)
+        sample = flat[index].double().cpu().numpy()
         digest.update(sample.tobytes())
     return digest.hexdigest()

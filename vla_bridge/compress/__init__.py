@@ -1,7 +1,7 @@
 """Compression toolkit for any PyTorch model: pruning, GLUESTICK and stronger low-rank corrections.
 
-    report = compress_(model, "wanda-2:4+gluestick-64", calibration=batches)
-    save_variant(model, "out/variant.safetensors", report)
+report = compress_(model, "wanda-2:4+gluestick-64", calibration=batches)
+save_variant(model, "out/variant.safetensors", report)
 """
 
 from vla_bridge.compress.apply import CompressionReport, LayerRecord, compress_

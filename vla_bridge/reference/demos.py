@@ -42,6 +42,7 @@ class EpisodeRecord:
     final_distance_m: float
     collisions: int
     learner_actions: int  # queries whose executed action came from the learner
+    invalid_actions: int = 0  # learner texts that parsed to no action (executed as the fallback)
 
 
 def _privileged(
@@ -118,7 +119,7 @@ def rollout(
     frames = [render(pose)]
     counts: list[int] = []
     labels: list[str] = []
-    elapsed_s, collisions, learner_actions, stopped = 0.0, 0, 0, False
+    elapsed_s, collisions, learner_actions, invalid, stopped = 0.0, 0, 0, 0, False
     oracle.reset(episode.instruction)
     while elapsed_s < EPISODE_LIMIT_S:
         planned = oracle.act(
@@ -130,6 +131,7 @@ def rollout(
         chosen = yield frames
         action = expert if chosen is None else chosen
         learner_actions += chosen is not None
+        invalid += chosen is not None and not chosen.parsed
         result = execute(grid, pose, action)
         if result.stopped:
             stopped = True
@@ -150,6 +152,7 @@ def rollout(
         final_distance_m=distance,
         collisions=collisions,
         learner_actions=learner_actions,
+        invalid_actions=invalid,
     )
 
 

@@ -36,7 +36,6 @@ from vla_bridge.reference.model import ModelSize, build_config, build_model
 from vla_bridge.reference.processor import build_processor, build_reference_tokenizer
 
 CARD_NAME = "model_card.json"
-HELDOUT_SAMPLES = 1024  # the curve's held-out points use the first this many samples
 _TIMING_STEPS = 30  # steps timed before the schedule is fitted to a time limit
 MAX_SHARD = "14MB"  # repository rule: shards under 15 MiB
 TOY_SIZE = ModelSize(
@@ -72,6 +71,7 @@ class TrainConfig:
     val_episodes_per_scene: int = EPISODES_PER_SCENE
     heldout_fraction: float = 0.05  # of the demo records, for teacher-forced loss / accuracy curves
     eval_every: int = 250
+    heldout_samples: int = 1024  # the curve's held-out points use the first this many samples
     workers: int = max(1, (os.cpu_count() or 1))
     device: str = "cuda" if torch.cuda.is_available() else "cpu"
     size: ModelSize = field(default_factory=ModelSize)
@@ -129,11 +129,11 @@ def _autocast(device: str):
 
 
 @torch.no_grad()
-def teacher_forced(model, data: TrainingSet, device: str, batch_size: int) -> dict:
+def teacher_forced(model, data: TrainingSet, device: str, batch_size: int, max_samples: int) -> dict:
     """Loss and answer accuracy (every answer token right) with the true prompt, on held-out samples."""
     model.eval()
     losses, correct = [], 0
-    total = min(len(data), HELDOUT_SAMPLES)
+    total = min(len(data), max_samples)
     for start in range(0, total, batch_size):
         rows = torch.arange(start, min(start + batch_size, total), device=device)
         batch = data.batch(rows)
@@ -196,11 +196,12 @@ def fit(
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         optimiser.step()
         if (step + 1) % cfg.eval_every == 0 or step + 1 == steps:
+            heldout_metrics = teacher_forced(model, heldout, device, 256, cfg.heldout_samples)
             point = {
                 "step": step0 + step + 1,
                 "train_loss": loss.item(),
                 "seconds": time.perf_counter() - start,
-                **{f"heldout_{k}": v for k, v in teacher_forced(model, heldout, device, 256).items()},
+                **{f"heldout_{k}": v for k, v in heldout_metrics.items()},
             }
             curve.append(point)
             print(json.dumps(point), flush=True)
@@ -236,6 +237,9 @@ def kinematic_success(records: Sequence[EpisodeRecord]) -> dict:
         "collision_rate": float(np.mean([r.collisions > 0 for r in records])),
         "mean_final_distance_m": float(np.mean([r.final_distance_m for r in records])),
         "mean_queries": float(np.mean([len(r.labels) for r in records])),
+        "invalid_action_rate": float(
+            sum(r.invalid_actions for r in records) / max(1, sum(r.learner_actions for r in records))
+        ),
     }
 
 
@@ -416,6 +420,8 @@ def parse_args(argv: Sequence[str] | None = None) -> TrainConfig:
     p.add_argument("--workers", type=int)
     p.add_argument("--device")
     p.add_argument("--eval-every", type=int)
+    p.add_argument("--heldout-samples", type=int)
+    p.add_argument("--warmup-steps", type=int)
     p.add_argument("--time-limit-s", type=float)
     a = p.parse_args(argv)
     cfg = TrainConfig(out=a.out)

@@ -176,7 +176,7 @@ def _scene_view(args) -> int:
 def _navigator_serve(args) -> int:
     from vla_bridge import serve
 
-    serve(args.spec, host=args.host, port=args.port, protocol=args.protocol)
+    serve(args.spec, host=args.host, port=args.port, protocol=args.protocol, token=args.token)
     return 0
 
 
@@ -274,7 +274,10 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("spec")
     serve.add_argument("--host", default="127.0.0.1")
     serve.add_argument("--port", type=int, default=None)
-    serve.add_argument("--protocol", default="http", help="http or navila-tcp")
+    serve.add_argument("--protocol", choices=("http", "navila-tcp"), default="http")
+    serve.add_argument(
+        "--token", default=None, help="bearer token clients must send (required beyond loopback, HTTP)"
+    )
     serve.set_defaults(func=_navigator_serve)
 
     from navsim.service.cli import add_serve_parser

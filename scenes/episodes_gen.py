@@ -1,5 +1,8 @@
 """Generate VLN episodes in a scene: a landmark goal, a start on the same free component 4-15 m
-away along the geodesic, the reference (shortest) path, a random start yaw and an instruction."""
+away along the geodesic, the reference (shortest) path, a random start yaw and an instruction.
+
+Starts and goal points keep `POSE_CLEARANCE_M` from every obstacle: the robot is placed there at any
+yaw and must be able to stand and turn in place without touching anything."""
 
 from __future__ import annotations
 
@@ -10,23 +13,32 @@ import numpy as np
 
 from scenes.episode import Episode, Goal
 from scenes.instructions import describe_path
-from scenes.navgrid import path_length_m
+from scenes.navgrid import NavGrid, path_length_m
 from scenes.scene import Scene
 from scenes.semantic import SemanticObject
 
 MIN_GEODESIC_M = 4.0
 MAX_GEODESIC_M = 15.0
 GOAL_STANDOFF_MAX_M = 1.0  # the goal point is the free cell nearest the target, at most this far
+#: the Go2 body's half diagonal (0.35 x 0.155 m) is 0.38 m; its feet and the walking robot's settling
+#: drift need a few centimetres more
+POSE_CLEARANCE_M = 0.45
+
+
+def pose_room(grid: NavGrid) -> np.ndarray:
+    """(H, W) cells where the robot can stand at any yaw: free and POSE_CLEARANCE_M from obstacles."""
+    return grid.free & (grid.clearance_m >= POSE_CLEARANCE_M)
 
 
 def goal_point(scene: Scene, obj: SemanticObject) -> np.ndarray | None:
-    """The free cell nearest the object's footprint (None when none is within reach)."""
+    """The cell nearest the object's footprint with room for the robot at any yaw (None when none is
+    within reach)."""
     g = scene.grid
     r = max(obj.half_size[0], obj.half_size[1]) + GOAL_STANDOFF_MAX_M
     lo = g.cell_of(np.array(obj.centre[:2]) - r)
     hi = g.cell_of(np.array(obj.centre[:2]) + r)
     iy, ix = np.mgrid[lo[0] : hi[0] + 1, lo[1] : hi[1] + 1]
-    free = g.free[iy, ix]
+    free = pose_room(g)[iy, ix]
     if not free.any():
         return None
     xy = g.origin_xy + g.resolution_m * np.stack([ix[free], iy[free]], axis=1)
@@ -57,7 +69,7 @@ def generate_episodes(
         field = g.geodesic_field(goal_xy)
         comp = g.components[g.cell_of(goal_xy)]
         ok = (
-            g.free
+            pose_room(g)
             & (g.components == comp)
             & (field.distance >= MIN_GEODESIC_M)
             & (field.distance <= MAX_GEODESIC_M)
@@ -74,7 +86,7 @@ def generate_episodes(
         seen.add(key)
         start_xy = g.cell_centre(int(iy), int(ix))
         yaw = round(float(rng.uniform(-math.pi, math.pi)), 4)
-        path = field.path_from(start_xy)
+        path = field.shortest_path_from(start_xy)
         geodesic = field.distance_m(start_xy)
         instruction = describe_path(path, yaw, scene.room_at, scene.objects, target, rng)
         z = scene.floor_height_m

@@ -8,6 +8,14 @@ Geodesic distances come from Dijkstra on a 32-connected cell graph (all moves (d
 max(|dx|, |dy|) <= 3 and gcd 1, each of its Euclidean length, valid only when every cell it crosses
 is free). Its worst-case overestimate of a straight free-space distance is 1/cos(9.2 deg) - 1 = 1.3%,
 against 8.2% for plain 8-connected moves, which keeps distances within the 3% we promise.
+
+Two fields come from that graph. The METRIC one (edges weighted by length) gives distances and the
+shortest path (episode geodesic distance, distance to goal, SPL, reference paths). The PLANNING one
+(each edge's length times a cost that grows as the clearance to the nearest obstacle falls below
+`PLANNING_CLEARANCE_M`) gives the path a navigator should walk: the shortest path hugs corners at the
+robot radius, where a 0.70 m long body touches them with its head and swings into them with its
+rear when it turns; the planning path keeps to the middle of doorways and corridors and keeps
+`PLANNING_CLEARANCE_M` from furniture where the room allows, at the price of a slightly longer walk.
 """
 
 from __future__ import annotations
@@ -23,6 +31,15 @@ from scipy.sparse.csgraph import dijkstra
 
 GRID_RESOLUTION_M = 0.05
 ROBOT_RADIUS_M = 0.25
+#: clearance a planned path keeps from obstacles where there is room: the body's half length (0.35 m)
+#: plus the rear's swing when turning in place and the walking robot's tracking error
+PLANNING_CLEARANCE_M = 0.5
+#: cost per metre on top of 1 at the robot radius, falling quadratically to 0 at PLANNING_CLEARANCE_M;
+#: large enough that a detour of a metre or two is worth keeping off a table's corner
+PLANNING_COST_WEIGHT = 10.0
+#: a shortcut of the planning path may cost this fraction more than the cells it replaces (sampling
+#: the cost along a segment and along the cells' chain differ by about this much)
+PLANNING_COST_SLACK = 0.02
 _MOVE_RADIUS_CELLS = 3
 
 
@@ -131,16 +148,35 @@ class NavGrid:
     def is_free(self, xy: np.ndarray) -> bool:
         return self.in_bounds(xy) and bool(self.free[self.cell_of(xy)])
 
-    def line_of_sight(self, a: np.ndarray, b: np.ndarray) -> bool:
-        """True when every point of the segment a-b lies on a free cell."""
+    def _cells_along(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """(iy, ix) of points at most half a cell apart from a to b, both ends included (None when the
+        segment leaves the grid)."""
         a, b = np.asarray(a, dtype=float)[:2], np.asarray(b, dtype=float)[:2]
         n = max(2, int(math.ceil(np.linalg.norm(b - a) / (0.5 * self.resolution_m))) + 1)
         pts = a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
         f = np.floor((pts - self.origin_xy) / self.resolution_m + 0.5).astype(int)
         h, w = self.shape
         if (f[:, 0] < 0).any() or (f[:, 1] < 0).any() or (f[:, 0] >= w).any() or (f[:, 1] >= h).any():
-            return False
-        return bool(self.free[f[:, 1], f[:, 0]].all())
+            return None
+        return f[:, 1], f[:, 0]
+
+    def line_of_sight(self, a: np.ndarray, b: np.ndarray) -> bool:
+        """True when every point of the segment a-b lies on a free cell."""
+        cells = self._cells_along(a, b)
+        return cells is not None and bool(self.free[cells].all())
+
+    def clearance_along_m(self, a: np.ndarray, b: np.ndarray) -> float:
+        """The smallest clearance of the cells the segment a-b crosses (0 when it leaves the grid)."""
+        cells = self._cells_along(a, b)
+        return 0.0 if cells is None else float(self.clearance_m[cells].min())
+
+    def planning_cost_along(self, a: np.ndarray, b: np.ndarray) -> float:
+        """The planning field's cost of walking straight from a to b (inf when it leaves the grid)."""
+        cells = self._cells_along(a, b)
+        if cells is None:
+            return math.inf
+        length_m = float(np.linalg.norm(np.asarray(b, dtype=float)[:2] - np.asarray(a, dtype=float)[:2]))
+        return length_m * float(self.planning_cost[cells].mean())
 
     @cached_property
     def components(self) -> np.ndarray:
@@ -165,11 +201,21 @@ class NavGrid:
         return ndimage.distance_transform_edt(~self.free, return_distances=False, return_indices=True)
 
     @cached_property
-    def _graph(self) -> csr_matrix:
+    def clearance_m(self) -> np.ndarray:
+        """(H, W) distance from each cell to the nearest non-walkable cell (0 on obstacles)."""
+        return ndimage.distance_transform_edt(self.walkable) * self.resolution_m
+
+    def clearance_at(self, xy: np.ndarray) -> float:
+        """Clearance of the cell containing xy (0 off the grid)."""
+        return float(self.clearance_m[self.cell_of(xy)]) if self.in_bounds(xy) else 0.0
+
+    @cached_property
+    def _edges(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(source node, destination node, length m) of every move between free cells."""
         h, w = self.shape
         free = self.free
         idx = np.arange(h * w).reshape(h, w)
-        rows, cols, weights = [], [], []
+        rows, cols, lengths = [], [], []
         for dx, dy in _moves():
             # source cells (y, x) with destination (y + dy, x + dx) inside the grid
             ys = slice(0, h - dy)
@@ -180,9 +226,30 @@ class NavGrid:
             src = idx[ys, xs][ok]
             rows.append(src)
             cols.append(src + dy * w + dx)
-            weights.append(np.full(src.shape, self.resolution_m * math.hypot(dx, dy)))
-        r, c, wt = np.concatenate(rows), np.concatenate(cols), np.concatenate(weights)
-        return coo_matrix((wt, (r, c)), shape=(h * w, h * w)).tocsr()
+            lengths.append(np.full(src.shape, self.resolution_m * math.hypot(dx, dy)))
+        return np.concatenate(rows), np.concatenate(cols), np.concatenate(lengths)
+
+    def _csr(self, weights: np.ndarray) -> csr_matrix:
+        r, c, _ = self._edges
+        n = self.free.size
+        return coo_matrix((weights, (r, c)), shape=(n, n)).tocsr()
+
+    @cached_property
+    def _graph(self) -> csr_matrix:
+        return self._csr(self._edges[2])
+
+    @cached_property
+    def planning_cost(self) -> np.ndarray:
+        """(H, W) cost per metre of walking through each cell for the planning field (>= 1)."""
+        band = max(PLANNING_CLEARANCE_M - self.robot_radius_m, self.resolution_m)
+        shortfall = np.clip((PLANNING_CLEARANCE_M - self.clearance_m) / band, 0.0, None)
+        return 1.0 + PLANNING_COST_WEIGHT * shortfall**2
+
+    @cached_property
+    def _planning_graph(self) -> csr_matrix:
+        r, c, length = self._edges
+        cost = self.planning_cost.ravel()
+        return self._csr(length * 0.5 * (cost[r] + cost[c]))
 
     def geodesic_field(self, goal_xy: np.ndarray) -> GeodesicField:
         """Distance field to a goal (cached per goal cell). A goal off the free space is moved to the
@@ -191,16 +258,21 @@ class NavGrid:
         cell = self.nearest_free_cell(goal_xy)
         key = (cell, float(goal_xy[0]), float(goal_xy[1]))
         if key not in self._fields:
-            node = cell[0] * self.shape[1] + cell[1]
-            dist, pred = dijkstra(self._graph, directed=False, indices=node, return_predecessors=True)
+            dist, pred = dijkstra(
+                self._graph, directed=False, indices=self._node(cell), return_predecessors=True
+            )
             offset = float(np.linalg.norm(self.cell_centre(*cell) - goal_xy))
             self._fields[key] = GeodesicField(self, goal_xy, dist.reshape(self.shape) + offset, pred)
         return self._fields[key]
 
+    def _node(self, cell: tuple[int, int]) -> int:
+        return cell[0] * self.shape[1] + cell[1]
+
 
 @dataclass(frozen=True, eq=False)
 class GeodesicField:
-    """Shortest-path distance to one goal from anywhere (vla_bridge's GeodesicOracle protocol).
+    """Shortest-path distance to one goal from anywhere, and the path to walk there (vla_bridge's
+    GeodesicOracle protocol: `distance_m` is metric, `path_from` follows the planning field).
 
     A point off the grid, in an obstacle or on a part of the free space the goal cannot be reached
     from gets the value of the nearest cell that reaches the goal plus the straight distance to that
@@ -243,30 +315,58 @@ class GeodesicField:
         iy, ix = self._snap(p)
         return float(self.distance[iy, ix] + np.linalg.norm(p - g.cell_centre(iy, ix)))
 
-    def path_from(self, xy: np.ndarray) -> np.ndarray:
-        """(K, 2) metric waypoints from xy to the goal, simplified where the straight line is free."""
+    @cached_property
+    def _planning_predecessor(self) -> np.ndarray:
+        goal_node = self.grid._node(self.grid.nearest_free_cell(self.goal_xy))
+        _, pred = dijkstra(
+            self.grid._planning_graph, directed=False, indices=goal_node, return_predecessors=True
+        )
+        return pred
+
+    def _walk(self, xy: np.ndarray, predecessor: np.ndarray) -> np.ndarray:
+        """xy, the cell centres along `predecessor` from xy's (snapped) cell to the goal, the goal."""
         p = np.asarray(xy, dtype=float)[:2]
         g = self.grid
-        iy, ix = self._snap(p)
-        node = iy * g.shape[1] + ix
+        node = g._node(self._snap(p))
         cells = [node]
-        while self.predecessor[node] >= 0:
-            node = int(self.predecessor[node])
+        while predecessor[node] >= 0:
+            node = int(predecessor[node])
             cells.append(node)
         w = g.shape[1]
-        pts = [p] + [g.cell_centre(n // w, n % w) for n in cells] + [self.goal_xy]
-        return simplify_path(g, np.array(pts))
+        return np.array([p] + [g.cell_centre(n // w, n % w) for n in cells] + [self.goal_xy])
+
+    def shortest_path_from(self, xy: np.ndarray) -> np.ndarray:
+        """(K, 2) waypoints of the shortest path from xy to the goal (its length is `distance_m`)."""
+        return simplify_path(self.grid, self._walk(xy, self.predecessor))
+
+    def path_from(self, xy: np.ndarray) -> np.ndarray:
+        """(K, 2) waypoints of the path to walk from xy to the goal: the planning field's, which keeps
+        clear of obstacles where there is room (see the module docstring); simplified only where the
+        straight line costs no more than the cells it replaces."""
+        return simplify_path(self.grid, self._walk(xy, self._planning_predecessor), keep_cost=True)
 
 
-def simplify_path(grid: NavGrid, pts: np.ndarray) -> np.ndarray:
+def simplify_path(grid: NavGrid, pts: np.ndarray, keep_cost: bool = False) -> np.ndarray:
     """Greedy line-of-sight shortcutting: from each kept point jump to the last point still in
-    sight (stopping at the first one that is not)."""
+    sight (stopping at the first one that is not). With `keep_cost`, a shortcut must also cost no
+    more in the planning field than the points it replaces (within PLANNING_COST_SLACK), so that
+    shortcutting does not cut back into the band near obstacles the planning field kept out of."""
+    n = len(pts)
+    if keep_cost:
+        legs = [grid.planning_cost_along(a, b) for a, b in zip(pts[:-1], pts[1:], strict=True)]
+        cumulative = np.concatenate([[0.0], np.cumsum(legs)])
+
+    def acceptable(i: int, j: int) -> bool:
+        if not grid.line_of_sight(pts[i], pts[j]):
+            return False
+        budget = (cumulative[j] - cumulative[i]) * (1.0 + PLANNING_COST_SLACK) if keep_cost else math.inf
+        return not keep_cost or grid.planning_cost_along(pts[i], pts[j]) <= budget
+
     out = [pts[0]]
     i = 0
-    n = len(pts)
     while i < n - 1:
         j = i + 1
-        while j + 1 < n and grid.line_of_sight(pts[i], pts[j + 1]):
+        while j + 1 < n and acceptable(i, j + 1):
             j += 1
         out.append(pts[j])
         i = j

@@ -123,8 +123,8 @@ def test_oracle_stop_margin_is_a_config():
 
 def test_oracle_takes_long_steps_in_the_open_and_turns_the_shortest_way():
     grid = two_rooms()
-    geodesic = grid.geodesic_field(np.array([3.5, 3.5]))
-    state = PrivilegedState(np.array([0.5, 3.5, 0.0]), 0.0, np.array([3.5, 3.5, 0.0]), 3.0, geodesic)
+    geodesic = grid.geodesic_field(np.array([3.5, 3.0]))
+    state = PrivilegedState(np.array([0.5, 3.0, 0.0]), 0.0, np.array([3.5, 3.0, 0.0]), 3.0, geodesic)
     action = OracleNavigator().act(Observation((_FRAME,), "", 0.0, state))
     assert (action.kind, action.amount) == (ActionKind.FORWARD, 75)
     facing_up = PrivilegedState(state.position, math.pi / 2 - 0.05, state.goal_position, 3.0, geodesic)

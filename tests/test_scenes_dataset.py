@@ -9,7 +9,7 @@ import pytest
 import scenes
 from scenes.builtin import SPLIT_TAGS, VAL_UNSEEN_SEED_START, seed_of
 from scenes.dataset import load_dataset
-from scenes.episodes_gen import MAX_GEODESIC_M, MIN_GEODESIC_M
+from scenes.episodes_gen import MAX_GEODESIC_M, MIN_GEODESIC_M, POSE_CLEARANCE_M
 from scenes.navgrid import path_length_m
 from scenes.vlnce import write_episodes
 
@@ -53,6 +53,9 @@ def _check_oracle_paths(split):
         assert path_length_m(path) == pytest.approx(geodesic, rel=0.03)
         assert MIN_GEODESIC_M <= ep.geodesic_distance_m <= MAX_GEODESIC_M
         assert np.allclose(ep.start_position[2], scene.floor_height_m)
+        # the robot stands at the start and stops at the goal at any yaw without touching anything
+        assert grid.clearance_at(ep.start_position) >= POSE_CLEARANCE_M, ep.episode_id
+        assert grid.clearance_at(ep.goal.position) >= POSE_CLEARANCE_M, ep.episode_id
 
 
 def test_val_unseen_reference_paths_are_collision_free_shortest_paths():

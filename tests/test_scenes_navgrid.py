@@ -1,11 +1,12 @@
-"""Navigation grid: geodesic distances against layouts with known answers, doorways, paths."""
+"""Navigation grid: geodesic distances against layouts with known answers, doorways, shortest paths
+and the clearance-keeping paths a navigator walks."""
 
 import math
 
 import numpy as np
 import pytest
 
-from scenes.navgrid import NavGrid, path_length_m, rasterize_boxes
+from scenes.navgrid import PLANNING_CLEARANCE_M, NavGrid, path_length_m, rasterize_boxes
 
 RES = 0.05
 
@@ -37,7 +38,7 @@ def test_distance_around_a_wall_end_matches_the_taut_string():
     corner_a, corner_b = (4.95, 7.0), (5.05, 7.0)
     true = math.dist((2.0, 2.0), corner_a) + 0.1 + math.dist(corner_b, (8.0, 2.0))
     assert field.distance_m(np.array([2.0, 2.0])) == pytest.approx(true, rel=0.03)
-    path = field.path_from(np.array([2.0, 2.0]))
+    path = field.shortest_path_from(np.array([2.0, 2.0]))
     assert path[0] == pytest.approx([2.0, 2.0])
     assert path[-1] == pytest.approx([8.0, 2.0])
     assert path_length_m(path) == pytest.approx(true, rel=0.03)
@@ -97,3 +98,54 @@ def test_components_count_separated_regions():
     grid = _grid(10.0, 4.0, walls=[(4.9, 0.0, 5.1, 4.0)], radius_m=0.1)
     labels = grid.components
     assert len(np.unique(labels[labels > 0])) == 2
+
+
+def _min_clearance_m(grid, path):
+    return min(grid.clearance_along_m(a, b) for a, b in zip(path[:-1], path[1:], strict=True))
+
+
+def test_walked_path_keeps_clear_of_a_table_the_shortest_path_grazes():
+    # a 1 x 1 m table in the middle of a 10 x 6 m room, start and goal level with its near edge
+    grid = _grid(10.0, 6.0, walls=[(4.5, 2.0, 5.5, 3.0)], radius_m=0.25)
+    start, goal = np.array([1.0, 2.75]), np.array([9.0, 2.75])
+    field = grid.geodesic_field(goal)
+    shortest = field.shortest_path_from(start)
+    walked = field.path_from(start)
+    assert _min_clearance_m(grid, shortest) < 0.35
+    assert _min_clearance_m(grid, walked) >= PLANNING_CLEARANCE_M - 2 * RES
+    assert walked[0] == pytest.approx(start) and walked[-1] == pytest.approx(goal)
+    # the detour is short, and the metric distance is still the shortest path's
+    assert path_length_m(walked) < 1.1 * path_length_m(shortest)
+    assert field.distance_m(start) == pytest.approx(path_length_m(shortest), rel=0.03)
+
+
+def _ys_where_path_crosses(path, x):
+    """The y of every point where the polyline crosses the vertical line at x."""
+    return [
+        a[1] + (b[1] - a[1]) * (x - a[0]) / (b[0] - a[0])
+        for a, b in zip(path[:-1], path[1:], strict=True)
+        if a[0] != b[0] and min(a[0], b[0]) <= x <= max(a[0], b[0])
+    ]
+
+
+def test_walked_path_goes_through_the_middle_of_an_80cm_doorway():
+    grid = _doorway_grid(0.80)
+    # start and goal off the door's axis: the shortest path clips a jamb at the robot radius
+    start, goal = np.array([2.0, 1.0]), np.array([8.0, 5.0])
+    field = grid.geodesic_field(goal)
+    assert _min_clearance_m(grid, field.shortest_path_from(start)) < 0.3
+    walked = field.path_from(start)
+    assert _min_clearance_m(grid, walked) >= 0.4 - 2 * RES  # 0.4 m is the middle of the doorway
+    (y_door,) = _ys_where_path_crosses(walked, 5.0)
+    assert y_door == pytest.approx(3.0, abs=2 * RES)
+
+
+def test_walked_path_keeps_to_the_middle_of_a_corridor():
+    # a 1.2 m wide corridor (y in [0, 1.2]: the floor's edge below, a wall above), start and goal
+    # near its lower side, where the shortest path runs all the way
+    grid = _grid(10.0, 3.0, walls=[(0.0, 1.2, 10.0, 3.0)], radius_m=0.25)
+    start, goal = np.array([0.5, 0.35]), np.array([9.5, 0.35])
+    walked = grid.geodesic_field(goal).path_from(start)
+    for x in np.arange(2.0, 8.01, 0.5):
+        (y,) = _ys_where_path_crosses(walked, x)
+        assert 0.5 - RES <= y <= 0.7 + RES  # the band where the clearance is at least 0.5 m

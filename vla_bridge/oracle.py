@@ -1,4 +1,8 @@
-"""The oracle: follows the geodesic shortest path with NaVILA actions, reading the privileged state.
+"""The oracle: follows the planned path to the goal with NaVILA actions, reading the privileged state.
+
+The path is the geodesic oracle's `path_from`: on the built-in grids, the shortest path pushed away
+from obstacles where there is room, so that the walking robot's head does not clip corners and its
+rear does not swing into furniture when it turns in place at the path's corners.
 
 It is the benchmark's upper bound and the check that episodes are solvable with NaVILA's action set.
 Each query it re-plans from where the robot actually is, so a walking robot's drift is corrected.
@@ -28,9 +32,10 @@ class OracleConfig:
     #: turn when the target is further off the heading than this; half the smallest turn step, so that
     #: one turn always brings the error inside it
     heading_tolerance_deg: float = TURN_AMOUNTS_DEG[0] / 2
-    #: a forward step must stay this close to the planned path. The path's segments keep the grid's
-    #: robot radius (0.25 m) from obstacles, so the body (half width 0.16 m) stays clear; this is what
-    #: keeps a 15-degree heading grid from clipping door jambs when it cuts a corner
+    #: a forward step must stay this close to the planned path. The path (the geodesic's `path_from`,
+    #: scenes' clearance-keeping planning path) keeps at least the grid's robot radius (0.25 m) from
+    #: obstacles and 0.5 m where the room allows, so the body (half width 0.16 m) stays clear; this is
+    #: what keeps a 15-degree heading grid from clipping door jambs when it cuts a corner
     path_tube_m: float = 0.08
     #: the step is checked at points this far apart
     check_spacing_m: float = 0.05

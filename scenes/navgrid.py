@@ -170,14 +170,6 @@ class NavGrid:
         cells = self._cells_along(a, b)
         return 0.0 if cells is None else float(self.clearance_m[cells].min())
 
-    def planning_cost_along(self, a: np.ndarray, b: np.ndarray) -> float:
-        """The planning field's cost of walking straight from a to b (inf when it leaves the grid)."""
-        cells = self._cells_along(a, b)
-        if cells is None:
-            return math.inf
-        length_m = float(np.linalg.norm(np.asarray(b, dtype=float)[:2] - np.asarray(a, dtype=float)[:2]))
-        return length_m * float(self.planning_cost[cells].mean())
-
     @cached_property
     def components(self) -> np.ndarray:
         """(H, W) int labels of 8-connected free regions; 0 where not free."""
@@ -353,14 +345,19 @@ def simplify_path(grid: NavGrid, pts: np.ndarray, keep_cost: bool = False) -> np
     shortcutting does not cut back into the band near obstacles the planning field kept out of."""
     n = len(pts)
     if keep_cost:
-        legs = [grid.planning_cost_along(a, b) for a, b in zip(pts[:-1], pts[1:], strict=True)]
+        # the legs of a chain of cells, each costed by its two ends' cells
+        cost = np.array([grid.planning_cost[grid.cell_of(p)] for p in pts])
+        legs = np.linalg.norm(np.diff(pts, axis=0), axis=1) * 0.5 * (cost[:-1] + cost[1:])
         cumulative = np.concatenate([[0.0], np.cumsum(legs)])
 
     def acceptable(i: int, j: int) -> bool:
-        if not grid.line_of_sight(pts[i], pts[j]):
+        cells = grid._cells_along(pts[i], pts[j])
+        if cells is None or not grid.free[cells].all():
             return False
-        budget = (cumulative[j] - cumulative[i]) * (1.0 + PLANNING_COST_SLACK) if keep_cost else math.inf
-        return not keep_cost or grid.planning_cost_along(pts[i], pts[j]) <= budget
+        if not keep_cost:
+            return True
+        shortcut = np.linalg.norm(pts[j] - pts[i]) * float(grid.planning_cost[cells].mean())
+        return shortcut <= (cumulative[j] - cumulative[i]) * (1.0 + PLANNING_COST_SLACK)
 
     out = [pts[0]]
     i = 0

@@ -209,6 +209,32 @@ def _main_job(args) -> int:
     return 0
 
 
+def _study(args) -> int:
+    """The reference VLA, dense and compressed, on the same episodes: the full study or its short version."""
+    from navsim import study
+
+    variants = study.SHORT_VARIANTS if args.short else study.STUDY_VARIANTS
+    episodes = args.episodes if args.episodes is not None else (study.SHORT_EPISODES if args.short else None)
+    argv = [
+        "eval",
+        "--navigator",
+        study.NAVIGATOR,
+        "--variants",
+        ",".join(variants),
+        "--split",
+        args.split,
+        "--workers",
+        str(args.workers),
+        "--out",
+        args.out,
+        "--rerun",
+        *args.rerun.split(),
+    ]
+    if episodes is not None:
+        argv += ["--episodes", str(episodes)]
+    return main(argv)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="navsim", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -284,6 +310,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_serve_parser(sub)
 
+    st = sub.add_parser("study", help="the reference VLA: dense vs pruned vs glued (navsim.study)")
+    st.add_argument("--short", action="store_true", help="the main job's subset of variants and episodes")
+    st.add_argument("--episodes", type=int, default=None, help="default: all (short: 20)")
+    st.add_argument("--split", default="val_unseen")
+    st.add_argument("--workers", type=int, default=2)
+    st.add_argument("--rerun", nargs="+", default=["save"], metavar="MODE")
+    st.add_argument("--out", default="runs/study")
+    st.set_defaults(func=_study)
+
     mj = sub.add_parser("main", help="the README's main job: oracle vs forward-only, with the report")
     mj.add_argument("--episodes", type=int, default=MAIN_EPISODES)
     mj.add_argument("--workers", type=int, default=2)
@@ -297,7 +332,14 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if hasattr(args, "rerun"):
         args.rerun = _rerun_mode(args.rerun)
-    return args.func(args)
+    from navsim.results import ConfigMismatchError
+    from vla_bridge.errors import NavigatorSpecError
+
+    try:
+        return args.func(args)
+    except (NavigatorSpecError, ConfigMismatchError, FileNotFoundError) as exc:
+        print(f"navsim: error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

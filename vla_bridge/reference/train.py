@@ -172,6 +172,11 @@ def fit(
     start = time.perf_counter()
     step = 0
     while step < steps:
+        if time.time() > deadline:  # the machine slowed down after the schedule was fitted
+            curve.append(
+                {"step": step0 + step, "note": f"stopped at the time limit, {steps - step} steps early"}
+            )
+            return step0 + step
         if step == _TIMING_STEPS and math.isfinite(deadline):
             # fit the schedule to the time left, so that the learning rate still decays to its end
             per_step_s = (time.perf_counter() - start) / _TIMING_STEPS

@@ -3,13 +3,17 @@ change, PL, DG, memory and its change) plus OS, SPL, nDTW, collisions per episod
 actions, with 95% intervals; changes are paired differences against the first row on the episodes both
 have. Markdown + CSV, and PNG plots (matplotlib, Agg).
 
-Memory is the navigator process's peak memory: GPU memory where the navigator used a GPU, otherwise the
-worker's peak RSS (which includes the simulator, identical across rows of one machine).
+Two memories: "model MB" is the navigator model's bytes as the compression toolkit accounts them (2:4
+weights packed, corrections included; read from the run's variant cards, so known for model navigators
+with compressed variants), the paper's memory; "memory MB" is the measured peak: GPU memory where the
+navigator used a GPU, otherwise the worker's peak RSS (which includes the simulator, identical across rows
+of one machine, and on the CPU the masked dense weights that stand in for the 2:4 kernels).
 """
 
 from __future__ import annotations
 
 import csv
+import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +25,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from navsim import metrics  # noqa: E402
 from navsim.results import load_run, split_by_status  # noqa: E402
+from navsim.variants import VARIANTS_DIR, is_dense  # noqa: E402
 
 REPORT_MD = "report.md"
 REPORT_CSV = "report.csv"
@@ -50,6 +55,7 @@ class Row:
     episodes: int
     errors: int
     per_episode: dict[str, dict[str, float]]  # episode id -> metric -> value
+    model_mb: float | None = None  # the navigator model's accounted bytes (None: not a compressed model)
 
 
 @dataclass(frozen=True)
@@ -64,13 +70,26 @@ def _memory_mb(m: dict) -> float:
     return float(gpu) if gpu is not None else float(m["peak_rss_mb"])
 
 
+def model_mb_by_variant(run: Path) -> dict[str, float]:
+    """Model bytes per variant from the run's variant cards; the dense model's from any card's baseline."""
+    out: dict[str, float] = {}
+    for card_path in sorted((run / VARIANTS_DIR).glob("*.json")):
+        card = json.loads(card_path.read_text())
+        memory = card.get("memory") or {}
+        if "total_bytes" in memory:
+            out[card["variant"]] = memory["total_bytes"] / 1e6
+            out.setdefault("dense", memory["dense_total_bytes"] / 1e6)
+    return out
+
+
 def load_rows(runs: list[Path]) -> list[Row]:
     """One row per (run, variant); labelled by variant, prefixed by the navigator when runs differ in it."""
     loaded = [(run, *load_run(run)) for run in runs]
     navigators = {body["config"]["navigator"] for _, body, _ in loaded}
     rows = []
-    for _run, body, records in loaded:
+    for run, body, records in loaded:
         config = body["config"]
+        model_mb = model_mb_by_variant(run)
         for variant in config["variants"]:
             ok, errors = split_by_status(r for r in records if r["variant"] == variant)
             per_episode = {}
@@ -79,7 +98,8 @@ def load_rows(runs: list[Path]) -> list[Row]:
                 m["memory_mb"] = _memory_mb(m)
                 per_episode[r["episode_id"]] = m
             label = f"{config['navigator']}:{variant}" if len(navigators) > 1 else variant
-            rows.append(Row(label, len(ok), len(errors), per_episode))
+            mb = model_mb.get("dense" if is_dense(variant) else variant)
+            rows.append(Row(label, len(ok), len(errors), per_episode, mb))
     return rows
 
 
@@ -98,7 +118,7 @@ def table(rows: list[Row], seed: int = 0) -> tuple[list[str], list[list[str]], l
     """Header, formatted cells and machine-readable values (for the CSV) of the report table."""
     header = ["variant", "episodes", "errors"]
     header += [c[0] for c in _COLUMNS[:2]] + [_DELTAS[0][0], _DELTAS[1][0]] + [c[0] for c in _COLUMNS[2:5]]
-    header += [_DELTAS[2][0]] + [c[0] for c in _COLUMNS[5:]]
+    header += [_DELTAS[2][0], "model MB", "Δmodel MB"] + [c[0] for c in _COLUMNS[5:]]
     base = rows[0] if rows else None
     cells, values = [], []
     for row in rows:
@@ -114,9 +134,13 @@ def table(rows: list[Row], seed: int = 0) -> tuple[list[str], list[list[str]], l
         line += [_fmt(deltas["ΔSR"], 100.0), _fmt(deltas["Δunsafe"], 100.0)]
         line += [_fmt(est[m], scale[m]) for m in ("path_length_m", "distance_to_goal_m", "memory_mb")]
         line += [_fmt(deltas["Δmemory MB"], 1.0)]
+        model_delta = None if row.model_mb is None or base.model_mb is None else row.model_mb - base.model_mb
+        line += ["–" if row.model_mb is None else f"{row.model_mb:.1f}"]
+        line += ["–" if model_delta is None else f"{model_delta:+.1f}"]
         line += [_fmt(est[c[1]], c[3]) for c in _COLUMNS[5:]]
         cells.append(line)
         value = {"variant": row.label, "episodes": row.episodes, "errors": row.errors}
+        value.update(model_mb=row.model_mb, delta_model_mb=model_delta)
         for c in _COLUMNS:
             e = est[c[1]]
             value.update({c[1]: e.value, f"{c[1]}_low": e.low, f"{c[1]}_high": e.high})
@@ -169,18 +193,18 @@ def plot_success_vs_memory(rows: list[Row], path: Path, seed: int = 0) -> Path:
     fig, ax = plt.subplots(figsize=(5, 4))
     for r in rows:
         sr = _estimate(r, "success", "rate", seed)
-        mem = _estimate(r, "memory_mb", "mean", seed)
+        mem = r.model_mb if r.model_mb is not None else _estimate(r, "memory_mb", "mean", seed).value
         if math.isnan(sr.value):
             continue
         ax.errorbar(
-            [mem.value],
+            [mem],
             [sr.value * 100],
             yerr=[[max(0.0, sr.value - sr.low) * 100], [max(0.0, sr.high - sr.value) * 100]],
             fmt="o",
             capsize=4,
             label=r.label,
         )
-    ax.set_xlabel("navigator memory (MB)")
+    ax.set_xlabel("navigator memory (MB: model bytes where known, else measured peak)")
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(-5, 105)
     ax.legend(fontsize="small")

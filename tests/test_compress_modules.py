@@ -55,6 +55,15 @@ def test_memory_accounting_of_two_four_fp16():
     assert memory_report(glued).correction_bytes == 4 * (8 * (64 + 64) + 8 * 4)
 
 
+def test_two_four_counts_packed_in_any_precision():
+    """Memory describes the variant, not the machine: fp32 2:4 on the CPU counts its packed bytes too."""
+    torch.manual_seed(0)
+    model = Attention()
+    compress_(model, "magnitude-2:4")
+    assert two_four_bytes(64, 64, 4) == 64 * 64 // 2 * 4 + 64 * 64 // 2 * 2 // 8
+    assert memory_report(model).linear_weight_bytes == 4 * two_four_bytes(64, 64, 4) + 2 * 64 * 4
+
+
 def test_plain_svd_layer_keeps_its_bias():
     torch.manual_seed(0)
     linear = nn.Linear(16, 8)

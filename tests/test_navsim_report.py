@@ -1,6 +1,7 @@
 """Report files from a run folder: the paper-style table with paired changes, CSV, and the plots."""
 
 import csv
+import json
 
 import pytest
 
@@ -75,3 +76,23 @@ def test_report_over_runs_of_different_navigators_labels_rows_by_navigator(tmp_p
     rows = _csv_rows(files.csv)
     assert set(rows) == {"oracle:dense", "forward:dense"}
     assert float(rows["forward:dense"]["delta_success"]) == pytest.approx(-1.0)
+
+
+def test_model_memory_comes_from_the_variant_cards(tmp_path):
+    run = _run(
+        tmp_path / "run", "reference", {"dense": [(True, False)] * 2, "wanda-2:4": [(False, True)] * 2}
+    )
+    cards = run / "variants"
+    cards.mkdir()
+    memory = {"total_bytes": 30_000_000, "dense_total_bytes": 52_000_000}
+    (cards / "wanda-2_4.json").write_text(json.dumps({"variant": "wanda-2:4", "memory": memory}))
+    rows = _csv_rows(write_report([run]).csv)
+    assert float(rows["dense"]["model_mb"]) == pytest.approx(52.0)
+    assert float(rows["wanda-2:4"]["model_mb"]) == pytest.approx(30.0)
+    assert float(rows["wanda-2:4"]["delta_model_mb"]) == pytest.approx(-22.0)
+    assert "| model MB | Δmodel MB |" in (run / REPORT_MD).read_text()
+
+
+def test_model_memory_is_unknown_without_cards(tmp_path):
+    rows = _csv_rows(write_report([_run(tmp_path / "run", "oracle", {"dense": [(True, False)]})]).csv)
+    assert rows["dense"]["model_mb"] == ""

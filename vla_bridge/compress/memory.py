@@ -1,8 +1,10 @@
 """Memory accounting of a (compressed) model: dense bytes, 2:4 bytes, correction bytes, measured peak.
 
-A 2:4 weight in 16 bits is stored as its kept half plus 2 bits of position metadata per kept value,
-0.5625 of the dense bytes; this is what cuSPARSELt holds (measured from the packed tensor when it
-exists). Other patterns (4:8, unstructured) have no kernel here and count as their masked dense bytes.
+A 2:4 weight is stored as its kept half plus 2 bits of position metadata per kept value: 0.5625 of the
+dense bytes in 16 bits (what cuSPARSELt holds, measured from the packed tensor when it exists), 0.53 in
+32 bits. It is counted so on every device, also where a masked dense weight stands in for the kernel, so
+that memory figures describe the variant, not the machine. Other patterns (4:8, unstructured) have no
+packed format here and count as their masked dense bytes.
 """
 
 from __future__ import annotations
@@ -47,7 +49,7 @@ def layer_memory(module: CompressedLinear) -> LayerMemory:
         weight = _nbytes(module.packed)
     elif module.weight is None:
         weight = 0
-    elif module.pattern == TWO_FOUR and element == 2:
+    elif module.pattern == TWO_FOUR:
         weight = two_four_bytes(module.out_features, module.in_features, element)
     else:
         weight = _nbytes(module.weight)

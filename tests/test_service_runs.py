@@ -44,7 +44,9 @@ def test_cancel_finishes_the_episode_in_flight_and_writes_nothing_half(tmp_path)
     service = Service(tmp_path).start()
     try:
         with service.client() as c:
-            run_id = c.post("/runs", json={"navigator": "oracle", "episodes": 40, "rerun": "off"}).json()["id"]
+            run_id = c.post("/runs", json={"navigator": "oracle", "episodes": 40, "rerun": "off"}).json()[
+                "id"
+            ]
             service.wait_for(run_id, lambda r: r["recorded"] >= 1)
             assert c.delete(f"/runs/{run_id}").json()["state"] in ("cancelling", "cancelled")
             final = service.wait_for(run_id, lambda r: r["state"] not in ("running", "cancelling"))

@@ -3,7 +3,6 @@ once, and the limits on requests. A spec can never reach a file or host the oper
 
 from __future__ import annotations
 
-import ipaddress
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,15 +14,6 @@ SAFE_NAVIGATORS = ("oracle", "forward", "random", "reference")
 
 class InsecureBindError(ValueError):
     """Binding beyond loopback without a token would expose the service to anyone on the network."""
-
-
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 @dataclass(frozen=True)
@@ -51,6 +41,8 @@ class ServiceConfig:
         object.__setattr__(self, "dataset_roots", tuple(Path(p).resolve() for p in self.dataset_roots))
         if self.token is None:
             object.__setattr__(self, "token", os.environ.get("NAVSIM_SERVICE_TOKEN") or None)
+        from vla_bridge.remote.http_server import is_loopback  # imported here: it loads FastAPI
+
         if not is_loopback(self.host) and not self.token:
             raise InsecureBindError(
                 f"binding to {self.host} (beyond loopback) needs a token: pass --token or set "

@@ -60,11 +60,16 @@ def test_pose_helpers():
 
 @needs_policy
 def test_a_start_pose_the_robot_cannot_stand_at_is_an_episode_error_not_a_fall():
+    import dataclasses
+
     from navsim.sources import DatasetSpec, load_episodes, load_scene
 
-    dataset = DatasetSpec()  # built-in val_unseen episode 190 starts with the robot's head in a cabinet
+    dataset = DatasetSpec()
     ep = next(e for e in load_episodes(dataset) if e.episode_id == "190")
-    with pytest.raises(
-        StartPoseError, match=r"episode 190 in apt_1000018: the robot fell \(tilt\) while settling"
-    ):
-        World(load_scene(dataset, ep.scene_id), ep)
+    scene = load_scene(dataset, ep.scene_id)
+    fridge = next(o for o in scene.objects if o.category == "fridge")
+    # the base 5 cm from the fridge's face, facing it: the head and legs start inside it
+    start = np.array([fridge.centre[0] + fridge.half_size[0] + 0.05, fridge.centre[1], scene.floor_height_m])
+    blocked = dataclasses.replace(ep, start_position=start, start_yaw_rad=np.pi)
+    with pytest.raises(StartPoseError, match=r"episode 190 in apt_\d+: the robot fell .* while settling"):
+        World(scene, blocked)

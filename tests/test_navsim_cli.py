@@ -5,17 +5,11 @@ import json
 import pytest
 
 import navsim  # noqa: F401  (headless GL before mujoco loads)
-from locomotion.policy import DEFAULT_POLICY_PATH
 from navsim.cli import build_parser, main
 from navsim.report import REPORT_CSV, REPORT_MD
 from navsim.results import EPISODES_FILE, RECORDINGS_DIR, SUMMARY_FILE
 
-needs_policy = pytest.mark.skipif(
-    not DEFAULT_POLICY_PATH.exists(), reason="the trained policy is not committed yet"
-)
 
-
-@needs_policy
 def test_eval_writes_records_summary_recordings_and_report(tmp_path, capsys):
     out = tmp_path / "run"
     args = ["eval", "--navigator", "forward", "--episodes", "1", "--max-steps", "50", "--out", str(out)]

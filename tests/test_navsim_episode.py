@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 
 import navsim  # noqa: F401  (headless GL before mujoco loads)
-from locomotion.policy import DEFAULT_POLICY_PATH
 from navsim.episode import LoopConfig, run_episode
 from navsim.metrics import TIMING_METRICS
 from navsim.trace import END_MAX_STEPS, END_STOP, END_STUCK
@@ -14,11 +13,6 @@ from tests.navsim_fixtures import episode, room_scene
 from vla_bridge.actions import STOP, forward, parse_action, turn
 from vla_bridge.navigator import Navigator
 from vla_bridge.oracle import OracleNavigator
-
-pytestmark = pytest.mark.skipif(
-    not DEFAULT_POLICY_PATH.exists(), reason="the trained policy is not committed yet"
-)
-
 
 DEFAULT_LOOP = LoopConfig()
 

@@ -11,15 +11,11 @@ from pathlib import Path
 import pytest
 
 import navsim  # noqa: F401  (headless GL before mujoco loads)
-from locomotion.policy import DEFAULT_POLICY_PATH
 from navsim.episode import LoopConfig
 from navsim.metrics import RATE_METRICS, TIMING_METRICS
 from navsim.results import EPISODES_FILE, SUMMARY_FILE, ConfigMismatchError, read_episodes
 from navsim.runner import EvalSpec, run_eval
 
-pytestmark = pytest.mark.skipif(
-    not DEFAULT_POLICY_PATH.exists(), reason="the trained policy is not committed yet"
-)
 SHORT = LoopConfig(max_steps=100)  # 2 s episodes: the tests check bookkeeping, not navigation
 
 

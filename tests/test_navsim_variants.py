@@ -3,17 +3,12 @@
 import pytest
 
 import navsim  # noqa: F401  (headless GL before mujoco loads)
-from locomotion.policy import DEFAULT_POLICY_PATH
 from navsim import variants
 from navsim.episode import LoopConfig
 from navsim.results import EPISODES_FILE, read_episodes
 from navsim.runner import EvalSpec, run_eval
 from vla_bridge.compress import SpecError
 from vla_bridge.llava_builder import build_llava
-
-pytestmark = pytest.mark.skipif(
-    not DEFAULT_POLICY_PATH.exists(), reason="the trained policy is not committed yet"
-)
 
 
 @pytest.mark.slow

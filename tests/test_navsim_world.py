@@ -6,13 +6,8 @@ import pytest
 import navsim  # noqa: F401  (headless GL before mujoco loads)
 from locomotion.command import VelocityCommand
 from locomotion.config import CONTROL_DT_S
-from locomotion.policy import DEFAULT_POLICY_PATH
 from navsim.world import FRAME_SIZE_PX, StartPoseError, World, tilt_rad, yaw_rad
 from tests.navsim_fixtures import ROOM_HALF_M, episode, room_scene
-
-needs_policy = pytest.mark.skipif(
-    not DEFAULT_POLICY_PATH.exists(), reason="the trained policy is not committed yet"
-)
 
 
 def _walk(world, command, seconds):
@@ -22,7 +17,6 @@ def _walk(world, command, seconds):
     return events
 
 
-@needs_policy
 def test_standing_on_the_floor_is_not_a_collision():
     world = World(room_scene(), episode((0.0, 0.0), 0.0, (2.0, 0.0)))
     try:
@@ -37,7 +31,6 @@ def test_standing_on_the_floor_is_not_a_collision():
         world.close()
 
 
-@needs_policy
 def test_walking_into_a_wall_records_wall_collisions_with_force():
     start_x = ROOM_HALF_M - 1.2
     world = World(room_scene(), episode((start_x, 0.0), 0.0, (0.0, 0.0)))
@@ -58,7 +51,6 @@ def test_pose_helpers():
     assert tilt_rad(np.array([np.cos(0.4), np.sin(0.4), 0, 0])) == pytest.approx(0.8)
 
 
-@needs_policy
 def test_a_start_pose_the_robot_cannot_stand_at_is_an_episode_error_not_a_fall():
     import dataclasses
 

@@ -204,7 +204,7 @@ def plot_success_vs_memory(rows: list[Row], path: Path, seed: int = 0) -> Path:
             capsize=4,
             label=r.label,
         )
-    ax.set_xlabel("navigator memory (MB: model bytes where known, else measured peak)")
+    ax.set_xlabel("navigator memory (MB; model bytes where known)")
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(-5, 105)
     ax.legend(fontsize="small")

@@ -1,6 +1,6 @@
 """The evaluation engine: worlds, episodes, metrics, crash-safe results, batch runs, recordings, reports."""
 
-from navsim.gl import configure_gl
+from locomotion.gl import configure_gl
 
 # MuJoCo picks its OpenGL backend when it is first imported; choose a headless one before that happens.
 configure_gl()

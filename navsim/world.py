@@ -1,7 +1,7 @@
 """One episode's world: the scene with the robot attached at the start pose, the learned controller,
 the head-camera renderer, contact classification and fall detection.
 
-* Rendering is headless (`navsim.gl` picks EGL, else OSMesa) at FRAME_SIZE_PX square, shadows off
+* Rendering is headless (`locomotion.gl` picks EGL, else OSMesa) at FRAME_SIZE_PX square, shadows off
   (with Mesa a 128 x 128 frame costs about 3 ms without shadows and 55 ms with them).
 * A collision is contact between any robot geom and any scene geom that is not walkable floor; each
   contact onset of a robot-geom / scene-geom pair is an event, the pair having been apart for more than

@@ -1,6 +1,6 @@
 """Shared test setup. MuJoCo chooses its OpenGL backend when first imported, and test modules import it in
 collection order: pick a headless backend (EGL, else OSMesa) before any of them does."""
 
-from navsim.gl import configure_gl
+from locomotion.gl import configure_gl
 
 configure_gl()

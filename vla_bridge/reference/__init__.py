@@ -5,6 +5,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from locomotion.gl import configure_gl
+
+# training renders frames with MuJoCo, which picks its OpenGL backend when first imported
+configure_gl()
+
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoint"
 
 

@@ -1,4 +1,5 @@
-"""Headless OpenGL for MuJoCo's renderer: chosen once, before `mujoco` is imported anywhere in the process."""
+"""Headless OpenGL for MuJoCo's renderer (the head camera, scene views): chosen once, before `mujoco` is
+imported anywhere in the process; used by every entry point that renders."""
 
 from __future__ import annotations
 

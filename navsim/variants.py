@@ -5,15 +5,20 @@ evaluated); every worker then loads the cached weights instead of compressing ag
 from __future__ import annotations
 
 import logging
+import math
 from pathlib import Path
+
+import numpy as np
 
 log = logging.getLogger(__name__)
 
 DENSE = "dense"
 VARIANTS_DIR = "variants"
-#: train-split episodes whose start views calibrate Wanda / SparseGPT / EoRA statistics
+#: train-split episodes whose views along the reference path calibrate Wanda / SparseGPT / EoRA statistics
 CALIBRATION_EPISODES = 16
 CALIBRATION_SEED = 0
+#: views along each calibration episode's reference path (the first at its start)
+CALIBRATION_VIEWS = 4
 
 
 def is_dense(variant: str) -> bool:
@@ -30,8 +35,15 @@ def variant_path(cache_dir: Path, variant: str) -> Path:
     return cache_dir / f"{safe}.safetensors"
 
 
-def calibration_observations(n_episodes: int, frame_size_px: int, seed: int = CALIBRATION_SEED) -> list:
-    """The head-camera view at the start of `n_episodes` train-split episodes, as navigator observations."""
+def calibration_observations(
+    n_episodes: int,
+    frame_size_px: int,
+    seed: int = CALIBRATION_SEED,
+    views_per_episode: int = CALIBRATION_VIEWS,
+) -> list:
+    """Observations along the reference paths of `n_episodes` train-split episodes: the head-camera view
+    at `views_per_episode` points of each path, facing along it, each with the views before it as its
+    history, as a navigator sees them during an episode."""
     from navsim.world import World
     from scenes.dataset import build_train_split
     from vla_bridge.observation import Observation
@@ -39,9 +51,16 @@ def calibration_observations(n_episodes: int, frame_size_px: int, seed: int = CA
     train = build_train_split(n_episodes, seed)
     observations = []
     for episode in train.episodes:
+        path = np.asarray(episode.reference_path)[:, :2]
         world = World(train.scene(episode.scene_id), episode, frame_size_px=frame_size_px)
         try:
-            observations.append(Observation((world.render(),), episode.instruction, 0.0))
+            frames = [world.render()]
+            observations.append(Observation(tuple(frames), episode.instruction, 0.0))
+            for i in np.linspace(1, len(path) - 1, views_per_episode - 1).round().astype(int):
+                heading = path[i] - path[i - 1]
+                world.place_base(path[i - 1] + 0.5 * heading, math.atan2(heading[1], heading[0]))
+                frames.append(world.render())
+                observations.append(Observation(tuple(frames), episode.instruction, 0.0))
         finally:
             world.close()
     return observations

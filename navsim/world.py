@@ -201,6 +201,14 @@ class World:
             return FallEvent(time_s=time_s, step=step, reason=reason, base_height_m=height, tilt_rad=tilt)
         return None
 
+    def place_base(self, xy: np.ndarray, yaw_rad: float) -> None:
+        """Move the standing robot kinematically (no physics) to `xy` facing `yaw_rad`: for views along a
+        path, such as calibration frames, never inside an episode."""
+        adr = self.controller.index.root_qpos_adr
+        self.data.qpos[adr : adr + 2] = xy
+        self.data.qpos[adr + 3 : adr + 7] = (math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2))
+        mujoco.mj_forward(self.model, self.data)
+
     def render(self) -> np.ndarray:
         t0 = time.perf_counter()
         self._renderer.update_scene(self.data, camera=self._camera)

@@ -1,5 +1,6 @@
 """Compressed variants are built once per run from train-split calibration, cached, and evaluated."""
 
+import numpy as np
 import pytest
 
 import navsim  # noqa: F401  (headless GL before mujoco loads)
@@ -53,3 +54,10 @@ def test_bad_variant_specs_fail_before_any_episode(tmp_path):
 def test_variants_of_a_model_free_navigator_are_refused(tmp_path):
     with pytest.raises(ValueError, match="has no model to compress"):
         variants.prepare_variants("forward", ("magnitude-2:4",), tmp_path, 128)
+
+
+def test_calibration_views_walk_the_reference_path_with_their_history():
+    observations = variants.calibration_observations(1, 32, views_per_episode=3)
+    assert [len(o.frames) for o in observations] == [1, 2, 3]
+    assert observations[2].frames[:2] == observations[1].frames  # history is the views before
+    assert not np.array_equal(observations[2].current_frame, observations[0].current_frame)

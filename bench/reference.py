@@ -14,7 +14,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from vla_bridge.llava_builder import IMAGE_TOKEN, action_sentences
+from vla_bridge.llava_builder import action_sentences
 from vla_bridge.reference import checkpoint_path
 from vla_bridge.reference.inference import MAX_NEW_TOKENS, encode_queries, load_reference
 from vla_bridge.reference.model import ModelSize, build_config, build_model
@@ -82,14 +82,7 @@ def sweep(queries: int) -> list[dict]:
     rows = []
     for name, size in SWEEP.items():
         processor = build_processor(tokenizer, size.image_size_px, size.patch_size_px)
-        config = build_config(
-            size,
-            len(tokenizer),
-            tokenizer.convert_tokens_to_ids(IMAGE_TOKEN),
-            tokenizer.pad_token_id,
-            tokenizer.bos_token_id,
-            tokenizer.eos_token_id,
-        )
+        config = build_config(size, tokenizer)
         model = build_model(config, seed=0).eval()
         rows.append(
             _row(name, model, time_queries(model, processor, size.image_size_px, queries, longest), size)

@@ -23,14 +23,7 @@ INSTRUCTION = "Walk past the blue sofa and stop beside the red lamp in the kitch
 def toy():
     tokenizer = build_reference_tokenizer([INSTRUCTION])
     processor = build_processor(tokenizer, TOY_SIZE.image_size_px, TOY_SIZE.patch_size_px)
-    config = build_config(
-        TOY_SIZE,
-        len(tokenizer),
-        tokenizer.convert_tokens_to_ids(IMAGE_TOKEN),
-        tokenizer.pad_token_id,
-        tokenizer.bos_token_id,
-        tokenizer.eos_token_id,
-    )
+    config = build_config(TOY_SIZE, tokenizer)
     return processor, build_model(config, seed=0).eval()
 
 

@@ -7,7 +7,15 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import torch
-from transformers import LlamaConfig, LlavaConfig, LlavaForConditionalGeneration, SiglipVisionConfig
+from transformers import (
+    LlamaConfig,
+    LlavaConfig,
+    LlavaForConditionalGeneration,
+    PreTrainedTokenizerBase,
+    SiglipVisionConfig,
+)
+
+from vla_bridge.llava_builder import IMAGE_TOKEN
 
 
 @dataclass(frozen=True)
@@ -35,14 +43,12 @@ class ModelSize:
         return asdict(self)
 
 
-def build_config(
-    size: ModelSize,
-    vocab_size: int,
-    image_token_id: int,
-    pad_token_id: int,
-    bos_token_id: int,
-    eos_token_id: int,
-) -> LlavaConfig:
+def build_config(size: ModelSize, tokenizer: PreTrainedTokenizerBase) -> LlavaConfig:
+    """The LLaVA configuration of `size`, with the vocabulary and special tokens of `tokenizer`."""
+    vocab_size = len(tokenizer)
+    image_token_id = tokenizer.convert_tokens_to_ids(IMAGE_TOKEN)
+    pad_token_id, bos_token_id = tokenizer.pad_token_id, tokenizer.bos_token_id
+    eos_token_id = tokenizer.eos_token_id
     vision = SiglipVisionConfig(
         hidden_size=size.vision_width,
         intermediate_size=size.vision_mlp_width,

@@ -27,7 +27,6 @@ from transformers import LlavaProcessor
 from scenes.builtin import EPISODES_PER_SCENE, split_episodes
 from scenes.dataset import load_dataset
 from scenes.episode import Episode
-from vla_bridge.llava_builder import IMAGE_TOKEN
 from vla_bridge.reference.collect import SceneJob, collect
 from vla_bridge.reference.dataset import IGNORE_INDEX, TrainingSet, build_training_set
 from vla_bridge.reference.demos import EpisodeRecord
@@ -300,14 +299,7 @@ def train(cfg: TrainConfig) -> dict:
 
     tokenizer = build_reference_tokenizer(sorted({r.instruction for r in records}))
     processor = build_processor(tokenizer, cfg.size.image_size_px, cfg.size.patch_size_px)
-    config = build_config(
-        cfg.size,
-        len(tokenizer),
-        tokenizer.convert_tokens_to_ids(IMAGE_TOKEN),
-        tokenizer.pad_token_id,
-        tokenizer.bos_token_id,
-        tokenizer.eos_token_id,
-    )
+    config = build_config(cfg.size, tokenizer)
     model = build_model(config, cfg.seed).to(cfg.device)
 
     by_scene = sorted({r.scene_id for r in records})

@@ -28,6 +28,7 @@ from navsim.trace import (
 from navsim.world import World
 from scenes.episode import Episode
 from vla_bridge.actions import ActionKind, NavAction
+from vla_bridge.history import FRAME_PERIOD_S
 from vla_bridge.navigator import Navigator
 from vla_bridge.observation import GeodesicOracle, Observation, PrivilegedState
 
@@ -42,7 +43,7 @@ class LoopConfig:
     max_steps: int = 2500  # 50 s at 50 Hz
     stuck_steps: int = 1000  # this many control steps without leaving a disc of stuck_radius_m ends it
     stuck_radius_m: float = 0.2
-    frame_interval_s: float = 0.5
+    frame_interval_s: float = FRAME_PERIOD_S
     settle_s: float = 1.0
     #: the stored trajectory and the path metrics (TL, nDTW, OS) sample the base every this many control
     #: steps (0.2 s): per-step positions would add the gait's sway to the path length

@@ -7,9 +7,10 @@ import numpy as np
 from scenes.builtin import EPISODES_PER_SCENE, builtin_scene, split_episodes
 from scenes.navgrid import NavGrid
 from vla_bridge.actions import STOP, ActionKind, forward, parse_action, turn
+from vla_bridge.history import FRAME_PERIOD_S
 from vla_bridge.oracle import OracleNavigator
 from vla_bridge.reference.demos import run_oracle, safe_expert
-from vla_bridge.reference.kinematic import FRAME_PERIOD_S, Pose2D, body_grid, execute
+from vla_bridge.reference.kinematic import Pose2D, body_grid, execute
 
 
 def _room(width_m: float = 4.0) -> NavGrid:

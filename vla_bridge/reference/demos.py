@@ -23,9 +23,10 @@ from vla_bridge.actions import (
     parse_action,
     turn,
 )
+from vla_bridge.history import FRAME_PERIOD_S
 from vla_bridge.navigator import Navigator
 from vla_bridge.observation import GeodesicOracle, Observation, PrivilegedState
-from vla_bridge.reference.kinematic import EPISODE_LIMIT_S, FRAME_PERIOD_S, FreeSpace, Pose2D, execute
+from vla_bridge.reference.kinematic import EPISODE_LIMIT_S, FreeSpace, Pose2D, execute
 
 
 @dataclass(frozen=True)

@@ -18,8 +18,8 @@ from scipy import ndimage
 
 from scenes.navgrid import NavGrid
 from vla_bridge.actions import ActionKind, NavAction
+from vla_bridge.history import FRAME_PERIOD_S
 
-FRAME_PERIOD_S = 0.5  # a frame is stored every 0.5 s of simulated time (reference/navila.md)
 EPISODE_LIMIT_S = 50.0  # 2,500 control steps at 50 Hz
 BODY_RADIUS_M = 0.18  # the Go2 is 0.31 m wide; a little margin for its swinging feet
 

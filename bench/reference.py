@@ -14,21 +14,28 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from vla_bridge.llava_builder import action_sentences
+from vla_bridge.llava_builder import (
+    ModelSize,
+    action_sentences,
+    build_config,
+    build_model,
+    build_processor,
+    build_tokenizer,
+    navila_corpus,
+)
 from vla_bridge.reference import checkpoint_path
 from vla_bridge.reference.inference import MAX_NEW_TOKENS, encode_queries, load_reference
-from vla_bridge.reference.model import ModelSize, build_config, build_model
-from vla_bridge.reference.processor import build_processor, build_reference_tokenizer
+from vla_bridge.reference.model import REFERENCE_SIZE
 
 INSTRUCTION = "Walk past the blue sofa in the living room and stop next to the wooden table in the kitchen."
 SWEEP = {
     "text256x4_vis256x4_64px": replace(
-        ModelSize(), text_width=256, text_mlp_width=1024, text_heads=4, text_kv_heads=4
+        REFERENCE_SIZE, text_width=256, text_mlp_width=1024, text_heads=4, text_kv_heads=4
     ),
-    "text384x4_vis256x4_64px (shipped)": ModelSize(),
-    "text384x6_vis256x4_64px": replace(ModelSize(), text_layers=6),
+    "text384x4_vis256x4_64px (shipped)": REFERENCE_SIZE,
+    "text384x6_vis256x4_64px": replace(REFERENCE_SIZE, text_layers=6),
     "text256x4_vis256x4_96px": replace(
-        ModelSize(), text_width=256, text_mlp_width=1024, text_heads=4, text_kv_heads=4, image_size_px=96
+        REFERENCE_SIZE, text_width=256, text_mlp_width=1024, text_heads=4, text_kv_heads=4, image_size_px=96
     ),
 }
 
@@ -77,11 +84,11 @@ def _row(name: str, model, ms: np.ndarray, size: ModelSize) -> dict:
 
 
 def sweep(queries: int) -> list[dict]:
-    tokenizer = build_reference_tokenizer([INSTRUCTION])
+    tokenizer = build_tokenizer(navila_corpus([INSTRUCTION]))
     longest = max(len(tokenizer(s, add_special_tokens=False).input_ids) for s in action_sentences()) + 1
     rows = []
     for name, size in SWEEP.items():
-        processor = build_processor(tokenizer, size.image_size_px, size.patch_size_px)
+        processor = build_processor(tokenizer, size)
         config = build_config(size, tokenizer)
         model = build_model(config, seed=0).eval()
         rows.append(

@@ -13,7 +13,7 @@ from vla_bridge.actions import ActionKind
 from vla_bridge.errors import NavigatorError
 from vla_bridge.hf import HFNavigator, resolve_dtype
 from vla_bridge.history import select_frames
-from vla_bridge.llava_builder import LlavaSize, build_llava
+from vla_bridge.llava_builder import build_llava
 from vla_bridge.observation import Observation
 from vla_bridge.prompt import NAVILA_PROMPT_TEMPLATE
 
@@ -37,7 +37,7 @@ def frames(n: int, seed: int, shape=(24, 32, 3)) -> tuple[np.ndarray, ...]:
     return tuple(rng.integers(0, 256, shape, dtype=np.uint8) for _ in range(n))
 
 
-def teach(path, lessons: dict[str, str], steps: int = 80) -> None:
+def teach(path, lessons: dict[str, str], steps: int = 120) -> None:
     """Fit the checkpoint at ``path`` to answer each instruction with its lesson (teacher forcing on the
     answer tokens only), whatever the frames, and save it back."""
     nav = HFNavigator(path)
@@ -72,7 +72,7 @@ def teach(path, lessons: dict[str, str], steps: int = 80) -> None:
 
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
-    path = build_llava(tmp_path_factory.mktemp("tiny-llava"), LlavaSize(), extra_sentences=LESSONS, seed=1)
+    path = build_llava(tmp_path_factory.mktemp("tiny-llava"), extra_sentences=LESSONS, seed=1)
     teach(path, LESSONS)
     return path
 

@@ -7,23 +7,30 @@ import torch
 
 from vla_bridge.actions import parse_action
 from vla_bridge.hf import HFNavigator
-from vla_bridge.llava_builder import IMAGE_TOKEN, action_sentences
+from vla_bridge.llava_builder import (
+    IMAGE_TOKEN,
+    TINY_SIZE,
+    action_sentences,
+    build_config,
+    build_model,
+    build_processor,
+    build_tokenizer,
+    navila_corpus,
+)
 from vla_bridge.observation import Observation
 from vla_bridge.reference.dataset import IGNORE_INDEX, build_training_set
 from vla_bridge.reference.demos import EpisodeRecord
 from vla_bridge.reference.inference import encode_queries, generate_texts
-from vla_bridge.reference.model import build_config, build_model
-from vla_bridge.reference.processor import build_processor, build_reference_tokenizer
-from vla_bridge.reference.train import TOY_SIZE, save_checkpoint
+from vla_bridge.reference.train import save_checkpoint
 
 INSTRUCTION = "Walk past the blue sofa and stop beside the red lamp in the kitchen."
 
 
 @pytest.fixture(scope="module")
 def toy():
-    tokenizer = build_reference_tokenizer([INSTRUCTION])
-    processor = build_processor(tokenizer, TOY_SIZE.image_size_px, TOY_SIZE.patch_size_px)
-    config = build_config(TOY_SIZE, tokenizer)
+    tokenizer = build_tokenizer(navila_corpus([INSTRUCTION]))
+    processor = build_processor(tokenizer, TINY_SIZE)
+    config = build_config(TINY_SIZE, tokenizer)
     return processor, build_model(config, seed=0).eval()
 
 
@@ -41,13 +48,13 @@ def test_prompt_has_eight_frames_of_image_tokens(toy):
     frames = [np.full((48, 48, 3), k, np.uint8) for k in range(3)]  # 3 stored: 5 black pads
     inputs = encode_queries(processor, [frames], [INSTRUCTION])
     image_token = processor.tokenizer.convert_tokens_to_ids(IMAGE_TOKEN)
-    assert int((inputs["input_ids"] == image_token).sum()) == 8 * TOY_SIZE.tokens_per_frame
-    assert inputs["pixel_values"].shape == (8, 3, TOY_SIZE.image_size_px, TOY_SIZE.image_size_px)
+    assert int((inputs["input_ids"] == image_token).sum()) == 8 * TINY_SIZE.tokens_per_frame
+    assert inputs["pixel_values"].shape == (8, 3, TINY_SIZE.image_size_px, TINY_SIZE.image_size_px)
 
 
 def test_training_rows_mask_the_prompt_and_pad_history_with_black(toy):
     processor, _ = toy
-    size = TOY_SIZE.image_size_px
+    size = TINY_SIZE.image_size_px
     record = EpisodeRecord(
         "1",
         "apt_0000000",

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import torch
 
+from vla_bridge.llava_builder import ModelSize
 from vla_bridge.reference import checkpoint_path
 from vla_bridge.reference.inference import load_reference
-from vla_bridge.reference.model import ModelSize
 from vla_bridge.reference.train import (
     CARD_NAME,
     TrainConfig,

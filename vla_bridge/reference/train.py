@@ -15,7 +15,7 @@ import os
 import platform
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -27,29 +27,24 @@ from transformers import LlavaProcessor
 from scenes.builtin import EPISODES_PER_SCENE, split_episodes
 from scenes.dataset import load_dataset
 from scenes.episode import Episode
+from vla_bridge.llava_builder import (
+    TINY_SIZE,
+    ModelSize,
+    build_config,
+    build_model,
+    build_processor,
+    build_tokenizer,
+    navila_corpus,
+)
 from vla_bridge.reference.collect import SceneJob, collect
 from vla_bridge.reference.dataset import IGNORE_INDEX, TrainingSet, build_training_set
 from vla_bridge.reference.demos import EpisodeRecord
 from vla_bridge.reference.inference import generate_texts
-from vla_bridge.reference.model import ModelSize, build_config, build_model
-from vla_bridge.reference.processor import build_processor, build_reference_tokenizer
+from vla_bridge.reference.model import REFERENCE_SIZE
 
 CARD_NAME = "model_card.json"
 _TIMING_STEPS = 30  # steps timed before the schedule is fitted to a time limit
 MAX_SHARD = "14MB"  # repository rule: shards under 15 MiB
-TOY_SIZE = ModelSize(
-    image_size_px=32,
-    patch_size_px=16,
-    vision_width=32,
-    vision_mlp_width=64,
-    vision_layers=1,
-    vision_heads=2,
-    text_width=32,
-    text_mlp_width=64,
-    text_layers=1,
-    text_heads=2,
-    text_kv_heads=2,
-)
 
 
 @dataclass(frozen=True)
@@ -73,7 +68,7 @@ class TrainConfig:
     heldout_samples: int = 1024  # the curve's held-out points use the first this many samples
     workers: int = max(1, (os.cpu_count() or 1))
     device: str = "cuda" if torch.cuda.is_available() else "cpu"
-    size: ModelSize = field(default_factory=ModelSize)
+    size: ModelSize = REFERENCE_SIZE
     time_limit_s: float = math.inf  # stop optimising early (recorded in the card) if the wall clock runs out
 
 
@@ -297,8 +292,8 @@ def train(cfg: TrainConfig) -> dict:
         flush=True,
     )
 
-    tokenizer = build_reference_tokenizer(sorted({r.instruction for r in records}))
-    processor = build_processor(tokenizer, cfg.size.image_size_px, cfg.size.patch_size_px)
+    tokenizer = build_tokenizer(navila_corpus(sorted({r.instruction for r in records})))
+    processor = build_processor(tokenizer, cfg.size)
     config = build_config(cfg.size, tokenizer)
     model = build_model(config, cfg.seed).to(cfg.device)
 
@@ -425,7 +420,7 @@ def parse_args(argv: Sequence[str] | None = None) -> TrainConfig:
     if a.toy:
         cfg = replace(
             cfg,
-            size=TOY_SIZE,
+            size=TINY_SIZE,
             train_scenes=2,
             dagger_rounds=1,
             dagger_scenes=1,

@@ -2,13 +2,14 @@
 kinematic validation, and a checkpoint with its model card that the HF adapter loads."""
 
 import json
+import math
 
 import numpy as np
 import pytest
 
 from vla_bridge.hf import HFNavigator
 from vla_bridge.observation import Observation
-from vla_bridge.reference.train import CARD_NAME, parse_args, train
+from vla_bridge.reference.train import CARD_NAME, fit_deadline, parse_args, train
 
 
 @pytest.mark.slow
@@ -42,3 +43,19 @@ def test_toy_training_run_writes_a_loadable_checkpoint_and_curves(tmp_path, monk
     frame = np.zeros((128, 128, 3), np.uint8)
     action = navigator.act(Observation((frame,), "go into the kitchen", 0.0))
     assert action.raw_text is not None
+
+
+def test_a_slow_collection_still_leaves_each_fit_its_share_of_the_time_left():
+    # the data took 300 of 340 s: the fit still gets 80 % of the 40 s left, not a deadline in the past
+    assert fit_deadline(now=300.0, end=340.0, steps=(1000,), round_index=0) == pytest.approx(332.0)
+    # with a DAgger round to come, this round takes its steps' share and leaves the rest for the next
+    assert fit_deadline(now=100.0, end=500.0, steps=(3000, 1000), round_index=0) == pytest.approx(340.0)
+    assert fit_deadline(now=400.0, end=500.0, steps=(3000, 1000), round_index=1) == pytest.approx(480.0)
+    assert fit_deadline(now=600.0, end=500.0, steps=(10,), round_index=0) == 600.0
+    assert fit_deadline(now=0.0, end=math.inf, steps=(10,), round_index=0) == math.inf
+
+
+def test_too_few_step_counts_for_the_rounds_are_refused(tmp_path):
+    cfg = parse_args(["--out", str(tmp_path), "--toy", "--dagger-rounds", "2", "--steps", "5,5"])
+    with pytest.raises(ValueError, match="--steps gives 2 step counts; 2 DAgger rounds need 3"):
+        train(cfg)

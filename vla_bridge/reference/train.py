@@ -43,7 +43,9 @@ from vla_bridge.reference.inference import generate_texts
 from vla_bridge.reference.model import REFERENCE_SIZE
 
 CARD_NAME = "model_card.json"
-_TIMING_STEPS = 30  # steps timed before the schedule is fitted to a time limit
+_WARM_STEPS = 10  # the first steps include CUDA start-up and autotuning; they are not timed
+_TIMING_STEPS = 40  # the schedule is fitted to the time limit after this many steps
+COLLECTION_RESERVE = 0.2  # of the time left before a fit: kept for validation and later roll-outs
 MAX_SHARD = "14MB"  # repository rule: shards under 15 MiB
 
 
@@ -143,6 +145,17 @@ def teacher_forced(model, data: TrainingSet, device: str, batch_size: int, max_s
     return {"loss": sum(losses) / total, "answer_accuracy": correct / total}
 
 
+def fit_deadline(now: float, end: float, steps: Sequence[int], round_index: int) -> float:
+    """When this round's optimisation must stop: of the time left now (its data is collected), a reserve
+    is kept for validation and the later rounds' roll-outs, and the rest is shared by this round and the
+    later ones in proportion to their steps. Measured from now, not from the start: a slow collection
+    must not leave the fit no time at all (it did once, on a shared GPU machine)."""
+    if not math.isfinite(end):
+        return math.inf
+    left_s = max(0.0, end - now) * (1.0 - COLLECTION_RESERVE)
+    return now + left_s * steps[round_index] / sum(steps[round_index:])
+
+
 def fit(
     model,
     data: TrainingSet,
@@ -163,7 +176,7 @@ def fit(
         betas=(0.9, 0.98),
     )
     model.train()
-    start = time.perf_counter()
+    start = warm = time.perf_counter()
     step = 0
     while step < steps:
         if time.time() > deadline:  # the machine slowed down after the schedule was fitted
@@ -171,9 +184,11 @@ def fit(
                 {"step": step0 + step, "note": f"stopped at the time limit, {steps - step} steps early"}
             )
             return step0 + step
+        if step == _WARM_STEPS:
+            warm = time.perf_counter()
         if step == _TIMING_STEPS and math.isfinite(deadline):
             # fit the schedule to the time left, so that the learning rate still decays to its end
-            per_step_s = (time.perf_counter() - start) / _TIMING_STEPS
+            per_step_s = (time.perf_counter() - warm) / (_TIMING_STEPS - _WARM_STEPS)
             affordable = _TIMING_STEPS + int((deadline - time.time()) / per_step_s)
             if affordable < steps:
                 curve.append(
@@ -269,7 +284,13 @@ def save_checkpoint(model, processor: LlavaProcessor, card: dict, out: Path) -> 
 
 
 def train(cfg: TrainConfig) -> dict:
+    if len(cfg.steps) < cfg.dagger_rounds + 1:
+        raise ValueError(
+            f"--steps gives {len(cfg.steps)} step counts; {cfg.dagger_rounds} DAgger rounds need "
+            f"{cfg.dagger_rounds + 1} (one for the demonstrations, one per round)"
+        )
     started = time.time()
+    end = started + cfg.time_limit_s
     torch.manual_seed(cfg.seed)
     generator = torch.Generator().manual_seed(cfg.seed)
     timings: dict[str, float] = {}
@@ -312,7 +333,7 @@ def train(cfg: TrainConfig) -> dict:
     rounds: list[dict] = []
     step = 0
     for round_index in range(cfg.dagger_rounds + 1):
-        if round_index > 0 and time.time() > started + cfg.time_limit_s:
+        if round_index > 0 and time.time() > end:
             break  # no time left to train on another round's data
         if round_index > 0:
             beta = cfg.dagger_betas[min(round_index - 1, len(cfg.dagger_betas) - 1)]
@@ -329,8 +350,6 @@ def train(cfg: TrainConfig) -> dict:
             )
         t = time.perf_counter()
         data = build_training_set(pool, processor).to(cfg.device)
-        # demonstrations get 60% of the time limit, DAgger rounds share the rest
-        share = 0.6 + 0.4 * round_index / max(1, cfg.dagger_rounds)
         step = fit(
             model,
             data,
@@ -339,7 +358,7 @@ def train(cfg: TrainConfig) -> dict:
             cfg.steps[round_index],
             generator,
             curve,
-            started + share * cfg.time_limit_s,
+            fit_deadline(time.time(), end, cfg.steps[: cfg.dagger_rounds + 1], round_index),
             step,
         )
         timings[f"fit{round_index}_s"] = time.perf_counter() - t

@@ -52,9 +52,13 @@ OBS_LAYOUT = (
 )
 OBS_SIZE = sum(n for _, n in OBS_LAYOUT)
 
-# A fall: the body tilts more than 60 degrees or the base sinks below this height over the floor.
-FALL_MIN_UPRIGHT = 0.5  # z component of the body's up axis
+# A fall as the benchmark counts it (NaVILA-Bench): the base tilts more than 0.8 rad (46 degrees) from
+# upright or sinks below this height over the floor. navsim's episodes and bench.locomotion both use it.
+FALL_TILT_RAD = 0.8
 FALL_MIN_BASE_HEIGHT_M = 0.14
+# Training ends an episode later, at 60 degrees (z of the body's up axis below 0.5), so that the policy
+# also learns to recover from a stumble that the benchmark would already count.
+TRAIN_TERMINATION_MIN_UPRIGHT = 0.5
 
 # Head camera: 90 degrees horizontal field of view at a square (1:1) render; MuJoCo's fovy is vertical.
 HEAD_CAM_HFOV_DEG = 90.0

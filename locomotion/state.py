@@ -62,4 +62,4 @@ class RobotIndex:
 
     def has_fallen(self, data: mujoco.MjData, floor_z_m: float = 0.0) -> bool:
         height = data.qpos[self.root_qpos_adr + 2] - floor_z_m
-        return self.upright(data) < cfg.FALL_MIN_UPRIGHT or height < cfg.FALL_MIN_BASE_HEIGHT_M
+        return self.upright(data) < math.cos(cfg.FALL_TILT_RAD) or height < cfg.FALL_MIN_BASE_HEIGHT_M

@@ -7,8 +7,8 @@ the head-camera renderer, contact classification and fall detection.
   contact onset of a robot-geom / scene-geom pair is an event, the pair having been apart for more than
   CONTACT_GAP_S. Contacts are checked after every physics substep so that brief touches are not missed.
 * A robot that falls while settling at the start pose raises StartPoseError (the episode's error).
-* A fall: the base's tilt from upright exceeds FALL_TILT_RAD (the benchmark's 0.8 rad) or the base sinks
-  below locomotion's FALL_MIN_BASE_HEIGHT_M over the floor.
+* A fall: locomotion.config's, the benchmark's: the base's tilt from upright exceeds FALL_TILT_RAD (0.8 rad)
+  or the base sinks below FALL_MIN_BASE_HEIGHT_M over the floor.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from locomotion.config import (
     CONTROL_DT_S,
     DEFAULT_PREFIX,
     FALL_MIN_BASE_HEIGHT_M,
+    FALL_TILT_RAD,
     HEAD_CAM,
     N_SUBSTEPS,
     ROOT_BODY,
@@ -34,7 +35,6 @@ from navsim.trace import CollisionEvent, FallEvent
 from scenes.episode import Episode
 
 FRAME_SIZE_PX = 128
-FALL_TILT_RAD = 0.8
 #: a pair back in contact within this time is the same collision (a trotting leg brushing a wall
 #: touches and lifts off every stride; without it one scrape would count as dozens of collisions)
 CONTACT_GAP_S = 0.1

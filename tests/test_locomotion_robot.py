@@ -105,6 +105,20 @@ def test_fall_is_seen_when_the_body_lies_on_its_side():
     assert np.isfinite(index.base_position(data)).all()
 
 
+@pytest.mark.parametrize(("tilt_rad", "fallen"), [(0.75, False), (0.85, True)])
+def test_a_fall_is_the_benchmarks_tilt_of_0_8_rad(tilt_rad, fallen):
+    model = robot.attach_robot(robot.floor_spec(), [0, 0, 0], 0.0).compile()
+    data = mujoco.MjData(model)
+    robot.reset_standing(model, data)
+    index = RobotIndex.build(model)
+    data.qpos[index.root_qpos_adr + 3 : index.root_qpos_adr + 7] = [
+        math.cos(tilt_rad / 2), math.sin(tilt_rad / 2), 0, 0
+    ]  # fmt: skip
+    mujoco.mj_forward(model, data)
+    assert index.upright(data) == pytest.approx(math.cos(tilt_rad), abs=1e-9)
+    assert index.has_fallen(data) == fallen
+
+
 def test_controller_observation_follows_the_configured_layout():
     from locomotion.command import VelocityCommand
     from locomotion.controller import VelocityController

@@ -285,7 +285,7 @@ class Joystick(Env):
     def _fallen(self, data: mjx.Data) -> jax.Array:
         _, _, up, _ = self._sensors(data)
         height = data.qpos[self.idx.root_qpos_adr + 2]
-        return (up[2] < cfg.FALL_MIN_UPRIGHT) | (height < cfg.FALL_MIN_BASE_HEIGHT_M)
+        return (up[2] < cfg.TRAIN_TERMINATION_MIN_UPRIGHT) | (height < cfg.FALL_MIN_BASE_HEIGHT_M)
 
     def _dummy_extras(self) -> dict[str, jax.Array]:
         return {

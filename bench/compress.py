@@ -302,6 +302,14 @@ def run(device: torch.device, quick: bool, json_path: str | None = None) -> dict
         "shape": asdict(shape),
         "linears": 7 * shape.n_layers,
         "cusparselt": kernel,
+        "cusparselt_alg_ids": sorted(  # "padded tokens:algorithm" chosen by the search, over all linears
+            {
+                f"{n}:{a}"
+                for m in variants["2:4"].modules()
+                if isinstance(m, CompressedLinear)
+                for n, a in m.alg_ids.items()
+            }
+        ),
         "cuda_graphs": base.graphs,
         "memory_source": "measured" if base.inference_peak_bytes is not None else "accounting",
         "prefill_ratio": glue.prefill_ms / base.prefill_ms,

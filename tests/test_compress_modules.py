@@ -80,7 +80,7 @@ def test_plain_svd_layer_keeps_its_bias():
     not sparse_kernel_available(torch.device("cuda" if torch.cuda.is_available() else "cpu")),
     reason="needs CUDA with cuSPARSELt",
 )
-@pytest.mark.parametrize("tokens", [1, 7, 64])
+@pytest.mark.parametrize("tokens", [1, 7, 64, 2048])  # 1, 7 and 2048 run a searched algorithm
 def test_sparse_kernel_agrees_with_masked_dense(tokens):
     torch.manual_seed(0)
     masked = nn.Sequential(nn.Linear(256, 512), nn.ReLU(), nn.Linear(512, 256, bias=False)).cuda().half()
@@ -89,6 +89,7 @@ def test_sparse_kernel_agrees_with_masked_dense(tokens):
     compress_(masked, "magnitude-2:4+gluestick-16", sparse_kernel=False)
     compress_(sparse, "magnitude-2:4+gluestick-16", sparse_kernel=True)
     assert sparse[0].packed is not None and masked[0].packed is None
+    assert set(sparse[0].alg_ids) == {16, 2048} and all(a >= 0 for a in sparse[0].alg_ids.values())
     assert torch.equal(sparse[0].dense_weight(), masked[0].weight)
     x = torch.randn(tokens, 256, device="cuda", dtype=torch.float16)
     with torch.no_grad():

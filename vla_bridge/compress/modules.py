@@ -20,6 +20,11 @@ from vla_bridge.compress.spec import TWO_FOUR, SparsityPattern
 
 #: cuSPARSELt refuses a dense operand of one token; padding the token dim to this multiple is safe
 TOKEN_PAD = 16
+#: padded token counts cuSPARSELt's algorithm is chosen for (`torch._cslt_sparse_mm_search`) when the
+#: kernel form is made: a decode step and a 2,048-token prefill. Other counts run the default algorithm
+#: (an id is only known valid for the shape it was searched on). The default differs most from the best
+#: on small operands (pytorch/pytorch#115178).
+ALG_SEARCH_TOKENS = (TOKEN_PAD, 2048)
 SPARSE_KERNEL_DTYPES = (torch.float16, torch.bfloat16)
 FLOAT_FACTOR_DTYPES = {"fp16": torch.float16, "bf16": torch.bfloat16, "fp32": torch.float32}
 #: sibling linears that read the same input in LLaMA/LLaVA-style blocks
@@ -30,12 +35,24 @@ def sparse_kernel_available(device: torch.device) -> bool:
     return device.type == "cuda" and torch.backends.cusparselt.is_available()
 
 
-def _sparse_linear(packed: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
+def _sparse_linear(
+    packed: torch.Tensor, x2: torch.Tensor, alg_ids: dict[int, int] | None = None
+) -> torch.Tensor:
     tokens = x2.shape[0]
     pad = (-tokens) % TOKEN_PAD
     xp = F.pad(x2, (0, 0, 0, pad)) if pad else x2
-    out = torch._cslt_sparse_mm(packed, xp.t(), transpose_result=True)
+    alg_id = (alg_ids or {}).get(tokens + pad, 0)
+    out = torch._cslt_sparse_mm(packed, xp.t(), transpose_result=True, alg_id=alg_id)
     return out[:tokens] if pad else out
+
+
+def _search_alg_id(packed: torch.Tensor, in_features: int, tokens: int) -> int:
+    """The fastest cuSPARSELt algorithm for this weight at `tokens` (0, the default, if the search fails)."""
+    x = torch.randn(tokens, in_features, dtype=packed.dtype, device=packed.device)
+    try:
+        return int(torch._cslt_sparse_mm_search(packed, x.t(), transpose_result=True))
+    except RuntimeError:
+        return 0
 
 
 class SharedLowRankInput(nn.Module):
@@ -83,6 +100,7 @@ class CompressedLinear(nn.Module):
         self.register_buffer("scale", None)
         self.shared: SharedLowRankInput | None = None
         self.shared_cols: slice | None = None
+        self.alg_ids: dict[int, int] = {}  # padded token count -> cuSPARSELt algorithm id
 
     @classmethod
     def from_linear(
@@ -156,6 +174,7 @@ class CompressedLinear(nn.Module):
             raise RuntimeError(f"cuSPARSELt is not available on {w.device}")
         self.packed = torch._cslt_compress(w.contiguous())
         self.weight = None
+        self.alg_ids = {n: _search_alg_id(self.packed, self.in_features, n) for n in ALG_SEARCH_TOKENS}
 
     def dense_weight(self) -> torch.Tensor | None:
         """W_p as a dense (d_out, d_in) tensor, unpacked from the kernel form when needed."""
@@ -176,7 +195,7 @@ class CompressedLinear(nn.Module):
         lead = x.shape[:-1]
         x2 = x.reshape(-1, self.in_features)
         if self.packed is not None:
-            y = _sparse_linear(self.packed, x2)
+            y = _sparse_linear(self.packed, x2, self.alg_ids)
             if self.bias is not None:
                 y = y + self.bias
         elif self.weight is not None:

@@ -14,10 +14,10 @@ from navsim.episode import LoopConfig
 from navsim.recorder import MODES, RerunMode
 from navsim.sources import BUILTIN, DatasetSpec
 
-#: the README's main job until the reference VLA exists: oracle vs forward-only on a small subset
+#: the README's main job: the short study (the reference VLA dense, pruned and glued) with the oracle
+#: (upper bound) and forward-only (what a collapsed model does) on the same episodes, in one report
 MAIN_EPISODES = 20
 MAIN_OUT = "runs/main"
-MAIN_NAVIGATORS = ("oracle", "forward")
 
 
 def _rerun_mode(values: list[str]) -> str:
@@ -181,22 +181,28 @@ def _navigator_serve(args) -> int:
 
 
 def _main_job(args) -> int:
-    """Oracle and forward-only on the first MAIN_EPISODES of built-in val_unseen, then one report."""
+    """The short study and its two bounds on the first MAIN_EPISODES of built-in val_unseen, one report."""
+    from navsim import study
     from navsim.report import write_report
     from navsim.runner import EvalSpec, run_eval
 
     out = Path(args.out)
     runs = []
-    for navigator in MAIN_NAVIGATORS:
+    for navigator, variants in (
+        (study.NAVIGATOR, study.SHORT_VARIANTS),
+        ("oracle", ("dense",)),
+        ("forward", ("dense",)),
+    ):
         spec = EvalSpec(
             navigator=navigator,
             dataset=DatasetSpec(BUILTIN, "val_unseen"),
             episodes=args.episodes,
             workers=args.workers,
             rerun=args.rerun,
+            variants=variants,
             out=str(out / navigator),
         )
-        print(f"== {navigator}: {args.episodes} episodes of built-in val_unseen -> {spec.out}")
+        print(f"== {navigator} {', '.join(variants)}: {args.episodes} episodes of val_unseen -> {spec.out}")
         run_eval(spec, progress=_progress_printer())
         runs.append(spec.out)
     files = write_report(runs, out)
@@ -319,7 +325,9 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--out", default="runs/study")
     st.set_defaults(func=_study)
 
-    mj = sub.add_parser("main", help="the README's main job: oracle vs forward-only, with the report")
+    mj = sub.add_parser(
+        "main", help="the README's main job: the short study with the oracle and forward-only, one report"
+    )
     mj.add_argument("--episodes", type=int, default=MAIN_EPISODES)
     mj.add_argument("--workers", type=int, default=2)
     mj.add_argument("--rerun", nargs="+", default=["save"], metavar="MODE")

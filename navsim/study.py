@@ -21,6 +21,6 @@ STUDY_VARIANTS = (
     "svd-192",
     "wanda-2:4@vision",  # component sensitivity: the vision tower alone
 )
-#: the README's main job: the study's core comparison on a subset, within 15 minutes on 2 cores
+#: the study's core comparison on a subset (the main job runs it with the oracle and forward-only)
 SHORT_VARIANTS = ("dense", "wanda-2:4", "wanda-2:4+gluestick-48")
 SHORT_EPISODES = 20

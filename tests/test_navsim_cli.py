@@ -1,5 +1,6 @@
 """The `navsim` command end to end, in process: eval -> report -> recordings; scenes view; bad input."""
 
+import csv
 import json
 
 import pytest
@@ -34,3 +35,19 @@ def test_bad_rerun_mode_and_backend_fail_before_running(tmp_path):
         main(["eval", "--navigator", "oracle", "--rerun", "connect", "--out", str(tmp_path)])
     with pytest.raises(SystemExit):
         build_parser().parse_args(["eval", "--navigator", "oracle", "--backend", "slurm", "--out", "x"])
+
+
+@pytest.mark.slow
+def test_main_job_compares_the_reference_dense_pruned_and_glued_with_both_bounds(tmp_path, capsys):
+    out = tmp_path / "main"
+    assert main(["main", "--episodes", "1", "--workers", "1", "--rerun", "off", "--out", str(out)]) == 0
+    with open(out / REPORT_CSV, newline="") as f:
+        rows = [row["variant"] for row in csv.DictReader(f)]
+    assert rows == [
+        "reference:dense",
+        "reference:wanda-2:4",
+        "reference:wanda-2:4+gluestick-48",
+        "oracle:dense",
+        "forward:dense",
+    ]
+    assert sorted(p.name for p in out.iterdir() if p.is_dir()) == ["forward", "oracle", "reference"]

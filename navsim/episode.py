@@ -6,11 +6,13 @@ without moving. Navigator exceptions propagate: the runner records them as the e
 
 from __future__ import annotations
 
+import contextlib
 import math
 import resource
 import sys
 import time
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -50,15 +52,38 @@ class LoopConfig:
     sample_every_steps: int = 10
 
 
+_PROC_STATUS = Path("/proc/self/status")
+_PROC_CLEAR_REFS = Path("/proc/self/clear_refs")
+
+
+def _cuda_torch():
+    torch = sys.modules.get("torch")  # only if the navigator already uses it; never import it here
+    return torch if torch is not None and torch.cuda.is_available() else None
+
+
+def _reset_peaks() -> None:
+    """Start the memory high-water marks afresh, so that an episode's peak is its own and not that of an
+    earlier episode in the same worker (Linux: writing 5 to clear_refs resets VmHWM to the current RSS)."""
+    with contextlib.suppress(OSError):  # elsewhere the peak is the process's since it started
+        _PROC_CLEAR_REFS.write_text("5")
+    torch = _cuda_torch()
+    if torch is not None:
+        torch.cuda.reset_peak_memory_stats()
+
+
 def _peak_rss_mb() -> float:
+    try:
+        for line in _PROC_STATUS.read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0  # kB
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
 
 
 def _peak_gpu_mb() -> float | None:
-    torch = sys.modules.get("torch")  # only if the navigator already uses it; never import it here
-    if torch is None or not torch.cuda.is_available():
-        return None
-    return torch.cuda.max_memory_allocated() / 2**20
+    torch = _cuda_torch()
+    return None if torch is None else torch.cuda.max_memory_allocated() / 2**20
 
 
 def _steps_for(duration_s: float, control_dt_s: float) -> int:
@@ -74,6 +99,7 @@ def run_episode(
     keep_trace: bool = True,
 ) -> EpisodeResult:
     """Run one episode on an assembled (and settled) world. Deterministic for a deterministic navigator."""
+    _reset_peaks()
     wall_start = time.perf_counter()
     dt = world.control_dt_s
     frame_every = max(1, round(config.frame_interval_s / dt))

@@ -8,6 +8,7 @@ episode, so a killed batch resumes where it stopped. Workers write their own rer
 from __future__ import annotations
 
 import concurrent.futures as cf
+import gc
 import multiprocessing
 import os
 import random
@@ -27,7 +28,7 @@ from navsim.recorder import RerunMode
 from navsim.results import STATUS_ERROR, STATUS_OK, RunStore, episode_key, split_by_status
 from navsim.sources import DatasetSpec, load_episodes
 from navsim.trace import EpisodeResult
-from navsim.variants import DENSE, VARIANTS_DIR, is_dense, prepare_variants
+from navsim.variants import DENSE, VARIANTS_DIR, is_dense, load_navigator, prepare_variants
 
 BACKENDS = ("local", "ray")
 #: BLAS/OpenMP thread pools of a worker: one each, the workers are the parallelism
@@ -146,12 +147,23 @@ def _cached(key, build):
     return _worker_cache[key]
 
 
+def _navigator(task: EpisodeTask):
+    """The worker holds one navigator at a time: another variant's model left resident would count in this
+    episode's measured peak memory (tasks come variant by variant, so each worker loads each variant once)."""
+    key = ("navigator", task.navigator, task.weights_path)
+    stale = [k for k in _worker_cache if k[0] == "navigator" and k != key]
+    for k in stale:
+        del _worker_cache[k]
+    if stale:
+        gc.collect()
+    return _cached(key, lambda: load_navigator(task.navigator, task.weights_path))
+
+
 def evaluate_task(task: EpisodeTask) -> dict:
     """Run one episode and return its record for `episodes.jsonl`; any exception becomes an error record."""
     from navsim import recorder
     from navsim.episode import run_episode, with_recording_time
     from navsim.sources import load_scene
-    from navsim.variants import load_navigator
     from navsim.world import World
 
     base = {"key": task.key, "variant": task.variant, "seed": task.seed}
@@ -160,10 +172,7 @@ def evaluate_task(task: EpisodeTask) -> dict:
         episode = load_episodes(task.dataset)[task.episode_index]
         base.update(episode_id=episode.episode_id, scene_id=episode.scene_id)
         scene = load_scene(task.dataset, episode.scene_id)
-        navigator = _cached(
-            ("navigator", task.navigator, task.weights_path),
-            lambda: load_navigator(task.navigator, task.weights_path),
-        )
+        navigator = _navigator(task)
         _seed_everything(task.seed)
         world = World(scene, episode, settle_s=task.loop.settle_s, frame_size_px=task.frame_size_px)
         try:

@@ -1,6 +1,8 @@
 """The legged benchmark loop on the real robot and controller: step accounting, frames, invalid actions,
 ends, determinism, and the oracle reaching a goal."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -99,3 +101,13 @@ def test_oracle_walks_to_a_goal_across_the_room():
     assert result.end_reason == END_STOP and m["success"], m
     assert m["distance_to_goal_m"] < 3.0 and 0.5 < m["spl"] <= 1.0
     assert not m["fell"]
+
+
+@pytest.mark.skipif(not Path("/proc/self/clear_refs").exists(), reason="per-episode peaks need Linux /proc")
+def test_an_episodes_peak_memory_is_its_own_not_an_earlier_one_in_the_same_worker():
+    earlier = np.ones(60_000_000)  # 480 MB, touched: an earlier episode's (or variant's) peak
+    del earlier
+    m = _run(Scripted([STOP])).metrics
+    with open("/proc/self/status") as f:
+        rss_mb = next(int(line.split()[1]) for line in f if line.startswith("VmRSS:")) / 1024
+    assert m["peak_rss_mb"] < rss_mb + 300  # without the reset it would be at least ~480 MB above

@@ -1,5 +1,6 @@
 """Batch runs on the built-in dataset: records, resume, refusal, errors apart, SIGKILL safety, Ray."""
 
+import dataclasses
 import json
 import os
 import signal
@@ -11,6 +12,7 @@ from pathlib import Path
 import pytest
 
 import navsim  # noqa: F401  (headless GL before mujoco loads)
+from navsim import runner
 from navsim.episode import LoopConfig
 from navsim.metrics import RATE_METRICS, TIMING_METRICS
 from navsim.results import EPISODES_FILE, SUMMARY_FILE, ConfigMismatchError, read_episodes
@@ -100,3 +102,19 @@ def test_ray_backend_runs_the_same_episode_function(tmp_path):
     pytest.importorskip("ray")
     summary = run_eval(_spec(tmp_path, backend="ray", workers=2))
     assert summary.episodes == 2 and summary.errors == 0
+
+
+def test_a_worker_holds_one_navigator_at_a_time(monkeypatch):
+    """Another variant's model left in the worker would count in the next episodes' measured memory."""
+    loaded = []
+    monkeypatch.setattr(runner, "load_navigator", lambda spec, weights: loaded.append(weights) or weights)
+    monkeypatch.setattr(runner, "_worker_cache", {})
+    task = runner.EpisodeTask(
+        key="k", variant="dense", episode_index=0, navigator="reference", dataset=None, loop=SHORT,
+        frame_size_px=64, seed=0, rerun="off", recording_path=None, recording_id="r", weights_path=None,
+    )  # fmt: skip
+    glued = dataclasses.replace(task, variant="wanda-2:4", weights_path="variants/w24.safetensors")
+    assert runner._navigator(task) is None and runner._navigator(task) is None  # cached, loaded once
+    assert runner._navigator(glued) == "variants/w24.safetensors"
+    assert list(runner._worker_cache) == [("navigator", "reference", "variants/w24.safetensors")]
+    assert loaded == [None, "variants/w24.safetensors"]

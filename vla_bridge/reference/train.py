@@ -432,6 +432,7 @@ def parse_args(argv: Sequence[str] | None = None) -> TrainConfig:
     p.add_argument("--device")
     p.add_argument("--eval-every", type=int)
     p.add_argument("--heldout-samples", type=int)
+    p.add_argument("--heldout-fraction", type=float, help="of the demonstration scenes, for the curves")
     p.add_argument("--warmup-steps", type=int)
     p.add_argument("--time-limit-s", type=float)
     a = p.parse_args(argv)

@@ -51,7 +51,7 @@ def _search_alg_id(packed: torch.Tensor, in_features: int, tokens: int) -> int:
     x = torch.randn(tokens, in_features, dtype=packed.dtype, device=packed.device)
     try:
         return int(torch._cslt_sparse_mm_search(packed, x.t(), transpose_result=True))
-    except RuntimeError:
+    except (AttributeError, RuntimeError):  # a torch without the search, or a shape it refuses
         return 0
 
 

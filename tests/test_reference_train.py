@@ -1,15 +1,38 @@
 """The training entry point end to end at toy size on the CPU: demonstrations, one DAgger round,
 kinematic validation, and a checkpoint with its model card that the HF adapter loads."""
 
+import dataclasses
 import json
 import math
 
 import numpy as np
 import pytest
+import torch
 
+from vla_bridge.actions import forward, turn
 from vla_bridge.hf import HFNavigator
+from vla_bridge.llava_builder import (
+    TINY_SIZE,
+    build_config,
+    build_model,
+    build_processor,
+    build_tokenizer,
+    navila_corpus,
+)
 from vla_bridge.observation import Observation
-from vla_bridge.reference.train import CARD_NAME, fit_deadline, parse_args, train
+from vla_bridge.reference.collect import collect
+from vla_bridge.reference.dataset import build_training_set
+from vla_bridge.reference.train import (
+    CARD_NAME,
+    TrainConfig,
+    fit,
+    fit_deadline,
+    parse_args,
+    scene_jobs,
+    teacher_forced,
+    train,
+    train_episodes,
+)
 
 
 @pytest.mark.slow
@@ -59,3 +82,35 @@ def test_too_few_step_counts_for_the_rounds_are_refused(tmp_path):
     cfg = parse_args(["--out", str(tmp_path), "--toy", "--dagger-rounds", "2", "--steps", "5,5"])
     with pytest.raises(ValueError, match="--steps gives 2 step counts; 2 DAgger rounds need 3"):
         train(cfg)
+
+
+@pytest.mark.slow
+def test_the_model_learns_from_the_pixels(monkeypatch):
+    """Image plumbing check: relabel demonstrations by a plain function of the current frame (brighter left
+    half: turn left, else forward); a tiny model must beat the majority answer, which it cannot without
+    seeing the frame."""
+    monkeypatch.setenv("MUJOCO_GL", "egl")
+    records = collect(scene_jobs(train_episodes(range(4), 0, 1), TINY_SIZE.image_size_px, True, 0), None, 0)
+    left, ahead = turn(15, left=True).to_text(), forward(75).to_text()
+
+    def by_brightness(record):
+        halves = [
+            record.frames[n - 1].reshape(TINY_SIZE.image_size_px, 2, -1) for n in record.query_frame_counts
+        ]
+        return dataclasses.replace(
+            record, labels=tuple(left if h[:, 0].mean() > h[:, 1].mean() else ahead for h in halves)
+        )
+
+    records = [by_brightness(r) for r in records]
+    tokenizer = build_tokenizer(navila_corpus(sorted({r.instruction for r in records})))
+    processor = build_processor(tokenizer, TINY_SIZE)
+    model = build_model(build_config(TINY_SIZE, tokenizer), 0)
+    data = build_training_set(records, processor)
+    labels = [label for r in records for label in r.labels]
+    majority = max(labels.count(left), labels.count(ahead)) / len(labels)
+    cfg = TrainConfig(
+        out="unused", size=TINY_SIZE, batch_size=32, lr=2e-3, warmup_steps=20, eval_every=1000, device="cpu"
+    )
+    fit(model, data, data, cfg, 250, torch.Generator().manual_seed(0), [], math.inf, 0)
+    accuracy = teacher_forced(model, data, "cpu", 256, len(data))["answer_accuracy"]
+    assert accuracy > majority + 0.1

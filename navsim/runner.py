@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import gc
+import itertools
 import multiprocessing
 import os
 import random
@@ -264,10 +265,17 @@ def _run_inline(tasks: list[EpisodeTask], should_stop) -> Iterator[dict]:
 
 
 def _run_local(tasks: list[EpisodeTask], workers: int, should_stop) -> Iterator[dict]:
-    """Spawned processes (never fork: MuJoCo's GL context and rerun's recording id must not be inherited);
-    at most two tasks per worker in flight, so a stop request takes effect quickly."""
+    """Spawned processes (never fork: MuJoCo's GL context and rerun's recording id must not be inherited),
+    a fresh pool for each variant: pages of a freed model stay with the process that loaded it, so a reused
+    worker would add an earlier variant's load to this one's measured peak memory. At most two tasks per
+    worker in flight, so a stop request takes effect quickly."""
     for var in _SINGLE_THREAD_ENV:  # children inherit it: two 1-thread workers, not two 2-thread ones
         os.environ.setdefault(var, "1")
+    for _, group in itertools.groupby(tasks, key=lambda t: t.variant):  # tasks come variant by variant
+        yield from _run_pool(list(group), workers, should_stop)
+
+
+def _run_pool(tasks: list[EpisodeTask], workers: int, should_stop) -> Iterator[dict]:
     context = multiprocessing.get_context("spawn")
     pending = iter(tasks)
     with cf.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:

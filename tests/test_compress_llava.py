@@ -1,44 +1,35 @@
 """Presets and whole-variant application on a tiny random LlavaForConditionalGeneration (no network)."""
 
+import dataclasses
+
 import pytest
 import torch
-from transformers import LlamaConfig, LlavaConfig, LlavaForConditionalGeneration, SiglipVisionConfig
+from transformers import LlavaForConditionalGeneration
 
 from vla_bridge.compress import CompressedLinear, check_nm, compress_, select_linears
 from vla_bridge.compress.spec import SelectionConfig
+from vla_bridge.llava_builder import (
+    IMAGE_TOKEN,
+    TINY_SIZE,
+    build_config,
+    build_model,
+    build_tokenizer,
+    navila_corpus,
+)
 
-IMAGE_TOKEN = 127
-PATCHES = 16  # (32 / 8)^2, SigLIP has no CLS token
+#: the builder's tiny LLaVA, deeper (2 vision, 4 text layers) so that per-block presets have blocks to pick
+SIZE = dataclasses.replace(
+    TINY_SIZE, vision_layers=2, text_width=32, text_mlp_width=64, text_heads=2, text_layers=4
+)
+TOKENIZER = build_tokenizer(navila_corpus())
+IMAGE_TOKEN_ID = TOKENIZER.convert_tokens_to_ids(IMAGE_TOKEN)
+PATCHES = SIZE.tokens_per_frame  # SigLIP has no CLS token
 
 
 @pytest.fixture(scope="module")
 def tiny_llava_state():
-    torch.manual_seed(0)
-    vision = SiglipVisionConfig(
-        hidden_size=32,
-        intermediate_size=64,
-        num_hidden_layers=2,
-        num_attention_heads=2,
-        image_size=32,
-        patch_size=8,
-    )
-    text = LlamaConfig(
-        hidden_size=32,
-        intermediate_size=64,
-        num_hidden_layers=4,
-        num_attention_heads=2,
-        num_key_value_heads=2,
-        vocab_size=128,
-    )
-    config = LlavaConfig(
-        vision_config=vision,
-        text_config=text,
-        image_token_index=IMAGE_TOKEN,
-        vision_feature_layer=-1,
-        vision_feature_select_strategy="full",
-    )
-    model = LlavaForConditionalGeneration(config).eval()
-    return config, model.state_dict()
+    config = build_config(SIZE, TOKENIZER)
+    return config, build_model(config, 0).eval().state_dict()
 
 
 def _model(state):
@@ -52,8 +43,9 @@ def _batches(n=3, seed=1):
     gen = torch.Generator().manual_seed(seed)
     out = []
     for _ in range(n):
-        text = torch.randint(0, 120, (1, 8), generator=gen)
-        ids = torch.cat([text[:, :2], torch.full((1, PATCHES), IMAGE_TOKEN), text[:, 2:]], dim=1)
+        # text ids after the special tokens (pad, bos, eos, unk, image)
+        text = torch.randint(IMAGE_TOKEN_ID + 1, len(TOKENIZER), (1, 8), generator=gen)
+        ids = torch.cat([text[:, :2], torch.full((1, PATCHES), IMAGE_TOKEN_ID), text[:, 2:]], dim=1)
         out.append({"input_ids": ids, "pixel_values": torch.randn(1, 3, 32, 32, generator=gen)})
     return out
 

@@ -302,12 +302,12 @@ def run(device: torch.device, quick: bool, json_path: str | None = None) -> dict
         "shape": asdict(shape),
         "linears": 7 * shape.n_layers,
         "cusparselt": kernel,
-        "cusparselt_alg_ids": sorted(  # "padded tokens:algorithm" chosen by the search, over all linears
+        "cusparselt_plans": sorted(  # "tokens:algorithm:split-K:mode" chosen by the search, over all linears
             {
-                f"{n}:{a}"
+                f"{n}:{p.alg_id}:{p.split_k}:{p.split_k_mode}"
                 for m in variants["2:4"].modules()
                 if isinstance(m, CompressedLinear)
-                for n, a in m.alg_ids.items()
+                for n, p in m.plans.items()
             }
         ),
         "cuda_graphs": base.graphs,

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import functools
 import json
 import statistics
 import time
@@ -194,6 +195,48 @@ def time_variant(stack: Stack, layers: nn.ModuleList, device: torch.device, reps
     return Timing(prefill * 1e3, decode * 1e3, weight_bytes, peak, True)
 
 
+def _graph_us(fn: Callable[[], torch.Tensor], device: torch.device, reps: int) -> float:
+    return _median_seconds(_cuda_graph(fn).replay, device, reps) * 1e6
+
+
+@torch.no_grad()
+def kernel_table(shape: StackShape, device: torch.device, reps: int = 50) -> list[dict]:
+    """One linear of each stack shape, dense cuBLAS against cuSPARSELt with its default plan and with
+    the searched one, at one decode token and at the prefill length (CUDA graphs, median of `reps`)."""
+    from vla_bridge.compress.modules import DEFAULT_PLAN, TOKEN_PAD, _search_plan, _sparse_linear
+
+    d, f = shape.d_model, shape.d_ff
+    rows = []
+    for d_in, d_out in ((d, d), (d, f), (f, d)):
+        w = torch.randn(d_out, d_in, device=device, dtype=torch.float16) * WEIGHT_STD
+        w = w * (torch.arange(d_in, device=device) % 4 < 2)  # a valid 2:4 pattern
+        packed = torch._cslt_compress(w)
+        for tokens in (1, shape.prefill_tokens):
+            x = torch.randn(tokens, d_in, device=device, dtype=torch.float16)
+            padded = tokens + (-tokens) % TOKEN_PAD
+            plan = _search_plan(packed, d_in, padded)
+            row = {
+                "d_in": d_in,
+                "d_out": d_out,
+                "tokens": tokens,
+                "plan": asdict(plan),
+                "dense_us": _graph_us(functools.partial(F.linear, x, w), device, reps),
+                "sparse_default_us": _graph_us(
+                    functools.partial(_sparse_linear, packed, x, {padded: DEFAULT_PLAN}), device, reps
+                ),
+                "sparse_searched_us": _graph_us(
+                    functools.partial(_sparse_linear, packed, x, {padded: plan}), device, reps
+                ),
+            }
+            rows.append(row)
+            print(
+                f"  linear {d_in}->{d_out} x{tokens}: dense {row['dense_us']:.1f} us, 2:4 default "
+                f"{row['sparse_default_us']:.1f} us, searched {row['sparse_searched_us']:.1f} us {plan}",
+                flush=True,
+            )
+    return rows
+
+
 def _int8_copy(layer: nn.Module) -> nn.Module:
     """The glued layer with its factors re-stored as int8 (same W_p, same ranks)."""
     out = copy.deepcopy(layer)
@@ -278,6 +321,7 @@ def run(device: torch.device, quick: bool, json_path: str | None = None) -> dict
     print(f"stack {asdict(shape)} dtype={dtype} device={device}", flush=True)
     variants, prime_exact, exact_layer0 = build_variants(shape, dtype, device)
     kernel = any(m.packed is not None for m in variants["2:4"].modules() if isinstance(m, CompressedLinear))
+    kernels = kernel_table(shape, device) if kernel else []
     stack = Stack(shape, dtype, device)
     timings = {}
     for name, layers in variants.items():
@@ -326,6 +370,7 @@ def run(device: torch.device, quick: bool, json_path: str | None = None) -> dict
         "prime_seconds_randomized": None,
         "kv_cache_bytes": stack.cache_bytes(),
         "timings": {name: asdict(t) for name, t in timings.items()},
+        "kernels": kernels,
     }
     _write(json_path, result)  # the ratios survive if the priming extras below run out of time
     for name in ("2:4", "2:4+glue", "2:4+glue-int8"):

@@ -201,9 +201,9 @@ def _graph_us(fn: Callable[[], torch.Tensor], device: torch.device, reps: int) -
 
 @torch.no_grad()
 def kernel_table(shape: StackShape, device: torch.device, reps: int = 50) -> list[dict]:
-    """One linear of each stack shape, dense cuBLAS against cuSPARSELt with its default plan and with
-    the searched one, at one decode token and at the prefill length (CUDA graphs, median of `reps`)."""
-    from vla_bridge.compress.modules import DEFAULT_PLAN, TOKEN_PAD, _search_plan, _sparse_linear
+    """One linear of each stack shape, dense cuBLAS against cuSPARSELt with its default algorithm and
+    with the searched one, at one decode token and at the prefill length (CUDA graphs, median of `reps`)."""
+    from vla_bridge.compress.modules import TOKEN_PAD, _search_alg_id, _sparse_linear
 
     d, f = shape.d_model, shape.d_ff
     rows = []
@@ -214,24 +214,24 @@ def kernel_table(shape: StackShape, device: torch.device, reps: int = 50) -> lis
         for tokens in (1, shape.prefill_tokens):
             x = torch.randn(tokens, d_in, device=device, dtype=torch.float16)
             padded = tokens + (-tokens) % TOKEN_PAD
-            plan = _search_plan(packed, d_in, padded)
+            alg_id = _search_alg_id(packed, d_in, padded)
             row = {
                 "d_in": d_in,
                 "d_out": d_out,
                 "tokens": tokens,
-                "plan": asdict(plan),
+                "alg_id": alg_id,
                 "dense_us": _graph_us(functools.partial(F.linear, x, w), device, reps),
                 "sparse_default_us": _graph_us(
-                    functools.partial(_sparse_linear, packed, x, {padded: DEFAULT_PLAN}), device, reps
+                    functools.partial(_sparse_linear, packed, x, {padded: 0}), device, reps
                 ),
                 "sparse_searched_us": _graph_us(
-                    functools.partial(_sparse_linear, packed, x, {padded: plan}), device, reps
+                    functools.partial(_sparse_linear, packed, x, {padded: alg_id}), device, reps
                 ),
             }
             rows.append(row)
             print(
                 f"  linear {d_in}->{d_out} x{tokens}: dense {row['dense_us']:.1f} us, 2:4 default "
-                f"{row['sparse_default_us']:.1f} us, searched {row['sparse_searched_us']:.1f} us {plan}",
+                f"{row['sparse_default_us']:.1f} us, alg {alg_id} {row['sparse_searched_us']:.1f} us",
                 flush=True,
             )
     return rows
@@ -346,12 +346,12 @@ def run(device: torch.device, quick: bool, json_path: str | None = None) -> dict
         "shape": asdict(shape),
         "linears": 7 * shape.n_layers,
         "cusparselt": kernel,
-        "cusparselt_plans": sorted(  # "tokens:algorithm:split-K:mode" chosen by the search, over all linears
+        "cusparselt_alg_ids": sorted(  # "padded tokens:algorithm" chosen by the search, over all linears
             {
-                f"{n}:{p.alg_id}:{p.split_k}:{p.split_k_mode}"
+                f"{n}:{a}"
                 for m in variants["2:4"].modules()
                 if isinstance(m, CompressedLinear)
-                for n, p in m.plans.items()
+                for n, a in m.alg_ids.items()
             }
         ),
         "cuda_graphs": base.graphs,

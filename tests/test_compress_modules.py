@@ -89,8 +89,7 @@ def test_sparse_kernel_agrees_with_masked_dense(tokens):
     compress_(masked, "magnitude-2:4+gluestick-16", sparse_kernel=False)
     compress_(sparse, "magnitude-2:4+gluestick-16", sparse_kernel=True)
     assert sparse[0].packed is not None and masked[0].packed is None
-    assert set(sparse[0].plans) == {16, 2048}
-    assert all(p.alg_id >= 0 and p.split_k >= 1 for p in sparse[0].plans.values())
+    assert set(sparse[0].alg_ids) == {16, 2048} and all(a >= 0 for a in sparse[0].alg_ids.values())
     assert torch.equal(sparse[0].dense_weight(), masked[0].weight)
     x = torch.randn(tokens, 256, device="cuda", dtype=torch.float16)
     with torch.no_grad():

@@ -28,6 +28,7 @@ from vla_bridge.reference.train import (
     fit,
     fit_deadline,
     parse_args,
+    rollouts_left_s,
     scene_jobs,
     teacher_forced,
     train,
@@ -69,13 +70,43 @@ def test_toy_training_run_writes_a_loadable_checkpoint_and_curves(tmp_path, monk
 
 
 def test_a_slow_collection_still_leaves_each_fit_its_share_of_the_time_left():
-    # the data took 300 of 340 s: the fit still gets 80 % of the 40 s left, not a deadline in the past
-    assert fit_deadline(now=300.0, end=340.0, steps=(1000,), round_index=0) == pytest.approx(332.0)
+    # the data took 300 of 340 s: the fit still gets 90 % of the 40 s left, not a deadline in the past
+    assert fit_deadline(now=300.0, end=340.0, steps=(1000,), round_index=0) == pytest.approx(336.0)
     # with a DAgger round to come, this round takes its steps' share and leaves the rest for the next
-    assert fit_deadline(now=100.0, end=500.0, steps=(3000, 1000), round_index=0) == pytest.approx(340.0)
-    assert fit_deadline(now=400.0, end=500.0, steps=(3000, 1000), round_index=1) == pytest.approx(480.0)
+    assert fit_deadline(now=100.0, end=500.0, steps=(3000, 1000), round_index=0) == pytest.approx(370.0)
+    assert fit_deadline(now=400.0, end=500.0, steps=(3000, 1000), round_index=1) == pytest.approx(490.0)
     assert fit_deadline(now=600.0, end=500.0, steps=(10,), round_index=0) == 600.0
     assert fit_deadline(now=0.0, end=math.inf, steps=(10,), round_index=0) == math.inf
+
+
+def test_the_roll_outs_still_to_come_are_set_aside_before_the_fit_gets_its_time():
+    # 100 s of validation and DAgger roll-outs to come: the fit shares the other 300 s (less the margin)
+    assert fit_deadline(100.0, 500.0, (3000, 1000), 0, rollouts_left_s=100.0) == pytest.approx(302.5)
+    # roll-outs that need more than is left: the fit stops now rather than starve them
+    assert fit_deadline(100.0, 200.0, (10,), 0, rollouts_left_s=150.0) == 100.0
+    cfg = TrainConfig(out=None, dagger_rounds=1, dagger_scenes=4, val_scenes=2, val_episodes_per_scene=5)
+    # after round 0: its validation (10 episodes), then round 1's DAgger (4 scenes x 10) and validation
+    assert rollouts_left_s(cfg, 0, learner_s_per_episode=0.5) == pytest.approx(0.5 * (10 + 40 + 10))
+    assert rollouts_left_s(cfg, 1, learner_s_per_episode=0.5) == pytest.approx(0.5 * 10)
+
+
+@pytest.mark.slow
+def test_the_fitted_model_is_written_before_its_validation_roll_outs(tmp_path, monkeypatch):
+    """A run killed during validation (a caller's timeout) keeps the weights of the fit before it."""
+    monkeypatch.setenv("MUJOCO_GL", "egl")
+    import vla_bridge.reference.train as train_module
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(train_module, "rollout_learner", killed)
+    args = ["--out", str(tmp_path), "--toy", "--train-scenes", "2", "--dagger-rounds", "0", "--steps", "3"]
+    with pytest.raises(KeyboardInterrupt):
+        train(parse_args(args + ["--val-scenes", "1", "--val-episodes-per-scene", "1"]))
+    card = json.loads((tmp_path / CARD_NAME).read_text())
+    assert card["rounds"] == [] and card["data"]["final_samples"] > 0
+    assert list(tmp_path.glob("*.safetensors"))
+    assert HFNavigator(tmp_path) is not None
 
 
 def test_too_few_step_counts_for_the_rounds_are_refused(tmp_path):

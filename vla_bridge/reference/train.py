@@ -45,7 +45,10 @@ from vla_bridge.reference.model import REFERENCE_SIZE
 CARD_NAME = "model_card.json"
 _WARM_STEPS = 10  # the first steps include CUDA start-up and autotuning; they are not timed
 _TIMING_STEPS = 40  # the schedule is fitted to the time limit after this many steps
-COLLECTION_RESERVE = 0.2  # of the time left before a fit: kept for validation and later roll-outs
+FIT_MARGIN = 0.1  # of the time left for fitting, kept back for checkpoint writes and estimate errors
+#: learner roll-out seconds per episode over the oracle demonstrations', until one is measured: the learner
+#: queries the model at every step. An assumption, replaced by the first measured learner roll-out.
+LEARNER_ROLLOUT_COST = 2.0
 MAX_SHARD = "14MB"  # repository rule: shards under 15 MiB
 
 
@@ -145,15 +148,28 @@ def teacher_forced(model, data: TrainingSet, device: str, batch_size: int, max_s
     return {"loss": sum(losses) / total, "answer_accuracy": correct / total}
 
 
-def fit_deadline(now: float, end: float, steps: Sequence[int], round_index: int) -> float:
-    """When this round's optimisation must stop: of the time left now (its data is collected), a reserve
-    is kept for validation and the later rounds' roll-outs, and the rest is shared by this round and the
-    later ones in proportion to their steps. Measured from now, not from the start: a slow collection
-    must not leave the fit no time at all (it did once, on a shared GPU machine)."""
+def fit_deadline(
+    now: float, end: float, steps: Sequence[int], round_index: int, rollouts_left_s: float = 0.0
+) -> float:
+    """When this round's optimisation must stop. Of the time left now (its data is collected), the
+    roll-outs still to come (this round's validation, later rounds' DAgger data and validation) are set
+    aside at their estimated cost, then a margin; the rest is shared by this round and the later ones in
+    proportion to their steps. Measured from now, not from the start: a slow collection must not leave the
+    fit no time at all (it did once, on a shared GPU machine), and the roll-outs must not be cut off by the
+    caller's timeout (a run on the H100 was, in its validation, before the checkpoint was written)."""
     if not math.isfinite(end):
         return math.inf
-    left_s = max(0.0, end - now) * (1.0 - COLLECTION_RESERVE)
+    left_s = max(0.0, end - now - rollouts_left_s) * (1.0 - FIT_MARGIN)
     return now + left_s * steps[round_index] / sum(steps[round_index:])
+
+
+def rollouts_left_s(cfg: TrainConfig, round_index: int, learner_s_per_episode: float) -> float:
+    """Estimated seconds of the learner roll-outs after round `round_index`'s fit: its validation, and each
+    later round's DAgger episodes and validation."""
+    later = cfg.dagger_rounds - round_index
+    val_episodes = cfg.val_scenes * cfg.val_episodes_per_scene
+    dagger_episodes = cfg.dagger_scenes * EPISODES_PER_SCENE
+    return learner_s_per_episode * (val_episodes * (1 + later) + dagger_episodes * later)
 
 
 def fit(
@@ -332,9 +348,12 @@ def train(cfg: TrainConfig) -> dict:
     curve: list[dict] = []
     rounds: list[dict] = []
     step = 0
+    # wall seconds per episode of a learner roll-out; estimated from the demonstrations until measured
+    learner_s = LEARNER_ROLLOUT_COST * timings["demos_s"] / max(1, len(records))
     for round_index in range(cfg.dagger_rounds + 1):
-        if round_index > 0 and time.time() > end:
-            break  # no time left to train on another round's data
+        if round_index > 0 and time.time() + rollouts_left_s(cfg, round_index - 1, learner_s) > end:
+            curve.append({"step": step, "note": f"DAgger round {round_index} skipped: not enough time left"})
+            break
         if round_index > 0:
             beta = cfg.dagger_betas[min(round_index - 1, len(cfg.dagger_betas) - 1)]
             lo = cfg.train_scenes + (round_index - 1) * cfg.dagger_scenes  # scenes no earlier round used
@@ -342,6 +361,7 @@ def train(cfg: TrainConfig) -> dict:
             t = time.perf_counter()
             new = rollout_learner(model, processor, groups, cfg, True, beta, cfg.seed + round_index)
             timings[f"dagger{round_index}_rollouts_s"] = time.perf_counter() - t
+            learner_s = timings[f"dagger{round_index}_rollouts_s"] / max(1, len(new))
             pool += new
             print(
                 f"dagger round {round_index} (beta {beta}): {len(new)} episodes, "
@@ -358,13 +378,24 @@ def train(cfg: TrainConfig) -> dict:
             cfg.steps[round_index],
             generator,
             curve,
-            fit_deadline(time.time(), end, cfg.steps[: cfg.dagger_rounds + 1], round_index),
+            fit_deadline(
+                time.time(),
+                end,
+                cfg.steps[: cfg.dagger_rounds + 1],
+                round_index,
+                rollouts_left_s(cfg, round_index, learner_s),
+            ),
             step,
         )
         timings[f"fit{round_index}_s"] = time.perf_counter() - t
+        # written before the validation roll-outs too, so that a run killed during them keeps this fit
+        card = model_card(cfg, model, rounds, curve, timings, started, records, data, len(pool))
+        save_checkpoint(model, processor, card, cfg.out)
         t = time.perf_counter()
-        val = kinematic_success(rollout_learner(model, processor, val_groups, cfg, False, 0.0, cfg.seed))
+        val_records = rollout_learner(model, processor, val_groups, cfg, False, 0.0, cfg.seed)
+        val = kinematic_success(val_records)
         timings[f"val{round_index}_s"] = time.perf_counter() - t
+        learner_s = timings[f"val{round_index}_s"] / max(1, len(val_records))
         rounds.append(
             {
                 "round": round_index,
@@ -375,12 +406,12 @@ def train(cfg: TrainConfig) -> dict:
             }
         )
         print(json.dumps(rounds[-1]), flush=True)
-        card = model_card(cfg, model, rounds, curve, timings, started, records, data)
+        card = model_card(cfg, model, rounds, curve, timings, started, records, data, len(pool))
         save_checkpoint(model, processor, card, cfg.out)
     return card
 
 
-def model_card(cfg, model, rounds, curve, timings, started, demo_records, data) -> dict:
+def model_card(cfg, model, rounds, curve, timings, started, demo_records, data, episodes: int) -> dict:
     params = sum(p.numel() for p in model.parameters())
     return {
         "name": "legnav reference VLA",
@@ -395,8 +426,8 @@ def model_card(cfg, model, rounds, curve, timings, started, demo_records, data) 
         "data": {
             "demo_episodes": len(demo_records),
             "demo_samples": int(sum(len(r.labels) for r in demo_records)),
-            "final_episodes": rounds[-1]["episodes"],
-            "final_samples": rounds[-1]["samples"],
+            "final_episodes": episodes,
+            "final_samples": len(data),
             "frames_stored": int(data.frames.shape[0] - 1),
             "oracle_kinematic_train": kinematic_success(demo_records),
             "split": f"train apartments 0..{cfg.train_scenes + cfg.dagger_rounds * cfg.dagger_scenes - 1} "

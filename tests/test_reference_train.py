@@ -115,24 +115,44 @@ def test_too_few_step_counts_for_the_rounds_are_refused(tmp_path):
         train(cfg)
 
 
+def _brighter_left(frame: np.ndarray) -> bool:
+    halves = frame.reshape(frame.shape[0], 2, -1)
+    return bool(halves[:, 0].mean() > halves[:, 1].mean())
+
+
+def _commonest_split_word(instructions: list[str]) -> str:
+    """The word whose share of instructions is closest to one half (so neither answer dominates)."""
+    words = sorted({w for text in instructions for w in text.lower().split()})
+    return min(
+        words, key=lambda w: abs(sum(w in t.lower().split() for t in instructions) / len(instructions) - 0.5)
+    )
+
+
+# Each rule labels a query by one input pathway alone: the model beats the majority answer only if that
+# pathway reaches the decoder (frame order and the history rule included).
+PATHWAY_RULES = {
+    "current frame": lambda record, count, word: _brighter_left(record.frames[count - 1]),
+    "first frame of the history": lambda record, count, word: _brighter_left(record.frames[0]),
+    "instruction": lambda record, count, word: word in record.instruction.lower().split(),
+}
+
+
 @pytest.mark.slow
-def test_the_model_learns_from_the_pixels(monkeypatch):
-    """Image plumbing check: relabel demonstrations by a plain function of the current frame (brighter left
-    half: turn left, else forward); a tiny model must beat the majority answer, which it cannot without
-    seeing the frame."""
+@pytest.mark.parametrize("pathway", PATHWAY_RULES)
+def test_the_model_learns_from_each_input_pathway(pathway, monkeypatch):
+    """Plumbing check: relabel demonstrations by a plain function of one input (turn left if it holds, else
+    forward); a tiny model must beat the majority answer, which it cannot without reading that input."""
     monkeypatch.setenv("MUJOCO_GL", "egl")
     records = collect(scene_jobs(train_episodes(range(4), 0, 1), TINY_SIZE.image_size_px, True, 0), None, 0)
     left, ahead = turn(15, left=True).to_text(), forward(75).to_text()
-
-    def by_brightness(record):
-        halves = [
-            record.frames[n - 1].reshape(TINY_SIZE.image_size_px, 2, -1) for n in record.query_frame_counts
-        ]
-        return dataclasses.replace(
-            record, labels=tuple(left if h[:, 0].mean() > h[:, 1].mean() else ahead for h in halves)
+    word = _commonest_split_word([r.instruction for r in records])
+    rule = PATHWAY_RULES[pathway]
+    records = [
+        dataclasses.replace(
+            r, labels=tuple(left if rule(r, n, word) else ahead for n in r.query_frame_counts)
         )
-
-    records = [by_brightness(r) for r in records]
+        for r in records
+    ]
     tokenizer = build_tokenizer(navila_corpus(sorted({r.instruction for r in records})))
     processor = build_processor(tokenizer, TINY_SIZE)
     model = build_model(build_config(TINY_SIZE, tokenizer), 0)
@@ -144,4 +164,4 @@ def test_the_model_learns_from_the_pixels(monkeypatch):
     )
     fit(model, data, data, cfg, 250, torch.Generator().manual_seed(0), [], math.inf, 0)
     accuracy = teacher_forced(model, data, "cpu", 256, len(data))["answer_accuracy"]
-    assert accuracy > majority + 0.1
+    assert accuracy > majority + 0.1, (accuracy, majority)

@@ -42,6 +42,11 @@ RANDOM_EPISODE_S = 20.0
 RANDOM_PERTURBATION = 0.10
 RANDOM_COMMAND_INTERVAL_S = (0.5, 4.0)
 WALL_S = 3.0
+# The random episodes' falls (7 in 1,200 over seeds 0-5) all came when a fast turning command with some
+# sideways speed gave way to a slow one whose sideways speed had the other sign: this case, alone.
+TRANSITION_FAST = ((0.8, 1.0), (0.15, 0.3), (0.7, 1.0))  # |vx|, |vy|, |wz| ranges of the first command
+TRANSITION_SLOW_VX = (0.0, 0.4)
+TRANSITION_S = (2.5, 3.0)  # how long each of the two commands is held
 WALL_DISTANCE_M = 0.6  # from the base centre to the wall face along the walking direction
 WALL_MAX_ANGLE_DEG = 60.0
 WALL_HALF_SIZE_M = (0.1, 3.0, 0.5)
@@ -160,6 +165,26 @@ def random_episode_figures(
     return {"random_episodes": n_episodes, "random_falls": falls}
 
 
+def transition_figures(world: World, n_trials: int, seed: int = 2) -> dict:
+    """Fast forward with a turn and some sideways speed, then slow with the sideways speed reversed."""
+    rng = np.random.default_rng(seed)
+    falls = 0
+    for _ in range(n_trials):
+        (vx, vy, wz), side, turn = (
+            (rng.uniform(*r) for r in TRANSITION_FAST),
+            rng.choice([-1, 1]),
+            rng.choice([-1, 1]),
+        )
+        world.reset()
+        _, _, fast_fell = world.run(VelocityCommand(vx, side * vy, turn * wz), TRANSITION_S[0])
+        slow = VelocityCommand(
+            rng.uniform(*TRANSITION_SLOW_VX), -side * rng.uniform(*TRANSITION_FAST[1]), rng.uniform(-1, 1)
+        )
+        _, _, slow_fell = world.run(slow, TRANSITION_S[1])
+        falls += int(fast_fell or slow_fell)
+    return {"transition_trials": n_trials, "transition_falls": falls}
+
+
 def wall_world(policy_path: Path) -> World:
     spec = robot.floor_spec()
     spec.worldbody.add_geom(
@@ -252,6 +277,10 @@ def measure(policy_path: Path, quick: bool) -> dict:
         )
     figures.update(random_episode_figures(flat, 10 if quick else 200))
     print(f"random   {figures['random_falls']} falls in {figures['random_episodes']} episodes", flush=True)
+    figures.update(transition_figures(flat, 10 if quick else 100))
+    print(
+        f"reversal {figures['transition_falls']} falls in {figures['transition_trials']} trials", flush=True
+    )
     figures.update(wall_figures(wall_world(policy_path), 10 if quick else 100))
     print(f"wall     {figures['wall_falls']} falls in {figures['wall_trials']} trials", flush=True)
     figures["policy_step_us"] = policy_step_us(flat, 500 if quick else 5000)
@@ -269,7 +298,7 @@ def measure(policy_path: Path, quick: bool) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="10 random episodes and 10 wall trials")
+    parser.add_argument("--quick", action="store_true", help="10 random episodes, 10 reversals and 10 wall trials")
     parser.add_argument("--policy", type=Path, default=DEFAULT_POLICY_PATH)
     parser.add_argument("--update-card", action="store_true", help="write the figures into the policy's card")
     args = parser.parse_args(argv)

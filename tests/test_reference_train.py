@@ -137,13 +137,20 @@ PATHWAY_RULES = {
 }
 
 
+@pytest.fixture(scope="module")
+def probe_records():
+    """Oracle demonstrations on 4 train scenes at the tiny size, rendered once for the pathway probes."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("MUJOCO_GL", "egl")
+        return collect(scene_jobs(train_episodes(range(4), 0, 1), TINY_SIZE.image_size_px, True, 0), None, 0)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("pathway", PATHWAY_RULES)
-def test_the_model_learns_from_each_input_pathway(pathway, monkeypatch):
+def test_the_model_learns_from_each_input_pathway(pathway, probe_records):
     """Plumbing check: relabel demonstrations by a plain function of one input (turn left if it holds, else
     forward); a tiny model must beat the majority answer, which it cannot without reading that input."""
-    monkeypatch.setenv("MUJOCO_GL", "egl")
-    records = collect(scene_jobs(train_episodes(range(4), 0, 1), TINY_SIZE.image_size_px, True, 0), None, 0)
+    records = probe_records
     left, ahead = turn(15, left=True).to_text(), forward(75).to_text()
     word = _commonest_split_word([r.instruction for r in records])
     rule = PATHWAY_RULES[pathway]

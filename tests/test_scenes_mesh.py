@@ -184,3 +184,37 @@ def test_up_axis_must_be_given_for_formats_without_one(tmp_path):
     with pytest.raises(ValueError, match="up_axis"):
         load_mesh_scene(path)
     assert load_mesh_scene(path, up_axis="z").floor_height_m == pytest.approx(0.5)
+
+
+def test_a_textured_mesh_renders_with_its_texture(tmp_path):
+    """A floor quad textured red on its -x half and blue on its +x half, seen from above."""
+    from PIL import Image
+
+    pixels = np.zeros((64, 64, 3), np.uint8)
+    pixels[:, :32] = (255, 0, 0)
+    pixels[:, 32:] = (0, 0, 255)
+    # glTF is y-up: the floor lies in x-z; u runs with x
+    vertices = np.array([[-2.0, 0.0, -2.0], [2.0, 0.0, -2.0], [2.0, 0.0, 2.0], [-2.0, 0.0, 2.0]])
+    uv = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    faces = np.array([[0, 2, 1], [0, 3, 2]])  # normals up (+y)
+    floor = trimesh.Trimesh(
+        vertices,
+        faces,
+        visual=trimesh.visual.TextureVisuals(uv=uv, image=Image.fromarray(pixels)),
+        process=False,
+    )
+    glb = tmp_path / "textured.glb"
+    trimesh.Scene(floor).export(glb)
+    scene = load_mesh_scene(glb, cache_dir=tmp_path / "cache")
+    spec = scene.make_spec()
+    spec.worldbody.add_camera(name="above", pos=[0.0, 0.0, scene.floor_height_m + 2.0], fovy=60.0)
+    model = spec.compile()
+    assert model.ntex >= 1 and model.nmat >= 1
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    with mujoco.Renderer(model, 64, 64) as renderer:
+        renderer.update_scene(data, camera="above")
+        image = renderer.render().astype(float)
+    left, right = image[:, :24].mean(axis=(0, 1)), image[:, 40:].mean(axis=(0, 1))
+    assert left[0] > 2 * left[2] + 20, left  # red where u < 0.5 (world -x, the image's left)
+    assert right[2] > 2 * right[0] + 20, right  # blue where u > 0.5

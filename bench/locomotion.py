@@ -298,7 +298,9 @@ def measure(policy_path: Path, quick: bool) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="10 random episodes, 10 reversals and 10 wall trials")
+    parser.add_argument(
+        "--quick", action="store_true", help="10 random episodes, 10 reversals and 10 wall trials"
+    )
     parser.add_argument("--policy", type=Path, default=DEFAULT_POLICY_PATH)
     parser.add_argument("--update-card", action="store_true", help="write the figures into the policy's card")
     args = parser.parse_args(argv)

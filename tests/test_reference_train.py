@@ -91,6 +91,18 @@ def test_the_roll_outs_still_to_come_are_set_aside_before_the_fit_gets_its_time(
 
 
 @pytest.mark.slow
+def test_a_dagger_round_that_no_longer_fits_is_skipped_and_the_card_says_so(tmp_path):
+    args = ["--out", str(tmp_path), "--toy", "--train-scenes", "2", "--dagger-scenes", "1", "--steps", "5,5"]
+    card = train(
+        parse_args(args + ["--val-scenes", "1", "--val-episodes-per-scene", "1", "--time-limit-s", "1"])
+    )
+    assert [r["round"] for r in card["rounds"]] == [0]
+    assert json.loads((tmp_path / CARD_NAME).read_text())["curve"][-1]["note"] == (
+        "DAgger rounds 1..1 skipped: no time left for them"
+    )
+
+
+@pytest.mark.slow
 def test_the_fitted_model_is_written_before_its_validation_roll_outs(tmp_path, monkeypatch):
     """A run killed during validation (a caller's timeout) keeps the weights of the fit before it."""
     monkeypatch.setenv("MUJOCO_GL", "egl")

@@ -351,9 +351,6 @@ def train(cfg: TrainConfig) -> dict:
     # wall seconds per episode of a learner roll-out; estimated from the demonstrations until measured
     learner_s = LEARNER_ROLLOUT_COST * timings["demos_s"] / max(1, len(records))
     for round_index in range(cfg.dagger_rounds + 1):
-        if round_index > 0 and time.time() + rollouts_left_s(cfg, round_index - 1, learner_s) > end:
-            curve.append({"step": step, "note": f"DAgger round {round_index} skipped: not enough time left"})
-            break
         if round_index > 0:
             beta = cfg.dagger_betas[min(round_index - 1, len(cfg.dagger_betas) - 1)]
             lo = cfg.train_scenes + (round_index - 1) * cfg.dagger_scenes  # scenes no earlier round used
@@ -408,6 +405,14 @@ def train(cfg: TrainConfig) -> dict:
         print(json.dumps(rounds[-1]), flush=True)
         card = model_card(cfg, model, rounds, curve, timings, started, records, data, len(pool))
         save_checkpoint(model, processor, card, cfg.out)
+        dagger_s = learner_s * cfg.dagger_scenes * EPISODES_PER_SCENE
+        later_s = dagger_s + rollouts_left_s(cfg, round_index + 1, learner_s)
+        if round_index < cfg.dagger_rounds and time.time() + later_s > end:
+            skipped = f"{round_index + 1}..{cfg.dagger_rounds}"
+            curve.append({"step": step, "note": f"DAgger rounds {skipped} skipped: no time left for them"})
+            card["curve"] = curve
+            (cfg.out / CARD_NAME).write_text(json.dumps(card, indent=2))
+            break
     return card
 
 

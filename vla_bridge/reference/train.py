@@ -46,8 +46,8 @@ CARD_NAME = "model_card.json"
 _WARM_STEPS = 10  # the first steps include CUDA start-up and autotuning; they are not timed
 _TIMING_STEPS = 40  # the schedule is fitted to the time limit after this many steps
 FIT_MARGIN = 0.1  # of the time left for fitting, kept back for checkpoint writes and estimate errors
-#: learner roll-out seconds per episode over the oracle demonstrations', until one is measured: the learner
-#: queries the model at every step. An assumption, replaced by the first measured learner roll-out.
+#: a learner roll-out's seconds per episode over an oracle demonstration's (the learner queries the model
+#: at every step): an assumption, used until the first learner roll-out has been timed
 LEARNER_ROLLOUT_COST = 2.0
 MAX_SHARD = "14MB"  # repository rule: shards under 15 MiB
 

@@ -30,7 +30,7 @@ from torch import nn
 
 from vla_bridge.compress import CompressionReport, compress_, memory_report, share_low_rank_inputs
 from vla_bridge.compress.correct import LowRank
-from vla_bridge.compress.modules import CompressedLinear
+from vla_bridge.compress.modules import TOKEN_PAD, CompressedLinear, _search_alg_id, _sparse_linear
 
 WEIGHT_STD = 0.02
 
@@ -203,8 +203,6 @@ def _graph_us(fn: Callable[[], torch.Tensor], device: torch.device, reps: int) -
 def kernel_table(shape: StackShape, device: torch.device, reps: int = 50) -> list[dict]:
     """One linear of each stack shape, dense cuBLAS against cuSPARSELt with its default algorithm and
     with the searched one, at one decode token and at the prefill length (CUDA graphs, median of `reps`)."""
-    from vla_bridge.compress.modules import TOKEN_PAD, _search_alg_id, _sparse_linear
-
     d, f = shape.d_model, shape.d_ff
     rows = []
     for d_in, d_out in ((d, d), (d, f), (f, d)):

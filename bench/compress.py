@@ -30,7 +30,7 @@ from torch import nn
 
 from vla_bridge.compress import CompressionReport, compress_, memory_report, share_low_rank_inputs
 from vla_bridge.compress.correct import LowRank
-from vla_bridge.compress.modules import TOKEN_PAD, CompressedLinear, _search_alg_id, _sparse_linear
+from vla_bridge.compress.modules import TOKEN_PAD, CompressedLinear, search_alg_id, sparse_linear
 
 WEIGHT_STD = 0.02
 
@@ -212,7 +212,7 @@ def kernel_table(shape: StackShape, device: torch.device, reps: int = 50) -> lis
         for tokens in (1, shape.prefill_tokens):
             x = torch.randn(tokens, d_in, device=device, dtype=torch.float16)
             padded = tokens + (-tokens) % TOKEN_PAD
-            alg_id = _search_alg_id(packed, d_in, padded)
+            alg_id = search_alg_id(packed, d_in, padded)
             row = {
                 "d_in": d_in,
                 "d_out": d_out,
@@ -220,10 +220,10 @@ def kernel_table(shape: StackShape, device: torch.device, reps: int = 50) -> lis
                 "alg_id": alg_id,
                 "dense_us": _graph_us(functools.partial(F.linear, x, w), device, reps),
                 "sparse_default_us": _graph_us(
-                    functools.partial(_sparse_linear, packed, x, {padded: 0}), device, reps
+                    functools.partial(sparse_linear, packed, x, {padded: 0}), device, reps
                 ),
                 "sparse_searched_us": _graph_us(
-                    functools.partial(_sparse_linear, packed, x, {padded: alg_id}), device, reps
+                    functools.partial(sparse_linear, packed, x, {padded: alg_id}), device, reps
                 ),
             }
             rows.append(row)

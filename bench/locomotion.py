@@ -170,11 +170,8 @@ def transition_figures(world: World, n_trials: int, seed: int = 2) -> dict:
     rng = np.random.default_rng(seed)
     falls = 0
     for _ in range(n_trials):
-        (vx, vy, wz), side, turn = (
-            (rng.uniform(*r) for r in TRANSITION_FAST),
-            rng.choice([-1, 1]),
-            rng.choice([-1, 1]),
-        )
+        vx, vy, wz = (rng.uniform(*r) for r in TRANSITION_FAST)
+        side, turn = rng.choice([-1, 1]), rng.choice([-1, 1])
         world.reset()
         _, _, fast_fell = world.run(VelocityCommand(vx, side * vy, turn * wz), TRANSITION_S[0])
         slow = VelocityCommand(

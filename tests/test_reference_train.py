@@ -118,7 +118,8 @@ def test_the_fitted_model_is_written_before_its_validation_roll_outs(tmp_path, m
     card = json.loads((tmp_path / CARD_NAME).read_text())
     assert card["rounds"] == [] and card["data"]["final_samples"] > 0
     assert list(tmp_path.glob("*.safetensors"))
-    assert HFNavigator(tmp_path) is not None
+    frame = np.zeros((128, 128, 3), np.uint8)
+    assert HFNavigator(tmp_path).act(Observation((frame,), "go into the kitchen", 0.0)).raw_text is not None
 
 
 def test_too_few_step_counts_for_the_rounds_are_refused(tmp_path):

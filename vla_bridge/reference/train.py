@@ -296,6 +296,10 @@ def save_checkpoint(model, processor: LlavaProcessor, card: dict, out: Path) -> 
     config = json.loads(config_path.read_text())
     config["dtype"] = "bfloat16"  # the stored weights; load_reference upcasts on CPU
     config_path.write_text(json.dumps(config, indent=2))
+    write_card(card, out)
+
+
+def write_card(card: dict, out: Path) -> None:
     (out / CARD_NAME).write_text(json.dumps(card, indent=2))
 
 
@@ -404,14 +408,14 @@ def train(cfg: TrainConfig) -> dict:
         )
         print(json.dumps(rounds[-1]), flush=True)
         card = model_card(cfg, model, rounds, curve, timings, started, records, data, len(pool))
-        save_checkpoint(model, processor, card, cfg.out)
+        write_card(card, cfg.out)  # the weights were written after the fit
         dagger_s = learner_s * cfg.dagger_scenes * EPISODES_PER_SCENE
         later_s = dagger_s + rollouts_left_s(cfg, round_index + 1, learner_s)
         if round_index < cfg.dagger_rounds and time.time() + later_s > end:
             skipped = f"{round_index + 1}..{cfg.dagger_rounds}"
             curve.append({"step": step, "note": f"DAgger rounds {skipped} skipped: no time left for them"})
             card["curve"] = curve
-            (cfg.out / CARD_NAME).write_text(json.dumps(card, indent=2))
+            write_card(card, cfg.out)
             break
     return card
 

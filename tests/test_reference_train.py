@@ -26,6 +26,7 @@ from vla_bridge.reference.train import (
     CARD_NAME,
     TrainConfig,
     fit,
+    affordable_steps,
     fit_deadline,
     parse_args,
     rollouts_left_s,
@@ -77,6 +78,15 @@ def test_a_slow_collection_still_leaves_each_fit_its_share_of_the_time_left():
     assert fit_deadline(now=400.0, end=500.0, steps=(3000, 1000), round_index=1) == pytest.approx(490.0)
     assert fit_deadline(now=600.0, end=500.0, steps=(10,), round_index=0) == 600.0
     assert fit_deadline(now=0.0, end=math.inf, steps=(10,), round_index=0) == math.inf
+
+
+def test_the_step_count_follows_the_measured_rate_back_up_to_what_was_asked():
+    # a pessimistic first estimate cuts the round; a later, faster measurement gives the steps back
+    assert affordable_steps(asked=6000, step=40, left_s=185.0, per_step_s=0.123) == 40 + 1504
+    assert affordable_steps(asked=6000, step=200, left_s=170.0, per_step_s=0.062) == 200 + 2741
+    assert affordable_steps(asked=3000, step=200, left_s=1000.0, per_step_s=0.062) == 3000
+    # out of time: one more step, so the loop ends
+    assert affordable_steps(asked=3000, step=200, left_s=0.0, per_step_s=0.062) == 201
 
 
 def test_the_roll_outs_still_to_come_are_set_aside_before_the_fit_gets_its_time():

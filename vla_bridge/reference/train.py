@@ -44,7 +44,9 @@ from vla_bridge.reference.model import REFERENCE_SIZE
 
 CARD_NAME = "model_card.json"
 _WARM_STEPS = 10  # the first steps include CUDA start-up and autotuning; they are not timed
-_TIMING_STEPS = 40  # the schedule is fitted to the time limit after this many steps
+#: the schedule is re-fitted to the time limit at these steps, from the mean step time since _WARM_STEPS:
+#: the first estimate is pessimistic (on the H100, 123 ms/step at step 40 against 62 ms over the run)
+_RETIME_STEPS = (40, 200, 1000)
 FIT_MARGIN = 0.1  # of the time left for fitting, kept back for checkpoint writes and estimate errors
 #: a learner roll-out's seconds per episode over an oracle demonstration's (the learner queries the model
 #: at every step): an assumption, used until the first learner roll-out has been timed
@@ -163,6 +165,12 @@ def fit_deadline(
     return now + left_s * steps[round_index] / sum(steps[round_index:])
 
 
+def affordable_steps(asked: int, step: int, left_s: float, per_step_s: float) -> int:
+    """The round's step count that ends by the deadline at the measured rate: never above what was asked,
+    never at or below the step already reached (the loop then ends after one more step)."""
+    return max(step + 1, min(asked, step + int(left_s / per_step_s)))
+
+
 def rollouts_left_s(cfg: TrainConfig, round_index: int, learner_s_per_episode: float) -> float:
     """Estimated seconds of the learner roll-outs after round `round_index`'s fit: its validation, and each
     later round's DAgger episodes and validation."""
@@ -193,7 +201,7 @@ def fit(
     )
     model.train()
     start = warm = time.perf_counter()
-    step = 0
+    step, asked = 0, steps
     while step < steps:
         if time.time() > deadline:  # the machine slowed down after the schedule was fitted
             curve.append(
@@ -202,19 +210,19 @@ def fit(
             return step0 + step
         if step == _WARM_STEPS:
             warm = time.perf_counter()
-        if step == _TIMING_STEPS and math.isfinite(deadline):
+        if step in _RETIME_STEPS and math.isfinite(deadline):
             # fit the schedule to the time left, so that the learning rate still decays to its end
-            per_step_s = (time.perf_counter() - warm) / (_TIMING_STEPS - _WARM_STEPS)
-            affordable = _TIMING_STEPS + int((deadline - time.time()) / per_step_s)
-            if affordable < steps:
+            per_step_s = (time.perf_counter() - warm) / (step - _WARM_STEPS)
+            fitted = affordable_steps(asked, step, deadline - time.time(), per_step_s)
+            if fitted != steps:
                 curve.append(
                     {
                         "step": step0 + step,
-                        "note": f"steps cut from {steps} to {affordable} by the "
-                        f"time limit ({per_step_s * 1000:.1f} ms/step)",
+                        "note": f"steps set to {fitted} of the {asked} asked by the time limit "
+                        f"({per_step_s * 1000:.1f} ms/step)",
                     }
                 )
-                steps = max(affordable, _TIMING_STEPS + 1)
+                steps = fitted
         for group in optimiser.param_groups:
             group["lr"] = cfg.lr * _lr_factor(step, steps, cfg.warmup_steps)
         rows = torch.randint(0, len(data), (cfg.batch_size,), generator=generator).to(device)

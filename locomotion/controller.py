@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 
 from locomotion import config as cfg
-from locomotion.command import VelocityCommand
+from locomotion.command import VelocityCommand, rate_limited
 from locomotion.observation import gravity_in_body, policy_observation
 from locomotion.policy import DEFAULT_POLICY_PATH, load_policy
 from locomotion.state import RobotIndex
@@ -35,6 +35,7 @@ class VelocityController:
         self.index = RobotIndex.build(model, prefix)
         self.policy = load_policy(policy_path)
         self.last_action = np.zeros(cfg.N_JOINTS, dtype=np.float32)
+        self.command = np.zeros(3)
         self.reset(data)
 
     @property
@@ -42,8 +43,9 @@ class VelocityController:
         return self.index.actuator_ids
 
     def reset(self, data: mujoco.MjData) -> None:
-        del data  # the policy's only memory is its last action
+        del data  # the memory is the policy's last action and the command it last saw (standing: zero)
         self.last_action = np.zeros(cfg.N_JOINTS, dtype=np.float32)
+        self.command = np.zeros(3)
 
     def observation(self, data: mujoco.MjData, command: VelocityCommand) -> np.ndarray:
         idx = self.index
@@ -59,8 +61,11 @@ class VelocityController:
         )
 
     def act(self, data: mujoco.MjData, command: VelocityCommand) -> np.ndarray:
-        """Joint position targets (rad, config.JOINT_NAMES order) for the next control step."""
-        self.last_action = self.policy(self.observation(data, command)).astype(np.float32)
+        """Joint position targets (rad, config.JOINT_NAMES order) for the next control step; the policy
+        sees the command rate-limited (locomotion.command.COMMAND_RATE_LIMITS)."""
+        self.command = rate_limited(self.command, np.array(command.as_tuple()), self.control_dt_s)
+        observation = self.observation(data, VelocityCommand(*self.command))
+        self.last_action = self.policy(observation).astype(np.float32)
         return cfg.DEFAULT_POSE + cfg.ACTION_SCALE * self.last_action
 
 

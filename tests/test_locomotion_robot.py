@@ -8,6 +8,8 @@ import pytest
 
 from locomotion import config as cfg
 from locomotion import robot
+from locomotion.command import VelocityCommand, rate_limited
+from locomotion.controller import VelocityController
 from locomotion.state import RobotIndex
 
 
@@ -120,8 +122,6 @@ def test_a_fall_is_the_benchmarks_tilt_of_0_8_rad(tilt_rad, fallen):
 
 
 def test_controller_observation_follows_the_configured_layout():
-    from locomotion.command import VelocityCommand
-    from locomotion.controller import VelocityController
 
     model = robot.attach_robot(robot.floor_spec(), [0, 0, 0], 0.3).compile()
     data = mujoco.MjData(model)
@@ -137,3 +137,29 @@ def test_controller_observation_follows_the_configured_layout():
     assert part["joint_pos"][4] == pytest.approx(0.2) and np.count_nonzero(part["joint_pos"]) == 1
     assert part["command"] == pytest.approx([0.5, -0.1, 0.2])
     assert not part["last_action"].any()
+
+
+def test_commands_reach_the_policy_rate_limited_on_the_linear_axes_and_at_once_in_yaw():
+    dt_s = cfg.CONTROL_DT_S
+    fast_left, slow_right = np.array([0.9, 0.3, 0.8]), np.array([0.2, -0.3, -0.5])
+    first = rate_limited(fast_left, slow_right, dt_s)
+    assert first == pytest.approx([0.9 - 4.0 * dt_s, 0.3 - 1.5 * dt_s, -0.5])
+    command = fast_left
+    for _ in range(round(0.6 / (1.5 * dt_s))):  # the 0.6 m/s sideways reversal takes 0.4 s
+        command = rate_limited(command, slow_right, dt_s)
+    assert command == pytest.approx(slow_right)
+
+
+def test_the_controller_ramps_navilas_forward_command_and_starts_from_standing_after_reset():
+    model = robot.attach_robot(robot.floor_spec(), [0, 0, 0], 0.0).compile()
+    data = mujoco.MjData(model)
+    robot.reset_standing(model, data)
+    controller = VelocityController(model, data)
+    seen = []
+    for _ in range(8):
+        controller.act(data, VelocityCommand(vx_mps=0.5))
+        seen.append(controller.command[0])
+    assert seen[0] == pytest.approx(4.0 * cfg.CONTROL_DT_S)
+    assert seen[5] < 0.5 and seen[7] == pytest.approx(0.5)  # 0.125 s to NaVILA's speed
+    controller.reset(data)
+    assert not controller.command.any()

@@ -25,8 +25,8 @@ from vla_bridge.reference.dataset import build_training_set
 from vla_bridge.reference.train import (
     CARD_NAME,
     TrainConfig,
-    fit,
     affordable_steps,
+    fit,
     fit_deadline,
     parse_args,
     rollouts_left_s,

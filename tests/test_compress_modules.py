@@ -4,7 +4,13 @@ import pytest
 import torch
 from torch import nn
 
-from vla_bridge.compress import CompressedLinear, compress_, memory_report, share_low_rank_inputs
+from vla_bridge.compress import (
+    CompressedLinear,
+    compress_,
+    memory_report,
+    share_low_rank_inputs,
+    tune_sparse_kernels,
+)
 from vla_bridge.compress.memory import two_four_bytes
 from vla_bridge.compress.modules import sparse_kernel_available
 
@@ -64,6 +70,15 @@ def test_two_four_counts_packed_in_any_precision():
     assert memory_report(model).linear_weight_bytes == 4 * two_four_bytes(64, 64, 4) + 2 * 64 * 4
 
 
+def test_kernel_tuning_is_opt_in_and_needs_the_kernel_form():
+    model = nn.Sequential(nn.Linear(64, 32), nn.ReLU(), nn.Linear(32, 16))
+    compress_(model, "magnitude-2:4", sparse_kernel=False)
+    assert not model[0].alg_ids  # compression never searches
+    assert tune_sparse_kernels(model) == 0  # masked dense layers have nothing to tune
+    with pytest.raises(ValueError, match="enable_sparse_kernel first"):
+        model[0].tune_sparse_kernel()
+
+
 def test_plain_svd_layer_keeps_its_bias():
     torch.manual_seed(0)
     linear = nn.Linear(16, 8)
@@ -80,7 +95,7 @@ def test_plain_svd_layer_keeps_its_bias():
     not sparse_kernel_available(torch.device("cuda" if torch.cuda.is_available() else "cpu")),
     reason="needs CUDA with cuSPARSELt",
 )
-@pytest.mark.parametrize("tokens", [1, 7, 64, 2048])  # 1, 7 and 2048 run a searched algorithm
+@pytest.mark.parametrize("tokens", [1, 7, 64, 2048])
 def test_sparse_kernel_agrees_with_masked_dense(tokens):
     torch.manual_seed(0)
     masked = nn.Sequential(nn.Linear(256, 512), nn.ReLU(), nn.Linear(512, 256, bias=False)).cuda().half()
@@ -89,7 +104,7 @@ def test_sparse_kernel_agrees_with_masked_dense(tokens):
     compress_(masked, "magnitude-2:4+gluestick-16", sparse_kernel=False)
     compress_(sparse, "magnitude-2:4+gluestick-16", sparse_kernel=True)
     assert sparse[0].packed is not None and masked[0].packed is None
-    assert set(sparse[0].alg_ids) == {16, 2048} and all(a >= 0 for a in sparse[0].alg_ids.values())
+    assert not sparse[0].alg_ids  # the default algorithm unless tune_sparse_kernels is asked for
     assert torch.equal(sparse[0].dense_weight(), masked[0].weight)
     x = torch.randn(tokens, 256, device="cuda", dtype=torch.float16)
     with torch.no_grad():

@@ -28,7 +28,7 @@ import numpy as np  # noqa: E402
 
 from locomotion import config as cfg  # noqa: E402
 from locomotion import robot  # noqa: E402
-from locomotion.command import VelocityCommand  # noqa: E402
+from locomotion.command import COMMAND_RATE_LIMITS, VelocityCommand  # noqa: E402
 from locomotion.controller import VelocityController, step  # noqa: E402
 from locomotion.policy import DEFAULT_POLICY_PATH, card_path  # noqa: E402
 
@@ -290,6 +290,8 @@ def measure(policy_path: Path, quick: bool) -> dict:
     )
     figures["bars_met"] = bars_met(figures)
     figures["quick"] = quick
+    # measured through the controller's rate limit (null: not limited)
+    figures["command_rate_limits"] = [float(x) if math.isfinite(x) else None for x in COMMAND_RATE_LIMITS]
     return figures
 
 

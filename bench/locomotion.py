@@ -262,7 +262,7 @@ def bars_met(figures: dict) -> dict[str, bool]:
     return met
 
 
-def measure(policy_path: Path, quick: bool) -> dict:
+def measure(policy_path: Path, quick: bool, random_seed: int = 0) -> dict:
     flat = World.build(robot.floor_spec(), policy_path)
     figures: dict = {}
     for name, fn in (("forward", forward_figures), ("turn", turn_figures), ("stand", stand_figures)):
@@ -272,7 +272,7 @@ def measure(policy_path: Path, quick: bool) -> dict:
             {k: round(v, 4) if isinstance(v, float) else v for k, v in figures.items()},
             flush=True,
         )
-    figures.update(random_episode_figures(flat, 10 if quick else 200))
+    figures.update(random_episode_figures(flat, 10 if quick else 200, seed=random_seed))
     print(f"random   {figures['random_falls']} falls in {figures['random_episodes']} episodes", flush=True)
     figures.update(transition_figures(flat, 10 if quick else 100))
     print(
@@ -302,8 +302,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--policy", type=Path, default=DEFAULT_POLICY_PATH)
     parser.add_argument("--update-card", action="store_true", help="write the figures into the policy's card")
+    parser.add_argument(
+        "--random-seed", type=int, default=0, help="of the random-command episodes (the card's figures: 0)"
+    )
     args = parser.parse_args(argv)
-    figures = measure(args.policy, args.quick)
+    figures = measure(args.policy, args.quick, args.random_seed)
     if args.update_card:
         card = card_path(args.policy)
         data = json.loads(card.read_text())

@@ -122,7 +122,6 @@ def test_a_fall_is_the_benchmarks_tilt_of_0_8_rad(tilt_rad, fallen):
 
 
 def test_controller_observation_follows_the_configured_layout():
-
     model = robot.attach_robot(robot.floor_spec(), [0, 0, 0], 0.3).compile()
     data = mujoco.MjData(model)
     robot.reset_standing(model, data)

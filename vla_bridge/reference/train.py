@@ -48,9 +48,11 @@ _WARM_STEPS = 10  # the first steps include CUDA start-up and autotuning; they a
 #: the first estimate is pessimistic (on the H100, 123 ms/step at step 40 against 62 ms over the run)
 _RETIME_STEPS = (40, 200, 1000)
 FIT_MARGIN = 0.1  # of the time left for fitting, kept back for checkpoint writes and estimate errors
-#: a learner roll-out's seconds per episode over an oracle demonstration's (the learner queries the model
-#: at every step): an assumption, used until the first learner roll-out has been timed
-LEARNER_ROLLOUT_COST = 2.0
+#: a learner roll-out's seconds per episode over an oracle demonstration's, used until the first learner
+#: roll-out of the run has been timed. Measured on the H100: 0.95 s against 0.065 s, because the learner
+#: queries the model at every step and an untrained one walks until the step limit (91 queries an
+#: episode against the oracle's 24); 2.0 had been assumed, and left the roll-outs far too little time
+LEARNER_ROLLOUT_COST = 14.6
 MAX_SHARD = "14MB"  # repository rule: shards under 15 MiB
 
 

@@ -42,8 +42,9 @@ RANDOM_EPISODE_S = 20.0
 RANDOM_PERTURBATION = 0.10
 RANDOM_COMMAND_INTERVAL_S = (0.5, 4.0)
 WALL_S = 3.0
-# The random episodes' falls (7 in 1,200 over seeds 0-5) all came when a fast turning command with some
-# sideways speed gave way to a slow one whose sideways speed had the other sign: this case, alone.
+# Without the controller's command rate limit, the random episodes' falls (7 in 1,200 over seeds 0-5) all
+# came when a fast turning command with some sideways speed gave way to a slow one whose sideways speed had
+# the other sign: this case, alone.
 TRANSITION_FAST = ((0.8, 1.0), (0.15, 0.3), (0.7, 1.0))  # |vx|, |vy|, |wz| ranges of the first command
 TRANSITION_SLOW_VX = (0.0, 0.4)
 TRANSITION_S = (2.5, 3.0)  # how long each of the two commands is held

@@ -34,8 +34,6 @@ class VelocityController:
             )
         self.index = RobotIndex.build(model, prefix)
         self.policy = load_policy(policy_path)
-        self.last_action = np.zeros(cfg.N_JOINTS, dtype=np.float32)
-        self.command = np.zeros(3)
         self.reset(data)
 
     @property

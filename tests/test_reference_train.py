@@ -60,7 +60,7 @@ def test_toy_training_run_writes_a_loadable_checkpoint_and_curves(tmp_path, monk
     card = train(parse_args(args))
     assert [r["round"] for r in card["rounds"]] == [0, 1]
     assert card["rounds"][1]["samples"] > card["rounds"][0]["samples"]  # DAgger added labelled states
-    assert card["data"]["oracle_kinematic_train"]["success_rate"] >= 0.8
+    assert card["data"]["teacher_kinematic_train"]["success_rate"] >= 0.8
     assert all("heldout_loss" in point for point in card["curve"])
     assert card["rounds"][-1]["val_kinematic"]["episodes"] == 2
     assert json.loads((tmp_path / CARD_NAME).read_text())["parameters"] == card["parameters"]

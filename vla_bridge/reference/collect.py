@@ -14,10 +14,10 @@ import numpy as np
 from scenes.builtin import builtin_scene
 from scenes.episode import Episode
 from vla_bridge.history import select_frames
-from vla_bridge.oracle import OracleNavigator
 from vla_bridge.reference.camera import Augmentation, HeadCamera
 from vla_bridge.reference.demos import EpisodeRecord, learner_choice, rollout
 from vla_bridge.reference.kinematic import Pose2D, body_grid
+from vla_bridge.reference.teacher import PursuitTeacher
 
 #: a batch of queries, (episode index, the 8 frames the model sees) -> the learner's texts
 LearnerFn = Callable[[Sequence[tuple[int, np.ndarray]]], list[str]]
@@ -30,7 +30,7 @@ class SceneJob:
     image_size_px: int
     augment: bool
     seed: int
-    beta: float = 1.0  # probability that the oracle's action is executed (1: pure demonstrations)
+    beta: float = 1.0  # probability that the teacher's action is executed (1: pure demonstrations)
 
 
 def _renderer(camera: HeadCamera, aug: Augmentation, rng: np.random.Generator | None):
@@ -44,7 +44,7 @@ def _renderer(camera: HeadCamera, aug: Augmentation, rng: np.random.Generator | 
 def run_scene(job: SceneJob, learner: LearnerFn | None) -> list[tuple[int, EpisodeRecord]]:
     scene = builtin_scene(job.scene_id, None)
     camera = HeadCamera(scene.make_spec(), scene.floor_height_m, job.image_size_px)
-    oracle = OracleNavigator()
+    teacher = PursuitTeacher()
     body = body_grid(scene.grid)
     runs, rngs = {}, {}
     for index, episode in job.episodes:
@@ -52,7 +52,7 @@ def run_scene(job: SceneJob, learner: LearnerFn | None) -> list[tuple[int, Episo
         aug = Augmentation.draw(rng) if job.augment else Augmentation.none()
         geodesic = scene.grid.geodesic_field(np.asarray(episode.goal.position, dtype=float)[:2])
         runs[index] = rollout(
-            episode, _renderer(camera, aug, rng if job.augment else None), body, geodesic, oracle
+            episode, _renderer(camera, aug, rng if job.augment else None), body, geodesic, teacher
         )
         rngs[index] = rng
     done: list[tuple[int, EpisodeRecord]] = []

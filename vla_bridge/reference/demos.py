@@ -1,9 +1,10 @@
-"""Roll-outs that make the training data: the oracle's demonstrations and DAgger's learner roll-outs,
-both executed kinematically, every state labelled with the oracle's action.
+"""Roll-outs that make the training data: the teacher's demonstrations and DAgger's learner roll-outs,
+both executed kinematically, every state labelled with the teacher's action (any privileged navigator:
+the trainer's is reference.teacher's, the tests' also the oracle).
 
 A roll-out is a generator so that many of them can run in lock-step while one batched model call
 answers all their queries (DAgger on a GPU): it yields each query's frame count and receives the action
-to execute, or None to execute the oracle's."""
+to execute, or None to execute the teacher's."""
 
 from __future__ import annotations
 

@@ -1,5 +1,6 @@
-"""Train the reference VLA: oracle demonstrations, then DAgger rounds, on train-split scenes; kinematic
-success on validation scenes after every round; the checkpoint and its model card in --out.
+"""Train the reference VLA: demonstrations by the teacher (reference.teacher), then DAgger rounds, on
+train-split scenes; kinematic success on validation scenes after every round; the checkpoint and its
+model card in --out.
 
     python -m vla_bridge.reference.train --out DIR            # the shipped run (any CUDA machine)
     python -m vla_bridge.reference.train --out DIR --toy      # minutes on a CPU, for tests
@@ -339,7 +340,7 @@ def train(cfg: TrainConfig) -> dict:
     timings["demos_s"] = time.perf_counter() - t
     print(
         f"demos: {len(records)} episodes, {sum(len(r.labels) for r in records)} samples, "
-        f"oracle kinematic {kinematic_success(records)} in {timings['demos_s']:.0f} s",
+        f"teacher kinematic {kinematic_success(records)} in {timings['demos_s']:.0f} s",
         flush=True,
     )
 
@@ -448,7 +449,7 @@ def model_card(cfg, model, rounds, curve, timings, started, demo_records, data, 
             "final_episodes": episodes,
             "final_samples": len(data),
             "frames_stored": int(data.frames.shape[0] - 1),
-            "oracle_kinematic_train": kinematic_success(demo_records),
+            "teacher_kinematic_train": kinematic_success(demo_records),
             "split": f"train apartments 0..{cfg.train_scenes + cfg.dagger_rounds * cfg.dagger_scenes - 1} "
             f"(scenes.build_train_split's recipe); kinematic validation on built-in {cfg.val_split}",
         },

@@ -1,0 +1,61 @@
+"""The reference VLA's teacher against the benchmark's oracle on train-split episodes, executed
+kinematically as demonstrations are: success, bumps, queries per episode and how predictable the labels
+are (vla_bridge.reference.teacher.label_shares). Prints a row each, then one JSON line.
+
+    python -m bench.teacher [--scenes 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from scenes.builtin import builtin_scene
+from vla_bridge.actions import parse_action
+from vla_bridge.navigator import Navigator
+from vla_bridge.oracle import OracleNavigator
+from vla_bridge.reference.demos import run_oracle
+from vla_bridge.reference.kinematic import body_grid
+from vla_bridge.reference.teacher import PursuitTeacher, label_shares
+from vla_bridge.reference.train import kinematic_success, train_episodes
+
+
+def _blank(pose) -> np.ndarray:
+    return np.zeros((1, 1, 3), np.uint8)  # labels and motion do not depend on the frames
+
+
+def measure(navigator: Navigator, groups) -> dict:
+    records = []
+    for episodes in groups:
+        scene = builtin_scene(episodes[0].scene_id, None)
+        grid = body_grid(scene.grid)
+        for episode in episodes:
+            geodesic = scene.grid.geodesic_field(np.asarray(episode.goal.position, dtype=float)[:2])
+            records.append(run_oracle(episode, _blank, grid, geodesic, navigator))
+    labels = [[parse_action(text) for text in r.labels] for r in records]
+    return kinematic_success(records) | label_shares(labels)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--scenes", type=int, default=20, help="train-split scenes (10 episodes each)")
+    args = parser.parse_args()
+    groups = train_episodes(range(args.scenes), seed=0, workers=0)
+    result = {}
+    for name, navigator in (("oracle", OracleNavigator()), ("teacher", PursuitTeacher())):
+        row = measure(navigator, groups)
+        result[name] = row
+        print(
+            f"{name:8s} episodes {row['episodes']}  success {row['success_rate']:.3f}  "
+            f"bumped {row['collision_rate']:.3f}  queries {row['mean_queries']:.1f}  "
+            f"15-deg turns {row['small_turn_share']:.3f}  zig-zags {row['zigzag_share']:.3f}  "
+            f"75-cm steps {row['longest_step_share']:.3f}",
+            flush=True,
+        )
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()

@@ -10,6 +10,7 @@ from vla_bridge.errors import NavigatorSpecError
 from vla_bridge.hf import HFNavigator
 from vla_bridge.llava_builder import build_llava
 from vla_bridge.oracle import OracleNavigator
+from vla_bridge.reference.teacher import PursuitTeacher
 from vla_bridge.remote.http_client import HTTPNavigator
 from vla_bridge.remote.navila_tcp import NavilaTCPNavigator
 from vla_bridge.remote.serve import serve
@@ -19,6 +20,8 @@ from vla_bridge.specs import TOKEN_ENV, make_navigator
 def test_model_free_specs():
     oracle = make_navigator("oracle", stop_distance_m=0.5)
     assert isinstance(oracle, OracleNavigator) and oracle.config.stop_distance_m == 0.5
+    teacher = make_navigator("teacher", carrot_m=0.5)
+    assert isinstance(teacher, PursuitTeacher) and teacher.config.carrot_m == 0.5
     assert make_navigator("forward").action.amount == 25
     assert make_navigator("forward:75").action.amount == 75
     assert isinstance(make_navigator(" forward "), ForwardOnlyNavigator)

@@ -2,6 +2,7 @@
 serve`` accept)::
 
     oracle                  geodesic oracle (needs privileged state; cannot be served)
+    teacher                 the reference VLA's demonstration teacher (privileged, as the oracle)
     forward[:CM]            always ``move forward CM cm`` (25 by default)
     random[:SEED]           uniform over NaVILA's actions, seeded (0 by default)
     hf:PATH                 a local Hugging Face image-text-to-text checkpoint
@@ -28,6 +29,7 @@ from vla_bridge.navigator import Navigator
 TOKEN_ENV = "LEGNAV_NAVIGATOR_TOKEN"
 SPEC_FORMS = (
     "oracle",
+    "teacher",
     "forward[:CM]",
     "random[:SEED]",
     "hf:PATH",
@@ -89,6 +91,10 @@ def make_navigator(spec: str, **options) -> Navigator:
         from vla_bridge.oracle import OracleConfig, OracleNavigator
 
         return OracleNavigator(_build(spec, kind, OracleConfig, **options))
+    if kind == "teacher" and not arg:
+        from vla_bridge.reference.teacher import PursuitTeacher, TeacherConfig
+
+        return PursuitTeacher(_build(spec, kind, TeacherConfig, **options))
     if kind == "forward":
         from vla_bridge.baselines import ForwardOnlyNavigator
 

@@ -5,10 +5,13 @@ The benchmark's oracle (vla_bridge.oracle) heads for the path's first corner wit
 and keeps every forward step inside a tight tube around the path: right for the walking robot, but on
 the 15-degree heading grid it zig-zags (left 15, forward, right 15, ...), corrections that depend on the
 path's exact direction, which no frame shows. Measured on 200 train-split episodes (kinematic), 22% of its
-labels were 15-degree turns and 16% reversed the previous turn. Aiming at a point a metre along the path
-with a 20-degree tolerance cuts those shares to 3% and 2% and doubles that of the longest step (28% to
-57%), every episode still reached (the collision check is `demos.safe_expert`'s, applied after it as
-after the oracle; `python -m bench.teacher` measures all of this).
+labels were 15-degree turns and 16% undid a turn just made. Aiming at a point a metre along the path,
+turning when it is more than 15 degrees off, cuts those shares to 10% and 2% and doubles that of the
+longest step (28% to 56%), every episode still reached (`python -m bench.teacher`; the collision check is
+`demos.safe_expert`'s, applied after it as after the oracle). A 20-degree tolerance would cut the small
+turns to 3%, but the walking robot then touches obstacles more: in the first 20 built-in episodes of
+val_unseen 5 against none at 15 degrees, of val_seen 7 against 3 (the oracle's: 3); 19 or 20 of each 20
+succeed (`navsim eval --navigator teacher --split S --episodes 20`).
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ class TeacherConfig:
     #: the pursuit point: this far along the planned path (its end, when the path is shorter)
     carrot_m: float = 1.0
     #: turn when the pursuit point is further off the heading than this
-    heading_tolerance_deg: float = 20.0
+    heading_tolerance_deg: float = 15.0
 
 
 def point_along(path: np.ndarray, distance_m: float) -> np.ndarray:

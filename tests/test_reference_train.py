@@ -61,6 +61,8 @@ def test_toy_training_run_writes_a_loadable_checkpoint_and_curves(tmp_path, monk
     assert [r["round"] for r in card["rounds"]] == [0, 1]
     assert card["rounds"][1]["samples"] > card["rounds"][0]["samples"]  # DAgger added labelled states
     assert card["data"]["teacher_kinematic_train"]["success_rate"] >= 0.8
+    teacher = card["data"]["teacher"]
+    assert teacher["carrot_m"] > 0 and 0 < teacher["longest_step_share"] < 1
     assert all("heldout_loss" in point for point in card["curve"])
     assert card["rounds"][-1]["val_kinematic"]["episodes"] == 2
     assert json.loads((tmp_path / CARD_NAME).read_text())["parameters"] == card["parameters"]

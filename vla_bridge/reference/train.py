@@ -28,6 +28,7 @@ from transformers import LlavaProcessor
 from scenes.builtin import EPISODES_PER_SCENE, split_episodes
 from scenes.dataset import load_dataset
 from scenes.episode import Episode
+from vla_bridge.actions import parse_action
 from vla_bridge.llava_builder import (
     TINY_SIZE,
     ModelSize,
@@ -42,6 +43,7 @@ from vla_bridge.reference.dataset import IGNORE_INDEX, TrainingSet, build_traini
 from vla_bridge.reference.demos import EpisodeRecord
 from vla_bridge.reference.inference import generate_texts
 from vla_bridge.reference.model import REFERENCE_SIZE
+from vla_bridge.reference.teacher import TeacherConfig, label_shares
 
 CARD_NAME = "model_card.json"
 _WARM_STEPS = 10  # the first steps include CUDA start-up and autotuning; they are not timed
@@ -450,6 +452,8 @@ def model_card(cfg, model, rounds, curve, timings, started, demo_records, data, 
             "final_samples": len(data),
             "frames_stored": int(data.frames.shape[0] - 1),
             "teacher_kinematic_train": kinematic_success(demo_records),
+            "teacher": asdict(TeacherConfig())
+            | label_shares([[parse_action(t) for t in r.labels] for r in demo_records]),
             "split": f"train apartments 0..{cfg.train_scenes + cfg.dagger_rounds * cfg.dagger_scenes - 1} "
             f"(scenes.build_train_split's recipe); kinematic validation on built-in {cfg.val_split}",
         },

@@ -68,6 +68,13 @@ def distance_to_polyline_m(points: np.ndarray, path: np.ndarray) -> np.ndarray:
     return np.linalg.norm(points[:, None, :] - nearest, axis=2).min(axis=1)
 
 
+def privileged_state(observation: Observation, navigator_name: str) -> PrivilegedState:
+    """The observation's privileged state; NavigatorError naming the navigator when it is missing."""
+    if observation.privileged is None:
+        raise NavigatorError(f"the {navigator_name} needs privileged state (pose, goal, geodesic field)")
+    return observation.privileged
+
+
 class OracleNavigator(Navigator):
     needs_privileged = True
 
@@ -75,10 +82,7 @@ class OracleNavigator(Navigator):
         self.config = config or OracleConfig()
 
     def act(self, observation: Observation) -> NavAction:
-        state = observation.privileged
-        if state is None:
-            raise NavigatorError("the oracle needs privileged state (pose, goal, geodesic field)")
-        return self.plan(state)
+        return self.plan(privileged_state(observation, "oracle"))
 
     def plan(self, state: PrivilegedState) -> NavAction:
         """The next action from the robot's pose and the geodesic field."""

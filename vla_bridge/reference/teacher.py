@@ -31,10 +31,9 @@ from vla_bridge.actions import (
     forward,
     turn,
 )
-from vla_bridge.errors import NavigatorError
 from vla_bridge.navigator import Navigator
 from vla_bridge.observation import Observation
-from vla_bridge.oracle import OracleConfig, wrap_angle_rad
+from vla_bridge.oracle import OracleConfig, privileged_state, wrap_angle_rad
 
 
 @dataclass(frozen=True)
@@ -61,9 +60,7 @@ class PursuitTeacher(Navigator):
         self.config = config or TeacherConfig()
 
     def act(self, observation: Observation) -> NavAction:
-        state = observation.privileged
-        if state is None:
-            raise NavigatorError("the teacher needs privileged state (pose, goal, geodesic field)")
+        state = privileged_state(observation, "teacher")
         cfg = self.config
         xy = np.asarray(state.position, dtype=float)[:2]
         distance_m = state.geodesic.distance_m(xy)

@@ -2,8 +2,10 @@
 
     python -m bench.compress [--device cuda|cpu] [--quick] [--json PATH]
 
-Variants, built through `compress_` layer by layer: dense; 2:4 on cuSPARSELt (cached compressed weight);
-2:4 + GLUESTICK-r (fp16 factors, q/k/v and gate/up sharing one B); the same with int8 factors. Prefill of
+Variants, built through `compress_` layer by layer: dense; 2:4; 2:4 + GLUESTICK-r (fp16 factors, q/k/v
+and gate/up sharing one B); the same with int8 factors. On CUDA each sparse variant is timed in both
+kernel forms: cuSPARSELt (cached compressed weight) and ours (Triton: a fused GEMV at decode,
+decompression + cuBLAS at prefill); the headline ratios come from the form that decodes faster. Prefill of
 2,048 tokens and decode of 32 tokens (KV cache, batch 1), each replayed as a CUDA graph so that kernel
 time, not launch and plan-building overhead, is compared. Priming (the SVDs of all 224 linears) is timed
 for the exact solver (`gram`: eigh of the Gram matrix) and the randomized one, whose error against the
@@ -30,12 +32,15 @@ from torch import nn
 
 from vla_bridge.compress import CompressionReport, compress_, memory_report, share_low_rank_inputs
 from vla_bridge.compress.correct import LowRank
+from vla_bridge.compress.kernels import decompress_two_four, gemv_two_four, pack_two_four
 from vla_bridge.compress.modules import (
     TOKEN_PAD,
     CompressedLinear,
     search_alg_id,
+    sparse_kernel_available,
     sparse_linear,
     tune_sparse_kernels,
+    use_sparse_kernel,
 )
 
 WEIGHT_STD = 0.02
@@ -201,14 +206,21 @@ def time_variant(stack: Stack, layers: nn.ModuleList, device: torch.device, reps
     return Timing(prefill * 1e3, decode * 1e3, weight_bytes, peak, True)
 
 
+def _decompressed_linear(values: torch.Tensor, meta: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    return F.linear(x, decompress_two_four(values, meta))
+
+
 def _graph_us(fn: Callable[[], torch.Tensor], device: torch.device, reps: int) -> float:
     return _median_seconds(_cuda_graph(fn).replay, device, reps) * 1e6
 
 
 @torch.no_grad()
-def kernel_table(shape: StackShape, device: torch.device, alg_search: bool, reps: int = 50) -> list[dict]:
+def kernel_table(
+    shape: StackShape, device: torch.device, alg_search: bool, triton: bool, reps: int = 50
+) -> list[dict]:
     """One linear of each stack shape, dense cuBLAS against cuSPARSELt with its default algorithm (and
-    with the searched one, if asked), at one decode token and at the prefill length (CUDA graphs, median
+    with the searched one, if asked) and against our Triton form (the GEMV at one token, decompression +
+    cuBLAS at the prefill length), at one decode token and at the prefill length (CUDA graphs, median
     of `reps`)."""
     d, f = shape.d_model, shape.d_ff
     rows = []
@@ -216,6 +228,7 @@ def kernel_table(shape: StackShape, device: torch.device, alg_search: bool, reps
         w = torch.randn(d_out, d_in, device=device, dtype=torch.float16) * WEIGHT_STD
         w = w * (torch.arange(d_in, device=device) % 4 < 2)  # a valid 2:4 pattern
         packed = torch._cslt_compress(w)
+        values, meta = pack_two_four(w)
         for tokens in (1, shape.prefill_tokens):
             x = torch.randn(tokens, d_in, device=device, dtype=torch.float16)
             padded = tokens + (-tokens) % TOKEN_PAD
@@ -234,11 +247,23 @@ def kernel_table(shape: StackShape, device: torch.device, alg_search: bool, reps
                 row["sparse_searched_us"] = _graph_us(
                     functools.partial(sparse_linear, packed, x, {padded: alg_id}), device, reps
                 )
+            if triton:
+                ours = (
+                    functools.partial(gemv_two_four, values, meta, x)
+                    if tokens == 1
+                    else functools.partial(_decompressed_linear, values, meta, x)
+                )
+                row["triton_us"] = _graph_us(ours, device, reps)
+                if tokens > 1:
+                    row["triton_decompress_us"] = _graph_us(
+                        functools.partial(decompress_two_four, values, meta), device, reps
+                    )
             rows.append(row)
             searched = f", alg {alg_id} {row['sparse_searched_us']:.1f} us" if alg_search else ""
+            ours = f", ours (Triton) {row['triton_us']:.1f} us" if triton else ""
             print(
                 f"  linear {d_in}->{d_out} x{tokens}: dense {row['dense_us']:.1f} us, 2:4 default "
-                f"{row['sparse_default_us']:.1f} us{searched}",
+                f"{row['sparse_default_us']:.1f} us{searched}{ours}",
                 flush=True,
             )
     return rows
@@ -321,35 +346,48 @@ def priming_extras(shape: StackShape, dense: nn.ModuleList, exact_layer0: Compre
     }
 
 
+SPARSE_VARIANTS = ("2:4", "2:4+glue", "2:4+glue-int8")
+
+
+def kernel_ratios(timings: dict[str, Timing], total: Callable[[Timing], int], kernel: str) -> dict:
+    """The targets' ratios over dense for the sparse variants timed with `kernel`."""
+    base = timings["dense"]
+    sparse, glue, glue8 = (timings[f"{name} {kernel}"] for name in SPARSE_VARIANTS)
+    return {
+        "prefill_ratio": glue.prefill_ms / base.prefill_ms,
+        "decode_ratio": glue.decode_ms / base.decode_ms,
+        "memory_ratio": total(glue) / total(base),
+        "memory_ratio_int8": total(glue8) / total(base),
+        "sparse_prefill_ratio": sparse.prefill_ms / base.prefill_ms,
+        "sparse_decode_ratio": sparse.decode_ms / base.decode_ms,
+        "prefill_ratio_int8": glue8.prefill_ms / base.prefill_ms,
+        "decode_ratio_int8": glue8.decode_ms / base.decode_ms,
+    }
+
+
 def run(device: torch.device, quick: bool, json_path: str | None = None, alg_search: bool = False) -> dict:
+    """Every variant in every kernel form the device has: on CUDA cuSPARSELt's and ours (Triton), the
+    headline ratios from the faster at decode; elsewhere the masked dense weight."""
     shape = SHAPES[(device.type, quick)]
     dtype = torch.float16 if device.type == "cuda" else torch.bfloat16
     reps = 5 if device.type == "cuda" else 3
     print(f"stack {asdict(shape)} dtype={dtype} device={device}", flush=True)
     variants, prime_exact, exact_layer0 = build_variants(shape, dtype, device)
     kernel = any(m.packed is not None for m in variants["2:4"].modules() if isinstance(m, CompressedLinear))
+    triton = device.type == "cuda" and sparse_kernel_available(device, "triton")
     if kernel and alg_search:
-        for name in ("2:4", "2:4+glue", "2:4+glue-int8"):
+        for name in SPARSE_VARIANTS:
             tune_sparse_kernels(variants[name])
-    kernels = kernel_table(shape, device, alg_search) if kernel else []
+    kernels = kernel_table(shape, device, alg_search, triton) if kernel else []
     stack = Stack(shape, dtype, device)
-    timings = {}
-    for name, layers in variants.items():
-        timings[name] = time_variant(stack, layers, device, reps)
-        t = timings[name]
-        peak = "n/a" if t.inference_peak_bytes is None else f"{t.inference_peak_bytes / 2**30:.2f} GiB"
-        print(
-            f"{name:>14}: prefill {t.prefill_ms:8.2f} ms  decode {t.decode_ms:8.2f} ms "
-            f"({shape.decode_tokens} tokens)  weights {t.weight_bytes / 2**30:6.2f} GiB  peak above {peak}",
-            flush=True,
-        )
-    base = timings["dense"]
+    forms = (["cusparselt"] if kernel else ["masked"]) + (["triton"] if triton else [])
+    timings: dict[str, Timing] = {}
+    started = time.perf_counter()
 
     def total(t: Timing) -> int:
         """Weights + KV cache + the measured inference peak above them (CUDA only)."""
         return t.weight_bytes + stack.cache_bytes() + (t.inference_peak_bytes or 0)
 
-    glue, glue8 = timings["2:4+glue"], timings["2:4+glue-int8"]
     result = {
         "device": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
         "dtype": str(dtype),
@@ -365,26 +403,42 @@ def run(device: torch.device, quick: bool, json_path: str | None = None, alg_sea
                 for n, a in m.alg_ids.items()
             }
         ),
-        "cuda_graphs": base.graphs,
-        "memory_source": "measured" if base.inference_peak_bytes is not None else "accounting",
-        "prefill_ratio": glue.prefill_ms / base.prefill_ms,
-        "decode_ratio": glue.decode_ms / base.decode_ms,
-        "memory_ratio": total(glue) / total(base),
-        "memory_ratio_int8": total(glue8) / total(base),
-        "weight_memory_ratio": glue.weight_bytes / base.weight_bytes,
-        "weight_memory_ratio_int8": glue8.weight_bytes / base.weight_bytes,
-        "sparse_prefill_ratio": timings["2:4"].prefill_ms / base.prefill_ms,
-        "sparse_decode_ratio": timings["2:4"].decode_ms / base.decode_ms,
-        "prefill_ratio_int8": glue8.prefill_ms / base.prefill_ms,
-        "decode_ratio_int8": glue8.decode_ms / base.decode_ms,
+        "kernels_timed": forms,
         "prime_seconds_exact": prime_exact,
         "prime_seconds_randomized": None,
         "kv_cache_bytes": stack.cache_bytes(),
-        "timings": {name: asdict(t) for name, t in timings.items()},
         "kernels": kernels,
     }
-    _write(json_path, result)  # the ratios survive if the priming extras below run out of time
-    for name in ("2:4", "2:4+glue", "2:4+glue-int8"):
+    for form in forms:
+        for name in ["dense", *SPARSE_VARIANTS] if form == forms[0] else SPARSE_VARIANTS:
+            layers = variants[name]
+            if form == "triton":
+                use_sparse_kernel(layers, "triton")
+            key = name if name == "dense" else f"{name} {form}"
+            timings[key] = t = time_variant(stack, layers, device, reps)
+            peak = "n/a" if t.inference_peak_bytes is None else f"{t.inference_peak_bytes / 2**30:.2f} GiB"
+            print(
+                f"{key:>24}: prefill {t.prefill_ms:8.2f} ms  decode {t.decode_ms:8.2f} ms "
+                f"({shape.decode_tokens} tokens)  weights {t.weight_bytes / 2**30:6.2f} GiB  "
+                f"peak above {peak}  [{time.perf_counter() - started:.0f} s]",
+                flush=True,
+            )
+        result["by_kernel"] = {f: kernel_ratios(timings, total, f) for f in forms if f"2:4 {f}" in timings}
+        result["timings"] = {name: asdict(t) for name, t in timings.items()}
+        _write(json_path, result)  # what is timed survives if a later step runs out of time
+    headline = min(result["by_kernel"], key=lambda f: result["by_kernel"][f]["decode_ratio"])
+    glue = timings[f"2:4+glue {headline}"]
+    result |= {
+        "kernel": headline,
+        "cuda_graphs": timings["dense"].graphs,
+        "memory_source": "measured" if timings["dense"].inference_peak_bytes is not None else "accounting",
+        **result["by_kernel"][headline],
+        "weight_memory_ratio": glue.weight_bytes / timings["dense"].weight_bytes,
+        "weight_memory_ratio_int8": timings[f"2:4+glue-int8 {headline}"].weight_bytes
+        / timings["dense"].weight_bytes,
+    }
+    _write(json_path, result)
+    for name in SPARSE_VARIANTS:
         del variants[name]
     _sync(device)
     result |= priming_extras(shape, variants["dense"], exact_layer0)
@@ -412,6 +466,9 @@ def main(argv: list[str] | None = None) -> None:
     )
     args = parser.parse_args(argv)
     result = run(torch.device(args.device), args.quick, args.json, args.alg_search)
+    for form, ratios in result["by_kernel"].items():
+        print(f"{form}: " + ", ".join(f"{k} {v:.3f}" for k, v in ratios.items()))
+    print(f"headline kernel (faster decode): {result['kernel']}")
     for key in ("prefill_ratio", "decode_ratio", "memory_ratio", "memory_ratio_int8", "sparse_prefill_ratio"):
         print(f"{key}: {result[key]:.3f}")
     print(f"prime_seconds_exact: {result['prime_seconds_exact']:.2f}")

@@ -1,10 +1,10 @@
 """Memory accounting of a (compressed) model: dense bytes, 2:4 bytes, correction bytes, measured peak.
 
 A 2:4 weight is stored as its kept half plus 2 bits of position metadata per kept value: 0.5625 of the
-dense bytes in 16 bits (what cuSPARSELt holds, measured from the packed tensor when it exists), 0.53 in
-32 bits. It is counted so on every device, also where a masked dense weight stands in for the kernel, so
-that memory figures describe the variant, not the machine. Other patterns (4:8, unstructured) have no
-packed format here and count as their masked dense bytes.
+dense bytes in 16 bits (what cuSPARSELt's form and ours hold, measured from their tensors when they
+exist), 0.53 in 32 bits. It is counted so on every device, also where a masked dense weight stands in
+for the kernel, so that memory figures describe the variant, not the machine. Other patterns (4:8,
+unstructured) have no packed format here and count as their masked dense bytes.
 """
 
 from __future__ import annotations
@@ -41,12 +41,14 @@ class LayerMemory:
 
 
 def layer_memory(module: CompressedLinear) -> LayerMemory:
-    ref = module.weight if module.weight is not None else module.packed
+    ref = next((t for t in (module.weight, module.packed, module.values) if t is not None), None)
     dtype = ref.dtype if ref is not None else module.compute_dtype
     element = torch.empty((), dtype=dtype).element_size()
     dense = module.out_features * module.in_features * element + _nbytes(module.bias)
     if module.packed is not None:
         weight = _nbytes(module.packed)
+    elif module.values is not None:
+        weight = _nbytes(module.values) + _nbytes(module.meta)
     elif module.weight is None:
         weight = 0
     elif module.pattern == TWO_FOUR:

@@ -1,8 +1,9 @@
 """`CompressedLinear`: a pruned weight plus an optional low-rank correction, y = W_p x + A (B^T x) + b.
 
-The pruned weight is a masked dense tensor, or on CUDA (2:4, fp16/bf16) a cuSPARSELt-compressed one
-made once by `torch._cslt_compress` and run by `torch._cslt_sparse_mm` (eager
-`to_sparse_semi_structured` rebuilds its plan per call and is far slower at small batch). Factors are
+The pruned weight is a masked dense tensor, or on CUDA (2:4, fp16/bf16) a compressed one in one of two
+kernel forms: cuSPARSELt's, made once by `torch._cslt_compress` and run by `torch._cslt_sparse_mm` (eager
+`to_sparse_semi_structured` rebuilds its plan per call and is far slower at small batch), or ours
+(`kernels.py`, Triton): a fused GEMV for decode and decompression plus cuBLAS for prefill. Factors are
 stored in a float dtype or as int8 with one scale per rank column. Linears that read the same input
 (q/k/v, gate/up) can share one concatenated B (`share_low_rank_inputs`).
 """
@@ -16,6 +17,14 @@ import torch.nn.functional as F
 from torch import nn
 
 from vla_bridge.compress.correct import LowRank, quantize_int8
+from vla_bridge.compress.kernels import (
+    GEMV_MAX_TOKENS,
+    decompress_two_four,
+    gemv_two_four,
+    pack_two_four,
+    triton_available,
+    unpack_two_four,
+)
 from vla_bridge.compress.spec import TWO_FOUR, SparsityPattern
 
 #: cuSPARSELt refuses a dense operand of one token; padding the token dim to this multiple is safe
@@ -25,12 +34,15 @@ TOKEN_PAD = 16
 #: was searched on). The default differs most from the best on small operands (pytorch/pytorch#115178).
 ALG_SEARCH_TOKENS = (TOKEN_PAD, 2048)
 SPARSE_KERNEL_DTYPES = (torch.float16, torch.bfloat16)
+SPARSE_KERNELS = ("cusparselt", "triton")
 FLOAT_FACTOR_DTYPES = {"fp16": torch.float16, "bf16": torch.bfloat16, "fp32": torch.float32}
 #: sibling linears that read the same input in LLaMA/LLaVA-style blocks
 SHARED_INPUT_GROUPS: tuple[tuple[str, ...], ...] = (("q_proj", "k_proj", "v_proj"), ("gate_proj", "up_proj"))
 
 
-def sparse_kernel_available(device: torch.device) -> bool:
+def sparse_kernel_available(device: torch.device, kernel: str = "cusparselt") -> bool:
+    if kernel == "triton":
+        return triton_available(device)
     return device.type == "cuda" and torch.backends.cusparselt.is_available()
 
 
@@ -98,7 +110,9 @@ class CompressedLinear(nn.Module):
         self.pattern = pattern
         self.register_buffer("weight", weight)
         self.register_buffer("bias", bias)
-        self.register_buffer("packed", None)
+        self.register_buffer("packed", None)  # cuSPARSELt's compressed W_p
+        self.register_buffer("values", None)  # our 2:4 form (kernels.pack_two_four): kept values ...
+        self.register_buffer("meta", None)  # ... and their 2-bit positions
         self.register_buffer("a", None)
         self.register_buffer("b", None)
         self.register_buffer("scale", None)
@@ -117,7 +131,7 @@ class CompressedLinear(nn.Module):
     @property
     def compute_dtype(self) -> torch.dtype:
         """Dtype of the first float tensor held (the model's dtype)."""
-        for t in (self.weight, self.packed, self.a, self.bias):
+        for t in (self.weight, self.packed, self.values, self.a, self.bias):
             if t is not None and t.is_floating_point():
                 return t.dtype
         return torch.get_default_dtype()
@@ -167,16 +181,30 @@ class CompressedLinear(nn.Module):
             return self.shared.b[:, self.shared_cols]
         return self.b
 
-    def enable_sparse_kernel(self) -> None:
-        """Move W_p into cuSPARSELt's compressed form (once); the dense copy is freed."""
+    @property
+    def kernel(self) -> str:
+        """Which form W_p runs in: "cusparselt", "triton", or "masked" (a dense tensor)."""
         if self.packed is not None:
+            return "cusparselt"
+        return "triton" if self.values is not None else "masked"
+
+    def enable_sparse_kernel(self, kernel: str = "cusparselt") -> None:
+        """Move W_p into a kernel's compressed form (once, from either form); the other copy is freed."""
+        if kernel not in SPARSE_KERNELS:
+            raise ValueError(f"unknown 2:4 kernel {kernel!r}; one of {SPARSE_KERNELS}")
+        if self.kernel == kernel:
             return
-        w = self.weight
+        w = self.dense_weight()
         if w is None or self.pattern != TWO_FOUR or w.dtype not in SPARSE_KERNEL_DTYPES:
-            raise ValueError("the cuSPARSELt path needs a 2:4 fp16/bf16 weight")
-        if not sparse_kernel_available(w.device):
-            raise RuntimeError(f"cuSPARSELt is not available on {w.device}")
-        self.packed = torch._cslt_compress(w.contiguous())
+            raise ValueError("a 2:4 kernel needs a 2:4 fp16/bf16 weight")
+        if not sparse_kernel_available(w.device, kernel):
+            raise RuntimeError(f"the {kernel} 2:4 kernel is not available on {w.device}")
+        if kernel == "triton":
+            self.values, self.meta = pack_two_four(w)
+            self.packed = None
+        else:
+            self.packed = torch._cslt_compress(w.contiguous())
+            self.values = self.meta = None
         self.weight = None
 
     def tune_sparse_kernel(self, tokens: Sequence[int] = ALG_SEARCH_TOKENS) -> None:
@@ -187,6 +215,8 @@ class CompressedLinear(nn.Module):
 
     def dense_weight(self) -> torch.Tensor | None:
         """W_p as a dense (d_out, d_in) tensor, unpacked from the kernel form when needed."""
+        if self.values is not None:
+            return unpack_two_four(self.values, self.meta)
         if self.packed is None:
             return self.weight
         eye = torch.eye(self.in_features, dtype=self.packed.dtype, device=self.packed.device)
@@ -203,7 +233,13 @@ class CompressedLinear(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         lead = x.shape[:-1]
         x2 = x.reshape(-1, self.in_features)
-        if self.packed is not None:
+        if self.values is not None and x2.shape[0] <= GEMV_MAX_TOKENS:
+            t = None if self.a is None else self._project(x2)
+            y = gemv_two_four(self.values, self.meta, x2, self.a, t, self.bias)
+            return y.reshape(*lead, self.out_features)
+        if self.values is not None:
+            y = F.linear(x2, decompress_two_four(self.values, self.meta), self.bias)
+        elif self.packed is not None:
             y = sparse_linear(self.packed, x2, self.alg_ids)
             if self.bias is not None:
                 y = y + self.bias
@@ -226,10 +262,9 @@ class CompressedLinear(nn.Module):
 
     def extra_repr(self) -> str:
         pattern = "dense" if self.pattern is None else self.pattern.to_spec()
-        kernel = "cusparselt" if self.packed is not None else "masked"
         return (
             f"in_features={self.in_features}, out_features={self.out_features}, pattern={pattern}, "
-            f"kernel={kernel}, rank={self.rank}, factors={self.factor_dtype}"
+            f"kernel={self.kernel}, rank={self.rank}, factors={self.factor_dtype}"
         )
 
 
@@ -266,4 +301,19 @@ def tune_sparse_kernels(model: nn.Module, tokens: Sequence[int] = ALG_SEARCH_TOK
     layers = [m for m in model.modules() if isinstance(m, CompressedLinear) and m.packed is not None]
     for layer in layers:
         layer.tune_sparse_kernel(tokens)
+    return len(layers)
+
+
+def use_sparse_kernel(model: nn.Module, kernel: str = "triton") -> int:
+    """Move every 2:4 fp16/bf16 CompressedLinear of `model` into `kernel`'s form; the number moved."""
+    layers = [
+        m
+        for m in model.modules()
+        if isinstance(m, CompressedLinear)
+        and m.pattern == TWO_FOUR
+        and m.compute_dtype in SPARSE_KERNEL_DTYPES
+        and m.kernel != kernel
+    ]
+    for layer in layers:
+        layer.enable_sparse_kernel(kernel)
     return len(layers)

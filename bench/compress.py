@@ -254,6 +254,9 @@ def kernel_table(
                     else functools.partial(_decompressed_linear, values, meta, x)
                 )
                 row["triton_us"] = _graph_us(ours, device, reps)
+                reference = F.linear(x, w).float()
+                error = (ours().float() - reference).abs().max() / reference.abs().max()
+                row["triton_max_rel_err"] = error.item()
                 if tokens > 1:
                     row["triton_decompress_us"] = _graph_us(
                         functools.partial(decompress_two_four, values, meta), device, reps

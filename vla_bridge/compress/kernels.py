@@ -88,34 +88,70 @@ def _configs(params: dict[str, tuple[int, ...]], warps: tuple[int, ...]) -> list
 
 if triton is not None:
 
-    @triton.autotune(configs=_configs({"BLOCK_N": (8, 4, 16, 32)}, (4, 2, 8)), key=["d_out", "d_in", "rank"])
+    @triton.jit
+    def _group_pairs(
+        values, meta, rows, ok, stride_v, stride_m, k0, BLOCK_N: tl.constexpr, BLOCK_K: tl.constexpr
+    ):
+        """The BLOCK_K / 4 groups from input k0 on: kept values (low, high) and positions, each (N, G),
+        from contiguous loads (one int32 word holds the positions of 8 groups)."""
+        groups: tl.constexpr = BLOCK_K // 4
+        v = tl.load(
+            values + rows[:, None] * stride_v + (k0 // 2 + tl.arange(0, 2 * groups))[None, :], mask=ok
+        )
+        v_lo, v_hi = tl.split(tl.reshape(v, (BLOCK_N, groups, 2)))
+        words = tl.load(
+            meta + rows[:, None] * stride_m + (k0 // 32 + tl.arange(0, groups // 8))[None, :], mask=ok
+        )
+        w = tl.reshape(tl.broadcast_to(words[:, :, None], (BLOCK_N, groups // 8, 8)), (BLOCK_N, groups))
+        shift = (4 * (tl.arange(0, groups) % 8))[None, :]
+        return v_lo, v_hi, (w >> shift) & 3, (w >> (shift + 2)) & 3
+
+    @triton.autotune(
+        configs=_configs({"GROUPED": (1, 0), "BLOCK_N": (8, 4, 16, 32)}, (4, 2, 8)),
+        key=["d_out", "d_in", "rank"],
+    )
     @triton.jit
     def _gemv_kernel(
         values, meta, x, a, t, bias, y,
         d_out, d_in, rank,
         stride_v, stride_m, stride_x, stride_a, stride_t, stride_y,
-        HAS_A: tl.constexpr, HAS_BIAS: tl.constexpr,
+        HAS_A: tl.constexpr, HAS_BIAS: tl.constexpr, GROUPED: tl.constexpr,
         BLOCK_N: tl.constexpr, BLOCK_K: tl.constexpr, BLOCK_R: tl.constexpr,
     ):  # fmt: skip
-        """One token (program axis 1) times BLOCK_N rows: the 2:4 product, then A t, then the bias."""
+        """One token (program axis 1) times BLOCK_N rows: the 2:4 product, then A t, then the bias.
+        GROUPED (autotuned): contiguous loads split into groups, or one gathered load per kept value."""
         token = tl.program_id(1)
         rows = tl.program_id(0) * BLOCK_N + tl.arange(0, BLOCK_N)
         row_ok = rows < d_out
         slot = tl.arange(0, BLOCK_K // 2)
         acc = tl.zeros((BLOCK_N,), dtype=tl.float32)
         for k0 in range(0, d_in, BLOCK_K):
-            s = k0 // 2 + slot
             ok = row_ok[:, None]
-            v = tl.load(values + rows[:, None] * stride_v + s[None, :], mask=ok, other=0.0)
-            word = tl.load(meta + rows[:, None] * stride_m + (s // 16)[None, :], mask=ok, other=0)
-            pos = (word >> ((s % 16) * 2)[None, :]) & 3
-            base = x + token * stride_x + k0 + (slot // 2) * 4
-            x0 = tl.load(base)[None, :]
-            x1 = tl.load(base + 1)[None, :]
-            x2 = tl.load(base + 2)[None, :]
-            x3 = tl.load(base + 3)[None, :]
-            xs = tl.where(pos == 0, x0, tl.where(pos == 1, x1, tl.where(pos == 2, x2, x3)))
-            acc += tl.sum(v.to(tl.float32) * xs.to(tl.float32), axis=1)
+            if GROUPED:
+                v_lo, v_hi, p_lo, p_hi = _group_pairs(
+                    values, meta, rows, ok, stride_v, stride_m, k0, BLOCK_N, BLOCK_K
+                )
+                xq = tl.load(x + token * stride_x + k0 + tl.arange(0, BLOCK_K))
+                x02, x13 = tl.split(tl.reshape(xq, (BLOCK_K // 4, 2, 2)))  # split takes the last axis
+                x0, x2 = tl.split(x02)
+                x1, x3 = tl.split(x13)
+                x0, x1, x2, x3 = x0[None, :], x1[None, :], x2[None, :], x3[None, :]
+                xs_lo = tl.where(p_lo == 0, x0, tl.where(p_lo == 1, x1, x2))  # low position is 0..2
+                xs_hi = tl.where(p_hi == 3, x3, tl.where(p_hi == 2, x2, x1))  # high position is 1..3
+                prod = v_lo.to(tl.float32) * xs_lo.to(tl.float32) + v_hi.to(tl.float32) * xs_hi.to(tl.float32)
+                acc += tl.sum(prod, axis=1)
+            else:
+                s = k0 // 2 + slot
+                v = tl.load(values + rows[:, None] * stride_v + s[None, :], mask=ok, other=0.0)
+                word = tl.load(meta + rows[:, None] * stride_m + (s // 16)[None, :], mask=ok, other=0)
+                pos = (word >> ((s % 16) * 2)[None, :]) & 3
+                base = x + token * stride_x + k0 + (slot // 2) * 4
+                x0 = tl.load(base)[None, :]
+                x1 = tl.load(base + 1)[None, :]
+                x2 = tl.load(base + 2)[None, :]
+                x3 = tl.load(base + 3)[None, :]
+                xs = tl.where(pos == 0, x0, tl.where(pos == 1, x1, tl.where(pos == 2, x2, x3)))
+                acc += tl.sum(v.to(tl.float32) * xs.to(tl.float32), axis=1)
         if HAS_A:
             r = tl.arange(0, BLOCK_R)
             for r0 in range(0, rank, BLOCK_R):
@@ -131,16 +167,37 @@ if triton is not None:
         tl.store(y + token * stride_y + rows, acc.to(y.dtype.element_ty), mask=row_ok)
 
     @triton.autotune(
-        configs=_configs({"BLOCK_N": (16, 8, 32), "BLOCK_K": (128, 256)}, (4, 8)), key=["d_out", "d_in"]
+        configs=_configs({"GROUPED": (1, 0), "BLOCK_N": (16, 8, 32)}, (4, 8)),
+        key=["d_out", "d_in"],
     )
     @triton.jit
     def _decompress_kernel(
         values, meta, out, d_out, d_in, stride_v, stride_m, stride_o,
-        BLOCK_N: tl.constexpr, BLOCK_K: tl.constexpr,
+        GROUPED: tl.constexpr, BLOCK_N: tl.constexpr, BLOCK_K: tl.constexpr,
     ):  # fmt: skip
-        """A (BLOCK_N, BLOCK_K) tile of the dense weight: each element picks its group's kept value."""
+        """A (BLOCK_N, BLOCK_K) tile of the dense weight: each element picks its group's kept value
+        (GROUPED, autotuned: from contiguous loads split into groups, or from gathered loads)."""
         rows = tl.program_id(0) * BLOCK_N + tl.arange(0, BLOCK_N)
         cols = tl.program_id(1) * BLOCK_K + tl.arange(0, BLOCK_K)
+        if GROUPED:  # BLOCK_K divides d_in (the caller's choice)
+            row_ok = (rows < d_out)[:, None]
+            k0 = tl.program_id(1) * BLOCK_K
+            v_lo, v_hi, p_lo, p_hi = _group_pairs(
+                values, meta, rows, row_ok, stride_v, stride_m, k0, BLOCK_N, BLOCK_K
+            )
+            c = tl.arange(0, 4)[None, None, :]
+            zero = tl.zeros_like(v_lo)[:, :, None]
+            tile = tl.where(
+                p_lo[:, :, None] == c,
+                v_lo[:, :, None],
+                tl.where(p_hi[:, :, None] == c, v_hi[:, :, None], zero),
+            )
+            tl.store(
+                out + rows[:, None] * stride_o + cols[None, :],
+                tl.reshape(tile, (BLOCK_N, BLOCK_K)),
+                mask=row_ok,
+            )
+            return
         ok = (rows < d_out)[:, None] & (cols < d_in)[None, :]
         s0 = (cols // 4) * 2
         s1 = s0 + 1
@@ -191,6 +248,9 @@ def decompress_two_four(values: torch.Tensor, meta: torch.Tensor) -> torch.Tenso
     _check(values)
     d_out, d_in = values.shape[0], 2 * values.shape[1]
     out = torch.empty(d_out, d_in, dtype=values.dtype, device=values.device)
-    grid = lambda m: (triton.cdiv(d_out, m["BLOCK_N"]), triton.cdiv(d_in, m["BLOCK_K"]))  # noqa: E731
-    _decompress_kernel[grid](values, meta, out, d_out, d_in, values.stride(0), meta.stride(0), out.stride(0))
+    block_k = min(_block_k(d_in), 256)
+    grid = lambda m: (triton.cdiv(d_out, m["BLOCK_N"]), d_in // block_k)  # noqa: E731
+    _decompress_kernel[grid](
+        values, meta, out, d_out, d_in, values.stride(0), meta.stride(0), out.stride(0), BLOCK_K=block_k
+    )
     return out

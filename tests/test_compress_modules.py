@@ -46,6 +46,26 @@ def test_shared_b_gives_the_same_outputs(variant):
     assert memory_report(model).correction_bytes == bytes_before
 
 
+def test_shared_b_is_one_matmul_and_holds_nothing_after_its_members_read_it():
+    torch.manual_seed(0)
+    model = Attention()
+    compress_(model, "magnitude-2:4+gluestick-8")
+    share_low_rank_inputs(model)
+    shared = model.q_proj.shared
+    calls = []
+    original = shared.project
+
+    def counting(x2):
+        calls.append(shared._t is None)  # True when the product is computed, not read from the cache
+        return original(x2)
+
+    shared.project = counting
+    with torch.no_grad():
+        model(_data()[0])
+    assert calls == [True, False, False]  # q computes, k and v read
+    assert shared._x is None and shared._t is None  # the activations are not kept past the layer
+
+
 def test_memory_accounting_of_two_four_fp16():
     torch.manual_seed(0)
     model = Attention().half()

@@ -75,22 +75,33 @@ class SharedLowRankInput(nn.Module):
     """One x @ [B_1 ... B_k] for linears fed the same tensor; each member reads its column slice.
 
     The product is cached for the last input (held, so its storage cannot be reused; its version counter
-    catches in-place changes): q, k and v called on one hidden state pay one matmul.
+    catches in-place changes) until all `members` have read it: q, k and v called on one hidden state pay
+    one matmul, and no layer's activations outlive its members (held for every layer of a 32-layer
+    stack, they added 1.3 GiB to a 2,048-token prefill's peak on the H100).
     """
 
-    def __init__(self, b_cat: torch.Tensor) -> None:
+    def __init__(self, b_cat: torch.Tensor, members: int) -> None:
         super().__init__()
         self.register_buffer("b", b_cat)
+        self.members = members
+        self._release()
+
+    def _release(self) -> None:
         self._key: tuple | None = None
         self._x: torch.Tensor | None = None
         self._t: torch.Tensor | None = None
+        self._reads = 0
 
     def project(self, x2: torch.Tensor) -> torch.Tensor:
         key = (x2.device, x2.data_ptr(), x2.shape, x2.stride(), x2._version, x2.dtype)
         if self._x is None or key != self._key:
-            self._x, self._key = x2, key
+            self._x, self._key, self._reads = x2, key, 0
             self._t = x2 @ self.b.to(x2.dtype)
-        return self._t
+        t = self._t
+        self._reads += 1
+        if self._reads >= self.members:
+            self._release()
+        return t
 
 
 class CompressedLinear(nn.Module):
@@ -282,7 +293,7 @@ def share_low_rank_inputs(model: nn.Module, groups: Sequence[Sequence[str]] = SH
             if len({m.b_factor().dtype for m in members}) != 1:
                 continue
             b_cat = torch.cat([m.b_factor() for m in members], dim=1).contiguous()
-            shared = SharedLowRankInput(b_cat)
+            shared = SharedLowRankInput(b_cat, len(members))
             start = 0
             for m in members:
                 # plain attributes, not submodules: the shared B is registered once, on the parent

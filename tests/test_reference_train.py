@@ -22,6 +22,7 @@ from vla_bridge.llava_builder import (
 from vla_bridge.observation import Observation
 from vla_bridge.reference.collect import collect
 from vla_bridge.reference.dataset import build_training_set
+from vla_bridge.reference.evaluate import frame_ablation
 from vla_bridge.reference.train import (
     CARD_NAME,
     TrainConfig,
@@ -197,3 +198,9 @@ def test_the_model_learns_from_each_input_pathway(pathway, probe_records):
     fit(model, data, data, cfg, 250, torch.Generator().manual_seed(0), [], math.inf, 0)
     accuracy = teacher_forced(model, data, "cpu", 256, len(data))["answer_accuracy"]
     assert accuracy > majority + 0.1, (accuracy, majority)
+    if pathway == "current frame":  # answers that hang on the frames: taking them away must cost accuracy
+        # (the first frame's rule is constant within an episode, so its instruction can stand in for it)
+        ablation = frame_ablation(model, data, "cpu", len(data))
+        assert ablation["real"]["answer_accuracy"] == pytest.approx(accuracy)
+        assert ablation["shuffled"]["answer_accuracy"] < accuracy - 0.05, ablation
+        assert ablation["black"]["answer_accuracy"] < accuracy - 0.05, ablation

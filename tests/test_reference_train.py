@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from safetensors.torch import load_file
 
 from vla_bridge.actions import forward, turn
 from vla_bridge.hf import HFNavigator
@@ -71,6 +72,14 @@ def test_toy_training_run_writes_a_loadable_checkpoint_and_curves(tmp_path, monk
     frame = np.zeros((128, 128, 3), np.uint8)
     action = navigator.act(Observation((frame,), "go into the kitchen", 0.0))
     assert action.raw_text is not None
+
+    # a second run goes on from this checkpoint: with no steps to make it writes the same weights back
+    go_on = ["--out", str(tmp_path / "more"), "--toy", "--init", str(tmp_path), "--seed", "1"]
+    more = train(parse_args([*go_on, "--dagger-rounds", "0", "--steps", "0", "--val-scenes", "1"]))
+    assert more["init"] == {"checkpoint": str(tmp_path), "steps_before": card["rounds"][-1]["step"]}
+    before = load_file(tmp_path / "model.safetensors")
+    after = load_file(tmp_path / "more" / "model.safetensors")
+    assert before.keys() == after.keys() and all(torch.equal(before[k], after[k]) for k in before)
 
 
 def test_a_slow_collection_still_leaves_each_fit_its_share_of_the_time_left():

@@ -4,6 +4,10 @@ model card in --out.
 
     python -m vla_bridge.reference.train --out DIR            # the shipped run (any CUDA machine)
     python -m vla_bridge.reference.train --out DIR --toy      # minutes on a CPU, for tests
+    python -m vla_bridge.reference.train --out DIR --init CKPT --seed 1 ...   # go on from a checkpoint
+
+`--init` starts from a checkpoint's weights, tokenizer and size instead of a fresh model, so that a run
+cut short by a device budget can be continued by the next (another --seed gives fresh episodes).
 
 Reproducible from --seed: episodes, augmentation, initialisation and batch order are all seeded."""
 
@@ -41,7 +45,7 @@ from vla_bridge.llava_builder import (
 from vla_bridge.reference.collect import SceneJob, collect
 from vla_bridge.reference.dataset import IGNORE_INDEX, TrainingSet, build_training_set
 from vla_bridge.reference.demos import EpisodeRecord
-from vla_bridge.reference.inference import generate_texts
+from vla_bridge.reference.inference import generate_texts, load_reference
 from vla_bridge.reference.model import REFERENCE_SIZE
 from vla_bridge.reference.teacher import TeacherConfig, label_shares
 
@@ -82,6 +86,7 @@ class TrainConfig:
     device: str = "cuda" if torch.cuda.is_available() else "cpu"
     size: ModelSize = REFERENCE_SIZE
     time_limit_s: float = math.inf  # stop optimising early (recorded in the card) if the wall clock runs out
+    init: Path | None = None  # a checkpoint to start from (its size and tokenizer are kept)
 
 
 # ---- episodes -----------------------------------------------------------------------------------------
@@ -316,7 +321,17 @@ def write_card(card: dict, out: Path) -> None:
     (out / CARD_NAME).write_text(json.dumps(card, indent=2))
 
 
+def steps_before(card: dict) -> int:
+    """Optimiser steps behind a checkpoint: its run's, plus those of the checkpoint it started from."""
+    own = card["rounds"][-1]["step"] if card["rounds"] else 0
+    return own + card.get("init", {}).get("steps_before", 0)
+
+
 def train(cfg: TrainConfig) -> dict:
+    init_card = None
+    if cfg.init is not None:
+        init_card = json.loads((cfg.init / CARD_NAME).read_text())
+        cfg = replace(cfg, size=ModelSize(**init_card["size"]))  # the checkpoint's size, not the default
     if len(cfg.steps) < cfg.dagger_rounds + 1:
         raise ValueError(
             f"--steps gives {len(cfg.steps)} step counts; {cfg.dagger_rounds} DAgger rounds need "
@@ -346,10 +361,12 @@ def train(cfg: TrainConfig) -> dict:
         flush=True,
     )
 
-    tokenizer = build_tokenizer(navila_corpus(sorted({r.instruction for r in records})))
-    processor = build_processor(tokenizer, cfg.size)
-    config = build_config(cfg.size, tokenizer)
-    model = build_model(config, cfg.seed).to(cfg.device)
+    if cfg.init is None:
+        tokenizer = build_tokenizer(navila_corpus(sorted({r.instruction for r in records})))
+        processor = build_processor(tokenizer, cfg.size)
+        model = build_model(build_config(cfg.size, tokenizer), cfg.seed).to(cfg.device)
+    else:
+        model, processor = load_reference(cfg.init, device=cfg.device)
 
     by_scene = sorted({r.scene_id for r in records})
     if len(by_scene) < 2:
@@ -403,7 +420,7 @@ def train(cfg: TrainConfig) -> dict:
         )
         timings[f"fit{round_index}_s"] = time.perf_counter() - t
         # written before the validation roll-outs too, so that a run killed during them keeps this fit
-        card = model_card(cfg, model, rounds, curve, timings, started, records, data, len(pool))
+        card = model_card(cfg, model, rounds, curve, timings, started, records, data, len(pool), init_card)
         save_checkpoint(model, processor, card, cfg.out)
         t = time.perf_counter()
         val_records = rollout_learner(model, processor, val_groups, cfg, False, 0.0, cfg.seed)
@@ -420,7 +437,7 @@ def train(cfg: TrainConfig) -> dict:
             }
         )
         print(json.dumps(rounds[-1]), flush=True)
-        card = model_card(cfg, model, rounds, curve, timings, started, records, data, len(pool))
+        card = model_card(cfg, model, rounds, curve, timings, started, records, data, len(pool), init_card)
         write_card(card, cfg.out)  # the weights were written after the fit
         dagger_s = learner_s * cfg.dagger_scenes * EPISODES_PER_SCENE
         later_s = dagger_s + rollouts_left_s(cfg, round_index + 1, learner_s)
@@ -433,8 +450,15 @@ def train(cfg: TrainConfig) -> dict:
     return card
 
 
-def model_card(cfg, model, rounds, curve, timings, started, demo_records, data, episodes: int) -> dict:
+def model_card(
+    cfg, model, rounds, curve, timings, started, demo_records, data, episodes: int, init_card: dict | None
+) -> dict:
     params = sum(p.numel() for p in model.parameters())
+    init = (
+        {}
+        if init_card is None
+        else {"init": {"checkpoint": str(cfg.init), "steps_before": steps_before(init_card)}}
+    )
     return {
         "name": "legnav reference VLA",
         "architecture": "LlavaForConditionalGeneration: SigLIP tower, 2-layer GELU projector, Llama decoder",
@@ -465,6 +489,7 @@ def model_card(cfg, model, rounds, curve, timings, started, demo_records, data, 
         if cfg.device.startswith("cuda")
         else platform.processor() or "cpu",
         "versions": {"torch": torch.__version__, "transformers": transformers.__version__},
+        **init,
     }
 
 
@@ -490,6 +515,7 @@ def parse_args(argv: Sequence[str] | None = None) -> TrainConfig:
     p.add_argument("--heldout-fraction", type=float, help="of the demonstration scenes, for the curves")
     p.add_argument("--warmup-steps", type=int)
     p.add_argument("--time-limit-s", type=float)
+    p.add_argument("--init", type=Path, help="start from this checkpoint (see above)")
     a = p.parse_args(argv)
     cfg = TrainConfig(out=a.out)
     if a.toy:

@@ -1,6 +1,6 @@
 """Benchmark of 2:4 + GLUESTICK on a LLaMA-2-7B-shaped decoder stack (random weights, no download).
 
-    python -m bench.compress [--device cuda|cpu] [--quick] [--json PATH]
+    python -m bench.compress [--device cuda|cpu] [--quick] [--json PATH] [--kernels cusparselt,triton]
 
 Variants, built through `compress_` layer by layer: dense; 2:4; 2:4 + GLUESTICK-r (fp16 factors, q/k/v
 and gate/up sharing one B); the same with int8 factors. On CUDA each sparse variant is timed in both

@@ -31,6 +31,7 @@ from vla_bridge.reference.train import (
     kinematic_success,
     rollout_learner,
     scene_jobs,
+    scene_range,
     teacher_forced,
     train_episodes,
     validation_episodes,
@@ -52,7 +53,7 @@ def frame_ablation(model, data: TrainingSet, device: str, max_samples: int, seed
 def unseen_train_scenes(card: dict, count: int) -> range:
     """Train-split apartments after every one the card's run used (demonstrations and DAgger rounds)."""
     t = card["training"]
-    first = t["train_scenes"] + t["dagger_rounds"] * t["dagger_scenes"]
+    first = scene_range(t["train_scenes"], t["dagger_scenes"], t["dagger_rounds"]).stop
     return range(first, first + count)
 
 

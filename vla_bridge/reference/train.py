@@ -105,6 +105,15 @@ def train_episodes(scene_seeds: Sequence[int], seed: int, workers: int) -> list[
         return pool.map(_scene_episodes, jobs)
 
 
+def scene_range(train_scenes: int, dagger_scenes: int, round_index: int) -> range:
+    """The train-split apartments a run's round uses: 0 the demonstrations, k > 0 DAgger round k (fresh
+    apartments after every earlier round's)."""
+    if round_index == 0:
+        return range(train_scenes)
+    lo = train_scenes + (round_index - 1) * dagger_scenes
+    return range(lo, lo + dagger_scenes)
+
+
 def validation_episodes(split: str, max_scenes: int, per_scene: int) -> list[list[Episode]]:
     """The built-in split's episodes, one list per scene: the first `per_scene` of its first `max_scenes`."""
     by_scene: dict[str, list[Episode]] = {}
@@ -344,7 +353,7 @@ def train(cfg: TrainConfig) -> dict:
     timings: dict[str, float] = {}
 
     t = time.perf_counter()
-    demo_groups = train_episodes(range(cfg.train_scenes), cfg.seed, cfg.workers)
+    demo_groups = train_episodes(scene_range(cfg.train_scenes, cfg.dagger_scenes, 0), cfg.seed, cfg.workers)
     val_groups = validation_episodes(cfg.val_split, cfg.val_scenes, cfg.val_episodes_per_scene)
     timings["episodes_s"] = time.perf_counter() - t
 
@@ -387,8 +396,8 @@ def train(cfg: TrainConfig) -> dict:
     for round_index in range(cfg.dagger_rounds + 1):
         if round_index > 0:
             beta = cfg.dagger_betas[min(round_index - 1, len(cfg.dagger_betas) - 1)]
-            lo = cfg.train_scenes + (round_index - 1) * cfg.dagger_scenes  # scenes no earlier round used
-            groups = train_episodes(range(lo, lo + cfg.dagger_scenes), cfg.seed, cfg.workers)
+            scenes = scene_range(cfg.train_scenes, cfg.dagger_scenes, round_index)
+            groups = train_episodes(scenes, cfg.seed, cfg.workers)
             t = time.perf_counter()
             new = rollout_learner(model, processor, groups, cfg, True, beta, cfg.seed + round_index)
             timings[f"dagger{round_index}_rollouts_s"] = time.perf_counter() - t
@@ -454,6 +463,7 @@ def model_card(
     cfg, model, rounds, curve, timings, started, demo_records, data, episodes: int, init_card: dict | None
 ) -> dict:
     params = sum(p.numel() for p in model.parameters())
+    last_scene = scene_range(cfg.train_scenes, cfg.dagger_scenes, cfg.dagger_rounds).stop - 1
     init = (
         {}
         if init_card is None
@@ -478,7 +488,7 @@ def model_card(
             "teacher_kinematic_train": kinematic_success(demo_records),
             "teacher": asdict(TeacherConfig())
             | label_shares([[parse_action(t) for t in r.labels] for r in demo_records]),
-            "split": f"train apartments 0..{cfg.train_scenes + cfg.dagger_rounds * cfg.dagger_scenes - 1} "
+            "split": f"train apartments 0..{last_scene} "
             f"(scenes.build_train_split's recipe); kinematic validation on built-in {cfg.val_split}",
         },
         "rounds": rounds,

@@ -277,8 +277,8 @@ def _int8_copy(layer: nn.Module) -> nn.Module:
     out = copy.deepcopy(layer)
     for module in out.modules():
         if isinstance(module, CompressedLinear) and module.rank:
-            a, b = module.a.float(), module.b_factor().float()
-            module.set_factors(LowRank(a, b, torch.empty(0), 0.0), "int8")
+            a, b, _ = module.factors()
+            module.set_factors(LowRank(a.float(), b.float(), torch.empty(0), 0.0), "int8")
     return out
 
 

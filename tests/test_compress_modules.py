@@ -11,8 +11,9 @@ from vla_bridge.compress import (
     share_low_rank_inputs,
     tune_sparse_kernels,
 )
+from vla_bridge.compress.correct import LowRank
 from vla_bridge.compress.memory import two_four_bytes
-from vla_bridge.compress.modules import sparse_kernel_available
+from vla_bridge.compress.modules import FACTOR_ALIGN, sparse_kernel_available
 
 
 class Attention(nn.Module):
@@ -64,6 +65,32 @@ def test_shared_b_is_one_matmul_and_holds_nothing_after_its_members_read_it():
         model(_data()[0])
     assert calls == [True, False, False]  # q computes, k and v read
     assert shared._x is None and shared._t is None  # the activations are not kept past the layer
+
+
+@pytest.mark.parametrize("factor_dtype", ["native", "int8"])
+def test_factors_are_stored_aligned_and_behave_as_their_rank(factor_dtype):
+    """Rank 5 is held as 8 columns (FACTOR_ALIGN), the extra ones zero; rank, outputs and the shared B's
+    slices are those of rank 5, and `factors()` gives back the unpadded A, B (and scales)."""
+    torch.manual_seed(0)
+    layer = CompressedLinear.from_linear(nn.Linear(16, 12), None, None)
+    a, b = torch.randn(12, 5), torch.randn(16, 5)
+    layer.set_factors(LowRank(a, b, torch.empty(0), 0.0), factor_dtype)
+    assert (layer.rank, layer.stored_rank) == (5, FACTOR_ALIGN)
+    assert not layer.a[:, 5:].any() and not layer.b[:, 5:].any()
+    a5, b5, scale = layer.factors()
+    assert a5.shape == (12, 5) and b5.shape == (16, 5) and (scale is None) == (factor_dtype == "native")
+    x = torch.randn(3, 16)
+    expected = (x @ b5.float() * (1 if scale is None else scale)) @ a5.float().T + layer.bias
+    with torch.no_grad():
+        torch.testing.assert_close(layer(x), expected)
+
+    torch.manual_seed(0)
+    model = Attention()
+    compress_(model, "magnitude-2:4+gluestick-5")
+    share_low_rank_inputs(model)
+    starts = [m.shared_cols.start for m in (model.q_proj, model.k_proj, model.v_proj)]
+    assert starts == [0, FACTOR_ALIGN, 2 * FACTOR_ALIGN]
+    assert model.k_proj.factors()[1].shape == (64, 5)
 
 
 def test_memory_accounting_of_two_four_fp16():

@@ -45,13 +45,8 @@ def card_path_for(path: str | Path) -> Path:
 
 
 def _layer_tensors(module: CompressedLinear) -> dict[str, torch.Tensor]:
-    fields = {
-        "weight": module.dense_weight(),
-        "bias": module.bias,
-        "a": module.a,
-        "b": module.b_factor(),
-        "scale": module.scale,
-    }
+    a, b, scale = module.factors() or (None, None, None)
+    fields = {"weight": module.dense_weight(), "bias": module.bias, "a": a, "b": b, "scale": scale}
     return {k: v.detach().contiguous().cpu() for k, v in fields.items() if v is not None}
 
 

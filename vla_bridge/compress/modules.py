@@ -4,8 +4,9 @@ The pruned weight is a masked dense tensor, or on CUDA (2:4, fp16/bf16) a compre
 kernel forms: cuSPARSELt's, made once by `torch._cslt_compress` and run by `torch._cslt_sparse_mm` (eager
 `to_sparse_semi_structured` rebuilds its plan per call and is far slower at small batch), or ours
 (`kernels.py`, Triton): a fused GEMV for decode and decompression plus cuBLAS for prefill. Factors are
-stored in a float dtype or as int8 with one scale per rank column. Linears that read the same input
-(q/k/v, gate/up) can share one concatenated B (`share_low_rank_inputs`).
+stored in a float dtype or as int8 with one scale per rank column, their rank dimension zero-padded to
+a multiple of FACTOR_ALIGN. Linears that read the same input (q/k/v, gate/up) can share one
+concatenated B (`share_low_rank_inputs`).
 """
 
 from __future__ import annotations
@@ -38,6 +39,16 @@ SPARSE_KERNELS = ("cusparselt", "triton")
 FLOAT_FACTOR_DTYPES = {"fp16": torch.float16, "bf16": torch.bfloat16, "fp32": torch.float32}
 #: sibling linears that read the same input in LLaMA/LLaVA-style blocks
 SHARED_INPUT_GROUPS: tuple[tuple[str, ...], ...] = (("q_proj", "k_proj", "v_proj"), ("gate_proj", "up_proj"))
+#: factors are stored with their rank padded by zero columns to a multiple of this, so that 16-bit rows
+#: (and a shared B's member slices) start on 16-byte boundaries, which cuBLAS's fast kernels need: at
+#: rank 500 (1,000-byte rows) the correction cost 31 ms of a 2,048-token prefill on the H100
+FACTOR_ALIGN = 8
+
+
+def _pad_rank(t: torch.Tensor, rank: int) -> torch.Tensor:
+    """`t` (..., rank) with zero columns appended up to a multiple of FACTOR_ALIGN."""
+    pad = (-rank) % FACTOR_ALIGN
+    return (F.pad(t, (0, pad)) if pad else t).contiguous()
 
 
 def sparse_kernel_available(device: torch.device, kernel: str = "cusparselt") -> bool:
@@ -130,6 +141,7 @@ class CompressedLinear(nn.Module):
         self.shared: SharedLowRankInput | None = None
         self.shared_cols: slice | None = None
         self.alg_ids: dict[int, int] = {}  # padded token count -> cuSPARSELt algorithm id
+        self._rank = 0  # the correction's rank; the stored factors have zero columns beyond it
 
     @classmethod
     def from_linear(
@@ -149,6 +161,11 @@ class CompressedLinear(nn.Module):
 
     @property
     def rank(self) -> int:
+        return 0 if self.a is None else self._rank
+
+    @property
+    def stored_rank(self) -> int:
+        """The factors' rank dimension as held: `rank` padded to a multiple of FACTOR_ALIGN."""
         return 0 if self.a is None else self.a.shape[1]
 
     @property
@@ -163,28 +180,38 @@ class CompressedLinear(nn.Module):
         self, factors: LowRank | None, factor_dtype: str = "native", native: torch.dtype | None = None
     ) -> None:
         """Store A and B; `native` is the model dtype (default `compute_dtype`); `int8` scales per rank."""
-        self.shared, self.shared_cols = None, None
         if factors is None or factors.rank == 0:
-            self.a = self.b = self.scale = None
+            self.load_factors(None, None, None)
             return
         if factor_dtype == "int8":
             a_q, a_scale = quantize_int8(factors.a)
             b_q, b_scale = quantize_int8(factors.b)
-            self.a, self.b, self.scale = a_q, b_q, a_scale * b_scale
+            self.load_factors(a_q, b_q, a_scale * b_scale)
             return
         if factor_dtype == "native":
             dtype = native or self.compute_dtype
         else:
             dtype = FLOAT_FACTOR_DTYPES[factor_dtype]
         device = self.weight.device if self.weight is not None else factors.a.device
-        self.a = factors.a.to(device=device, dtype=dtype).contiguous()
-        self.b = factors.b.to(device=device, dtype=dtype).contiguous()
-        self.scale = None
+        self.load_factors(factors.a.to(device=device, dtype=dtype), factors.b.to(device=device, dtype=dtype), None)
 
-    def load_factors(self, a: torch.Tensor, b: torch.Tensor, scale: torch.Tensor | None) -> None:
-        """Stored factors as saved by `factor_tensors` (no re-quantization)."""
+    def load_factors(self, a: torch.Tensor | None, b: torch.Tensor | None, scale: torch.Tensor | None) -> None:
+        """Stored factors at their rank, as `factors` returns them (no re-quantization)."""
         self.shared, self.shared_cols = None, None
-        self.a, self.b, self.scale = a, b, scale
+        if a is None:
+            self.a = self.b = self.scale = None
+            self._rank = 0
+            return
+        self._rank = a.shape[1]
+        self.a, self.b = _pad_rank(a, self._rank), _pad_rank(b, self._rank)
+        self.scale = None if scale is None else _pad_rank(scale, self._rank)
+
+    def factors(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None] | None:
+        """A, B and the int8 scales at the correction's rank, without the alignment padding."""
+        if self.a is None:
+            return None
+        r = self._rank
+        return self.a[:, :r], self.b_factor()[:, :r], None if self.scale is None else self.scale[:r]
 
     def b_factor(self) -> torch.Tensor | None:
         """This layer's B as stored (a column slice of the shared B when shared)."""
@@ -298,9 +325,9 @@ def share_low_rank_inputs(model: nn.Module, groups: Sequence[Sequence[str]] = SH
             for m in members:
                 # plain attributes, not submodules: the shared B is registered once, on the parent
                 object.__setattr__(m, "shared", shared)
-                m.shared_cols = slice(start, start + m.rank)
+                m.shared_cols = slice(start, start + m.stored_rank)
                 m.b = None
-                start += m.rank
+                start += m.stored_rank
             parent.add_module(f"_shared_{'_'.join(names)}", shared)
             fused += 1
     return fused

@@ -193,9 +193,13 @@ class CompressedLinear(nn.Module):
         else:
             dtype = FLOAT_FACTOR_DTYPES[factor_dtype]
         device = self.weight.device if self.weight is not None else factors.a.device
-        self.load_factors(factors.a.to(device=device, dtype=dtype), factors.b.to(device=device, dtype=dtype), None)
+        self.load_factors(
+            factors.a.to(device=device, dtype=dtype), factors.b.to(device=device, dtype=dtype), None
+        )
 
-    def load_factors(self, a: torch.Tensor | None, b: torch.Tensor | None, scale: torch.Tensor | None) -> None:
+    def load_factors(
+        self, a: torch.Tensor | None, b: torch.Tensor | None, scale: torch.Tensor | None
+    ) -> None:
         """Stored factors at their rank, as `factors` returns them (no re-quantization)."""
         self.shared, self.shared_cols = None, None
         if a is None:

@@ -23,6 +23,7 @@ from vla_bridge.llava_builder import (
 from vla_bridge.observation import Observation
 from vla_bridge.reference.collect import collect
 from vla_bridge.reference.dataset import build_training_set
+from vla_bridge.reference.demos import EpisodeRecord
 from vla_bridge.reference.evaluate import frame_ablation
 from vla_bridge.reference.train import (
     CARD_NAME,
@@ -30,6 +31,7 @@ from vla_bridge.reference.train import (
     affordable_steps,
     fit,
     fit_deadline,
+    kinematic_success,
     parse_args,
     rollouts_left_s,
     scene_jobs,
@@ -213,3 +215,17 @@ def test_the_model_learns_from_each_input_pathway(pathway, probe_records):
         assert ablation["real"]["answer_accuracy"] == pytest.approx(accuracy)
         assert ablation["shuffled"]["answer_accuracy"] < accuracy - 0.05, ablation
         assert ablation["black"]["answer_accuracy"] < accuracy - 0.05, ablation
+
+
+def test_kinematic_summary_counts_episodes_with_a_bump_and_bumps_per_query():
+    def record(queries, collisions, success):
+        return EpisodeRecord(
+            "e", "s", "go", np.zeros((1, 4, 4, 3), np.uint8), np.ones(queries, np.int32),
+            ("The next action is stop",) * queries, success, 0.5, collisions, queries,
+        )  # fmt: skip
+
+    summary = kinematic_success([record(10, 9, False), record(6, 0, True)])
+    assert summary["episodes"] == 2 and summary["success_rate"] == 0.5
+    assert summary["collision_rate"] == 0.5  # one of the two episodes bumped at all
+    assert summary["bumps_per_query"] == 9 / 16  # the stuck one bumped at 9 of its 10 queries
+    assert summary["mean_queries"] == 8

@@ -292,6 +292,10 @@ def kinematic_success(records: Sequence[EpisodeRecord]) -> dict:
         "episodes": len(records),
         "success_rate": float(np.mean([r.success for r in records])),
         "collision_rate": float(np.mean([r.collisions > 0 for r in records])),
+        # bumps per query: near 1 when a learner faces a wall and keeps stepping into it
+        "bumps_per_query": float(
+            sum(r.collisions for r in records) / max(1, sum(len(r.labels) for r in records))
+        ),
         "mean_final_distance_m": float(np.mean([r.final_distance_m for r in records])),
         "mean_queries": float(np.mean([len(r.labels) for r in records])),
         "invalid_action_rate": float(

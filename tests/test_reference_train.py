@@ -152,6 +152,11 @@ def test_too_few_step_counts_for_the_rounds_are_refused(tmp_path):
         train(cfg)
 
 
+def test_per_round_lists_parse_from_the_command_line(tmp_path):
+    cfg = parse_args(["--out", str(tmp_path), "--steps", "300,200", "--dagger-betas", "0.3"])
+    assert cfg.steps == (300, 200) and cfg.dagger_betas == (0.3,)
+
+
 def _brighter_left(frame: np.ndarray) -> bool:
     halves = frame.reshape(frame.shape[0], 2, -1)
     return bool(halves[:, 0].mean() > halves[:, 1].mean())

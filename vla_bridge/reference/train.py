@@ -518,6 +518,11 @@ def parse_args(argv: Sequence[str] | None = None) -> TrainConfig:
     p.add_argument(
         "--steps", type=lambda s: tuple(int(x) for x in s.split(",")), help="per round, e.g. 3000,1500,1500"
     )
+    p.add_argument(
+        "--dagger-betas",
+        type=lambda s: tuple(float(x) for x in s.split(",")),
+        help="per round, the probability that the teacher's action is executed, e.g. 0.5,0.2",
+    )
     p.add_argument("--batch-size", type=int)
     p.add_argument("--lr", type=float)
     p.add_argument("--val-scenes", type=int)

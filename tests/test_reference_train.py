@@ -78,7 +78,11 @@ def test_toy_training_run_writes_a_loadable_checkpoint_and_curves(tmp_path, monk
     # a second run goes on from this checkpoint: with no steps to make it writes the same weights back
     go_on = ["--out", str(tmp_path / "more"), "--toy", "--init", str(tmp_path), "--seed", "1"]
     more = train(parse_args([*go_on, "--dagger-rounds", "0", "--steps", "0", "--val-scenes", "1"]))
-    assert more["init"] == {"checkpoint": str(tmp_path), "steps_before": card["rounds"][-1]["step"]}
+    assert more["init"] == {
+        "checkpoint": str(tmp_path),
+        "steps_before": card["rounds"][-1]["step"],
+        "card": json.loads((tmp_path / CARD_NAME).read_text()),
+    }
     before = load_file(tmp_path / "model.safetensors")
     after = load_file(tmp_path / "more" / "model.safetensors")
     assert before.keys() == after.keys() and all(torch.equal(before[k], after[k]) for k in before)

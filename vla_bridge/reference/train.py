@@ -471,7 +471,13 @@ def model_card(
     init = (
         {}
         if init_card is None
-        else {"init": {"checkpoint": str(cfg.init), "steps_before": steps_before(init_card)}}
+        else {
+            "init": {
+                "checkpoint": str(cfg.init),
+                "steps_before": steps_before(init_card),
+                "card": init_card,  # the runs behind the checkpoint, each card nesting the one before
+            }
+        }
     )
     return {
         "name": "legnav reference VLA",

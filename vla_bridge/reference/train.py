@@ -325,7 +325,9 @@ def save_checkpoint(model, processor: LlavaProcessor, card: dict, out: Path) -> 
     processor.save_pretrained(out)
     config_path = out / "config.json"
     config = json.loads(config_path.read_text())
-    config["dtype"] = "bfloat16"  # the stored weights; load_reference upcasts on CPU
+    # the stored weights, in the sub-configs too (a checkpoint loaded in float32 and trained on says so there)
+    for part in (config, config.get("text_config", {}), config.get("vision_config", {})):
+        part["dtype"] = "bfloat16"  # load_reference upcasts on CPU
     config_path.write_text(json.dumps(config, indent=2))
     write_card(card, out)
 

@@ -40,8 +40,9 @@ FLOAT_FACTOR_DTYPES = {"fp16": torch.float16, "bf16": torch.bfloat16, "fp32": to
 #: sibling linears that read the same input in LLaMA/LLaVA-style blocks
 SHARED_INPUT_GROUPS: tuple[tuple[str, ...], ...] = (("q_proj", "k_proj", "v_proj"), ("gate_proj", "up_proj"))
 #: factors are stored with their rank padded by zero columns to a multiple of this, so that 16-bit rows
-#: (and a shared B's member slices) start on 16-byte boundaries, which cuBLAS's fast kernels need: at
-#: rank 500 (1,000-byte rows) the correction cost 31 ms of a 2,048-token prefill on the H100
+#: (and a shared B's member slices) start on 16-byte boundaries, which cuBLAS's fast kernels need. Rank
+#: 500's rows are 1,000 bytes; unpadded, its correction added 31 ms to a 2,048-token prefill on the H100,
+#: about 3x its matmuls' cost at the dense rate (the padded cost is not measured yet)
 FACTOR_ALIGN = 8
 
 

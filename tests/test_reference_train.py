@@ -24,7 +24,7 @@ from vla_bridge.observation import Observation
 from vla_bridge.reference.collect import collect
 from vla_bridge.reference.dataset import build_training_set
 from vla_bridge.reference.demos import EpisodeRecord
-from vla_bridge.reference.evaluate import frame_ablation
+from vla_bridge.reference.evaluate import frame_ablation, unseen_train_scenes
 from vla_bridge.reference.train import (
     CARD_NAME,
     TrainConfig,
@@ -238,3 +238,15 @@ def test_kinematic_summary_counts_episodes_with_a_bump_and_bumps_per_query():
     assert summary["collision_rate"] == 0.5  # one of the two episodes bumped at all
     assert summary["bumps_per_query"] == 9 / 16  # the stuck one bumped at 9 of its 10 queries
     assert summary["mean_queries"] == 8
+
+
+def test_unseen_train_scenes_skip_those_of_every_run_behind_a_checkpoint():
+    def card(train, dagger, rounds, init=None):
+        out = {"training": {"train_scenes": train, "dagger_scenes": dagger, "dagger_rounds": rounds}}
+        return out | ({"init": {"card": init}} if init else {})
+
+    first = card(250, 100, 0)  # apartments 0..249
+    assert unseen_train_scenes(first, 3) == range(250, 253)
+    continued = card(4, 8, 1, init=first)  # its own run used 0..11, the one before 0..249
+    assert unseen_train_scenes(continued, 3) == range(250, 253)
+    assert unseen_train_scenes(card(300, 10, 2, init=continued), 2) == range(320, 322)

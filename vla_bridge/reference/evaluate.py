@@ -51,9 +51,13 @@ def frame_ablation(model, data: TrainingSet, device: str, max_samples: int, seed
 
 
 def unseen_train_scenes(card: dict, count: int) -> range:
-    """Train-split apartments after every one the card's run used (demonstrations and DAgger rounds)."""
-    t = card["training"]
-    first = scene_range(t["train_scenes"], t["dagger_scenes"], t["dagger_rounds"]).stop
+    """Train-split apartments after every one the card's runs used (demonstrations and DAgger rounds), its
+    own and those of the checkpoints it continued (`init.card`, nested)."""
+    first = 0
+    while card is not None:
+        t = card["training"]
+        first = max(first, scene_range(t["train_scenes"], t["dagger_scenes"], t["dagger_rounds"]).stop)
+        card = card.get("init", {}).get("card")
     return range(first, first + count)
 
 

@@ -112,10 +112,13 @@ def test_the_roll_outs_still_to_come_are_set_aside_before_the_fit_gets_its_time(
     assert fit_deadline(100.0, 500.0, (3000, 1000), 0, rollouts_left_s=100.0) == pytest.approx(302.5)
     # roll-outs that need more than is left: the fit stops now rather than starve them
     assert fit_deadline(100.0, 200.0, (10,), 0, rollouts_left_s=150.0) == 100.0
-    cfg = TrainConfig(out=None, dagger_rounds=1, dagger_scenes=4, val_scenes=2, val_episodes_per_scene=5)
-    # after round 0: its validation (10 episodes), then round 1's DAgger (4 scenes x 10) and validation
-    assert rollouts_left_s(cfg, 0, learner_s_per_episode=0.5) == pytest.approx(0.5 * (10 + 40 + 10))
-    assert rollouts_left_s(cfg, 1, learner_s_per_episode=0.5) == pytest.approx(0.5 * 10)
+    cfg = TrainConfig(out=None, dagger_rounds=1, dagger_scenes=40, val_scenes=15, workers=15)
+    # after round 0: its validation (1 wave of 15 scenes), then round 1's DAgger (3 waves) and validation
+    assert rollouts_left_s(cfg, 0, learner_s_per_wave=30.0) == pytest.approx(30.0 * (1 + 3 + 1))
+    assert rollouts_left_s(cfg, 1, learner_s_per_wave=30.0) == pytest.approx(30.0 * 1)
+    # in one process every scene is a wave of its own
+    in_process = dataclasses.replace(cfg, workers=0)
+    assert rollouts_left_s(in_process, 1, learner_s_per_wave=2.0) == pytest.approx(2.0 * 15)
 
 
 @pytest.mark.slow

@@ -55,11 +55,13 @@ _WARM_STEPS = 10  # the first steps include CUDA start-up and autotuning; they a
 #: the first estimate is pessimistic (on the H100, 123 ms/step at step 40 against 62 ms over the run)
 _RETIME_STEPS = (40, 200, 1000)
 FIT_MARGIN = 0.1  # of the time left for fitting, kept back for checkpoint writes and estimate errors
-#: a learner roll-out's seconds per episode over an oracle demonstration's, used until the first learner
-#: roll-out of the run has been timed. Measured on the H100: 0.95 s against 0.065 s, because the learner
-#: queries the model at every step and an untrained one walks until the step limit (91 queries an
-#: episode against the oracle's 24); 2.0 had been assumed, and left the roll-outs far too little time
-LEARNER_ROLLOUT_COST = 14.6
+#: a learner roll-out's seconds per wave over a demonstration's, used until the first learner roll-out of
+#: the run has been timed. A wave is one scene per worker, its episodes in lock-step (collect): a roll-out
+#: costs its waves, not its episodes, so 10 scenes of 10 episodes cost about what 10 of 2 do. Measured on
+#: the H200 run: 27.8 s a validation wave against 12.9 s a demonstration wave (an untrained learner walks
+#: until the step limit, 91 queries an episode against the oracle's 17). Counted per episode instead, the
+#: estimate was 5x too high for a 40-scene DAgger round on 15 workers, and would have skipped it
+LEARNER_WAVE_COST = 2.2
 MAX_SHARD = "14MB"  # repository rule: shards under 15 MiB
 
 
@@ -190,13 +192,18 @@ def affordable_steps(asked: int, step: int, left_s: float, per_step_s: float) ->
     return max(step + 1, min(asked, step + int(left_s / per_step_s)))
 
 
-def rollouts_left_s(cfg: TrainConfig, round_index: int, learner_s_per_episode: float) -> float:
+def waves(scenes: int, workers: int) -> int:
+    """How many rounds of one scene per worker a roll-out of `scenes` scenes takes (collect)."""
+    return math.ceil(scenes / max(1, workers))
+
+
+def rollouts_left_s(cfg: TrainConfig, round_index: int, learner_s_per_wave: float) -> float:
     """Estimated seconds of the learner roll-outs after round `round_index`'s fit: its validation, and each
-    later round's DAgger episodes and validation."""
+    later round's DAgger scenes and validation."""
     later = cfg.dagger_rounds - round_index
-    val_episodes = cfg.val_scenes * cfg.val_episodes_per_scene
-    dagger_episodes = cfg.dagger_scenes * EPISODES_PER_SCENE
-    return learner_s_per_episode * (val_episodes * (1 + later) + dagger_episodes * later)
+    val_waves = waves(cfg.val_scenes, cfg.workers)
+    dagger_waves = waves(cfg.dagger_scenes, cfg.workers)
+    return learner_s_per_wave * (val_waves * (1 + later) + dagger_waves * later)
 
 
 def fit(
@@ -397,8 +404,8 @@ def train(cfg: TrainConfig) -> dict:
     curve: list[dict] = []
     rounds: list[dict] = []
     step = 0
-    # wall seconds per episode of a learner roll-out; estimated from the demonstrations until measured
-    learner_s = LEARNER_ROLLOUT_COST * timings["demos_s"] / max(1, len(records))
+    # wall seconds per wave of a learner roll-out; estimated from the demonstrations until measured
+    learner_s = LEARNER_WAVE_COST * timings["demos_s"] / waves(len(demo_groups), cfg.workers)
     for round_index in range(cfg.dagger_rounds + 1):
         if round_index > 0:
             beta = cfg.dagger_betas[min(round_index - 1, len(cfg.dagger_betas) - 1)]
@@ -407,7 +414,7 @@ def train(cfg: TrainConfig) -> dict:
             t = time.perf_counter()
             new = rollout_learner(model, processor, groups, cfg, True, beta, cfg.seed + round_index)
             timings[f"dagger{round_index}_rollouts_s"] = time.perf_counter() - t
-            learner_s = timings[f"dagger{round_index}_rollouts_s"] / max(1, len(new))
+            learner_s = timings[f"dagger{round_index}_rollouts_s"] / waves(len(groups), cfg.workers)
             pool += new
             print(
                 f"dagger round {round_index} (beta {beta}): {len(new)} episodes, "
@@ -441,7 +448,7 @@ def train(cfg: TrainConfig) -> dict:
         val_records = rollout_learner(model, processor, val_groups, cfg, False, 0.0, cfg.seed)
         val = kinematic_success(val_records)
         timings[f"val{round_index}_s"] = time.perf_counter() - t
-        learner_s = timings[f"val{round_index}_s"] / max(1, len(val_records))
+        learner_s = timings[f"val{round_index}_s"] / waves(len(val_groups), cfg.workers)
         rounds.append(
             {
                 "round": round_index,
@@ -454,7 +461,7 @@ def train(cfg: TrainConfig) -> dict:
         print(json.dumps(rounds[-1]), flush=True)
         card = model_card(cfg, model, rounds, curve, timings, started, records, data, len(pool), init_card)
         write_card(card, cfg.out)  # the weights were written after the fit
-        dagger_s = learner_s * cfg.dagger_scenes * EPISODES_PER_SCENE
+        dagger_s = learner_s * waves(cfg.dagger_scenes, cfg.workers)
         later_s = dagger_s + rollouts_left_s(cfg, round_index + 1, learner_s)
         if round_index < cfg.dagger_rounds and time.time() + later_s > end:
             skipped = f"{round_index + 1}..{cfg.dagger_rounds}"

@@ -16,6 +16,7 @@ from vla_bridge.history import select_frames
 from vla_bridge.llava_builder import build_llava
 from vla_bridge.observation import Observation
 from vla_bridge.prompt import NAVILA_PROMPT_TEMPLATE
+from vla_bridge.reference.inference import load_reference
 
 #: instruction -> the answer the tiny model is taught; the answer depends only on the instruction
 LESSONS = {
@@ -167,6 +168,22 @@ def test_falls_back_to_the_class_the_config_names(checkpoint, monkeypatch):
     monkeypatch.setattr("vla_bridge.hf.AutoModelForImageTextToText.from_pretrained", refuse)
     nav = HFNavigator(checkpoint)
     assert type(nav.model) is LlavaForConditionalGeneration
+
+
+def test_loading_never_asks_for_hub_kernels(checkpoint, monkeypatch):
+    # transformers 5 kernelizes by default, which on a CUDA machine downloads kernels: offline, loading failed
+    asked = []
+    original = transformers.PreTrainedModel.set_use_kernels
+
+    def record(self, use_kernels, *args, **kwargs):
+        asked.append(use_kernels)
+        return original(self, use_kernels, *args, **kwargs)
+
+    monkeypatch.delenv("USE_HUB_KERNELS", raising=False)
+    monkeypatch.setattr(transformers.PreTrainedModel, "set_use_kernels", record)
+    HFNavigator(checkpoint).close()
+    load_reference(checkpoint)
+    assert asked == [False, False]
 
 
 def test_missing_checkpoint_is_a_clear_error(tmp_path):

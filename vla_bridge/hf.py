@@ -27,6 +27,9 @@ from vla_bridge.prompt import NAVILA_PROMPT_TEMPLATE, prompt_parts, prompt_text,
 #: NaVILA's Habitat evaluator generates at most 32 new tokens
 DEFAULT_MAX_NEW_TOKENS = 32
 _DTYPES = {"float32": torch.float32, "float16": torch.float16, "bfloat16": torch.bfloat16}
+#: strictly local: no Hub download, and no Hub kernels, which transformers 5 fetches by default on a CUDA
+#: machine ('kernels-community/activation'): offline, loading failed there
+LOCAL_LOAD = {"local_files_only": True, "use_kernels": False}
 
 
 def resolve_dtype(dtype: str | torch.dtype | None, device: str) -> torch.dtype:
@@ -43,13 +46,13 @@ def resolve_dtype(dtype: str | torch.dtype | None, device: str) -> torch.dtype:
 
 def _load_model(path: Path, dtype: torch.dtype) -> torch.nn.Module:
     try:
-        return AutoModelForImageTextToText.from_pretrained(path, dtype=dtype, local_files_only=True)
+        return AutoModelForImageTextToText.from_pretrained(path, dtype=dtype, **LOCAL_LOAD)
     except ValueError as auto_error:
         architectures = AutoConfig.from_pretrained(path, local_files_only=True).architectures or []
         for name in architectures:
             model_class = getattr(transformers, name, None)
             if model_class is not None:
-                return model_class.from_pretrained(path, dtype=dtype, local_files_only=True)
+                return model_class.from_pretrained(path, dtype=dtype, **LOCAL_LOAD)
         raise NavigatorError(
             f"hf:{path}: not an image-text-to-text checkpoint ({auto_error}); "
             f"its config names no known model class (architectures={architectures})"

@@ -11,6 +11,7 @@ import numpy as np
 import torch
 from transformers import LlavaForConditionalGeneration, LlavaProcessor
 
+from vla_bridge.hf import LOCAL_LOAD
 from vla_bridge.history import select_frames
 from vla_bridge.reference.processor import user_prompt
 
@@ -20,7 +21,7 @@ MAX_NEW_TOKENS = 32  # NaVILA's Habitat evaluator
 def load_reference(path: str | Path, device: str = "cpu", dtype: torch.dtype = torch.float32):
     """(model, processor) from a checkpoint folder; float32 on CPU, where bf16 matmuls are slower."""
     processor = LlavaProcessor.from_pretrained(path)
-    model = LlavaForConditionalGeneration.from_pretrained(path, dtype=dtype).to(device).eval()
+    model = LlavaForConditionalGeneration.from_pretrained(path, dtype=dtype, **LOCAL_LOAD).to(device).eval()
     return model, processor
 
 

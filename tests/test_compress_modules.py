@@ -13,7 +13,7 @@ from vla_bridge.compress import (
 )
 from vla_bridge.compress.correct import LowRank
 from vla_bridge.compress.memory import two_four_bytes
-from vla_bridge.compress.modules import FACTOR_ALIGN, sparse_kernel_available
+from vla_bridge.compress.modules import ALG_CANDIDATES, FACTOR_ALIGN, sparse_kernel_available
 
 
 class Attention(nn.Module):
@@ -156,3 +156,23 @@ def test_sparse_kernel_agrees_with_masked_dense(tokens):
     x = torch.randn(tokens, 256, device="cuda", dtype=torch.float16)
     with torch.no_grad():
         torch.testing.assert_close(sparse(x), masked(x), rtol=1e-2, atol=1e-2)
+
+
+@pytest.mark.skipif(
+    not sparse_kernel_available(torch.device("cuda" if torch.cuda.is_available() else "cpu")),
+    reason="needs CUDA with cuSPARSELt",
+)
+def test_tuned_algorithms_are_timed_once_per_shape_and_keep_the_outputs():
+    torch.manual_seed(0)
+    model = nn.Sequential(nn.Linear(256, 512), nn.ReLU(), nn.Linear(512, 256), nn.Linear(256, 512))
+    model = model.cuda().half()
+    compress_(model, "magnitude-2:4", sparse_kernel=True)
+    x = torch.randn(64, 256, device="cuda", dtype=torch.float16)
+    with torch.no_grad():
+        before = model(x)
+        assert tune_sparse_kernels(model, tokens=(16, 64)) == 3
+        after = model(x)
+    assert set(model[0].alg_ids) == {16, 64}
+    assert set(model[0].alg_ids.values()) <= set(ALG_CANDIDATES)
+    assert model[3].alg_ids == model[0].alg_ids  # the same shape: timed once
+    torch.testing.assert_close(after, before, rtol=1e-2, atol=1e-2)

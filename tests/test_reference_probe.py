@@ -1,0 +1,64 @@
+"""The blocked-ahead probe: the free distance ahead, the score, and a fit that learns a visible rule."""
+
+import numpy as np
+import pytest
+from transformers import SiglipVisionConfig, SiglipVisionModel
+
+from vla_bridge.reference.probe import (
+    BLOCKED_M,
+    FREE_PROBE_MAX_M,
+    Views,
+    balanced_accuracy,
+    fit_blocked_probe,
+    free_ahead_m,
+    render_views,
+)
+from vla_bridge.reference.train import train_episodes
+
+
+class WallAt:
+    """Free space up to a wall at x = `x_m`."""
+
+    def __init__(self, x_m: float):
+        self.x_m = x_m
+
+    def line_of_sight(self, a, b) -> bool:
+        return max(a[0], b[0]) < self.x_m
+
+
+def test_free_ahead_is_the_distance_to_the_wall_faced_and_capped_elsewhere():
+    grid = WallAt(0.6)
+    assert free_ahead_m(grid, np.zeros(2), 0.0) == pytest.approx(0.55)
+    assert free_ahead_m(grid, np.zeros(2), np.pi) == pytest.approx(FREE_PROBE_MAX_M)
+    assert free_ahead_m(grid, np.zeros(2), np.pi / 2) == pytest.approx(FREE_PROBE_MAX_M)
+    assert free_ahead_m(WallAt(0.02), np.zeros(2), 0.0) == 0.0
+
+
+def test_balanced_accuracy_gives_a_constant_answer_one_half():
+    truth = np.array([True] + [False] * 9)
+    assert balanced_accuracy(np.zeros(10, bool), truth) == 0.5
+    assert balanced_accuracy(truth.copy(), truth) == 1.0
+
+
+def test_the_probe_learns_a_rule_the_frames_show():
+    rng = np.random.default_rng(0)
+
+    def views(n):  # blocked views are dark, free ones bright
+        free = rng.choice([0.1, 1.0], n)
+        shade = np.where(free[:, None, None, None] < BLOCKED_M, 20, 230)
+        frames = shade + rng.integers(-10, 10, (n, 16, 16, 3))
+        return Views(frames.astype(np.uint8), free)
+
+    config = SiglipVisionConfig(
+        hidden_size=32, intermediate_size=64, num_hidden_layers=1, num_attention_heads=2, image_size=16,
+        patch_size=8,
+    )  # fmt: skip
+    result = fit_blocked_probe(SiglipVisionModel(config), views(64), views(32), steps=40, lr=3e-3)
+    assert result["test_balanced_accuracy"] == 1.0
+
+
+def test_views_are_rendered_with_the_body_grids_free_distance():
+    scene_id = train_episodes([300], 0, 1)[0][0].scene_id
+    views = render_views(scene_id, 4, 32, np.random.default_rng(0))
+    assert views.frames.shape == (4, 32, 32, 3) and views.frames.dtype == np.uint8
+    assert ((views.free_ahead_m >= 0) & (views.free_ahead_m <= FREE_PROBE_MAX_M)).all()

@@ -1,0 +1,149 @@
+"""Can a checkpoint's vision tower see that the way ahead is blocked? A probe with direct supervision.
+
+Views are rendered at random free poses of train-split apartments (the kinematic body grid's free cells,
+any heading), each labelled with the free distance straight ahead of the body (the executor's test: the
+body's centre line, at BODY_RADIUS_M from obstacles). A linear head on the tower's mean patch feature is
+trained, with the tower, to tell "blocked within the shortest step" (a forward action would bump at once)
+from free, on some apartments, and scored on others (balanced accuracy, as blocked views are few).
+
+    python -m vla_bridge.reference.probe [--checkpoint DIR] [--scenes 16] [--views 300] [--steps 800]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from scenes.builtin import builtin_scene
+from vla_bridge.actions import FORWARD_AMOUNTS_CM
+from vla_bridge.reference import checkpoint_path
+from vla_bridge.reference.camera import HeadCamera
+from vla_bridge.reference.evaluate import unseen_train_scenes
+from vla_bridge.reference.inference import load_reference
+from vla_bridge.reference.kinematic import FreeSpace, Pose2D, body_grid
+from vla_bridge.reference.train import CARD_NAME, train_episodes
+
+BLOCKED_M = FORWARD_AMOUNTS_CM[0] / 100  # blocked: the shortest forward step would bump
+FREE_PROBE_STEP_M = 0.05
+FREE_PROBE_MAX_M = 1.5
+
+
+@dataclass(frozen=True)
+class Views:
+    frames: np.ndarray  # (N, S, S, 3) uint8
+    free_ahead_m: np.ndarray  # (N,) free distance straight ahead, capped at FREE_PROBE_MAX_M
+
+    @property
+    def blocked(self) -> np.ndarray:
+        return self.free_ahead_m < BLOCKED_M
+
+
+def free_ahead_m(grid: FreeSpace, xy: np.ndarray, yaw_rad: float) -> float:
+    """The longest multiple of FREE_PROBE_STEP_M the body can move straight on (FREE_PROBE_MAX_M at most)."""
+    heading = np.array([math.cos(yaw_rad), math.sin(yaw_rad)])
+    free = 0.0
+    for s in np.arange(FREE_PROBE_STEP_M, FREE_PROBE_MAX_M + 1e-9, FREE_PROBE_STEP_M):
+        if not grid.line_of_sight(xy, xy + s * heading):
+            return free
+        free = float(s)
+    return free
+
+
+def render_views(scene_id: str, count: int, image_size_px: int, rng: np.random.Generator) -> Views:
+    scene = builtin_scene(scene_id, None)
+    camera = HeadCamera(scene.make_spec(), scene.floor_height_m, image_size_px)
+    body = body_grid(scene.grid)
+    cells = np.argwhere(body.free)
+    frames, free = [], []
+    for _ in range(count):
+        iy, ix = cells[rng.integers(len(cells))]
+        xy = body.cell_centre(iy, ix)
+        yaw = float(rng.uniform(-math.pi, math.pi))
+        frames.append(camera.render(Pose2D(xy, yaw)))
+        free.append(free_ahead_m(body, xy, yaw))
+    camera.close()
+    return Views(np.stack(frames), np.asarray(free))
+
+
+def balanced_accuracy(predicted: np.ndarray, truth: np.ndarray) -> float:
+    """The mean of the true-positive and true-negative rates (0.5 for any constant answer)."""
+    rates = [(predicted[truth == c] == c).mean() for c in (True, False) if (truth == c).any()]
+    return float(np.mean(rates))
+
+
+def _pixels(frames: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(frames).permute(0, 3, 1, 2).float() / 127.5 - 1.0  # SigLIP: mean = std = 0.5
+
+
+def fit_blocked_probe(tower, train: Views, test: Views, steps: int, lr: float = 3e-4, seed: int = 0) -> dict:
+    """Train tower + a linear head on `train` (class-balanced loss); balanced accuracy on both sets."""
+    torch.manual_seed(seed)
+    head = torch.nn.Linear(tower.config.hidden_size, 1)
+    optimiser = torch.optim.AdamW([*tower.parameters(), *head.parameters()], lr=lr, weight_decay=0.01)
+    x, y = _pixels(train.frames), torch.from_numpy(train.blocked).float()
+    positive = float(y.mean().clamp(1e-3, 1 - 1e-3))
+    generator = torch.Generator().manual_seed(seed)
+
+    def logits(frames: torch.Tensor) -> torch.Tensor:
+        return head(tower(pixel_values=frames).last_hidden_state.mean(1))[:, 0]
+
+    tower.train()
+    for _ in range(steps):
+        rows = torch.randint(0, len(x), (min(64, len(x)),), generator=generator)
+        weight = torch.where(y[rows] > 0, 0.5 / positive, 0.5 / (1 - positive))
+        loss = torch.nn.functional.binary_cross_entropy_with_logits(logits(x[rows]), y[rows], weight=weight)
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+    tower.eval()
+    with torch.no_grad():
+        scores = {
+            name: balanced_accuracy(
+                torch.cat(
+                    [logits(_pixels(v.frames[i : i + 256])) for i in range(0, len(v.frames), 256)]
+                ).numpy()
+                > 0,
+                v.blocked,
+            )
+            for name, v in (("train", train), ("test", test))
+        }
+    return {"train_balanced_accuracy": scores["train"], "test_balanced_accuracy": scores["test"]}
+
+
+def _concat(views: list[Views]) -> Views:
+    return Views(np.concatenate([v.frames for v in views]), np.concatenate([v.free_ahead_m for v in views]))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--checkpoint", type=Path, default=checkpoint_path())
+    p.add_argument("--scenes", type=int, default=16, help="unseen train apartments; the last fifth: test")
+    p.add_argument("--views", type=int, default=300, help="per apartment")
+    p.add_argument("--steps", type=int, default=800)
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args()
+    model, _ = load_reference(args.checkpoint)
+    card = json.loads((args.checkpoint / CARD_NAME).read_text())
+    scenes = unseen_train_scenes(card, args.scenes)
+    scene_ids = [group[0].scene_id for group in train_episodes(scenes, 0, 1)]
+    rng = np.random.default_rng(args.seed)
+    views = [render_views(s, args.views, card["size"]["image_size_px"], rng) for s in scene_ids]
+    cut = len(views) - max(1, len(views) // 5)
+    train, test = _concat(views[:cut]), _concat(views[cut:])
+    result = {
+        "scenes": f"train {scenes.start}..{scenes.stop - 1} (test: the last {len(views) - cut})",
+        "views": [len(train.frames), len(test.frames)],
+        "blocked_share": [float(train.blocked.mean()), float(test.blocked.mean())],
+        **fit_blocked_probe(model.model.vision_tower, train, test, args.steps, seed=args.seed),
+    }
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()

@@ -59,8 +59,9 @@ FIT_MARGIN = 0.1  # of the time left for fitting, kept back for checkpoint write
 #: the run has been timed. A wave is one scene per worker, its episodes in lock-step (collect): a roll-out
 #: costs its waves, not its episodes, so 10 scenes of 10 episodes cost about what 10 of 2 do. Measured on
 #: the H200 run: 27.8 s a validation wave against 12.9 s a demonstration wave (an untrained learner walks
-#: until the step limit, 91 queries an episode against the oracle's 17). Counted per episode instead, the
-#: estimate was 5x too high for a 40-scene DAgger round on 15 workers, and would have skipped it
+#: until the step limit, 91 queries an episode against the oracle's 17). Counted per episode, the estimate
+#: for a 45-scene DAgger round on 15 workers (H100) was 405 s against the 129 s it took, which would have
+#: skipped the round; per wave it was 162 s
 LEARNER_WAVE_COST = 2.2
 MAX_SHARD = "14MB"  # repository rule: shards under 15 MiB
 

@@ -57,7 +57,7 @@ def test_the_probe_learns_a_rule_the_frames_show():
     assert result["test_balanced_accuracy"] == 1.0
 
 
-def test_views_are_rendered_with_the_body_grids_free_distance():
+def test_views_are_rendered_at_the_asked_size_each_with_its_free_distance():
     scene_id = train_episodes([300], 0, 1)[0][0].scene_id
     views = render_views(scene_id, 4, 32, np.random.default_rng(0))
     assert views.frames.shape == (4, 32, 32, 3) and views.frames.dtype == np.uint8

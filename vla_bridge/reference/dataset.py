@@ -17,6 +17,11 @@ from vla_bridge.reference.processor import user_prompt
 IGNORE_INDEX = -100  # positions the loss skips (the prompt and the padding)
 
 
+def pixel_values(frames: torch.Tensor) -> torch.Tensor:
+    """(N, S, S, 3) uint8 frames as the vision tower's input, normalised as SigLIP does: mean = std = 0.5."""
+    return frames.permute(0, 3, 1, 2).float() / 127.5 - 1.0
+
+
 @dataclass
 class TrainingSet:
     frames: torch.Tensor  # (F, S, S, 3) uint8; frames[0] is black
@@ -37,16 +42,16 @@ class TrainingSet:
         )
 
     def batch(self, rows: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Model inputs for these samples (pixels normalised as SigLIP does: mean = std = 0.5)."""
+        """Model inputs for these samples."""
         length = int(self.lengths[rows].max())
         input_ids = self.input_ids[rows, :length]
-        pixels = self.frames[self.frame_index[rows].reshape(-1)].permute(0, 3, 1, 2).float()
+        pixels = pixel_values(self.frames[self.frame_index[rows].reshape(-1)])
         return {
             "input_ids": input_ids,
             "attention_mask": (
                 torch.arange(length, device=input_ids.device)[None] < self.lengths[rows, None]
             ).long(),
-            "pixel_values": pixels / 127.5 - 1.0,
+            "pixel_values": pixels,
             "labels": self.labels[rows, :length],
         }
 

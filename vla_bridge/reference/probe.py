@@ -24,6 +24,7 @@ from scenes.builtin import builtin_scene
 from vla_bridge.actions import FORWARD_AMOUNTS_CM
 from vla_bridge.reference import checkpoint_path
 from vla_bridge.reference.camera import HeadCamera
+from vla_bridge.reference.dataset import pixel_values
 from vla_bridge.reference.evaluate import unseen_train_scenes
 from vla_bridge.reference.inference import load_reference
 from vla_bridge.reference.kinematic import FreeSpace, Pose2D, body_grid
@@ -77,16 +78,12 @@ def balanced_accuracy(predicted: np.ndarray, truth: np.ndarray) -> float:
     return float(np.mean(rates))
 
 
-def _pixels(frames: np.ndarray) -> torch.Tensor:
-    return torch.from_numpy(frames).permute(0, 3, 1, 2).float() / 127.5 - 1.0  # SigLIP: mean = std = 0.5
-
-
 def fit_blocked_probe(tower, train: Views, test: Views, steps: int, lr: float = 3e-4, seed: int = 0) -> dict:
     """Train tower + a linear head on `train` (class-balanced loss); balanced accuracy on both sets."""
     torch.manual_seed(seed)
     head = torch.nn.Linear(tower.config.hidden_size, 1)
     optimiser = torch.optim.AdamW([*tower.parameters(), *head.parameters()], lr=lr, weight_decay=0.01)
-    x, y = _pixels(train.frames), torch.from_numpy(train.blocked).float()
+    x, y = pixel_values(torch.from_numpy(train.frames)), torch.from_numpy(train.blocked).float()
     positive = float(y.mean().clamp(1e-3, 1 - 1e-3))
     generator = torch.Generator().manual_seed(seed)
 
@@ -102,18 +99,14 @@ def fit_blocked_probe(tower, train: Views, test: Views, steps: int, lr: float = 
         loss.backward()
         optimiser.step()
     tower.eval()
-    with torch.no_grad():
-        scores = {
-            name: balanced_accuracy(
-                torch.cat(
-                    [logits(_pixels(v.frames[i : i + 256])) for i in range(0, len(v.frames), 256)]
-                ).numpy()
-                > 0,
-                v.blocked,
-            )
-            for name, v in (("train", train), ("test", test))
-        }
-    return {"train_balanced_accuracy": scores["train"], "test_balanced_accuracy": scores["test"]}
+
+    @torch.no_grad()
+    def score(views: Views) -> float:
+        chunks = [views.frames[i : i + 256] for i in range(0, len(views.frames), 256)]
+        scores = torch.cat([logits(pixel_values(torch.from_numpy(c))) for c in chunks])
+        return balanced_accuracy(scores.numpy() > 0, views.blocked)
+
+    return {"train_balanced_accuracy": score(train), "test_balanced_accuracy": score(test)}
 
 
 def _concat(views: list[Views]) -> Views:

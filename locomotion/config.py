@@ -70,6 +70,16 @@ def vertical_fov_deg(hfov_deg: float = HEAD_CAM_HFOV_DEG, aspect: float = HEAD_C
     return math.degrees(2.0 * math.atan(math.tan(math.radians(hfov_deg) / 2.0) / aspect))
 
 
+#: the head camera's near clipping plane. MuJoCo's default is 1% of the model's extent: 0.18 m in a 17.5-m
+#: apartment, so a camera that close to a wall rendered the room behind it
+HEAD_CAM_NEAR_M = 0.01
+
+
+def set_near_plane(model, near_m: float = HEAD_CAM_NEAR_M) -> None:
+    """Set a compiled mujoco.MjModel's near clipping plane to `near_m` (MuJoCo stores it per extent)."""
+    model.vis.map.znear = near_m / model.stat.extent
+
+
 # Command ranges the policy is trained on (body frame); NaVILA's commands are inside.
 COMMAND_MIN = np.array([-0.5, -0.3, -1.0])  # vx m/s, vy m/s, wz rad/s
 COMMAND_MAX = np.array([1.0, 0.3, 1.0])

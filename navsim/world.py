@@ -28,6 +28,7 @@ from locomotion.config import (
     HEAD_CAM,
     N_SUBSTEPS,
     ROOT_BODY,
+    set_near_plane,
 )
 from locomotion.controller import VelocityController
 from locomotion.robot import attach_robot, reset_standing, robot_geom_ids
@@ -68,6 +69,7 @@ class World:
         start = np.asarray(episode.start_position, dtype=np.float64)
         self.model = attach_robot(scene.make_spec(), start, episode.start_yaw_rad).compile()
         self.model.vis.quality.shadowsize = 0
+        set_near_plane(self.model)
         self.data = mujoco.MjData(self.model)
         reset_standing(self.model, self.data)
         self.controller = VelocityController(self.model, self.data)

@@ -69,3 +69,22 @@ def test_oracle_demonstrations_reach_the_goal_without_bumping():
     assert sum(r.collisions for r in records) == 0
     assert all(r.labels[-1] == STOP.to_text() for r in records if r.success)
     assert all(len(r.frames) >= r.query_frame_counts[-1] for r in records)
+
+
+def test_the_head_camera_sees_a_wall_a_few_centimetres_ahead():
+    # MuJoCo's default near plane is 1% of the extent (here 0.2 m): the camera used to see through the wall
+    import mujoco
+
+    from vla_bridge.reference.camera import CameraMount, HeadCamera
+
+    spec = mujoco.MjSpec()
+    spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[10, 10, 0.1], rgba=[0.5, 0.5, 0.5, 1])
+    wall = spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.05, 10, 2], rgba=[1, 0, 0, 1])
+    wall.pos = [1.0, 0.0, 2.0]
+    camera = HeadCamera(spec, 0.0, 32)
+    assert camera.model.stat.extent > 10.0
+    camera_x = 1.0 - 0.05 - 0.04  # 4 cm in front of the wall's face
+    frame = camera.render(Pose2D(np.array([camera_x - CameraMount().forward_m, 0.0]), 0.0))
+    camera.close()
+    red, green, blue = frame[16, 16].astype(int)
+    assert red > 100 and green < 30 and blue < 30  # the wall; through it the frame was near black

@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 from PIL import Image
 
-from locomotion.config import vertical_fov_deg
+from locomotion.config import set_near_plane, vertical_fov_deg
 from locomotion.robot import HEAD_CAM_POS_M, standing_height_m
 from vla_bridge.reference.kinematic import Pose2D
 
@@ -107,6 +107,7 @@ class HeadCamera:
     ):
         add_camera_rig(spec)
         self.model = spec.compile()
+        set_near_plane(self.model)
         self.data = mujoco.MjData(self.model)
         self.renderer = mujoco.Renderer(self.model, render_size_px, render_size_px)
         self.floor_z_m = floor_z_m

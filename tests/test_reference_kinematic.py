@@ -2,6 +2,7 @@
 
 import math
 
+import mujoco
 import numpy as np
 
 from scenes.builtin import EPISODES_PER_SCENE, builtin_scene, split_episodes
@@ -9,6 +10,7 @@ from scenes.navgrid import NavGrid
 from vla_bridge.actions import STOP, ActionKind, forward, parse_action, turn
 from vla_bridge.history import FRAME_PERIOD_S
 from vla_bridge.oracle import OracleNavigator
+from vla_bridge.reference.camera import CameraMount, HeadCamera
 from vla_bridge.reference.demos import run_oracle, safe_expert
 from vla_bridge.reference.kinematic import Pose2D, body_grid, execute
 
@@ -73,10 +75,6 @@ def test_oracle_demonstrations_reach_the_goal_without_bumping():
 
 def test_the_head_camera_sees_a_wall_a_few_centimetres_ahead():
     # MuJoCo's default near plane is 1% of the extent (here 0.2 m): the camera used to see through the wall
-    import mujoco
-
-    from vla_bridge.reference.camera import CameraMount, HeadCamera
-
     spec = mujoco.MjSpec()
     spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[10, 10, 0.1], rgba=[0.5, 0.5, 0.5, 1])
     wall = spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.05, 10, 2], rgba=[1, 0, 0, 1])

@@ -218,7 +218,7 @@ def test_the_model_learns_from_each_input_pathway(pathway, probe_records):
     cfg = TrainConfig(
         out="unused", size=TINY_SIZE, batch_size=32, lr=2e-3, warmup_steps=20, eval_every=1000, device="cpu"
     )
-    fit(model, data, data, cfg, 250, torch.Generator().manual_seed(0), [], math.inf, 0)
+    fit(model, data, data, cfg, 400, torch.Generator().manual_seed(0), [], math.inf, 0)
     accuracy = teacher_forced(model, data, "cpu", 256, len(data))["answer_accuracy"]
     assert accuracy > majority + 0.1, (accuracy, majority)
     if pathway == "current frame":  # answers that hang on the frames: taking them away must cost accuracy

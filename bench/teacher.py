@@ -17,7 +17,7 @@ from vla_bridge.actions import parse_action
 from vla_bridge.navigator import Navigator
 from vla_bridge.oracle import OracleNavigator
 from vla_bridge.reference.demos import run_oracle
-from vla_bridge.reference.kinematic import body_grid
+from vla_bridge.reference.kinematic import Footprint
 from vla_bridge.reference.teacher import PursuitTeacher, label_shares
 from vla_bridge.reference.train import kinematic_success, train_episodes
 
@@ -30,10 +30,10 @@ def measure(navigator: Navigator, groups) -> dict:
     records = []
     for episodes in groups:
         scene = builtin_scene(episodes[0].scene_id, None)
-        grid = body_grid(scene.grid)
+        footprint = Footprint(scene.grid)
         for episode in episodes:
             geodesic = scene.grid.geodesic_field(np.asarray(episode.goal.position, dtype=float)[:2])
-            records.append(run_oracle(episode, _blank, grid, geodesic, navigator))
+            records.append(run_oracle(episode, _blank, footprint, geodesic, navigator))
     labels = [[parse_action(text) for text in r.labels] for r in records]
     return kinematic_success(records) | label_shares(labels)
 

@@ -12,16 +12,20 @@ from vla_bridge.history import FRAME_PERIOD_S
 from vla_bridge.oracle import OracleNavigator
 from vla_bridge.reference.camera import CameraMount, HeadCamera
 from vla_bridge.reference.demos import run_oracle, safe_expert
-from vla_bridge.reference.kinematic import Pose2D, body_grid, execute
+from vla_bridge.reference.kinematic import Footprint, Pose2D, execute
 
 
-def _room(width_m: float = 4.0) -> NavGrid:
-    """A square room, walls all round, a free interior."""
+def _grid(width_m: float = 4.0) -> NavGrid:
+    """A square room, walls all round (their cells' centres at 0 and `width_m`), a free interior."""
     n = int(width_m / 0.05) + 1
     floor = np.ones((n, n), bool)
     obstacle = np.zeros((n, n), bool)
     obstacle[[0, -1], :] = obstacle[:, [0, -1]] = True
-    return body_grid(NavGrid.from_masks(floor, obstacle, np.zeros(2), 0.05))
+    return NavGrid.from_masks(floor, obstacle, np.zeros(2), 0.05)
+
+
+def _room(width_m: float = 4.0) -> Footprint:
+    return Footprint(_grid(width_m))
 
 
 def test_forward_moves_its_amount_with_a_frame_every_half_second():
@@ -50,22 +54,43 @@ def test_stop_and_unparsed_text():
     assert not garbage.stopped and len(garbage.poses) == 1  # the legged benchmark's 0.5 s forward
 
 
-def test_safe_expert_shortens_a_blocked_step():
-    grid = _room()
-    pose = Pose2D(np.array([3.4, 2.0]), 0.0)
-    action = safe_expert(forward(75), grid, pose, geodesic=None)
+def test_a_step_that_would_put_the_head_into_the_wall_faced_is_not_taken():
+    room = _room()
+    result = execute(room, Pose2D(np.array([3.3, 2.0]), 0.0), forward(50))
+    # the second slice keeps the body's centre 0.2 m from the wall, but the head camera would be in it
+    assert result.collided and len(result.poses) == 1
+    assert room.head_xy(result.poses[0])[0] < 4.0 - room.head_clearance_m
+
+
+def test_a_turn_that_would_sweep_the_head_into_a_wall_beside_is_not_taken():
+    pose = Pose2D(np.array([2.0, 3.65]), math.pi / 4)  # the body's centre 0.35 m from the wall at y = 4
+    assert execute(_room(), pose, turn(45, left=True)).collided
+    assert not execute(_room(), pose, turn(45, left=False)).collided
+
+
+def test_safe_expert_shortens_a_step_the_head_cannot_finish():
+    action = safe_expert(forward(75), _room(), Pose2D(np.array([3.3, 2.0]), 0.0), geodesic=None)
     assert action.kind is ActionKind.FORWARD and action.amount == 25
+
+
+def test_safe_expert_replaces_a_turn_the_head_cannot_make_by_one_it_can():
+    grid = _grid()
+    geodesic = grid.geodesic_field(np.array([1.0, 2.0]))
+    pose = Pose2D(np.array([2.0, 3.65]), math.pi / 4)
+    action = safe_expert(turn(45, left=True), _room(), pose, geodesic)
+    assert action.kind is ActionKind.TURN_RIGHT
+    assert not execute(_room(), pose, action).collided
 
 
 def test_oracle_demonstrations_reach_the_goal_without_bumping():
     scene = builtin_scene("apt_0000000", None)
     episodes = split_episodes("train", [0], 0, EPISODES_PER_SCENE)
-    grid = body_grid(scene.grid)
+    footprint = Footprint(scene.grid)
     records = []
     for episode in episodes:
         geodesic = scene.grid.geodesic_field(np.asarray(episode.goal.position)[:2])
         records.append(
-            run_oracle(episode, lambda pose: np.zeros((4, 4, 3), np.uint8), grid, geodesic, OracleNavigator())
+            run_oracle(episode, lambda pose: np.zeros((4, 4, 3), np.uint8), footprint, geodesic, OracleNavigator())
         )
     assert sum(r.success for r in records) >= 9
     assert sum(r.collisions for r in records) == 0

@@ -13,6 +13,7 @@ from vla_bridge.reference.probe import (
     free_ahead_m,
     render_views,
 )
+from vla_bridge.reference.kinematic import Footprint, Pose2D
 from vla_bridge.reference.train import train_episodes
 
 
@@ -22,16 +23,17 @@ class WallAt:
     def __init__(self, x_m: float):
         self.x_m = x_m
 
-    def line_of_sight(self, a, b) -> bool:
-        return max(a[0], b[0]) < self.x_m
+    def clearance_along_m(self, a, b) -> float:
+        return self.x_m - max(a[0], b[0])
 
 
-def test_free_ahead_is_the_distance_to_the_wall_faced_and_capped_elsewhere():
-    grid = WallAt(0.6)
-    assert free_ahead_m(grid, np.zeros(2), 0.0) == pytest.approx(0.55)
-    assert free_ahead_m(grid, np.zeros(2), np.pi) == pytest.approx(FREE_PROBE_MAX_M)
-    assert free_ahead_m(grid, np.zeros(2), np.pi / 2) == pytest.approx(FREE_PROBE_MAX_M)
-    assert free_ahead_m(WallAt(0.02), np.zeros(2), 0.0) == 0.0
+def test_free_ahead_is_the_way_the_head_has_to_the_wall_faced_and_capped_elsewhere():
+    footprint = Footprint(WallAt(1.0))
+    head_stops_m = 1.0 - footprint.head_clearance_m - footprint.head_forward_m
+    assert free_ahead_m(footprint, Pose2D(np.zeros(2), 0.0)) == pytest.approx(np.floor(head_stops_m / 0.05) * 0.05)
+    assert free_ahead_m(footprint, Pose2D(np.zeros(2), np.pi)) == pytest.approx(FREE_PROBE_MAX_M)
+    assert free_ahead_m(footprint, Pose2D(np.zeros(2), np.pi / 2)) == pytest.approx(FREE_PROBE_MAX_M)
+    assert free_ahead_m(footprint, Pose2D(np.array([0.6, 0.0]), 0.0)) == 0.0
 
 
 def test_balanced_accuracy_gives_a_constant_answer_one_half():

@@ -6,7 +6,7 @@ from scenes.builtin import EPISODES_PER_SCENE, builtin_scene, split_episodes
 from vla_bridge.actions import STOP, forward, parse_action, turn
 from vla_bridge.oracle import OracleNavigator
 from vla_bridge.reference.demos import run_oracle
-from vla_bridge.reference.kinematic import body_grid
+from vla_bridge.reference.kinematic import Footprint
 from vla_bridge.reference.teacher import PursuitTeacher, label_shares, point_along
 
 
@@ -30,14 +30,14 @@ def test_label_shares_count_small_turns_zigzags_and_long_steps():
 def test_teacher_demonstrations_reach_the_goal_with_fewer_zigzags_than_the_oracle():
     scene = builtin_scene("apt_0000000", None)
     episodes = split_episodes("train", [0], 0, EPISODES_PER_SCENE)
-    grid = body_grid(scene.grid)
+    footprint = Footprint(scene.grid)
     runs = {}
     for name, navigator in (("oracle", OracleNavigator()), ("teacher", PursuitTeacher())):
         records = []
         for episode in episodes:
             geodesic = scene.grid.geodesic_field(np.asarray(episode.goal.position)[:2])
             blank = lambda pose: np.zeros((4, 4, 3), np.uint8)  # noqa: E731
-            records.append(run_oracle(episode, blank, grid, geodesic, navigator))
+            records.append(run_oracle(episode, blank, footprint, geodesic, navigator))
         runs[name] = records
     teacher = runs["teacher"]
     assert sum(r.success for r in teacher) >= 9 and sum(r.collisions for r in teacher) == 0

@@ -16,7 +16,7 @@ from scenes.episode import Episode
 from vla_bridge.history import select_frames
 from vla_bridge.reference.camera import Augmentation, HeadCamera
 from vla_bridge.reference.demos import EpisodeRecord, learner_choice, rollout
-from vla_bridge.reference.kinematic import Pose2D, body_grid
+from vla_bridge.reference.kinematic import Footprint, Pose2D
 from vla_bridge.reference.teacher import PursuitTeacher
 
 #: a batch of queries, (episode index, the 8 frames the model sees) -> the learner's texts
@@ -45,14 +45,14 @@ def run_scene(job: SceneJob, learner: LearnerFn | None) -> list[tuple[int, Episo
     scene = builtin_scene(job.scene_id, None)
     camera = HeadCamera(scene.make_spec(), scene.floor_height_m, job.image_size_px)
     teacher = PursuitTeacher()
-    body = body_grid(scene.grid)
+    footprint = Footprint(scene.grid)
     runs, rngs = {}, {}
     for index, episode in job.episodes:
         rng = np.random.default_rng([job.seed, index])
         aug = Augmentation.draw(rng) if job.augment else Augmentation.none()
         geodesic = scene.grid.geodesic_field(np.asarray(episode.goal.position, dtype=float)[:2])
         runs[index] = rollout(
-            episode, _renderer(camera, aug, rng if job.augment else None), body, geodesic, teacher
+            episode, _renderer(camera, aug, rng if job.augment else None), footprint, geodesic, teacher
         )
         rngs[index] = rng
     done: list[tuple[int, EpisodeRecord]] = []

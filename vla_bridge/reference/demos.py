@@ -27,7 +27,7 @@ from vla_bridge.actions import (
 from vla_bridge.history import FRAME_PERIOD_S
 from vla_bridge.navigator import Navigator
 from vla_bridge.observation import GeodesicOracle, Observation, PrivilegedState
-from vla_bridge.reference.kinematic import EPISODE_LIMIT_S, FreeSpace, Pose2D, execute
+from vla_bridge.reference.kinematic import EPISODE_LIMIT_S, Footprint, Pose2D, execute
 
 
 @dataclass(frozen=True)
@@ -59,59 +59,67 @@ def _privileged(
     )
 
 
-_PROBE_M = FORWARD_AMOUNTS_CM[0] / 100  # the shortest step, used to test a heading
+_PROBE_STEP = forward(FORWARD_AMOUNTS_CM[0])  # the shortest step, used to test a heading
 _MIN_PROGRESS_M = 0.1  # a probe step must shorten the geodesic distance by this much to count
 
 
-def _progress_m(grid: FreeSpace, geodesic: GeodesicOracle, xy: np.ndarray, yaw_rad: float) -> float:
-    """Geodesic gain of the shortest forward step along yaw, or -inf when that step would bump."""
-    end = xy + _PROBE_M * np.array([math.cos(yaw_rad), math.sin(yaw_rad)])
-    if not grid.line_of_sight(xy, end):
+def _step_gain_m(footprint: Footprint, geodesic: GeodesicOracle, pose: Pose2D) -> float:
+    """Geodesic gain of the shortest forward step from pose, or -inf when that step would bump."""
+    step = execute(footprint, pose, _PROBE_STEP)
+    if step.collided:
         return -math.inf
-    return geodesic.distance_m(xy) - geodesic.distance_m(end)
+    return geodesic.distance_m(pose.xy) - geodesic.distance_m(step.poses[-1].xy)
 
 
-def _best_turn(grid: FreeSpace, geodesic: GeodesicOracle, pose: Pose2D) -> NavAction:
-    """The turn after which a short step is clear and gains the most (ties: the smaller turn)."""
-    options = [(deg, left) for deg in TURN_AMOUNTS_DEG for left in (True, False)]
-    deg, left = max(
+def _turn_gain_m(footprint: Footprint, geodesic: GeodesicOracle, pose: Pose2D, action: NavAction) -> float:
+    """The same after the turn `action`; -inf also when the turn itself would bump."""
+    turned = execute(footprint, pose, action)
+    return -math.inf if turned.collided else _step_gain_m(footprint, geodesic, turned.poses[-1])
+
+
+def _best_turn(footprint: Footprint, geodesic: GeodesicOracle, pose: Pose2D) -> NavAction:
+    """The turn after which a short step is clear and gains the most; failing that, one that can at least
+    be made (ties: the smaller turn)."""
+    options = [turn(deg, left) for deg in TURN_AMOUNTS_DEG for left in (True, False)]
+    return max(
         options,
-        key=lambda o: (
-            _progress_m(grid, geodesic, pose.xy, pose.yaw_rad + math.radians(o[0] if o[1] else -o[0])),
-            -o[0],
+        key=lambda a: (
+            _turn_gain_m(footprint, geodesic, pose, a),
+            not execute(footprint, pose, a).collided,
+            -a.amount,
         ),
     )
-    return turn(deg, left)
 
 
-def safe_expert(action: NavAction, grid: FreeSpace, pose: Pose2D, geodesic: GeodesicOracle) -> NavAction:
-    """The oracle's action made bump-free. The oracle checks only where a step ends, so near furniture it
-    can step into it, and after a sidestep turn it turns straight back. A blocked forward step becomes
-    the longest clear one, else the best clear turn; a turn into a blocked heading becomes a short step
-    when the current heading is clear and still gains."""
+def safe_expert(
+    action: NavAction, footprint: Footprint, pose: Pose2D, geodesic: GeodesicOracle
+) -> NavAction:
+    """The oracle's action made bump-free. The oracle checks only where the body's centre ends a step, so
+    near furniture it can step into it, and after a sidestep turn it turns straight back. A blocked
+    forward step becomes the longest clear one, else the best turn; a turn into a blocked heading becomes
+    a short step when the current heading is clear and still gains, and a turn the head cannot make
+    becomes the best turn."""
     if not action.parsed or action.kind is ActionKind.STOP:
         return action
-    xy, yaw = np.asarray(pose.xy, dtype=float), pose.yaw_rad
     if action.kind is ActionKind.FORWARD:
-        heading = np.array([math.cos(yaw), math.sin(yaw)])
         for cm in sorted((a for a in FORWARD_AMOUNTS_CM if a <= action.amount), reverse=True):
-            if grid.line_of_sight(xy, xy + cm / 100 * heading):
+            if not execute(footprint, pose, forward(cm)).collided:
                 return forward(cm)
-        return _best_turn(grid, geodesic, pose)
-    sign = 1.0 if action.kind is ActionKind.TURN_LEFT else -1.0
-    turned = yaw + sign * math.radians(action.amount)
+        return _best_turn(footprint, geodesic, pose)
     if (
-        _progress_m(grid, geodesic, xy, turned) == -math.inf
-        and _progress_m(grid, geodesic, xy, yaw) > _MIN_PROGRESS_M
+        _turn_gain_m(footprint, geodesic, pose, action) == -math.inf
+        and _step_gain_m(footprint, geodesic, pose) > _MIN_PROGRESS_M
     ):
-        return forward(FORWARD_AMOUNTS_CM[0])
+        return _PROBE_STEP
+    if execute(footprint, pose, action).collided:
+        return _best_turn(footprint, geodesic, pose)
     return action
 
 
 def rollout(
     episode: Episode,
     render: Callable[[Pose2D], np.ndarray],
-    grid: FreeSpace,
+    footprint: Footprint,
     geodesic: GeodesicOracle,
     oracle: Navigator,
 ) -> Generator[list[np.ndarray], NavAction | None, EpisodeRecord]:
@@ -127,14 +135,14 @@ def rollout(
         planned = oracle.act(
             Observation((), episode.instruction, elapsed_s, _privileged(pose, floor_z, episode, geodesic))
         )
-        expert = safe_expert(planned, grid, pose, geodesic)
+        expert = safe_expert(planned, footprint, pose, geodesic)
         counts.append(len(frames))
         labels.append(expert.to_text())
         chosen = yield frames
         action = expert if chosen is None else chosen
         learner_actions += chosen is not None
         invalid += chosen is not None and not chosen.parsed
-        result = execute(grid, pose, action)
+        result = execute(footprint, pose, action)
         if result.stopped:
             stopped = True
             break
@@ -161,12 +169,12 @@ def rollout(
 def run_oracle(
     episode: Episode,
     render: Callable[[Pose2D], np.ndarray],
-    grid: FreeSpace,
+    footprint: Footprint,
     geodesic: GeodesicOracle,
     oracle: Navigator,
 ) -> EpisodeRecord:
     """A pure demonstration: every query answered by the oracle."""
-    steps = rollout(episode, render, grid, geodesic, oracle)
+    steps = rollout(episode, render, footprint, geodesic, oracle)
     try:
         next(steps)
         while True:

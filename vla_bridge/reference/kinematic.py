@@ -2,44 +2,63 @@
 that demonstrations and DAgger roll-outs use (the evaluation engine walks the real robot).
 
 An action is its velocity command integrated exactly, cut into 0.5-s slices, one stored frame after each
-slice (the engine stores a frame every 0.5 s of simulated time); a slice that would bring the body into
-an obstacle is not taken and ends the action, as a bump does. The body test uses the Go2's half width,
-not the planner's inflated grid: the oracle plans on the inflated grid and may graze its margin, which a
-real robot does without touching anything."""
+slice (the engine stores a frame every 0.5 s of simulated time); a slice that would bring the robot into
+an obstacle is not taken and ends the action, as a bump does. The test is the robot's `Footprint`, not
+the planner's inflated grid: the oracle plans on the inflated grid and may graze its margin, which a real
+robot does without touching anything."""
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
-from scipy import ndimage
 
-from scenes.navgrid import NavGrid
+from locomotion.robot import HEAD_CAM_POS_M
 from vla_bridge.actions import ActionKind, NavAction
 from vla_bridge.history import FRAME_PERIOD_S
 
 EPISODE_LIMIT_S = 50.0  # 2,500 control steps at 50 Hz
 BODY_RADIUS_M = 0.18  # the Go2 is 0.31 m wide; a little margin for its swinging feet
+HEAD_CLEARANCE_M = 0.05  # the head camera's distance to any obstacle, as the Go2's nose keeps it
 
 
-class FreeSpace(Protocol):
+class Clearance(Protocol):
     """What the kinematic world needs from a navigation grid (scenes.NavGrid has it)."""
 
-    def line_of_sight(self, a: np.ndarray, b: np.ndarray) -> bool: ...
-
-
-def body_grid(grid: NavGrid, radius_m: float = BODY_RADIUS_M) -> NavGrid:
-    """The same grid with `free` meaning: the body's centre is at least `radius_m` from any obstacle."""
-    clearance_m = ndimage.distance_transform_edt(grid.walkable) * grid.resolution_m
-    return replace(grid, free=clearance_m > radius_m, robot_radius_m=radius_m, _fields={})
+    def clearance_along_m(self, a: np.ndarray, b: np.ndarray) -> float: ...
 
 
 @dataclass(frozen=True)
 class Pose2D:
     xy: np.ndarray  # (2,) world frame, metres
     yaw_rad: float
+
+
+@dataclass(frozen=True)
+class Footprint:
+    """Where the robot fits: its body's centre BODY_RADIUS_M from obstacles and its head camera,
+    HEAD_CAM_POS_M ahead of the centre, HEAD_CLEARANCE_M from them. The centre alone let the camera end up
+    inside a wall the robot faced, rendering the room behind it, so the learner never saw the wall."""
+
+    grid: Clearance
+    body_radius_m: float = BODY_RADIUS_M
+    head_forward_m: float = HEAD_CAM_POS_M[0]
+    head_clearance_m: float = HEAD_CLEARANCE_M
+
+    def head_xy(self, pose: Pose2D) -> np.ndarray:
+        return pose.xy + self.head_forward_m * np.array([math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)])
+
+    def can_move(self, a: Pose2D, b: Pose2D) -> bool:
+        """True when the body's centre and the head each go straight from pose a to pose b unobstructed."""
+        return (
+            self.grid.clearance_along_m(a.xy, b.xy) > self.body_radius_m
+            and self.grid.clearance_along_m(self.head_xy(a), self.head_xy(b)) > self.head_clearance_m
+        )
+
+    def fits(self, pose: Pose2D) -> bool:
+        return self.can_move(pose, pose)
 
 
 @dataclass(frozen=True)
@@ -50,20 +69,23 @@ class StepResult:
     elapsed_s: float
 
 
-def execute(grid: FreeSpace, pose: Pose2D, action: NavAction) -> StepResult:
-    """Apply one action kinematically (unparsed text moves as the legged benchmark's default)."""
+def execute(footprint: Footprint, pose: Pose2D, action: NavAction) -> StepResult:
+    """Apply one action kinematically (unparsed text moves as the legged benchmark's default). Turns are
+    checked too: in place, the head sweeps an arc that can meet a wall beside the robot."""
     if action.parsed and action.kind is ActionKind.STOP:
         return StepResult((), False, True, 0.0)
     command = action.to_command()
     slices = max(1, round(command.duration_s / FRAME_PERIOD_S))
     poses: list[Pose2D] = []
-    xy, yaw = np.asarray(pose.xy, dtype=float), float(pose.yaw_rad)
+    current = Pose2D(np.asarray(pose.xy, dtype=float), float(pose.yaw_rad))
     for _ in range(slices):
-        heading = np.array([math.cos(yaw), math.sin(yaw)])
-        nxt = xy + command.vx_mps * FRAME_PERIOD_S * heading
-        if not grid.line_of_sight(xy, nxt):
+        heading = np.array([math.cos(current.yaw_rad), math.sin(current.yaw_rad)])
+        nxt = Pose2D(
+            current.xy + command.vx_mps * FRAME_PERIOD_S * heading,
+            math.remainder(current.yaw_rad + command.wz_radps * FRAME_PERIOD_S, math.tau),
+        )
+        if not footprint.can_move(current, nxt):
             return StepResult(tuple(poses), True, False, FRAME_PERIOD_S * len(poses))
-        xy = nxt
-        yaw = math.remainder(yaw + command.wz_radps * FRAME_PERIOD_S, math.tau)
-        poses.append(Pose2D(xy, yaw))
+        current = nxt
+        poses.append(current)
     return StepResult(tuple(poses), False, False, FRAME_PERIOD_S * len(poses))

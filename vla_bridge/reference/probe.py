@@ -1,8 +1,8 @@
 """Can a checkpoint's vision tower see that the way ahead is blocked? A probe with direct supervision.
 
-Views are rendered at random free poses of train-split apartments (the kinematic body grid's free cells,
-any heading), each labelled with the free distance straight ahead of the body (the executor's test: the
-body's centre line, at BODY_RADIUS_M from obstacles). A linear head on the tower's mean patch feature is
+Views are rendered at random poses of train-split apartments where the robot fits (the kinematic
+`Footprint`: body and head clear), each labelled with the free distance straight ahead (the executor's
+test, so "blocked" is exactly where a forward step would bump). A linear head on the tower's mean patch feature is
 trained, with the tower, to tell "blocked within the shortest step" (a forward action would bump at once)
 from free, on some apartments, and scored on others (balanced accuracy, as blocked views are few).
 
@@ -27,7 +27,7 @@ from vla_bridge.reference.camera import HeadCamera
 from vla_bridge.reference.dataset import pixel_values
 from vla_bridge.reference.evaluate import unseen_train_scenes
 from vla_bridge.reference.inference import load_reference
-from vla_bridge.reference.kinematic import FreeSpace, Pose2D, body_grid
+from vla_bridge.reference.kinematic import Footprint, Pose2D
 from vla_bridge.reference.train import CARD_NAME, train_episodes
 
 BLOCKED_M = FORWARD_AMOUNTS_CM[0] / 100  # blocked: the shortest forward step would bump
@@ -45,12 +45,12 @@ class Views:
         return self.free_ahead_m < BLOCKED_M
 
 
-def free_ahead_m(grid: FreeSpace, xy: np.ndarray, yaw_rad: float) -> float:
-    """The longest multiple of FREE_PROBE_STEP_M the body can move straight on (FREE_PROBE_MAX_M at most)."""
-    heading = np.array([math.cos(yaw_rad), math.sin(yaw_rad)])
+def free_ahead_m(footprint: Footprint, pose: Pose2D) -> float:
+    """The longest multiple of FREE_PROBE_STEP_M the robot can move straight on (FREE_PROBE_MAX_M at most)."""
+    heading = np.array([math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)])
     free = 0.0
     for s in np.arange(FREE_PROBE_STEP_M, FREE_PROBE_MAX_M + 1e-9, FREE_PROBE_STEP_M):
-        if not grid.line_of_sight(xy, xy + s * heading):
+        if not footprint.can_move(pose, Pose2D(pose.xy + s * heading, pose.yaw_rad)):
             return free
         free = float(s)
     return free
@@ -59,15 +59,15 @@ def free_ahead_m(grid: FreeSpace, xy: np.ndarray, yaw_rad: float) -> float:
 def render_views(scene_id: str, count: int, image_size_px: int, rng: np.random.Generator) -> Views:
     scene = builtin_scene(scene_id, None)
     camera = HeadCamera(scene.make_spec(), scene.floor_height_m, image_size_px)
-    body = body_grid(scene.grid)
-    cells = np.argwhere(body.free)
+    footprint = Footprint(scene.grid)
+    cells = np.argwhere(scene.grid.walkable)
     frames, free = [], []
-    for _ in range(count):
+    while len(frames) < count:
         iy, ix = cells[rng.integers(len(cells))]
-        xy = body.cell_centre(iy, ix)
-        yaw = float(rng.uniform(-math.pi, math.pi))
-        frames.append(camera.render(Pose2D(xy, yaw)))
-        free.append(free_ahead_m(body, xy, yaw))
+        pose = Pose2D(scene.grid.cell_centre(iy, ix), float(rng.uniform(-math.pi, math.pi)))
+        if footprint.fits(pose):
+            frames.append(camera.render(pose))
+            free.append(free_ahead_m(footprint, pose))
     camera.close()
     return Views(np.stack(frames), np.asarray(free))
 

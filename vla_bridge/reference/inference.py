@@ -20,7 +20,7 @@ MAX_NEW_TOKENS = 32  # NaVILA's Habitat evaluator
 
 def load_reference(path: str | Path, device: str = "cpu", dtype: torch.dtype = torch.float32):
     """(model, processor) from a checkpoint folder; float32 on CPU, where bf16 matmuls are slower."""
-    processor = LlavaProcessor.from_pretrained(path)
+    processor = LlavaProcessor.from_pretrained(path, local_files_only=True)
     model = LlavaForConditionalGeneration.from_pretrained(path, dtype=dtype, **LOCAL_LOAD).to(device).eval()
     return model, processor
 

@@ -86,12 +86,11 @@ def test_oracle_demonstrations_reach_the_goal_without_bumping():
     scene = builtin_scene("apt_0000000", None)
     episodes = split_episodes("train", [0], 0, EPISODES_PER_SCENE)
     footprint = Footprint(scene.grid)
+    blank = lambda pose: np.zeros((4, 4, 3), np.uint8)  # noqa: E731
     records = []
     for episode in episodes:
         geodesic = scene.grid.geodesic_field(np.asarray(episode.goal.position)[:2])
-        records.append(
-            run_oracle(episode, lambda pose: np.zeros((4, 4, 3), np.uint8), footprint, geodesic, OracleNavigator())
-        )
+        records.append(run_oracle(episode, blank, footprint, geodesic, OracleNavigator()))
     assert sum(r.success for r in records) >= 9
     assert sum(r.collisions for r in records) == 0
     assert all(r.labels[-1] == STOP.to_text() for r in records if r.success)

@@ -4,16 +4,17 @@ import numpy as np
 import pytest
 from transformers import SiglipVisionConfig, SiglipVisionModel
 
+from vla_bridge.reference.kinematic import Footprint, Pose2D
 from vla_bridge.reference.probe import (
     BLOCKED_M,
     FREE_PROBE_MAX_M,
+    FREE_PROBE_STEP_M,
     Views,
     balanced_accuracy,
     fit_blocked_probe,
     free_ahead_m,
     render_views,
 )
-from vla_bridge.reference.kinematic import Footprint, Pose2D
 from vla_bridge.reference.train import train_episodes
 
 
@@ -30,7 +31,8 @@ class WallAt:
 def test_free_ahead_is_the_way_the_head_has_to_the_wall_faced_and_capped_elsewhere():
     footprint = Footprint(WallAt(1.0))
     head_stops_m = 1.0 - footprint.head_clearance_m - footprint.head_forward_m
-    assert free_ahead_m(footprint, Pose2D(np.zeros(2), 0.0)) == pytest.approx(np.floor(head_stops_m / 0.05) * 0.05)
+    steps = np.floor(head_stops_m / FREE_PROBE_STEP_M)
+    assert free_ahead_m(footprint, Pose2D(np.zeros(2), 0.0)) == pytest.approx(steps * FREE_PROBE_STEP_M)
     assert free_ahead_m(footprint, Pose2D(np.zeros(2), np.pi)) == pytest.approx(FREE_PROBE_MAX_M)
     assert free_ahead_m(footprint, Pose2D(np.zeros(2), np.pi / 2)) == pytest.approx(FREE_PROBE_MAX_M)
     assert free_ahead_m(footprint, Pose2D(np.array([0.6, 0.0]), 0.0)) == 0.0

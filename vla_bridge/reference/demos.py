@@ -91,9 +91,7 @@ def _best_turn(footprint: Footprint, geodesic: GeodesicOracle, pose: Pose2D) -> 
     )
 
 
-def safe_expert(
-    action: NavAction, footprint: Footprint, pose: Pose2D, geodesic: GeodesicOracle
-) -> NavAction:
+def safe_expert(action: NavAction, footprint: Footprint, pose: Pose2D, geodesic: GeodesicOracle) -> NavAction:
     """The oracle's action made bump-free. The oracle checks only where the body's centre ends a step, so
     near furniture it can step into it, and after a sidestep turn it turns straight back. A blocked
     forward step becomes the longest clear one, else the best turn; a turn into a blocked heading becomes

@@ -2,9 +2,10 @@
 
 Views are rendered at random poses of train-split apartments where the robot fits (the kinematic
 `Footprint`: body and head clear), each labelled with the free distance straight ahead (the executor's
-test, so "blocked" is exactly where a forward step would bump). A linear head on the tower's mean patch feature is
-trained, with the tower, to tell "blocked within the shortest step" (a forward action would bump at once)
-from free, on some apartments, and scored on others (balanced accuracy, as blocked views are few).
+test, so "blocked" is exactly where a forward step would bump). A linear head on the tower's mean patch
+feature is trained, with the tower, to tell "blocked within the shortest step" (a forward action would
+bump at once) from free, on some apartments, and scored on others (balanced accuracy, as blocked views are
+few).
 
     python -m vla_bridge.reference.probe [--checkpoint DIR] [--scenes 16] [--views 300] [--steps 800]
 """

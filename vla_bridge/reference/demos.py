@@ -71,24 +71,21 @@ def _step_gain_m(footprint: Footprint, geodesic: GeodesicOracle, pose: Pose2D) -
     return geodesic.distance_m(pose.xy) - geodesic.distance_m(step.poses[-1].xy)
 
 
-def _turn_gain_m(footprint: Footprint, geodesic: GeodesicOracle, pose: Pose2D, action: NavAction) -> float:
-    """The same after the turn `action`; -inf also when the turn itself would bump."""
+def _turn_rank(
+    footprint: Footprint, geodesic: GeodesicOracle, pose: Pose2D, action: NavAction
+) -> tuple[float, bool, float]:
+    """How good the turn `action` is: the gain of a short step after it (-inf when the turn or the step
+    would bump), whether the turn itself can be made, and the smaller turn first."""
     turned = execute(footprint, pose, action)
-    return -math.inf if turned.collided else _step_gain_m(footprint, geodesic, turned.poses[-1])
+    gain = -math.inf if turned.collided else _step_gain_m(footprint, geodesic, turned.poses[-1])
+    return gain, not turned.collided, -action.amount
 
 
 def _best_turn(footprint: Footprint, geodesic: GeodesicOracle, pose: Pose2D) -> NavAction:
     """The turn after which a short step is clear and gains the most; failing that, one that can at least
     be made (ties: the smaller turn)."""
     options = [turn(deg, left) for deg in TURN_AMOUNTS_DEG for left in (True, False)]
-    return max(
-        options,
-        key=lambda a: (
-            _turn_gain_m(footprint, geodesic, pose, a),
-            not execute(footprint, pose, a).collided,
-            -a.amount,
-        ),
-    )
+    return max(options, key=lambda a: _turn_rank(footprint, geodesic, pose, a))
 
 
 def safe_expert(action: NavAction, footprint: Footprint, pose: Pose2D, geodesic: GeodesicOracle) -> NavAction:
@@ -104,14 +101,10 @@ def safe_expert(action: NavAction, footprint: Footprint, pose: Pose2D, geodesic:
             if not execute(footprint, pose, forward(cm)).collided:
                 return forward(cm)
         return _best_turn(footprint, geodesic, pose)
-    if (
-        _turn_gain_m(footprint, geodesic, pose, action) == -math.inf
-        and _step_gain_m(footprint, geodesic, pose) > _MIN_PROGRESS_M
-    ):
+    gain, can_turn, _ = _turn_rank(footprint, geodesic, pose, action)
+    if gain == -math.inf and _step_gain_m(footprint, geodesic, pose) > _MIN_PROGRESS_M:
         return _PROBE_STEP
-    if execute(footprint, pose, action).collided:
-        return _best_turn(footprint, geodesic, pose)
-    return action
+    return action if can_turn else _best_turn(footprint, geodesic, pose)
 
 
 def rollout(

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from transformers import SiglipVisionConfig, SiglipVisionModel
 
+from scenes.navgrid import NavGrid
 from vla_bridge.reference.kinematic import Footprint, Pose2D
 from vla_bridge.reference.probe import (
     BLOCKED_M,
@@ -12,6 +13,7 @@ from vla_bridge.reference.probe import (
     Views,
     balanced_accuracy,
     fit_blocked_probe,
+    fitting_poses,
     free_ahead_m,
     render_views,
 )
@@ -36,6 +38,28 @@ def test_free_ahead_is_the_way_the_head_has_to_the_wall_faced_and_capped_elsewhe
     assert free_ahead_m(footprint, Pose2D(np.zeros(2), np.pi)) == pytest.approx(FREE_PROBE_MAX_M)
     assert free_ahead_m(footprint, Pose2D(np.zeros(2), np.pi / 2)) == pytest.approx(FREE_PROBE_MAX_M)
     assert free_ahead_m(footprint, Pose2D(np.array([0.6, 0.0]), 0.0)) == 0.0
+
+
+def _room(width_m: float) -> NavGrid:
+    n = int(width_m / 0.05) + 1
+    obstacle = np.zeros((n, n), bool)
+    obstacle[[0, -1], :] = obstacle[:, [0, -1]] = True
+    return NavGrid.from_masks(np.ones((n, n), bool), obstacle, np.zeros(2), 0.05)
+
+
+def test_views_are_drawn_only_where_the_body_and_the_head_fit():
+    grid = _room(1.5)
+    footprint = Footprint(grid)
+    poses = fitting_poses(footprint, grid, 50, np.random.default_rng(0))
+    assert len(poses) == 50 and all(footprint.fits(p) for p in poses)
+    heads = np.array([footprint.head_xy(p) for p in poses])
+    assert (heads > 0.05).all() and (heads < 1.45).all()  # inside the walls, with the head's clearance
+
+
+def test_a_room_too_small_for_the_robot_is_refused_not_sampled_for_ever():
+    grid = _room(0.4)  # the body fits at the centre, but the head fits no heading
+    with pytest.raises(ValueError, match="0 of 3 poses fit"):
+        fitting_poses(Footprint(grid), grid, 3, np.random.default_rng(0))
 
 
 def test_balanced_accuracy_gives_a_constant_answer_one_half():

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from scenes.builtin import builtin_scene
+from scenes.navgrid import NavGrid
 from vla_bridge.actions import FORWARD_AMOUNTS_CM
 from vla_bridge.reference import checkpoint_path
 from vla_bridge.reference.camera import HeadCamera
@@ -34,6 +35,7 @@ from vla_bridge.reference.train import CARD_NAME, train_episodes
 BLOCKED_M = FORWARD_AMOUNTS_CM[0] / 100  # blocked: the shortest forward step would bump
 FREE_PROBE_STEP_M = 0.05
 FREE_PROBE_MAX_M = 1.5
+MAX_DRAWS_PER_POSE = 50  # random poses drawn per view asked for before the scene is refused
 
 
 @dataclass(frozen=True)
@@ -57,20 +59,32 @@ def free_ahead_m(footprint: Footprint, pose: Pose2D) -> float:
     return free
 
 
+def fitting_poses(footprint: Footprint, grid: NavGrid, count: int, rng: np.random.Generator) -> list[Pose2D]:
+    """`count` random poses (a walkable cell, any heading) where the whole footprint fits."""
+    cells = np.argwhere(grid.walkable)
+    poses: list[Pose2D] = []
+    draws = MAX_DRAWS_PER_POSE * count if len(cells) else 0
+    for _ in range(draws):
+        iy, ix = cells[rng.integers(len(cells))]
+        pose = Pose2D(grid.cell_centre(iy, ix), float(rng.uniform(-math.pi, math.pi)))
+        if footprint.fits(pose):
+            poses.append(pose)
+            if len(poses) == count:
+                return poses
+    raise ValueError(f"only {len(poses)} of {count} poses fit the robot in {draws} draws")
+
+
 def render_views(scene_id: str, count: int, image_size_px: int, rng: np.random.Generator) -> Views:
     scene = builtin_scene(scene_id, None)
-    camera = HeadCamera(scene.make_spec(), scene.floor_height_m, image_size_px)
     footprint = Footprint(scene.grid)
-    cells = np.argwhere(scene.grid.walkable)
-    frames, free = [], []
-    while len(frames) < count:
-        iy, ix = cells[rng.integers(len(cells))]
-        pose = Pose2D(scene.grid.cell_centre(iy, ix), float(rng.uniform(-math.pi, math.pi)))
-        if footprint.fits(pose):
-            frames.append(camera.render(pose))
-            free.append(free_ahead_m(footprint, pose))
+    try:
+        poses = fitting_poses(footprint, scene.grid, count, rng)
+    except ValueError as error:
+        raise ValueError(f"scene {scene_id}: {error}") from None
+    camera = HeadCamera(scene.make_spec(), scene.floor_height_m, image_size_px)
+    frames = np.stack([camera.render(pose) for pose in poses])
     camera.close()
-    return Views(np.stack(frames), np.asarray(free))
+    return Views(frames, np.array([free_ahead_m(footprint, pose) for pose in poses]))
 
 
 def balanced_accuracy(predicted: np.ndarray, truth: np.ndarray) -> float:

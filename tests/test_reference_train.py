@@ -61,7 +61,8 @@ def test_toy_training_run_writes_a_loadable_checkpoint_and_curves(tmp_path, monk
         "--val-episodes-per-scene",
         "2",
     ]
-    card = train(parse_args(args))
+    pool = tmp_path / "pool"
+    card = train(parse_args([*args, "--pool", str(pool)]))
     assert [r["round"] for r in card["rounds"]] == [0, 1]
     assert card["rounds"][1]["samples"] > card["rounds"][0]["samples"]  # DAgger added labelled states
     assert card["data"]["teacher_kinematic_train"]["success_rate"] >= 0.8
@@ -75,9 +76,22 @@ def test_toy_training_run_writes_a_loadable_checkpoint_and_curves(tmp_path, monk
     action = navigator.act(Observation((frame,), "go into the kitchen", 0.0))
     assert action.raw_text is not None
 
-    # a second run goes on from this checkpoint: with no steps to make it writes the same weights back
+    # the run left its demonstrations and its DAgger round's records in the pool
+    files = sorted(p.name for p in pool.iterdir())
+    assert [f.split("-", 1)[1] for f in files] == ["seed0-round0.npz", "seed0-round1.npz"]
+    assert card["data"]["pooled_episodes"] == 0 and card["data"]["pool_files"] == []
+
+    # a second run goes on from this checkpoint: with no steps to make it writes the same weights back,
+    # unvalidated, and it would fit the first run's records with its own (less its held-out scene's)
     go_on = ["--out", str(tmp_path / "more"), "--toy", "--init", str(tmp_path), "--seed", "1"]
-    more = train(parse_args([*go_on, "--dagger-rounds", "0", "--steps", "0", "--val-scenes", "1"]))
+    more = train(
+        parse_args([*go_on, "--dagger-rounds", "0", "--steps", "0", "--val-scenes", "1", "--pool", str(pool)])
+    )
+    assert more["data"]["pool_files"] == files
+    assert more["data"]["pooled_episodes"] == card["data"]["final_episodes"]  # the same scene held out
+    assert more["data"]["final_episodes"] > more["data"]["demo_episodes"]
+    assert more["rounds"][0]["val_kinematic"] is None
+    assert len(list(pool.iterdir())) == 3
     assert more["init"] == {
         "checkpoint": str(tmp_path),
         "steps_before": card["rounds"][-1]["step"],
@@ -227,6 +241,47 @@ def test_the_model_learns_from_each_input_pathway(pathway, probe_records):
         assert ablation["real"]["answer_accuracy"] == pytest.approx(accuracy)
         assert ablation["shuffled"]["answer_accuracy"] < accuracy - 0.05, ablation
         assert ablation["black"]["answer_accuracy"] < accuracy - 0.05, ablation
+
+
+def test_a_fit_ends_with_the_weights_of_its_best_heldout_point(monkeypatch):
+    import vla_bridge.reference.train as train_module
+
+    rng = np.random.default_rng(0)
+    size = TINY_SIZE.image_size_px
+    records = [
+        EpisodeRecord(
+            f"e{i}",
+            "s",
+            "walk into the kitchen",
+            rng.integers(0, 256, (3, size, size, 3), dtype=np.uint8),
+            np.array([1, 2, 3]),
+            (forward(75).to_text(), turn(15, left=True).to_text(), "stop"),
+            True,
+            0.5,
+            0,
+            0,
+        )  # fmt: skip
+        for i in range(4)
+    ]
+    tokenizer = build_tokenizer(navila_corpus(["walk into the kitchen"]))
+    processor = build_processor(tokenizer, TINY_SIZE)
+    model = build_model(build_config(TINY_SIZE, tokenizer), 0)
+    data = build_training_set(records, processor)
+    snapshots, losses = [], iter([0.9, 0.4, 0.6, 0.8])
+
+    def scripted(model, data, device, batch_size, max_samples):
+        snapshots.append({k: v.clone() for k, v in model.state_dict().items()})
+        return {"loss": next(losses), "answer_accuracy": 0.0}
+
+    monkeypatch.setattr(train_module, "teacher_forced", scripted)
+    cfg = TrainConfig(out="unused", size=TINY_SIZE, batch_size=4, lr=1e-2, warmup_steps=1, eval_every=5)
+    curve: list[dict] = []
+    assert fit(model, data, data, cfg, 20, torch.Generator().manual_seed(0), curve, math.inf, 100) == 120
+    assert [p["step"] for p in curve if "heldout_loss" in p] == [105, 110, 115, 120]
+    state = model.state_dict()
+    assert all(torch.equal(state[k], snapshots[1][k]) for k in state)
+    assert not all(torch.equal(state[k], snapshots[3][k]) for k in state)  # the last steps moved the weights
+    assert curve[-1] == {"step": 120, "note": "weights of step 110 restored (held-out loss 0.4000)"}
 
 
 def test_kinematic_summary_counts_episodes_with_a_bump_and_bumps_per_query():

@@ -5,9 +5,15 @@ model card in --out.
     python -m vla_bridge.reference.train --out DIR            # the shipped run (any CUDA machine)
     python -m vla_bridge.reference.train --out DIR --toy      # minutes on a CPU, for tests
     python -m vla_bridge.reference.train --out DIR --init CKPT --seed 1 ...   # go on from a checkpoint
+    python -m vla_bridge.reference.train --out DIR --pool POOL ...   # fit earlier runs' data too
 
 `--init` starts from a checkpoint's weights, tokenizer and size instead of a fresh model, so that a run
 cut short by a device budget can be continued by the next (another --seed gives fresh episodes).
+`--pool` aggregates data across such runs, as DAgger means to: the records in the folder are fitted with
+this run's, and this run's are added to it.
+
+Each fit ends with the weights of its best held-out loss (the curve says which step gave them): on 23 k
+samples a fit overfitted after a third of its steps, held-out accuracy falling from 0.55 to 0.48.
 
 Reproducible from --seed: episodes, augmentation, initialisation and batch order are all seeded."""
 
@@ -47,6 +53,7 @@ from vla_bridge.reference.dataset import IGNORE_INDEX, TrainingSet, build_traini
 from vla_bridge.reference.demos import EpisodeRecord
 from vla_bridge.reference.inference import generate_texts, load_reference
 from vla_bridge.reference.model import REFERENCE_SIZE
+from vla_bridge.reference.record_store import SUFFIX, load_record_dir, save_records
 from vla_bridge.reference.teacher import TeacherConfig, label_shares
 
 CARD_NAME = "model_card.json"
@@ -90,6 +97,7 @@ class TrainConfig:
     size: ModelSize = REFERENCE_SIZE
     time_limit_s: float = math.inf  # stop optimising early (recorded in the card) if the wall clock runs out
     init: Path | None = None  # a checkpoint to start from (its size and tokenizer are kept)
+    pool: Path | None = None  # a folder of records: fitted with this run's, which are added to it
 
 
 # ---- episodes -----------------------------------------------------------------------------------------
@@ -218,6 +226,8 @@ def fit(
     deadline: float,
     step0: int,
 ) -> int:
+    """Optimise for `steps` steps (fewer if the deadline comes first) and end with the weights of the best
+    held-out loss among the curve's points; returns the step count reached."""
     device = cfg.device
     decay = [p for n, p in model.named_parameters() if p.ndim >= 2]
     no_decay = [p for n, p in model.named_parameters() if p.ndim < 2]
@@ -228,13 +238,36 @@ def fit(
     )
     model.train()
     start = warm = time.perf_counter()
+    best: tuple[float, int, dict] | None = None  # held-out loss, step, weights
+    evaluated = 0  # the last step with a held-out point
+
+    def evaluate(done: int, loss: torch.Tensor) -> None:
+        nonlocal best, evaluated
+        evaluated = done
+        heldout_metrics = teacher_forced(model, heldout, device, 256, cfg.heldout_samples)
+        point = {
+            "step": step0 + done,
+            "train_loss": loss.item(),
+            "seconds": time.perf_counter() - start,
+            **{f"heldout_{k}": v for k, v in heldout_metrics.items()},
+        }
+        curve.append(point)
+        print(json.dumps(point), flush=True)
+        if best is None or heldout_metrics["loss"] < best[0]:
+            weights = {k: v.detach().clone() for k, v in model.state_dict().items()}
+            best = (heldout_metrics["loss"], step0 + done, weights)
+
     step, asked = 0, steps
+    loss = torch.tensor(math.nan)  # the last step's, for the curve
     while step < steps:
         if time.time() > deadline:  # the machine slowed down after the schedule was fitted
             curve.append(
                 {"step": step0 + step, "note": f"stopped at the time limit, {steps - step} steps early"}
             )
-            return step0 + step
+            if step > evaluated:  # the weights that end the fit get their point
+                evaluate(step, loss)
+            steps = step
+            break
         if step == _WARM_STEPS:
             warm = time.perf_counter()
         if step in _RETIME_STEPS and math.isfinite(deadline):
@@ -261,16 +294,12 @@ def fit(
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         optimiser.step()
         if (step + 1) % cfg.eval_every == 0 or step + 1 == steps:
-            heldout_metrics = teacher_forced(model, heldout, device, 256, cfg.heldout_samples)
-            point = {
-                "step": step0 + step + 1,
-                "train_loss": loss.item(),
-                "seconds": time.perf_counter() - start,
-                **{f"heldout_{k}": v for k, v in heldout_metrics.items()},
-            }
-            curve.append(point)
-            print(json.dumps(point), flush=True)
+            evaluate(step + 1, loss)
         step += 1
+    if best is not None and best[1] != step0 + steps:
+        model.load_state_dict(best[2])
+        note = f"weights of step {best[1]} restored (held-out loss {best[0]:.4f})"
+        curve.append({"step": step0 + steps, "note": note})
     return step0 + steps
 
 
@@ -400,7 +429,9 @@ def train(cfg: TrainConfig) -> dict:
     heldout = build_training_set([r for r in records if r.scene_id in heldout_scenes], processor).to(
         cfg.device
     )
-    pool = [r for r in records if r.scene_id not in heldout_scenes]
+    earlier, pool_files = load_pool(cfg, heldout_scenes)
+    keep(cfg, records, started, 0)
+    pool = [r for r in records if r.scene_id not in heldout_scenes] + earlier
 
     curve: list[dict] = []
     rounds: list[dict] = []
@@ -416,6 +447,7 @@ def train(cfg: TrainConfig) -> dict:
             new = rollout_learner(model, processor, groups, cfg, True, beta, cfg.seed + round_index)
             timings[f"dagger{round_index}_rollouts_s"] = time.perf_counter() - t
             learner_s = timings[f"dagger{round_index}_rollouts_s"] / waves(len(groups), cfg.workers)
+            keep(cfg, new, started, round_index)
             pool += new
             print(
                 f"dagger round {round_index} (beta {beta}): {len(new)} episodes, "
@@ -424,6 +456,7 @@ def train(cfg: TrainConfig) -> dict:
             )
         t = time.perf_counter()
         data = build_training_set(pool, processor).to(cfg.device)
+        step_before = step
         step = fit(
             model,
             data,
@@ -443,13 +476,16 @@ def train(cfg: TrainConfig) -> dict:
         )
         timings[f"fit{round_index}_s"] = time.perf_counter() - t
         # written before the validation roll-outs too, so that a run killed during them keeps this fit
-        card = model_card(cfg, model, rounds, curve, timings, started, records, data, len(pool), init_card)
+        sizes = {"episodes": len(pool), "pooled_episodes": len(earlier), "pool_files": pool_files}
+        card = model_card(cfg, model, rounds, curve, timings, started, records, data, sizes, init_card)
         save_checkpoint(model, processor, card, cfg.out)
-        t = time.perf_counter()
-        val_records = rollout_learner(model, processor, val_groups, cfg, False, 0.0, cfg.seed)
-        val = kinematic_success(val_records)
-        timings[f"val{round_index}_s"] = time.perf_counter() - t
-        learner_s = timings[f"val{round_index}_s"] / waves(len(val_groups), cfg.workers)
+        if step == step_before:  # the weights are those the round began with, validated by their own run
+            val = None
+        else:
+            t = time.perf_counter()
+            val = kinematic_success(rollout_learner(model, processor, val_groups, cfg, False, 0.0, cfg.seed))
+            timings[f"val{round_index}_s"] = time.perf_counter() - t
+            learner_s = timings[f"val{round_index}_s"] / waves(len(val_groups), cfg.workers)
         rounds.append(
             {
                 "round": round_index,
@@ -460,7 +496,7 @@ def train(cfg: TrainConfig) -> dict:
             }
         )
         print(json.dumps(rounds[-1]), flush=True)
-        card = model_card(cfg, model, rounds, curve, timings, started, records, data, len(pool), init_card)
+        card = model_card(cfg, model, rounds, curve, timings, started, records, data, sizes, init_card)
         write_card(card, cfg.out)  # the weights were written after the fit
         dagger_s = learner_s * waves(cfg.dagger_scenes, cfg.workers)
         later_s = dagger_s + rollouts_left_s(cfg, round_index + 1, learner_s)
@@ -473,8 +509,30 @@ def train(cfg: TrainConfig) -> dict:
     return card
 
 
+def load_pool(cfg: TrainConfig, heldout_scenes: set[str]) -> tuple[list[EpisodeRecord], list[str]]:
+    """The records earlier runs left in --pool (none without one), less those of this run's held-out
+    scenes, and the files they came from."""
+    if cfg.pool is None:
+        return [], []
+    records, files = load_record_dir(cfg.pool)
+    for r in records:
+        if r.frames.shape[1] != cfg.size.image_size_px:
+            raise ValueError(
+                f"{cfg.pool}: episode {r.episode_id} has {r.frames.shape[1]}-px frames; "
+                f"this model takes {cfg.size.image_size_px} px"
+            )
+    return [r for r in records if r.scene_id not in heldout_scenes], files
+
+
+def keep(cfg: TrainConfig, records: Sequence[EpisodeRecord], started: float, round_index: int) -> None:
+    """Add a round's records to --pool, under a name that sorts after the earlier runs'."""
+    if cfg.pool is not None and records:
+        stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime(started))
+        save_records(records, cfg.pool / f"{stamp}-seed{cfg.seed}-round{round_index}{SUFFIX}")
+
+
 def model_card(
-    cfg, model, rounds, curve, timings, started, demo_records, data, episodes: int, init_card: dict | None
+    cfg, model, rounds, curve, timings, started, demo_records, data, sizes: dict, init_card: dict | None
 ) -> dict:
     params = sum(p.numel() for p in model.parameters())
     last_scene = scene_range(cfg.train_scenes, cfg.dagger_scenes, cfg.dagger_rounds).stop - 1
@@ -502,7 +560,9 @@ def model_card(
         "data": {
             "demo_episodes": len(demo_records),
             "demo_samples": int(sum(len(r.labels) for r in demo_records)),
-            "final_episodes": episodes,
+            "final_episodes": sizes["episodes"],
+            "pooled_episodes": sizes["pooled_episodes"],  # of these, from earlier runs' --pool files
+            "pool_files": sizes["pool_files"],
             "final_samples": len(data),
             "frames_stored": int(data.frames.shape[0] - 1),
             "teacher_kinematic_train": kinematic_success(demo_records),
@@ -551,6 +611,7 @@ def parse_args(argv: Sequence[str] | None = None) -> TrainConfig:
     p.add_argument("--warmup-steps", type=int)
     p.add_argument("--time-limit-s", type=float)
     p.add_argument("--init", type=Path, help="start from this checkpoint (see above)")
+    p.add_argument("--pool", type=Path, help="a folder of records to fit, this run's added (see above)")
     a = p.parse_args(argv)
     cfg = TrainConfig(out=a.out)
     if a.toy:

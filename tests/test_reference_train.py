@@ -25,6 +25,7 @@ from vla_bridge.reference.collect import collect
 from vla_bridge.reference.dataset import build_training_set
 from vla_bridge.reference.demos import EpisodeRecord
 from vla_bridge.reference.evaluate import frame_ablation, unseen_train_scenes
+from vla_bridge.reference.record_store import save_records
 from vla_bridge.reference.train import (
     CARD_NAME,
     TrainConfig,
@@ -165,6 +166,18 @@ def test_the_fitted_model_is_written_before_its_validation_roll_outs(tmp_path, m
     assert list(tmp_path.glob("*.safetensors"))
     frame = np.zeros((128, 128, 3), np.uint8)
     assert HFNavigator(tmp_path).act(Observation((frame,), "go into the kitchen", 0.0)).raw_text is not None
+
+
+def test_a_pool_of_another_image_size_is_refused_before_any_roll_out(tmp_path, monkeypatch):
+    import vla_bridge.reference.train as train_module
+
+    monkeypatch.setattr(train_module, "collect", None)  # a roll-out would fail with another error
+    frames = np.zeros((2, 8, 8, 3), np.uint8)
+    record = EpisodeRecord("e7", "s", "go", frames, np.array([1]), ("stop",), True, 0.5, 0, 0)
+    save_records([record], tmp_path / "pool" / "old.npz")
+    cfg = parse_args(["--out", str(tmp_path / "out"), "--toy", "--pool", str(tmp_path / "pool")])
+    with pytest.raises(ValueError, match="pool: episode e7 has 8-px frames; this model takes 32 px"):
+        train(cfg)
 
 
 def test_too_few_step_counts_for_the_rounds_are_refused(tmp_path):

@@ -391,6 +391,7 @@ def train(cfg: TrainConfig) -> dict:
         )
     started = time.time()
     end = started + cfg.time_limit_s
+    pooled, pool_files = load_pool(cfg)  # before any roll-out: a bad pool file fails the run at once
     torch.manual_seed(cfg.seed)
     generator = torch.Generator().manual_seed(cfg.seed)
     timings: dict[str, float] = {}
@@ -429,7 +430,7 @@ def train(cfg: TrainConfig) -> dict:
     heldout = build_training_set([r for r in records if r.scene_id in heldout_scenes], processor).to(
         cfg.device
     )
-    earlier, pool_files = load_pool(cfg, heldout_scenes)
+    earlier = [r for r in pooled if r.scene_id not in heldout_scenes]
     keep(cfg, records, started, 0)
     pool = [r for r in records if r.scene_id not in heldout_scenes] + earlier
 
@@ -509,9 +510,8 @@ def train(cfg: TrainConfig) -> dict:
     return card
 
 
-def load_pool(cfg: TrainConfig, heldout_scenes: set[str]) -> tuple[list[EpisodeRecord], list[str]]:
-    """The records earlier runs left in --pool (none without one), less those of this run's held-out
-    scenes, and the files they came from."""
+def load_pool(cfg: TrainConfig) -> tuple[list[EpisodeRecord], list[str]]:
+    """The records earlier runs left in --pool (none without one) and the files they came from."""
     if cfg.pool is None:
         return [], []
     records, files = load_record_dir(cfg.pool)
@@ -521,7 +521,7 @@ def load_pool(cfg: TrainConfig, heldout_scenes: set[str]) -> tuple[list[EpisodeR
                 f"{cfg.pool}: episode {r.episode_id} has {r.frames.shape[1]}-px frames; "
                 f"this model takes {cfg.size.image_size_px} px"
             )
-    return [r for r in records if r.scene_id not in heldout_scenes], files
+    return records, files
 
 
 def keep(cfg: TrainConfig, records: Sequence[EpisodeRecord], started: float, round_index: int) -> None:

@@ -287,7 +287,9 @@ def test_a_fit_ends_with_the_weights_of_its_best_heldout_point(monkeypatch):
         return {"loss": next(losses), "answer_accuracy": 0.0}
 
     monkeypatch.setattr(train_module, "teacher_forced", scripted)
-    cfg = TrainConfig(out="unused", size=TINY_SIZE, batch_size=4, lr=1e-2, warmup_steps=1, eval_every=5)
+    cfg = TrainConfig(
+        out="unused", size=TINY_SIZE, batch_size=4, lr=1e-2, warmup_steps=1, eval_every=5, device="cpu"
+    )
     curve: list[dict] = []
     assert fit(model, data, data, cfg, 20, torch.Generator().manual_seed(0), curve, math.inf, 100) == 120
     assert [p["step"] for p in curve if "heldout_loss" in p] == [105, 110, 115, 120]

@@ -64,6 +64,14 @@ def test_a_file_that_is_not_a_record_file_is_refused_by_name(tmp_path):
         load_records(path)
 
 
+def test_a_file_cut_short_is_refused_by_name(tmp_path):
+    path = tmp_path / "cut.npz"
+    save_records([_record(0, 4, 2)], path)
+    path.write_bytes(path.read_bytes()[:200])
+    with pytest.raises(ValueError, match=r"cut\.npz: not a readable record file"):
+        load_records(path)
+
+
 def test_query_frame_counts_beyond_the_frames_name_the_record(tmp_path):
     bad = dataclasses.replace(_record(1, 2, 2), query_frame_counts=np.array([1, 3]))
     path = tmp_path / "bad.npz"

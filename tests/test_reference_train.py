@@ -273,7 +273,7 @@ def test_a_fit_ends_with_the_weights_of_its_best_heldout_point(monkeypatch):
             0.5,
             0,
             0,
-        )  # fmt: skip
+        )
         for i in range(4)
     ]
     tokenizer = build_tokenizer(navila_corpus(["walk into the kitchen"]))

@@ -5,6 +5,7 @@ the last round's. One .npz of plain arrays per batch of records, read with allow
 from __future__ import annotations
 
 import os
+import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -53,11 +54,14 @@ def save_records(records: Sequence[EpisodeRecord], path: Path) -> None:
 def load_records(path: Path) -> list[EpisodeRecord]:
     """The records of one file; a file that is not one of ours, or is inconsistent, is refused with its
     name and the field (or the record) at fault."""
-    with np.load(path, allow_pickle=False) as stored:
-        missing = [name for name in _FIELDS if name not in stored.files]
-        if missing:
-            raise ValueError(f"{path}: not a record file, missing field(s) {', '.join(missing)}")
-        z = {name: stored[name] for name in _FIELDS}
+    try:
+        with np.load(path, allow_pickle=False) as stored:
+            missing = [name for name in _FIELDS if name not in stored.files]
+            if missing:
+                raise ValueError(f"{path}: not a record file, missing field(s) {', '.join(missing)}")
+            z = {name: stored[name] for name in _FIELDS}
+    except (OSError, EOFError, zipfile.BadZipFile) as error:  # cut short or not an .npz at all
+        raise ValueError(f"{path}: not a readable record file ({error})") from error
     if int(z["format_version"]) != FORMAT_VERSION:
         raise ValueError(f"{path}: field format_version is {int(z['format_version'])}, not {FORMAT_VERSION}")
     n = len(z["frame_counts"])

@@ -172,17 +172,19 @@ def markdown(header: list[str], cells: list[list[str]], runs: list[Path]) -> str
 
 
 def plot_distributions(rows: list[Row], path: Path) -> Path:
-    """Path length and distance-to-goal distributions per row (the paper's trajectory-quality figure)."""
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    """Path length and distance-to-goal distributions per row (the paper's trajectory-quality figure):
+    one horizontal box a row, in the table's order from the top, so that a study's long variant names stay
+    readable however many rows it has."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 1.5 + 0.4 * len(rows)), sharey=True)
     for ax, (metric, title) in zip(
         axes,
         (("path_length_m", "path length (m)"), ("distance_to_goal_m", "distance to goal (m)")),
         strict=True,
     ):
         data = [[m[metric] for m in r.per_episode.values()] or [math.nan] for r in rows]
-        ax.boxplot(data, tick_labels=[r.label for r in rows], showmeans=True)
+        ax.boxplot(data, tick_labels=[r.label for r in rows], showmeans=True, orientation="horizontal")
         ax.set_title(title)
-        ax.tick_params(axis="x", rotation=20)
+    axes[0].invert_yaxis()  # shared: both panels list the rows top-down
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -190,12 +192,16 @@ def plot_distributions(rows: list[Row], path: Path) -> Path:
 
 
 def plot_success_vs_memory(rows: list[Row], path: Path, seed: int = 0) -> Path:
-    fig, ax = plt.subplots(figsize=(5, 4))
+    """SR with its interval against memory; the SR axis ends just above the highest interval, so that
+    low rates stay apart, and the legend sits beside the axes, off the points."""
+    fig, ax = plt.subplots(figsize=(8, 4))
+    top = 0.0
     for r in rows:
         sr = _estimate(r, "success", "rate", seed)
         mem = r.model_mb if r.model_mb is not None else _estimate(r, "memory_mb", "mean", seed).value
         if math.isnan(sr.value):
             continue
+        top = max(top, sr.high * 100)
         ax.errorbar(
             [mem],
             [sr.value * 100],
@@ -206,8 +212,8 @@ def plot_success_vs_memory(rows: list[Row], path: Path, seed: int = 0) -> Path:
         )
     ax.set_xlabel("navigator memory (MB; model bytes where known)")
     ax.set_ylabel("success rate (%)")
-    ax.set_ylim(-5, 105)
-    ax.legend(fontsize="small")
+    ax.set_ylim(0, min(100.0, top * 1.15) + 5)
+    ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.02, 1.0))
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -31,6 +31,7 @@ REPORT_MD = "report.md"
 REPORT_CSV = "report.csv"
 PLOT_DISTRIBUTIONS = "trajectory_quality.png"
 PLOT_MEMORY = "success_vs_memory.png"
+_MARKERS = "osD^v"
 #: (column, metric, kind, scale): kind "rate" shows a percentage, "mean" a plain mean
 _COLUMNS = (
     ("SR %", "success", "rate", 100.0),
@@ -191,12 +192,19 @@ def plot_distributions(rows: list[Row], path: Path) -> Path:
     return path
 
 
+def point_styles(count: int) -> list[tuple[tuple[float, float, float], str]]:
+    """A colour and a marker for each of `count` points, no two alike: the ten colours of `tab10`, then
+    the same colours with the next marker, so that an eleventh variant does not look like the first."""
+    colours = plt.get_cmap("tab10").colors
+    return [(colours[i % len(colours)], _MARKERS[(i // len(colours)) % len(_MARKERS)]) for i in range(count)]
+
+
 def plot_success_vs_memory(rows: list[Row], path: Path, seed: int = 0) -> Path:
     """SR with its interval against memory; the SR axis ends just above the highest interval, so that
     low rates stay apart, and the legend sits beside the axes, off the points."""
     fig, ax = plt.subplots(figsize=(8, 4))
     top = 0.0
-    for r in rows:
+    for r, (colour, marker) in zip(rows, point_styles(len(rows)), strict=True):
         sr = _estimate(r, "success", "rate", seed)
         mem = r.model_mb if r.model_mb is not None else _estimate(r, "memory_mb", "mean", seed).value
         if math.isnan(sr.value):
@@ -206,7 +214,8 @@ def plot_success_vs_memory(rows: list[Row], path: Path, seed: int = 0) -> Path:
             [mem],
             [sr.value * 100],
             yerr=[[max(0.0, sr.value - sr.low) * 100], [max(0.0, sr.high - sr.value) * 100]],
-            fmt="o",
+            fmt=marker,
+            color=colour,
             capsize=4,
             label=r.label,
         )

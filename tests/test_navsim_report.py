@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from navsim.report import PLOT_DISTRIBUTIONS, PLOT_MEMORY, REPORT_CSV, REPORT_MD, write_report
+from navsim.report import PLOT_DISTRIBUTIONS, PLOT_MEMORY, REPORT_CSV, REPORT_MD, point_styles, write_report
 from navsim.results import STATUS_ERROR, STATUS_OK, RunStore, episode_key
 
 
@@ -96,3 +96,9 @@ def test_model_memory_comes_from_the_variant_cards(tmp_path):
 def test_model_memory_is_unknown_without_cards(tmp_path):
     rows = _csv_rows(write_report([_run(tmp_path / "run", "oracle", {"dense": [(True, False)]})]).csv)
     assert rows["dense"]["model_mb"] == ""
+
+
+def test_every_point_of_a_large_study_has_its_own_style():
+    styles = point_styles(25)
+    assert len(set(styles)) == 25
+    assert styles[10][0] == styles[0][0] and styles[10][1] != styles[0][1]

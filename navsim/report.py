@@ -193,8 +193,9 @@ def plot_distributions(rows: list[Row], path: Path) -> Path:
 
 
 def point_styles(count: int) -> list[tuple[tuple[float, float, float], str]]:
-    """A colour and a marker for each of `count` points, no two alike: the ten colours of `tab10`, then
-    the same colours with the next marker, so that an eleventh variant does not look like the first."""
+    """A colour and a marker for each of `count` points, no two alike up to 50: the ten colours of
+    `tab10`, then the same colours with the next marker, so that an eleventh variant does not look like
+    the first."""
     colours = plt.get_cmap("tab10").colors
     return [(colours[i % len(colours)], _MARKERS[(i // len(colours)) % len(_MARKERS)]) for i in range(count)]
 

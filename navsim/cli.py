@@ -27,14 +27,14 @@ def _rerun_mode(values: list[str]) -> str:
 
 
 def _progress_printer():
+    """A bar whose clock starts with the run, not at its first episode (else its first rate is absurd);
+    it shows itself only once an episode has finished, so a run refused at its start prints none."""
     from tqdm import tqdm
 
-    bar = None
+    bar = tqdm(unit="ep", dynamic_ncols=True, delay=1e-3)
 
     def update(p) -> None:
-        nonlocal bar
-        if bar is None:
-            bar = tqdm(total=p.total, unit="ep", dynamic_ncols=True)
+        bar.total = p.total
         bar.update(1)
         sr = "–" if math.isnan(p.success_rate) else f"{100 * p.success_rate:.0f}%"
         bar.set_postfix_str(f"SR {sr}, last {p.key} {p.status}")

@@ -1,12 +1,16 @@
 """The `navsim` command end to end, in process: eval -> report -> recordings; scenes view; bad input."""
 
 import csv
+import gc
 import json
+import re
+import time
+from types import SimpleNamespace
 
 import pytest
 
 import navsim  # noqa: F401  (headless GL before mujoco loads)
-from navsim.cli import build_parser, main
+from navsim.cli import _progress_printer, build_parser, main
 from navsim.report import REPORT_CSV, REPORT_MD
 from navsim.results import EPISODES_FILE, RECORDINGS_DIR, SUMMARY_FILE
 
@@ -51,3 +55,24 @@ def test_main_job_compares_the_reference_dense_pruned_and_glued_with_both_bounds
         "forward:dense",
     ]
     assert sorted(p.name for p in out.iterdir() if p.is_dir()) == ["forward", "oracle", "reference"]
+
+
+def _progress(done, total):
+    return SimpleNamespace(done=done, total=total, success_rate=0.5, key=f"dense/{done}", status="ok")
+
+
+def test_the_progress_rate_counts_from_the_start_of_the_run_not_its_first_episode(capsys):
+    update = _progress_printer()
+    time.sleep(0.3)  # workers starting: the first episode ends at least 0.3 s after the run began
+    update(_progress(1, 2))
+    update(_progress(2, 2))
+    err = capsys.readouterr().err
+    assert "2/2" in err
+    assert all(float(rate) < 10 for rate in re.findall(r"([0-9.]+)ep/s", err))
+
+
+def test_a_run_that_finishes_no_episode_prints_no_bar(capsys):
+    update = _progress_printer()
+    del update
+    gc.collect()
+    assert capsys.readouterr().err == ""

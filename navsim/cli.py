@@ -31,7 +31,7 @@ def _progress_printer():
     it shows itself only once an episode has finished, so a run refused at its start prints none."""
     from tqdm import tqdm
 
-    bar = tqdm(unit="ep", dynamic_ncols=True, delay=1e-3)
+    bar = tqdm(unit="ep", dynamic_ncols=True, delay=1e-3)  # any delay > 0 hides it until its first update
 
     def update(p) -> None:
         bar.total = p.total

@@ -68,7 +68,9 @@ def test_the_progress_rate_counts_from_the_start_of_the_run_not_its_first_episod
     update(_progress(2, 2))
     err = capsys.readouterr().err
     assert "2/2" in err
-    assert all(float(rate) < 10 for rate in re.findall(r"([0-9.]+)ep/s", err))
+    rates = [float(r) for r in re.findall(r"([0-9.]+)ep/s", err)]  # tqdm writes "s/ep" below 1 ep/s
+    assert rates or "s/ep" in err
+    assert all(rate < 10 for rate in rates)
 
 
 def test_a_run_that_finishes_no_episode_prints_no_bar(capsys):

@@ -23,8 +23,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from navsim import metrics  # noqa: E402
+from navsim import metrics, topdown  # noqa: E402
 from navsim.results import load_run, split_by_status  # noqa: E402
+from navsim.sources import DatasetSpec, load_episodes, load_scene  # noqa: E402
+from navsim.trace import EpisodeResult  # noqa: E402
 from navsim.variants import VARIANTS_DIR, is_dense  # noqa: E402
 
 REPORT_MD = "report.md"
@@ -57,6 +59,8 @@ class Row:
     errors: int
     per_episode: dict[str, dict[str, float]]  # episode id -> metric -> value
     model_mb: float | None = None  # the navigator model's accounted bytes (None: not a compressed model)
+    variant: str = "dense"
+    results: dict[str, EpisodeResult] | None = None  # episode id -> result, for the episode maps
 
 
 @dataclass(frozen=True)
@@ -64,6 +68,7 @@ class ReportFiles:
     markdown: Path
     csv: Path
     plots: tuple[Path, ...]
+    maps: tuple[Path, ...] = ()
 
 
 def _memory_mb(m: dict) -> float:
@@ -93,14 +98,16 @@ def load_rows(runs: list[Path]) -> list[Row]:
         model_mb = model_mb_by_variant(run)
         for variant in config["variants"]:
             ok, errors = split_by_status(r for r in records if r["variant"] == variant)
-            per_episode = {}
+            per_episode, results = {}, {}
             for r in ok:
                 m = dict(r["result"]["metrics"])
                 m["memory_mb"] = _memory_mb(m)
                 per_episode[r["episode_id"]] = m
+                if "trajectory" in r["result"]:
+                    results[r["episode_id"]] = EpisodeResult.from_json(r["result"])
             label = f"{config['navigator']}:{variant}" if len(navigators) > 1 else variant
             mb = model_mb.get("dense" if is_dense(variant) else variant)
-            rows.append(Row(label, len(ok), len(errors), per_episode, mb))
+            rows.append(Row(label, len(ok), len(errors), per_episode, mb, variant, results))
     return rows
 
 
@@ -153,6 +160,53 @@ def table(rows: list[Row], seed: int = 0) -> tuple[list[str], list[list[str]], l
             value[f"delta_{metric}_pairs"] = d.n
         values.append(value)
     return header, cells, values
+
+
+def row_kinds(rows: list[Row]) -> topdown.RowKinds:
+    """The first row is the baseline; pruned rows without a correction (whole-model ones first) and
+    corrected rows, read from their variant specs."""
+    from vla_bridge.compress import parse_variant
+    from vla_bridge.compress.spec import SelectionConfig
+
+    pruned, corrected = [], []
+    for row in rows[1:]:
+        config = parse_variant(row.variant)
+        if config.prune is not None:
+            target = corrected if config.correction is not None else pruned
+            target.append((config.selection != SelectionConfig(), row.label))
+    return topdown.RowKinds(
+        rows[0].label, tuple(label for _, label in sorted(pruned, key=lambda p: p[0])),
+        tuple(label for _, label in corrected),
+    )
+
+
+def episode_loader(run: Path):
+    """(grid, episode) by episode id, from the run's own dataset, for the maps."""
+    body, _ = load_run(run)
+    dataset = body["config"].get("dataset")
+
+    def load(episode_id: str):
+        if dataset is None:
+            raise ValueError(f"{run}: run.json names no dataset")
+        spec = DatasetSpec(**dataset)
+        episode = next((e for e in load_episodes(spec) if e.episode_id == episode_id), None)
+        if episode is None:
+            raise ValueError(f"episode {episode_id} is not in {spec}")
+        return load_scene(spec, episode.scene_id).grid, episode
+
+    return load
+
+
+def maps_markdown(maps: list[tuple[topdown.Selection, Path]], out: Path) -> list[str]:
+    if not maps:
+        return []
+    lines = ["", "## Episode maps", "",
+             "Floor plan from the scene's grid; dashed: the reference path; dotted circle: the goal; "
+             "squares: stops; crosses: collisions; red stars: falls.", ""]
+    for selection, path in maps:
+        lines += [f"**{selection.caption}** (episode {selection.episode_id})", "",
+                  f"![episode {selection.episode_id}]({path.relative_to(out).as_posix()})", ""]
+    return lines
 
 
 def markdown(header: list[str], cells: list[list[str]], runs: list[Path]) -> str:
@@ -237,8 +291,12 @@ def write_report(runs: list[str | Path], out: str | Path | None = None, seed: in
     out.mkdir(parents=True, exist_ok=True)
     rows = load_rows(runs)
     header, cells, values = table(rows, seed)
+    maps = []
+    if rows:
+        results = {row.label: row.results or {} for row in rows}
+        maps = topdown.write_maps(results, row_kinds(rows), episode_loader(runs[0]), out)
     md = out / REPORT_MD
-    md.write_text(markdown(header, cells, runs))
+    md.write_text(markdown(header, cells, runs) + "\n".join(maps_markdown(maps, out)))
     csv_path = out / REPORT_CSV
     with open(csv_path, "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(values[0]) if values else ["variant"])
@@ -248,4 +306,4 @@ def write_report(runs: list[str | Path], out: str | Path | None = None, seed: in
         plot_distributions(rows, out / PLOT_DISTRIBUTIONS),
         plot_success_vs_memory(rows, out / PLOT_MEMORY, seed),
     )
-    return ReportFiles(md, csv_path, plots)
+    return ReportFiles(md, csv_path, plots, tuple(path for _, path in maps))

@@ -70,6 +70,7 @@ def select_episodes(success: Mapping[str, Mapping[str, bool]], kinds: RowKinds) 
     broken = [e for e, ok in base.items() if ok and e in pruned and not pruned[e]]
     pick(CAPTION_PRUNED_FAILS, broken)
     if kinds.corrected:
+
         def recovered(e: str) -> bool:
             return any(success[c].get(e, False) for c in kinds.corrected)
 
@@ -99,8 +100,15 @@ def draw_map(grid, episode, results: Mapping[str, EpisodeResult], path: Path, ti
     """One episode's map: free floor light, obstacles dark; squares are stops, crosses collisions, red
     stars falls. The view holds the whole grid and whatever left it."""
     fig, ax = plt.subplots(figsize=(7.5, 6))
-    ax.imshow(np.where(grid.walkable, 0.95, 0.35), origin="lower", extent=_extent(grid), cmap="gray",
-              vmin=0, vmax=1, interpolation="nearest")
+    ax.imshow(
+        np.where(grid.walkable, 0.95, 0.35),
+        origin="lower",
+        extent=_extent(grid),
+        cmap="gray",
+        vmin=0,
+        vmax=1,
+        interpolation="nearest",
+    )
     reference = np.asarray(episode.reference_path, dtype=float)[:, :2]
     ax.plot(reference[:, 0], reference[:, 1], "--", color="black", lw=2, label="reference path")
     goal = np.asarray(episode.goal.position, dtype=float)[:2]

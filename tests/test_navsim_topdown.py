@@ -48,20 +48,40 @@ def test_without_compressed_rows_a_success_and_a_failure_are_shown():
 
 
 def _metrics(success: bool, unsafe: bool) -> dict:
-    return {"success": success, "oracle_success": success, "unsafe": unsafe, "collided": unsafe, "fell": False,
-            "spl": float(success), "ndtw": 0.5, "path_length_m": 3.0, "distance_to_goal_m": 1.0,
-            "collisions": int(unsafe), "invalid_actions": 0, "peak_rss_mb": 900.0, "peak_gpu_mb": None}  # fmt: skip
+    return {
+        "success": success,
+        "oracle_success": success,
+        "unsafe": unsafe,
+        "collided": unsafe,
+        "fell": False,
+        "spl": float(success),
+        "ndtw": 0.5,
+        "path_length_m": 3.0,
+        "distance_to_goal_m": 1.0,
+        "collisions": int(unsafe),
+        "invalid_actions": 0,
+        "peak_rss_mb": 900.0,
+        "peak_gpu_mb": None,
+    }
 
 
 def _result(ep, xy, *, success, collisions=(), fall_at_s=None):
     trajectory = [(0.2 * i, float(x), float(y), 0.3, 0.0) for i, (x, y) in enumerate(xy)]
-    events = [CollisionEvent(1.0, 50, "FL_calf", "wall_0", "wall_0", "wall", 20.0, (*c, 0.2)) for c in collisions]
+    events = [
+        CollisionEvent(1.0, 50, "FL_calf", "wall_0", "wall_0", "wall", 20.0, (*c, 0.2)) for c in collisions
+    ]
     fall = FallEvent(fall_at_s, 100, "tilt", 0.1, 1.2) if fall_at_s is not None else None
     return EpisodeResult(
-        episode_id=ep.episode_id, scene_id=ep.scene_id, metrics=_metrics(success, bool(collisions)),
-        end_reason=END_STOP if success else END_MAX_STEPS, trajectory=trajectory, actions=[],
-        collisions=events, fall=fall, timings={},
-    )  # fmt: skip
+        episode_id=ep.episode_id,
+        scene_id=ep.scene_id,
+        metrics=_metrics(success, bool(collisions)),
+        end_reason=END_STOP if success else END_MAX_STEPS,
+        trajectory=trajectory,
+        actions=[],
+        collisions=events,
+        fall=fall,
+        timings={},
+    )
 
 
 def _pixels_near(image: np.ndarray, rgb: tuple[int, int, int], tolerance: int = 12) -> int:
@@ -74,7 +94,9 @@ def test_a_map_draws_the_floor_plan_each_trajectory_and_the_fall(tmp_path):
     line = np.stack([np.linspace(-2.0, 2.0, 30), np.zeros(30)], axis=1)
     results = {
         "dense": _result(ep, line, success=True),
-        "wanda-2:4": _result(ep, line[:15] + [0.0, 1.0], success=False, collisions=[(-0.5, 1.0)], fall_at_s=2.8),
+        "wanda-2:4": _result(
+            ep, line[:15] + [0.0, 1.0], success=False, collisions=[(-0.5, 1.0)], fall_at_s=2.8
+        ),
     }
     path = draw_map(scene.grid, ep, results, tmp_path / "map.png", "a test episode")
     image = np.asarray(Image.open(path).convert("RGB"))
@@ -94,8 +116,15 @@ def test_the_report_of_a_run_on_the_builtin_dataset_writes_and_links_its_maps(tm
         for ep, ok in zip(episodes, outcomes, strict=True):
             path = np.asarray(ep.reference_path)[:, :2]
             result = _result(ep, path if ok else path[:2], success=ok)
-            store.append({"key": episode_key(variant, ep.episode_id), "variant": variant,
-                          "episode_id": ep.episode_id, "status": STATUS_OK, "result": result.to_json()})
+            store.append(
+                {
+                    "key": episode_key(variant, ep.episode_id),
+                    "variant": variant,
+                    "episode_id": ep.episode_id,
+                    "status": STATUS_OK,
+                    "result": result.to_json(),
+                }
+            )
     files = write_report([tmp_path / "run"])
     assert [p.name for p in files.maps] == [f"episode_{episodes[0].episode_id}.png"]
     assert files.maps[0].parent == tmp_path / "run" / MAPS_DIR

@@ -28,6 +28,8 @@ from scenes.vlnce import RejectedEpisode, read_episodes, resolve_scene_path
 CACHE_ENV = "LEGNAV_CACHE"
 BUILTIN_SPLITS = ("val_seen", "val_unseen")
 MESH_SUFFIXES = (".glb", ".gltf", ".obj", ".ply")
+USD_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
+SCENE_SUFFIXES = MESH_SUFFIXES + USD_SUFFIXES
 
 _SCENES: dict[tuple[str, str], Scene] = {}
 
@@ -63,24 +65,47 @@ def _builtin_loader() -> tuple[Callable[[str], Scene], str]:
     return (lambda sid: builtin_scene(sid, cache)), f"builtin:{cache}"
 
 
+def find_scene_file(scene_root: str | Path, scene_id: str) -> Path:
+    """The scene file of an id: the id as a path under the root if that file exists; else the same
+    path with a USD suffix; else `<stem>/<stem>.usd` (NaVILA-Bench's matterport_usd layout, where
+    the id `mp3d/<scene>/<scene>.glb` names `<scene>/<scene>.usd`), each USD suffix in the order of
+    USD_SUFFIXES. Without any, the id's own path (which then does not exist)."""
+    exact = resolve_scene_path(scene_root, scene_id)
+    stem = Path(scene_id).stem
+    base = scene_id[: len(scene_id) - len(Path(scene_id).suffix)]
+    for rel in (base, f"{stem}/{stem}"):
+        for suffix in USD_SUFFIXES if not exact.is_file() else ():
+            candidate = resolve_scene_path(scene_root, rel + suffix)
+            if candidate.is_file():
+                return candidate
+    return exact
+
+
+def load_scene_file(path: Path, scene_id: str | None = None, cache_dir: Path | None = None) -> Scene:
+    """A mesh or USD scene file as a Scene, converted once into the cache."""
+    if path.suffix.lower() in USD_SUFFIXES:
+        from scenes.usd_scene import load_usd_scene
+
+        return load_usd_scene(path, scene_id=scene_id, cache_dir=cache_dir)
+    from scenes.mesh_scene import load_mesh_scene
+
+    return load_mesh_scene(path, scene_id=scene_id, cache_dir=cache_dir)
+
+
 def _mesh_loader(scene_root: Path) -> tuple[Callable[[str], str | None], Callable[[str], Scene], str]:
     def check(scene_id: str) -> str | None:
         try:
-            path = resolve_scene_path(scene_root, scene_id)
+            path = find_scene_file(scene_root, scene_id)
         except ValueError as e:
             return str(e)
-        if path.suffix.lower() not in MESH_SUFFIXES:
-            return f"unknown scene {scene_id!r}: not a mesh file ({', '.join(MESH_SUFFIXES)})"
+        if path.suffix.lower() not in SCENE_SUFFIXES:
+            return f"unknown scene {scene_id!r}: not a scene file ({', '.join(SCENE_SUFFIXES)})"
         if not path.is_file():
             return f"unknown scene {scene_id!r}: no such file under {scene_root}"
         return None
 
     def load(scene_id: str) -> Scene:
-        from scenes.mesh_scene import load_mesh_scene
-
-        return load_mesh_scene(
-            resolve_scene_path(scene_root, scene_id), scene_id=scene_id, cache_dir=cache_root()
-        )
+        return load_scene_file(find_scene_file(scene_root, scene_id), scene_id, cache_root())
 
     return check, load, f"mesh:{Path(scene_root).resolve()}"
 

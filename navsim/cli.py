@@ -150,9 +150,14 @@ def _scene_view(args) -> int:
 
     from navsim.recorder import APPLICATION_ID, log_static_scene
     from navsim.sources import load_scene
+    from scenes.commands import is_scene_file
+    from scenes.dataset import cache_root, load_scene_file
 
     dataset = DatasetSpec(args.dataset, args.split, args.scenes_dir, args.convention)
-    scene = load_scene(dataset, args.scene_id)
+    if is_scene_file(args.scene_id):  # a mesh or USD file named directly
+        scene = load_scene_file(Path(args.scene_id), cache_dir=cache_root())
+    else:
+        scene = load_scene(dataset, args.scene_id)
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=f"scene:{args.scene_id}")
     if args.save:
         rec.save(args.save)
@@ -290,7 +295,7 @@ def build_parser() -> argparse.ArgumentParser:
                        ("view", "show one scene and its navigation grid in rerun")):  # fmt: skip
         p = sc_sub.add_parser(name, help=text)
         if name == "view":
-            p.add_argument("scene_id")
+            p.add_argument("scene_id", help="a scene id of the dataset, or a mesh or USD file")
             p.add_argument("--save", default=None, help="write an .rrd file instead of spawning a viewer")
             p.add_argument("--split", default="val_unseen")
         if name == "build":

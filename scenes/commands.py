@@ -8,13 +8,26 @@ from pathlib import Path
 
 import numpy as np
 
-from scenes.dataset import BUILTIN_SPLITS, Dataset, cache_root, load_dataset
+from scenes.dataset import (
+    BUILTIN_SPLITS,
+    SCENE_SUFFIXES,
+    USD_SUFFIXES,
+    Dataset,
+    cache_root,
+    load_dataset,
+    load_scene_file,
+)
 from scenes.navgrid import path_length_m
 from scenes.vlnce import RejectedEpisode
 
 
 def build(dataset: str | Path = "builtin", splits: Sequence[str] = BUILTIN_SPLITS, **load_kw) -> str:
-    """Build (or find in the cache) every scene of the given splits; one summary line per split."""
+    """Build (or find in the cache) every scene of the given splits, or one scene file; one summary
+    line per split."""
+    if is_scene_file(dataset):
+        t0 = time.perf_counter()
+        load_scene_file(Path(dataset), cache_dir=cache_root())
+        return f"{dataset}: built in {time.perf_counter() - t0:.1f} s\nscene cache: {cache_root()}"
     lines = []
     for split in splits:
         t0 = time.perf_counter()
@@ -28,6 +41,33 @@ def build(dataset: str | Path = "builtin", splits: Sequence[str] = BUILTIN_SPLIT
         )
         lines += [f"  rejected: {r}" for r in ds.rejected]
     lines.append(f"scene cache: {cache_root()}")
+    return "\n".join(lines)
+
+
+def is_scene_file(arg: str | Path) -> bool:
+    """A mesh or USD file given where a dataset is expected (scenes info/build/view take either)."""
+    path = Path(arg)
+    return path.suffix.lower() in SCENE_SUFFIXES and path.is_file()
+
+
+def describe_scene_file(path: str | Path) -> str:
+    """What a scene file becomes: floor, extent, walkable cells, collision boxes (and a stage's units)."""
+    path = Path(path)
+    scene = load_scene_file(path, cache_dir=cache_root())
+    (x0, y0), (x1, y1) = scene.bounds_xy
+    solid = [o for o in scene.structure if o.category != "floor"]
+    lines = [
+        f"{path}",
+        f"  floor height: {scene.floor_height_m:.3f} m   extent: {x1 - x0:.2f} x {y1 - y0:.2f} m",
+        f"  walkable cells: {int(scene.grid.free.sum())} of {scene.grid.resolution_m:.2f} m",
+        f"  collision boxes: {len(solid)} ({sum(o.category == 'wall' for o in solid)} walls),"
+        f" floor boxes: {len(scene.walkable_geom_names)}",
+    ]
+    if path.suffix.lower() in USD_SUFFIXES:
+        from scenes.usd_scene import UsdOptions, open_stage, stage_frame
+
+        mpu, up = stage_frame(open_stage(path), UsdOptions())
+        lines.append(f"  stage: metersPerUnit {mpu:g}, upAxis {up.upper()}")
     return "\n".join(lines)
 
 
@@ -57,7 +97,9 @@ def _sorted(rejected: Sequence[RejectedEpisode]) -> list[RejectedEpisode]:
 
 def info(dataset_or_file: str | Path = "builtin", **load_kw) -> str:
     """Counts, path length statistics and rejected episodes of the built-in dataset (every split
-    shipped) or of one VLN-CE file (load_kw: scene_root, convention)."""
+    shipped), of one VLN-CE file (load_kw: scene_root, convention), or of one scene file."""
+    if is_scene_file(dataset_or_file):
+        return describe_scene_file(dataset_or_file)
     if str(dataset_or_file) == "builtin":
         return "\n".join(describe(load_dataset("builtin", s)) for s in BUILTIN_SPLITS)
     return describe(load_dataset(dataset_or_file, **load_kw))

@@ -124,11 +124,16 @@ def open_stage(path: str | Path) -> Usd.Stage:
 
 def stage_frame(stage: Usd.Stage, options: UsdOptions) -> tuple[float, str]:
     """(metres per unit, up axis) of the stage, the options winning where given."""
-    for key, given, fallback in (("metersPerUnit", options.meters_per_unit, "0.01 (centimetres)"),
-                                 ("upAxis", options.up_axis, "'Y'")):  # fmt: skip
+    for key, given, fallback in (
+        ("metersPerUnit", options.meters_per_unit, "0.01 (centimetres)"),
+        ("upAxis", options.up_axis, "'Y'"),
+    ):
         if given is None and not stage.HasAuthoredMetadata(key):
-            warnings.warn(f"{stage.GetRootLayer().realPath}: the stage does not author {key}; USD's fallback"
-                          f" {fallback} applies (override it when loading)", stacklevel=3)  # fmt: skip
+            warnings.warn(
+                f"{stage.GetRootLayer().realPath}: the stage does not author {key}; USD's fallback"
+                f" {fallback} applies (override it when loading)",
+                stacklevel=3,
+            )
     mpu = options.meters_per_unit or UsdGeom.GetStageMetersPerUnit(stage)
     up = (options.up_axis or str(UsdGeom.GetStageUpAxis(stage))).lower()
     if up not in ("y", "z"):
@@ -173,7 +178,9 @@ def read_mesh(path: Path, prim: Usd.Prim, uv_primvar: str | None) -> LocalMesh:
     if (counts < 3).any():
         raise UsdSceneError(f"{where}: faceVertexCounts has faces of fewer than 3 vertices")
     if counts.sum() != len(indices):
-        raise UsdSceneError(f"{where}: faceVertexCounts sum to {counts.sum()}, faceVertexIndices has {len(indices)}")
+        raise UsdSceneError(
+            f"{where}: faceVertexCounts sum to {counts.sum()}, faceVertexIndices has {len(indices)}"
+        )
     if len(indices) and (indices.min() < 0 or indices.max() >= len(points)):
         raise UsdSceneError(f"{where}: faceVertexIndices point outside its {len(points)} points")
     corners = fan_triangles(counts)
@@ -215,15 +222,19 @@ def read_gprim(path: Path, prim: Usd.Prim) -> LocalMesh:
     if kind == "Cube":
         shape = trimesh.creation.box(extents=[float(get("size"))] * 3)
     elif kind == "Sphere":
-        shape = trimesh.creation.uv_sphere(radius=float(get("radius")), count=[_ROUND_SEGMENTS // 2, _ROUND_SEGMENTS])
+        shape = trimesh.creation.uv_sphere(
+            radius=float(get("radius")), count=[_ROUND_SEGMENTS // 2, _ROUND_SEGMENTS]
+        )
     elif kind == "Cylinder":
-        shape = trimesh.creation.cylinder(radius=float(get("radius")), height=float(get("height")),
-                                          sections=_ROUND_SEGMENTS)  # fmt: skip
+        shape = trimesh.creation.cylinder(
+            radius=float(get("radius")), height=float(get("height")), sections=_ROUND_SEGMENTS
+        )
         shape.apply_transform(_axis_rotation(str(get("axis"))))
     elif kind == "Capsule":
         height = float(get("height"))
-        shape = trimesh.creation.capsule(height=height, radius=float(get("radius")),
-                                         count=[_ROUND_SEGMENTS, _ROUND_SEGMENTS])  # fmt: skip
+        shape = trimesh.creation.capsule(
+            height=height, radius=float(get("radius")), count=[_ROUND_SEGMENTS, _ROUND_SEGMENTS]
+        )
         shape.apply_translation(-(shape.bounds[0] + shape.bounds[1]) / 2)
         shape.apply_transform(_axis_rotation(str(get("axis"))))
     else:
@@ -358,7 +369,9 @@ class _Reader:
         if len(xforms) != len(indices):
             raise UsdSceneError(f"{_where(self.path, prim)}: positions and protoIndices differ in length")
         if not np.isfinite(xforms).all():
-            raise UsdSceneError(f"{_where(self.path, prim)}: instance transforms contain NaN or infinite values")
+            raise UsdSceneError(
+                f"{_where(self.path, prim)}: instance transforms contain NaN or infinite values"
+            )
         mask = list(pi.ComputeMaskAtTime(_TIME)) or [True] * len(indices)
         instancer_world = self.world(prim)
         for k, (proto_index, xf) in enumerate(zip(indices, xforms, strict=True)):
@@ -421,8 +434,9 @@ def _load_texture(path: Path, resolved: str, cache: dict[str, Image.Image | None
             except (OSError, ValueError):
                 image = None
         if image is None:
-            warnings.warn(f"{path}: texture {resolved!r} is missing or unreadable; using a flat colour",
-                          stacklevel=3)  # fmt: skip
+            warnings.warn(
+                f"{path}: texture {resolved!r} is missing or unreadable; using a flat colour", stacklevel=3
+            )
         cache[resolved] = image
     return cache[resolved]
 

@@ -10,7 +10,8 @@ What is read: every UsdGeom.Mesh and the gprims Cube, Sphere, Cylinder, Capsule 
 world transforms (xform ops, references, payloads, instanceable prims, point instancers). Invisible
 prims and purposes other than those asked for (default and render) are skipped. Polygons are
 fan-triangulated, as Hydra does; meshes with holes are refused. Colour comes from a bound
-UsdPreviewSurface (diffuseColor, or its UsdUVTexture) else from displayColor. Reading a stage runs no
+UsdPreviewSurface (diffuseColor, or its UsdUVTexture) or MDL surface (OmniPBR's diffuse inputs),
+else from displayColor. Reading a stage runs no
 code from it: USD layers are data, and no plugin is loaded on a file's behalf.
 """
 
@@ -285,33 +286,51 @@ def _primvar_colour(prim: Usd.Prim) -> tuple[float, float, float, float] | None:
     return (*map(float, rgb), float(np.mean(alpha)) if len(alpha) else 1.0)
 
 
-def surface_of(prim: Usd.Prim) -> Surface:
-    """A bound UsdPreviewSurface's diffuse colour or texture; else displayColor; else grey."""
-    fallback = _primvar_colour(prim)
-    base = Surface(rgba=fallback or DEFAULT_RGBA)
-    material, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
-    if not material:
-        return base
-    shader, _, _ = material.ComputeSurfaceSource()
-    if not shader or shader.GetIdAttr().Get() != "UsdPreviewSurface":
-        return base
+def _texture_surface(asset, alpha: float, uv_name: str = "st") -> Surface | None:
+    if not isinstance(asset, Sdf.AssetPath) or not asset.path:
+        return None
+    return Surface(rgba=(1.0, 1.0, 1.0, alpha), texture=asset.resolvedPath or asset.path, uv_primvar=uv_name)
+
+
+def _preview_surface(shader: UsdShade.Shader) -> Surface | None:
+    """UsdPreviewSurface: diffuseColor, or the UsdUVTexture (and its uv primvar) feeding it."""
     opacity = _input_value(shader, "opacity")
     alpha = float(opacity) if isinstance(opacity, float) else 1.0
     diffuse = _input_value(shader, "diffuseColor")
     if isinstance(diffuse, tuple):
         texture, _ = diffuse
-        if texture.GetIdAttr().Get() == "UsdUVTexture":
-            asset = _input_value(texture, "file")
-            uv_name = "st"
-            st = _input_value(texture, "st")
-            if isinstance(st, tuple) and st[0].GetInput("varname"):
-                uv_name = str(st[0].GetInput("varname").Get() or "st")
-            if isinstance(asset, Sdf.AssetPath):
-                resolved = asset.resolvedPath or asset.path
-                return Surface(rgba=(1.0, 1.0, 1.0, alpha), texture=resolved, uv_primvar=uv_name)
+        if texture.GetIdAttr().Get() != "UsdUVTexture":
+            return None
+        st = _input_value(texture, "st")
+        reader_input = st[0].GetInput("varname") if isinstance(st, tuple) else None
+        uv_name = str(reader_input.Get() or "st") if reader_input else "st"
+        return _texture_surface(_input_value(texture, "file"), alpha, uv_name)
+    return Surface(rgba=(*(float(c) for c in diffuse), alpha)) if diffuse is not None else None
+
+
+def _mdl_surface(shader: UsdShade.Shader) -> Surface | None:
+    """Omniverse's OmniPBR-style MDL shaders (what Isaac's converters write): diffuse_texture, else
+    diffuse_color_constant."""
+    texture = _texture_surface(_input_value(shader, "diffuse_texture"), 1.0)
+    if texture is not None:
+        return texture
+    colour = _input_value(shader, "diffuse_color_constant")
+    return Surface(rgba=(*(float(c) for c in colour), 1.0)) if colour is not None else None
+
+
+def surface_of(prim: Usd.Prim) -> Surface:
+    """The bound material's diffuse colour or texture (UsdPreviewSurface, else an MDL surface);
+    else displayColor; else grey."""
+    base = Surface(rgba=_primvar_colour(prim) or DEFAULT_RGBA)
+    material, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
+    if not material:
         return base
-    if diffuse is not None:
-        return Surface(rgba=(*(float(c) for c in diffuse), alpha))
+    shader, _, _ = material.ComputeSurfaceSource()
+    if shader and shader.GetIdAttr().Get() == "UsdPreviewSurface":
+        return _preview_surface(shader) or base
+    shader, _, _ = material.ComputeSurfaceSource("mdl")
+    if shader:
+        return _mdl_surface(shader) or base
     return base
 
 

@@ -5,7 +5,7 @@ import warnings
 import numpy as np
 import pytest
 from PIL import Image
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, UsdUtils
 
 from scenes.dataset import find_scene_file, load_dataset
 from scenes.episode import Episode, Goal
@@ -213,6 +213,13 @@ def _textured_stage(path, texture_name):
     paint.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.5, 1.0))
     plain.CreateSurfaceOutput().ConnectToSource(paint.ConnectableAPI(), "surface")
     UsdShade.MaterialBindingAPI.Apply(wall.GetPrim()).Bind(plain)
+    door = add_mesh(stage, "/World/door", [(0, 1, 0), (1, 1, 0), (1, 1, 2), (0, 1, 2)], [[0, 1, 2, 3]])
+    omni = UsdShade.Material.Define(stage, "/Looks/omni")
+    mdl = UsdShade.Shader.Define(stage, "/Looks/omni/Shader")
+    mdl.SetSourceAsset(Sdf.AssetPath("OmniPBR.mdl"), "mdl")
+    mdl.CreateInput("diffuse_color_constant", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(1.0, 0.5, 0.0))
+    omni.CreateSurfaceOutput("mdl").ConnectToSource(mdl.ConnectableAPI(), "out")
+    UsdShade.MaterialBindingAPI.Apply(door.GetPrim()).Bind(omni)
     stage.Save()
 
 
@@ -225,8 +232,17 @@ def test_preview_surface_texture_and_diffuse_colour_reach_the_mujoco_model(tmp_p
     assert floor.visual.material.baseColorTexture.getpixel((0, 0))[:3] == (10, 200, 30)
     assert floor.visual.uv.shape == (len(floor.vertices), 2)
     assert (0, 128, 255) in by_colour  # the wall's diffuseColor
+    assert (255, 128, 0) in by_colour  # the door's MDL diffuse_color_constant
     model = load_usd_scene(path, cache_dir=tmp_path / "cache").make_spec().compile()
     assert model.ntex >= 1 and model.nmat >= 1
+    usdz = tmp_path / "packaged.usdz"  # the texture travels inside the package
+    (tmp_path / "OmniPBR.mdl").write_text("mdl 1.4;\n")  # packaging wants every asset the stage names
+    assert UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(path)), str(usdz))
+    (tmp_path / "tiles.png").unlink()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        packaged = read_stage(usdz).geometry.values()
+    assert any(g.visual.material.baseColorTexture is not None for g in packaged)
 
 
 def test_a_missing_texture_is_a_warning_naming_its_path(tmp_path):

@@ -77,6 +77,7 @@ class LocalMesh:
     vertices: np.ndarray  # (N, 3)
     faces: np.ndarray  # (T, 3) counter-clockwise seen from outside
     uv: np.ndarray | None = None  # (N, 2)
+    polygon: np.ndarray | None = None  # (T,) the authored face each triangle comes from (meshes)
 
 
 @dataclass
@@ -187,10 +188,11 @@ def read_mesh(path: Path, prim: Usd.Prim, uv_primvar: str | None) -> LocalMesh:
     corners = fan_triangles(counts)
     if str(mesh.GetOrientationAttr().Get()) == UsdGeom.Tokens.leftHanded:
         corners = corners[:, ::-1]
+    polygon = np.repeat(np.arange(len(counts)), counts - 2)
     uv = _read_uv(mesh, uv_primvar, len(points), len(indices)) if uv_primvar else None
     if uv is not None and len(uv) == len(indices):  # face-varying: one vertex per face corner
-        return LocalMesh(points[indices], corners, uv)
-    return LocalMesh(points, indices[corners], uv)
+        return LocalMesh(points[indices], corners, uv, polygon)
+    return LocalMesh(points, indices[corners], uv, polygon)
 
 
 def _read_uv(mesh: UsdGeom.Mesh, name: str, n_points: int, n_corners: int) -> np.ndarray | None:
@@ -318,6 +320,23 @@ def _mdl_surface(shader: UsdShade.Shader) -> Surface | None:
     return Surface(rgba=(*(float(c) for c in colour), 1.0)) if colour is not None else None
 
 
+def surfaces_of(prim: Usd.Prim) -> list[tuple[Surface, np.ndarray | None]]:
+    """(surface, authored face indices or None for all) of a prim: a mesh's material GeomSubsets
+    each with theirs, the faces no subset claims with the mesh's own."""
+    own = surface_of(prim)
+    subsets = UsdShade.MaterialBindingAPI(prim).GetMaterialBindSubsets() if prim.IsA(UsdGeom.Mesh) else []
+    if not subsets:
+        return [(own, None)]
+    out, claimed = [], []
+    for subset in subsets:
+        faces = np.asarray(subset.GetIndicesAttr().Get(_TIME) or [], dtype=np.int64)
+        out.append((surface_of(subset.GetPrim()), faces))
+        claimed.append(faces)
+    n_faces = len(UsdGeom.Mesh(prim).GetFaceVertexCountsAttr().Get(_TIME) or [])
+    rest = np.setdiff1d(np.arange(n_faces), np.concatenate(claimed))
+    return [*out, (own, rest)] if len(rest) else out
+
+
 def surface_of(prim: Usd.Prim) -> Surface:
     """The bound material's diffuse colour or texture (UsdPreviewSurface, else an MDL surface);
     else displayColor; else grey."""
@@ -376,7 +395,11 @@ class _Reader:
 
     def instancer(self, prim: Usd.Prim, correction: np.ndarray) -> None:
         pi = UsdGeom.PointInstancer(prim)
-        protos = [self.stage.GetPrimAtPath(p) for p in pi.GetPrototypesRel().GetForwardedTargets()]
+        targets = pi.GetPrototypesRel().GetForwardedTargets()
+        protos = [self.stage.GetPrimAtPath(p) for p in targets]
+        for target, proto in zip(targets, protos, strict=True):
+            if not proto:
+                raise UsdSceneError(f"{_where(self.path, prim)}: prototype {target} does not exist")
         indices = _array(pi.GetProtoIndicesAttr(), np.int64)
         if len(indices) and (indices.min() < 0 or indices.max() >= len(protos)):
             raise UsdSceneError(f"{_where(self.path, prim)}: protoIndices name prototypes it does not have")
@@ -394,35 +417,44 @@ class _Reader:
         mask = list(pi.ComputeMaskAtTime(_TIME)) or [True] * len(indices)
         instancer_world = self.world(prim)
         for k, (proto_index, xf) in enumerate(zip(indices, xforms, strict=True)):
-            proto = protos[proto_index]
-            if not mask[k] or not proto:
-                continue
-            to_proto = np.linalg.inv(self.world(proto))
-            self.collect(proto, to_proto @ xf @ instancer_world @ correction)
+            if mask[k]:
+                proto = protos[proto_index]
+                to_proto = np.linalg.inv(self.world(proto))
+                self.collect(proto, to_proto @ xf @ instancer_world @ correction)
 
     def world(self, prim: Usd.Prim) -> np.ndarray:
         return np.asarray(self.xforms.GetLocalToWorldTransform(prim), dtype=float)
 
     def add(self, prim: Usd.Prim, correction: np.ndarray) -> None:
-        surface = surface_of(prim)
+        surfaces = surfaces_of(prim)
+        uv_name = next((sf.uv_primvar for sf, _ in surfaces if sf.texture), None)
         key_prim = prim.GetPrimInPrototype() if prim.IsInstanceProxy() else prim
-        key = (str(key_prim.GetPath()), surface.texture and surface.uv_primvar)
+        key = (str(key_prim.GetPath()), uv_name)
         if key not in self.local:
             if prim.IsA(UsdGeom.Mesh):
-                self.local[key] = read_mesh(self.path, prim, surface.texture and surface.uv_primvar)
+                self.local[key] = read_mesh(self.path, prim, uv_name)
             else:
                 self.local[key] = read_gprim(self.path, prim)
         mesh = self.local[key]
-        if len(mesh.faces) == 0:
-            return
         m = self.world(prim) @ correction @ self.to_world
         vertices = mesh.vertices @ m[:3, :3] + m[3, :3]
         faces = mesh.faces[:, ::-1] if np.linalg.det(m[:3, :3]) < 0 else mesh.faces
-        uv = mesh.uv
-        if surface.texture and uv is None:
-            surface = Surface(rgba=_primvar_colour(prim) or DEFAULT_RGBA)
-        self.groups.setdefault(surface, _Group(surface)).add(vertices, faces, uv)
+        for surface, polygons in surfaces:
+            part = faces if polygons is None else faces[np.isin(mesh.polygon, polygons)]
+            if len(part) == 0:
+                continue
+            if surface.texture and mesh.uv is None:
+                surface = Surface(rgba=_primvar_colour(prim) or DEFAULT_RGBA)
+            if polygons is None:
+                self.group(surface).add(vertices, part, mesh.uv)
+                continue
+            used, local_faces = np.unique(part, return_inverse=True)
+            uv = mesh.uv[used] if mesh.uv is not None else None
+            self.group(surface).add(vertices[used], local_faces.reshape(-1, 3), uv)
         self.n_prims += 1
+
+    def group(self, surface: Surface) -> _Group:
+        return self.groups.setdefault(surface, _Group(surface))
 
 
 def read_stage(path: str | Path, options: UsdOptions | None = None) -> trimesh.Scene:

@@ -245,6 +245,33 @@ def test_preview_surface_texture_and_diffuse_colour_reach_the_mujoco_model(tmp_p
     assert any(g.visual.material.baseColorTexture is not None for g in packaged)
 
 
+def _colour_material(stage, path, rgb):
+    material = UsdShade.Material.Define(stage, path)
+    shader = UsdShade.Shader.Define(stage, f"{path}/surface")
+    shader.CreateIdAttr("UsdPreviewSurface")
+    shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*rgb))
+    material.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
+    return material
+
+
+def test_material_subsets_colour_their_faces(tmp_path):
+    path = tmp_path / "subsets.usda"
+    stage = new_stage(path)
+    mesh = add_mesh(stage, "/World/cube", CUBE_POINTS, CUBE_QUADS)
+    mesh.CreateDisplayColorAttr([Gf.Vec3f(0.0, 0.0, 1.0)])
+    binding = UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim())
+    for name, faces, rgb in (("bottom", [0], (1, 0, 0)), ("sides", [2, 3, 4], (0, 1, 0))):
+        subset = binding.CreateMaterialBindSubset(name, [*faces])
+        UsdShade.MaterialBindingAPI.Apply(subset.GetPrim()).Bind(
+            _colour_material(stage, f"/Looks/{name}", rgb)
+        )
+    stage.Save()
+    faces = {
+        tuple(g.visual.material.baseColorFactor[:3]): len(g.faces) for g in read_stage(path).geometry.values()
+    }
+    assert faces == {(255, 0, 0): 2, (0, 255, 0): 6, (0, 0, 255): 4}
+
+
 def test_a_missing_texture_is_a_warning_naming_its_path(tmp_path):
     path = tmp_path / "textured.usda"
     _textured_stage(path, "textures/nowhere.png")
@@ -273,6 +300,18 @@ def test_malformed_stages_are_refused_naming_file_and_prim(tmp_path):
     stage.Save()
     with pytest.raises(UsdSceneError, match=r"holes.usda: prim /World/holed: .*holes"):
         read_stage(holes)
+    lost = tmp_path / "lost_proto.usda"
+    stage = new_stage(lost)
+    add_floor(stage)
+    pi = UsdGeom.PointInstancer.Define(stage, "/World/chairs")
+    pi.CreatePrototypesRel().SetTargets([Sdf.Path("/World/chairs/protos/chair")])
+    pi.CreateProtoIndicesAttr([0])
+    pi.CreatePositionsAttr([Gf.Vec3f(1, 1, 0)])
+    stage.Save()
+    with pytest.raises(
+        UsdSceneError, match=r"lost_proto.usda: prim /World/chairs: prototype .*chair does not"
+    ):
+        read_stage(lost)
     empty = tmp_path / "empty.usda"
     stage = new_stage(empty)
     UsdGeom.Xform.Define(stage, "/World")

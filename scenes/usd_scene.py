@@ -415,12 +415,11 @@ class _Reader:
                 f"{_where(self.path, prim)}: instance transforms contain NaN or infinite values"
             )
         mask = list(pi.ComputeMaskAtTime(_TIME)) or [True] * len(indices)
-        instancer_world = self.world(prim)
+        to_protos = [np.linalg.inv(self.world(p)) for p in protos]
+        after = self.world(prim) @ correction
         for k, (proto_index, xf) in enumerate(zip(indices, xforms, strict=True)):
             if mask[k]:
-                proto = protos[proto_index]
-                to_proto = np.linalg.inv(self.world(proto))
-                self.collect(proto, to_proto @ xf @ instancer_world @ correction)
+                self.collect(protos[proto_index], to_protos[proto_index] @ xf @ after)
 
     def world(self, prim: Usd.Prim) -> np.ndarray:
         return np.asarray(self.xforms.GetLocalToWorldTransform(prim), dtype=float)

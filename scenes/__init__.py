@@ -12,6 +12,8 @@ _EXPORTS = {
     "Dataset": "scenes.dataset",
     "load_dataset": "scenes.dataset",
     "build_train_split": "scenes.dataset",
+    "load_mesh_scene": "scenes.mesh_scene",
+    "InputError": "scenes.errors",
     "NavGrid": "scenes.navgrid",
     "GeodesicField": "scenes.navgrid",
     "SemanticObject": "scenes.semantic",

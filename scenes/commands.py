@@ -14,16 +14,18 @@ from scenes.vlnce import RejectedEpisode
 
 
 def build(dataset: str | Path = "builtin", splits: Sequence[str] = BUILTIN_SPLITS, **load_kw) -> str:
-    """Build (or find in the cache) every scene of the given splits; one summary line per split."""
+    """Build (or find in the cache) every scene of the given splits (of a VLN-CE file: its own);
+    one summary line per split."""
     lines = []
-    for split in splits:
+    for split in splits if str(dataset) == "builtin" else ("",):
         t0 = time.perf_counter()
-        ds = load_dataset(dataset, split, **load_kw)
+        ds = load_dataset(dataset, split or "val_unseen", **load_kw)
         for scene_id in ds.scene_ids:
             ds.scene(scene_id)
         dt = time.perf_counter() - t0
+        label = f"{ds.name}/{split}" if split else ds.name
         lines.append(
-            f"{ds.name}/{split}: {len(ds.episodes)} episodes, {len(ds.scene_ids)} scenes built in {dt:.1f} s,"
+            f"{label}: {len(ds.episodes)} episodes, {len(ds.scene_ids)} scenes built in {dt:.1f} s,"
             f" {len(ds.rejected)} rejected"
         )
         lines += [f"  rejected: {r}" for r in ds.rejected]
@@ -41,7 +43,7 @@ def _stats(values: Sequence[float]) -> str:
 def describe(ds: Dataset) -> str:
     eps = ds.episodes
     lines = [
-        f"{ds.name} [{ds.split}]",
+        f"{ds.name} [{ds.split}]" if ds.name == "builtin" else ds.name,
         f"  episodes: {len(eps)}   scenes: {len(ds.scene_ids)}   rejected: {len(ds.rejected)}",
         f"  geodesic distance (m): {_stats([e.geodesic_distance_m for e in eps])}",
         f"  reference path length (m): {_stats([path_length_m(e.reference_path) for e in eps])}",

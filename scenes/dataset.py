@@ -22,6 +22,8 @@ from scenes.builtin import (
     split_episodes,
 )
 from scenes.episode import Episode
+from scenes.errors import Fix, InputError
+from scenes.frames import UP_AXES
 from scenes.scene import Scene
 from scenes.vlnce import RejectedEpisode, read_episodes, resolve_scene_path
 
@@ -63,7 +65,9 @@ def _builtin_loader() -> tuple[Callable[[str], Scene], str]:
     return (lambda sid: builtin_scene(sid, cache)), f"builtin:{cache}"
 
 
-def _mesh_loader(scene_root: Path) -> tuple[Callable[[str], str | None], Callable[[str], Scene], str]:
+def _mesh_loader(
+    scene_root: Path, up_axis: str | None
+) -> tuple[Callable[[str], str | None], Callable[[str], Scene], str]:
     def check(scene_id: str) -> str | None:
         try:
             path = resolve_scene_path(scene_root, scene_id)
@@ -72,17 +76,22 @@ def _mesh_loader(scene_root: Path) -> tuple[Callable[[str], str | None], Callabl
         if path.suffix.lower() not in MESH_SUFFIXES:
             return f"unknown scene {scene_id!r}: not a mesh file ({', '.join(MESH_SUFFIXES)})"
         if not path.is_file():
-            return f"unknown scene {scene_id!r}: no such file under {scene_root}"
+            return f"unknown scene {scene_id!r}: no such file {path}"
         return None
 
     def load(scene_id: str) -> Scene:
         from scenes.mesh_scene import load_mesh_scene
 
-        return load_mesh_scene(
-            resolve_scene_path(scene_root, scene_id), scene_id=scene_id, cache_dir=cache_root()
-        )
+        path = resolve_scene_path(scene_root, scene_id)
+        return load_mesh_scene(path, scene_id=scene_id, up_axis=up_axis, cache_dir=cache_root())
 
-    return check, load, f"mesh:{Path(scene_root).resolve()}"
+    return check, load, f"mesh:{Path(scene_root).resolve()}:{up_axis}"
+
+
+def _check_scene_root(scene_root: Path) -> None:
+    if not scene_root.is_dir():
+        what = "no such folder" if not scene_root.exists() else "not a folder"
+        raise InputError(f"{scene_root}: scene root: {what}")
 
 
 def load_dataset(
@@ -91,25 +100,30 @@ def load_dataset(
     scene_root: str | Path | None = None,
     convention: str | None = None,
     on_error: str = "collect",
+    up_axis: str | None = None,
 ) -> Dataset:
-    """The built-in dataset's split, or a VLN-CE file. Its scene ids resolve inside `scene_root`
-    (mesh files); without one they must be procedural apartment ids. Bad episodes are kept out and
-    listed in `.rejected` (on_error="collect") or raise (on_error="raise")."""
+    """The built-in dataset's split, or a VLN-CE file (then `split` is the file's name). Its scene ids
+    resolve inside `scene_root` (mesh files, read with `up_axis`, by default the format's own); without
+    one they must be procedural apartment ids. Bad episodes are kept out and listed in `.rejected`
+    (on_error="collect") or raise (on_error="raise")."""
     if str(name_or_path) == "builtin":
         if split == "train":
-            raise ValueError("the built-in train split is built on demand: scenes.build_train_split(n, seed)")
+            raise InputError("the built-in train split is built on demand: scenes.build_train_split(n, seed)")
         if split not in BUILTIN_SPLITS:
-            raise ValueError(f"unknown built-in split {split!r}; have {BUILTIN_SPLITS} and train")
+            raise InputError(f"unknown built-in split {split!r}", Fix("split", BUILTIN_SPLITS))
         loader, key = _builtin_loader()
         f = read_episodes(BUILTIN_DIR / f"{split}.json.gz", convention, on_error, check_scene_id)
         return Dataset("builtin", split, f.episodes, f.rejected, loader, key)
     path = Path(name_or_path)
+    if up_axis is not None and up_axis not in UP_AXES:
+        raise InputError(f"unknown up axis {up_axis!r}", Fix("up_axis", UP_AXES))
     if scene_root is None:
         check, (loader, key) = check_scene_id, _builtin_loader()
     else:
-        check, loader, key = _mesh_loader(Path(scene_root))
+        _check_scene_root(Path(scene_root))
+        check, loader, key = _mesh_loader(Path(scene_root), up_axis)
     f = read_episodes(path, convention, on_error, check)
-    return Dataset(str(path), split, f.episodes, f.rejected, loader, key)
+    return Dataset(str(path), path.name, f.episodes, f.rejected, loader, key)
 
 
 def build_train_split(n_episodes: int, seed: int = 0) -> Dataset:

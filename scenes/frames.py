@@ -13,6 +13,8 @@ import numpy as np
 #: homogeneous transform taking y-up coordinates (glTF, Habitat) to MuJoCo's z-up frame
 Y_UP_TO_Z_UP = np.array([[1.0, 0, 0, 0], [0, 0, -1.0, 0], [0, 1.0, 0, 0], [0, 0, 0, 1.0]])
 Z_UP_TO_Y_UP = Y_UP_TO_Z_UP.T.copy()
+#: the up axes a mesh file may have: y (glTF, Habitat) or z (MuJoCo, many .obj / .ply exports)
+UP_AXES = ("y", "z")
 
 
 def yup_to_zup(p) -> np.ndarray:

@@ -13,19 +13,24 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import math
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import mujoco
 import numpy as np
 import trimesh
 
-from scenes.frames import Y_UP_TO_Z_UP
+from scenes.errors import Fix, InputError
+from scenes.frames import UP_AXES, Y_UP_TO_Z_UP
 from scenes.mjcf import GROUP_COLLISION_ONLY, GROUP_VISUAL, new_scene_spec
 from scenes.navgrid import GRID_RESOLUTION_M, ROBOT_RADIUS_M, NavGrid
 from scenes.scene import Scene
 from scenes.semantic import SemanticObject
+
+log = logging.getLogger(__name__)
 
 MESH_CACHE_VERSION = "mesh-v1"
 VOXEL_M = GRID_RESOLUTION_M  # voxels and grid cells coincide, so the grid reads the voxels directly
@@ -36,14 +41,18 @@ WALL_MIN_HEIGHT_M = 1.4  # a collision box at least this tall is called a wall
 WALKABLE_NORMAL_Z = math.cos(math.radians(20))
 FLOOR_BIN_M = 0.02
 FLOOR_BOX_THICKNESS_M = 0.1
-UP_AXES = ("y", "z")
+FLOOR_FACE_TOLERANCE_M = 0.05  # upward triangles this close to the floor height are floor
+BELOW_MARGIN_M = 0.2  # a floor slab's underside and skirting are not "below the floor"
+MAX_BELOW_FLOOR_FRACTION = 0.5
+MAX_WALL_TO_FLOOR_AREA = 2.0
+MIN_FLOOR_FOOTPRINT_FRACTION = 0.1
 
 
 def default_up_axis(path: Path) -> str:
     """glTF is y-up by its specification; obj and ply carry no convention and must be told."""
     if path.suffix.lower() in (".glb", ".gltf"):
         return "y"
-    raise ValueError(f"{path}: {path.suffix} files do not say which axis is up: pass up_axis='y' or 'z'")
+    raise InputError(f"{path}: {path.suffix} files do not say which axis is up", Fix("up_axis", UP_AXES))
 
 
 def content_hash(path: Path, options: dict) -> str:
@@ -52,7 +61,10 @@ def content_hash(path: Path, options: dict) -> str:
     h.update(json.dumps({"version": MESH_CACHE_VERSION, **options}, sort_keys=True).encode())
     h.update(path.read_bytes())
     if path.suffix.lower() == ".gltf":
-        doc = json.loads(path.read_text())
+        try:
+            doc = json.loads(path.read_text())
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise InputError(f"{path}: cannot read as a .gltf mesh (not JSON: {exc})") from exc
         for item in [*doc.get("buffers", []), *doc.get("images", [])]:
             uri = item.get("uri", "")
             if uri and not uri.startswith("data:") and (path.parent / uri).is_file():
@@ -133,56 +145,159 @@ def _visual_parts(scene: trimesh.Scene, transform: np.ndarray, tex_dir: Path) ->
     return parts
 
 
-def convert_mesh(path: Path, up_axis: str, out_dir: Path) -> dict:
-    """The expensive part: everything a Scene needs, as arrays, written to out_dir."""
-    loaded = trimesh.load(path, force="scene")
-    transform = Y_UP_TO_Z_UP if up_axis == "y" else np.eye(4)
-    parts = _visual_parts(loaded, transform, out_dir / "textures")
-    if not parts:
-        raise ValueError(f"{path}: no triangles")
-    whole = trimesh.Trimesh(
+@dataclass(frozen=True)
+class GridFrame:
+    """The voxel / grid cells of a mesh's xy bounds: cell (iy, ix) is centred at origin + (ix, iy) * res."""
+
+    lo_xy: np.ndarray
+    hi_xy: np.ndarray
+    shape: tuple[int, int]  # (rows along y, columns along x)
+
+    @classmethod
+    def of(cls, mesh: trimesh.Trimesh, res: float) -> GridFrame:
+        lo, hi = mesh.bounds[0, :2], mesh.bounds[1, :2]
+        shape = (int(math.ceil((hi[1] - lo[1]) / res)) + 1, int(math.ceil((hi[0] - lo[0]) / res)) + 1)
+        return cls(lo, hi, shape)
+
+
+@dataclass(frozen=True)
+class FloorStats:
+    """What the floor check weighs: a floor lies under most of a scene, covers much of its footprint
+    and is its largest flat surface; a wall taken for the floor (a wrong up axis) fails one of these."""
+
+    floor_z_m: float
+    floor_area_m2: float
+    footprint_m2: float  # the mesh's xy bounding box
+    below_fraction: float  # of the mesh's area, more than BELOW_MARGIN_M under the floor
+    largest_wall_m2: float  # the largest vertical plane (axis-aligned, binned like the floor)
+
+
+def read_mesh(path: Path) -> trimesh.Scene:
+    """The file as a trimesh scene; an empty, truncated or corrupt file is an InputError naming it."""
+    if path.stat().st_size == 0:
+        raise InputError(f"{path}: empty file (0 bytes), not a mesh")
+    try:
+        return trimesh.load(path, force="scene")
+    except Exception as exc:  # noqa: BLE001 - trimesh's readers raise many types; each means unreadable
+        reason = f"{type(exc).__name__}: {exc}"
+        raise InputError(f"{path}: cannot read as a {path.suffix} mesh ({reason})") from exc
+
+
+def _whole_mesh(parts: list[dict]) -> trimesh.Trimesh:
+    """All visual parts as one triangle soup (z up), for the floor and the collision voxels."""
+    return trimesh.Trimesh(
         np.vstack([p["vertices"] for p in parts]).astype(float),
         np.vstack([p["faces"] + off for p, off in zip(parts, _offsets(parts), strict=True)]),
         process=False,
     )
-    normals_z = whole.face_normals[:, 2]
-    areas = whole.area_faces
+
+
+def find_floor_z(whole: trimesh.Trimesh, path: Path, up_axis: str) -> float:
+    """The most common height among upward triangles (area-weighted, FLOOR_BIN_M bins), refined to the
+    area-weighted mean height of the triangles in that bin."""
     centroids_z = whole.triangles_center[:, 2]
-    up = normals_z > WALKABLE_NORMAL_Z
+    areas = whole.area_faces
+    up = whole.face_normals[:, 2] > WALKABLE_NORMAL_Z
     if not up.any():
-        raise ValueError(f"{path}: no upward-facing surface to walk on (is up_axis={up_axis!r} right?)")
+        raise InputError(
+            f"{path}: no upward-facing surface to walk on (read with up axis {up_axis!r})",
+            Fix("up_axis", _other_axis(up_axis)),
+        )
     bins = np.floor(centroids_z[up] / FLOOR_BIN_M).astype(int)
     uniq, inv = np.unique(bins, return_inverse=True)
     floor_bin = uniq[int(np.argmax(np.bincount(inv, weights=areas[up])))]
     in_bin = up & (np.floor(centroids_z / FLOOR_BIN_M).astype(int) == floor_bin)
-    floor_z = float(np.average(centroids_z[in_bin], weights=areas[in_bin]))
+    return float(np.average(centroids_z[in_bin], weights=areas[in_bin]))
 
+
+def _floor_faces(whole: trimesh.Trimesh, floor_z: float) -> np.ndarray:
+    up = whole.face_normals[:, 2] > WALKABLE_NORMAL_Z
+    return up & (np.abs(whole.triangles_center[:, 2] - floor_z) < FLOOR_FACE_TOLERANCE_M)
+
+
+def _largest_wall_m2(whole: trimesh.Trimesh) -> float:
+    """The area of the largest plane facing along x or y (faces binned by offset like the floor)."""
+    best = 0.0
+    for axis in (0, 1):
+        side = np.abs(whole.face_normals[:, axis]) > WALKABLE_NORMAL_Z
+        if side.any():
+            bins = np.floor(whole.triangles_center[side, axis] / FLOOR_BIN_M).astype(int)
+            _, inv = np.unique(bins, return_inverse=True)
+            best = max(best, float(np.bincount(inv, weights=whole.area_faces[side]).max()))
+    return best
+
+
+def floor_stats(whole: trimesh.Trimesh, floor_z: float) -> FloorStats:
+    areas = whole.area_faces
+    size = whole.bounds[1, :2] - whole.bounds[0, :2]
+    below = whole.triangles_center[:, 2] < floor_z - BELOW_MARGIN_M
+    return FloorStats(
+        floor_z_m=floor_z,
+        floor_area_m2=float(areas[_floor_faces(whole, floor_z)].sum()),
+        footprint_m2=float(size[0] * size[1]),
+        below_fraction=float(areas[below].sum() / areas.sum()),
+        largest_wall_m2=_largest_wall_m2(whole),
+    )
+
+
+def check_floor(stats: FloorStats, path: Path, up_axis: str) -> None:
+    """Refuse a floor that cannot be one (InputError with the numbers and the other up axis); warn when
+    it covers little of the footprint (scans often carry stray triangles that widen the bounds)."""
+    where = f"{path}: the floor found at z = {stats.floor_z_m:.2f} m (up axis {up_axis!r})"
+    fix = Fix("up_axis", _other_axis(up_axis))
+    if stats.below_fraction > MAX_BELOW_FLOOR_FRACTION:
+        raise InputError(f"{where} has {100 * stats.below_fraction:.0f}% of the mesh's area below it", fix)
+    if stats.largest_wall_m2 > MAX_WALL_TO_FLOOR_AREA * stats.floor_area_m2:
+        raise InputError(
+            f"{where} is {stats.floor_area_m2:.1f} m^2, but a vertical surface is "
+            f"{stats.largest_wall_m2:.1f} m^2 (a floor is the largest flat surface)",
+            fix,
+        )
+    if stats.floor_area_m2 < MIN_FLOOR_FOOTPRINT_FRACTION * stats.footprint_m2:
+        log.warning(
+            "%s covers %.1f m^2 of a %.1f m^2 footprint (%.0f%%); if walls appear as floor, try up axis %r",
+            where,
+            stats.floor_area_m2,
+            stats.footprint_m2,
+            100 * stats.floor_area_m2 / max(stats.footprint_m2, 1e-12),
+            _other_axis(up_axis)[0],
+        )
+
+
+def _other_axis(up_axis: str) -> tuple[str, ...]:
+    return tuple(a for a in UP_AXES if a != up_axis)
+
+
+def _floor_mask(whole: trimesh.Trimesh, floor_z: float, frame: GridFrame) -> np.ndarray:
+    """Grid cells under the floor's triangles (sampled at half a cell)."""
+    floor_pts = _surface_points(whole, _floor_faces(whole, floor_z), VOXEL_M / 2)
+    mask = np.zeros(frame.shape, dtype=bool)
+    fi = _cells(floor_pts, frame.lo_xy, VOXEL_M, frame.shape)
+    mask[fi[:, 1], fi[:, 0]] = True
+    return mask
+
+
+def _band_occupancy(whole: trimesh.Trimesh, floor_z: float, frame: GridFrame) -> np.ndarray:
+    """(rows, cols, layers) voxels of the surface between OBSTACLE_BOTTOM_M and OBSTACLE_TOP_M above
+    the floor."""
     res = VOXEL_M
-    lo_xy = whole.bounds[0, :2]
-    hi_xy = whole.bounds[1, :2]
-    shape = (int(math.ceil((hi_xy[1] - lo_xy[1]) / res)) + 1, int(math.ceil((hi_xy[0] - lo_xy[0]) / res)) + 1)
-    floor_faces = up & (np.abs(centroids_z - floor_z) < 0.05)
-    floor_pts = _surface_points(whole, floor_faces, res / 2)
-    floor_mask = np.zeros(shape, dtype=bool)
-    fi = _cells(floor_pts, lo_xy, res, shape)
-    floor_mask[fi[:, 1], fi[:, 0]] = True
-
     z0, z1 = floor_z + OBSTACLE_BOTTOM_M, floor_z + OBSTACLE_TOP_M
     tri_z = whole.triangles[:, :, 2]
     band_faces = (tri_z.max(axis=1) >= z0) & (tri_z.min(axis=1) <= z1)
     pts = _surface_points(whole, band_faces, res / 2)
     pts = pts[(pts[:, 2] >= z0) & (pts[:, 2] <= z1)]
     nz = int(math.ceil((z1 - z0) / res))
-    occ = np.zeros((*shape, nz), dtype=bool)
-    ci = _cells(pts, lo_xy, res, shape)
+    occ = np.zeros((*frame.shape, nz), dtype=bool)
+    ci = _cells(pts, frame.lo_xy, res, frame.shape)
     iz = np.clip(((pts[:, 2] - z0) / res).astype(int), 0, nz - 1)
     occ[ci[:, 1], ci[:, 0], iz] = True
+    return occ
 
-    boxes = _merge_voxels(occ, lo_xy, z0, res)
-    nav_layers = int(math.ceil((NAV_OBSTACLE_TOP_M - OBSTACLE_BOTTOM_M) / res))
-    obstacle = occ[:, :, :nav_layers].any(axis=2)
-    floor_rects = _greedy_rectangles(floor_mask)
-    floor_boxes = np.array(
+
+def _floor_boxes(floor_mask: np.ndarray, lo_xy: np.ndarray) -> np.ndarray:
+    """(N, 4) [xmin, ymin, xmax, ymax] rectangles covering the floor cells."""
+    res = VOXEL_M
+    return np.array(
         [
             [
                 lo_xy[0] + (c0 - 0.5) * res,
@@ -190,20 +305,15 @@ def convert_mesh(path: Path, up_axis: str, out_dir: Path) -> dict:
                 lo_xy[0] + (c1 - 0.5) * res,
                 lo_xy[1] + (r1 - 0.5) * res,
             ]
-            for r0, c0, r1, c1 in floor_rects
+            for r0, c0, r1, c1 in _greedy_rectangles(floor_mask)
         ],
         dtype=float,
     ).reshape(-1, 4)
-    arrays = {
-        "floor_z": np.array(floor_z),
-        "origin_xy": lo_xy.astype(float),
-        "bounds_xy": np.array([lo_xy, hi_xy], dtype=float),
-        "floor_mask": floor_mask,
-        "obstacle_mask": obstacle,
-        "boxes": boxes,
-        "floor_boxes": floor_boxes,
-        "n_triangles": np.array(len(whole.faces)),
-    }
+
+
+def _write_conversion(out_dir: Path, arrays: dict, parts: list[dict]) -> dict:
+    """scene.npz (the arrays and each part's vertices, faces, uv) and meta.json (colours, textures)."""
+    arrays = dict(arrays)
     meta = {"parts": []}
     for k, p in enumerate(parts):
         arrays[f"v{k}"] = p["vertices"]
@@ -215,6 +325,33 @@ def convert_mesh(path: Path, up_axis: str, out_dir: Path) -> dict:
     np.savez(out_dir / "scene.npz", **arrays)
     (out_dir / "meta.json").write_text(json.dumps(meta))
     return {**arrays, "meta": meta}
+
+
+def convert_mesh(path: Path, up_axis: str, out_dir: Path) -> dict:
+    """The expensive part: everything a Scene needs, as arrays, written to out_dir."""
+    transform = Y_UP_TO_Z_UP if up_axis == "y" else np.eye(4)
+    parts = _visual_parts(read_mesh(path), transform, out_dir / "textures")
+    if not parts:
+        raise InputError(f"{path}: no triangles in the file")
+    whole = _whole_mesh(parts)
+    floor_z = find_floor_z(whole, path, up_axis)
+    check_floor(floor_stats(whole, floor_z), path, up_axis)
+    frame = GridFrame.of(whole, VOXEL_M)
+    occ = _band_occupancy(whole, floor_z, frame)
+    z0 = floor_z + OBSTACLE_BOTTOM_M
+    nav_layers = int(math.ceil((NAV_OBSTACLE_TOP_M - OBSTACLE_BOTTOM_M) / VOXEL_M))
+    floor_mask = _floor_mask(whole, floor_z, frame)
+    arrays = {
+        "floor_z": np.array(floor_z),
+        "origin_xy": frame.lo_xy.astype(float),
+        "bounds_xy": np.array([frame.lo_xy, frame.hi_xy], dtype=float),
+        "floor_mask": floor_mask,
+        "obstacle_mask": occ[:, :, :nav_layers].any(axis=2),
+        "boxes": _merge_voxels(occ, frame.lo_xy, z0, VOXEL_M),
+        "floor_boxes": _floor_boxes(floor_mask, frame.lo_xy),
+        "n_triangles": np.array(len(whole.faces)),
+    }
+    return _write_conversion(out_dir, arrays, parts)
 
 
 def _offsets(parts: list[dict]) -> list[int]:
@@ -281,9 +418,11 @@ def load_mesh_scene(
     """A Scene of a mesh file. With a cache dir, the conversion is stored under
     cache_dir/mesh-v1/<content hash>/ and reused while the file's bytes do not change."""
     path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such mesh file" if not path.exists() else f"{path}: not a file")
     up_axis = up_axis or default_up_axis(path)
     if up_axis not in UP_AXES:
-        raise ValueError(f"up_axis must be one of {UP_AXES}, got {up_axis!r}")
+        raise InputError(f"{path}: unknown up axis {up_axis!r}", Fix("up_axis", UP_AXES))
     options = {"up_axis": up_axis, "voxel_m": VOXEL_M, "robot_radius_m": ROBOT_RADIUS_M}
     key = content_hash(path, options)
     out_dir = (

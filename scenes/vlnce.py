@@ -12,14 +12,17 @@ from __future__ import annotations
 
 import gzip
 import json
-import math
+import reprlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from scenes.episode import DEFAULT_GOAL_RADIUS_M, Episode, Goal
+from scenes.errors import Fix, InputError
 from scenes.frames import (
     habitat_quat_to_yaw,
     wxyz_quat_to_yaw,
@@ -31,19 +34,58 @@ from scenes.frames import (
 
 CONVENTIONS = ("habitat", "zup_wxyz")
 CONVENTION_FIELD = "coordinate_convention"
-_KNOWN_FIELDS = frozenset(
-    {
-        "episode_id",
-        "trajectory_id",
-        "scene_id",
-        "start_position",
-        "start_rotation",
-        "info",
-        "goals",
-        "instruction",
-        "reference_path",
-    }
-)
+_REPR_CHARS = 40
+
+Number = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+Vector3 = Annotated[list[Number], Field(min_length=3, max_length=3)]
+Quaternion = Annotated[list[Number], Field(min_length=4, max_length=4)]
+
+
+class _Record(BaseModel):
+    """Fields VLN-CE files carry; other keys are allowed and kept (strict: no "1.0" taken for 1.0)."""
+
+    model_config = ConfigDict(strict=True, extra="allow", frozen=True)
+
+
+class GoalRecord(_Record):
+    position: Vector3
+    radius: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0)] | None = None
+
+
+class InstructionRecord(_Record):
+    instruction_text: str
+
+
+class InfoRecord(_Record):
+    geodesic_distance: Number
+
+
+class EpisodeRecord(_Record):
+    """One R2R VLN-CE episode as the file has it (before any change of frame)."""
+
+    episode_id: int | str
+    trajectory_id: int | None = None
+    scene_id: Annotated[str, Field(min_length=1)]
+    start_position: Vector3
+    start_rotation: Quaternion
+    info: InfoRecord
+    goals: Annotated[list[GoalRecord], Field(min_length=1)]
+    instruction: InstructionRecord
+    reference_path: Annotated[list[Vector3], Field(min_length=1)]
+
+    @field_validator("episode_id", mode="plain")
+    @classmethod
+    def _id(cls, v):
+        if isinstance(v, bool) or not isinstance(v, int | str):
+            raise ValueError(f"expected an int or a string, got {type(v).__name__}")
+        return v
+
+    @field_validator("start_rotation")
+    @classmethod
+    def _nonzero(cls, v: list[float]) -> list[float]:
+        if not any(v):
+            raise ValueError("zero quaternion")
+        return v
 
 
 @dataclass(frozen=True)
@@ -57,11 +99,11 @@ class RejectedEpisode:
         return f"{self.file}: episode {self.episode_id}: field '{self.field}': {self.reason}"
 
 
-class EpisodeFormatError(ValueError):
+class EpisodeFormatError(InputError):
     """A bad episode file or record; the message names the file, the episode and the field."""
 
-    def __init__(self, rejected: RejectedEpisode):
-        super().__init__(str(rejected))
+    def __init__(self, rejected: RejectedEpisode, fix: Fix | None = None):
+        super().__init__(str(rejected), fix)
         self.rejected = rejected
 
 
@@ -80,26 +122,27 @@ class _Bad(Exception):
         self.reason = reason
 
 
-def _number(v, field: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float):
-        raise _Bad(field, f"expected a number, got {type(v).__name__}")
-    if not math.isfinite(v):
-        raise _Bad(field, f"not finite ({v})")
-    return float(v)
+def field_path(loc: tuple) -> str:
+    """pydantic's error location as the file's field: ("goals", 0, "position") -> goals[0].position."""
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out or "episode"
 
 
-def _vector(v, n: int, field: str) -> list[float]:
-    if not isinstance(v, list | tuple):
-        raise _Bad(field, f"expected a list of {n} numbers, got {type(v).__name__}")
-    if len(v) != n:
-        raise _Bad(field, f"expected {n} numbers, got {len(v)}")
-    return [_number(x, f"{field}[{i}]") for i, x in enumerate(v)]
-
-
-def _require(record: dict, key: str, field: str | None = None):
-    if key not in record:
-        raise _Bad(field or key, "missing")
-    return record[key]
+def _bad_of(error: ValidationError) -> _Bad:
+    """The first error of a record, in the file's terms (field path, what is wrong, what was there)."""
+    errors = error.errors(include_url=False)
+    first = errors[0]
+    if first["type"] == "missing":
+        reason = "missing"
+    else:
+        reason = first["msg"].removeprefix("Value error, ").replace(" after validation", "")
+        if first["type"] != "value_error":
+            reason += f", got {reprlib.repr(first['input'])[:_REPR_CHARS]}"
+    if len(errors) > 1:
+        reason += f" (and {len(errors) - 1} more)"
+    return _Bad(field_path(first["loc"]), reason)
 
 
 def _to_mujoco_position(p: list[float], convention: str) -> np.ndarray:
@@ -107,72 +150,38 @@ def _to_mujoco_position(p: list[float], convention: str) -> np.ndarray:
 
 
 def _parse(record, convention: str, scene_check: Callable[[str], str | None] | None) -> Episode:
-    if not isinstance(record, dict):
-        raise _Bad("episode", f"expected an object, got {type(record).__name__}")
-    raw_id = _require(record, "episode_id")
-    if isinstance(raw_id, bool) or not isinstance(raw_id, int | str):
-        raise _Bad("episode_id", f"expected an int or a string, got {type(raw_id).__name__}")
-    scene_id = _require(record, "scene_id")
-    if not isinstance(scene_id, str) or not scene_id:
-        raise _Bad("scene_id", "expected a non-empty string")
+    try:
+        rec = EpisodeRecord.model_validate(record)
+    except ValidationError as error:
+        raise _bad_of(error) from None
     if scene_check is not None:
-        problem = scene_check(scene_id)
+        problem = scene_check(rec.scene_id)
         if problem:
             raise _Bad("scene_id", problem)
-    start = _vector(_require(record, "start_position"), 3, "start_position")
-    rot = _vector(_require(record, "start_rotation"), 4, "start_rotation")
-    if not any(rot):
-        raise _Bad("start_rotation", "zero quaternion")
-    yaw = habitat_quat_to_yaw(rot) if convention == "habitat" else wxyz_quat_to_yaw(rot)
-    goals_raw = _require(record, "goals")
-    if not isinstance(goals_raw, list):
-        raise _Bad("goals", f"expected a list, got {type(goals_raw).__name__}")
-    if not goals_raw:
-        raise _Bad("goals", "empty: an episode needs at least one goal")
-    goals = []
-    for i, g in enumerate(goals_raw):
-        if not isinstance(g, dict):
-            raise _Bad(f"goals[{i}]", f"expected an object, got {type(g).__name__}")
-        pos = _vector(_require(g, "position", f"goals[{i}].position"), 3, f"goals[{i}].position")
-        raw_radius = g.get("radius")
-        radius = DEFAULT_GOAL_RADIUS_M if raw_radius is None else _number(raw_radius, f"goals[{i}].radius")
-        if radius <= 0:
-            raise _Bad(f"goals[{i}].radius", f"must be positive, got {radius}")
-        goals.append(Goal(_to_mujoco_position(pos, convention), radius))
-    instr = _require(record, "instruction")
-    if not isinstance(instr, dict):
-        raise _Bad("instruction", f"expected an object, got {type(instr).__name__}")
-    text = _require(instr, "instruction_text", "instruction.instruction_text")
-    if not isinstance(text, str):
-        raise _Bad("instruction.instruction_text", f"expected a string, got {type(text).__name__}")
-    path_raw = _require(record, "reference_path")
-    if not isinstance(path_raw, list) or not path_raw:
-        raise _Bad("reference_path", "expected a non-empty list of points")
-    path = np.array(
-        [_vector(p, 3, f"reference_path[{i}]") for i, p in enumerate(path_raw)], dtype=float
-    ).reshape(-1, 3)
-    info = _require(record, "info")
-    if not isinstance(info, dict):
-        raise _Bad("info", f"expected an object, got {type(info).__name__}")
-    geodesic = _number(
-        _require(info, "geodesic_distance", "info.geodesic_distance"), "info.geodesic_distance"
+    habitat = convention == "habitat"
+    yaw = habitat_quat_to_yaw(rec.start_rotation) if habitat else wxyz_quat_to_yaw(rec.start_rotation)
+    goals = tuple(
+        Goal(
+            _to_mujoco_position(g.position, convention),
+            DEFAULT_GOAL_RADIUS_M if g.radius is None else g.radius,
+        )
+        for g in rec.goals
     )
-    traj = record.get("trajectory_id")
-    if traj is not None and (isinstance(traj, bool) or not isinstance(traj, int)):
-        raise _Bad("trajectory_id", f"expected an int, got {type(traj).__name__}")
-    extra = {k: v for k, v in record.items() if k not in _KNOWN_FIELDS}
-    if "instruction_tokens" in instr:
-        extra["instruction_tokens"] = instr["instruction_tokens"]
+    path = np.array(rec.reference_path, dtype=float).reshape(-1, 3)
+    extra = dict(rec.model_extra or {})
+    tokens = (rec.instruction.model_extra or {}).get("instruction_tokens")
+    if tokens is not None:
+        extra["instruction_tokens"] = tokens
     return Episode(
-        episode_id=str(raw_id),
-        scene_id=scene_id,
-        start_position=_to_mujoco_position(start, convention),
+        episode_id=str(rec.episode_id),
+        scene_id=rec.scene_id,
+        start_position=_to_mujoco_position(rec.start_position, convention),
         start_yaw_rad=yaw,
-        goals=tuple(goals),
-        reference_path=yup_to_zup(path) if convention == "habitat" else path,
-        instruction=text,
-        geodesic_distance_m=geodesic,
-        trajectory_id=traj,
+        goals=goals,
+        reference_path=yup_to_zup(path) if habitat else path,
+        instruction=rec.instruction.instruction_text,
+        geodesic_distance_m=rec.info.geodesic_distance,
+        trajectory_id=rec.trajectory_id,
         extra=extra,
     )
 
@@ -182,6 +191,21 @@ def _open_json(path: Path):
     if path.name.endswith(".gz"):
         data = gzip.decompress(data)
     return json.loads(data)
+
+
+def _convention(declared, asked: str | None, file_error) -> str:
+    """The file's convention: what it declares and what the caller asked for must agree; neither is
+    guessed."""
+    fix = Fix("convention", CONVENTIONS)
+    if declared is not None and declared not in CONVENTIONS:
+        raise file_error(CONVENTION_FIELD, f"unknown convention {declared!r}, expected one of {CONVENTIONS}")
+    if asked is not None and asked not in CONVENTIONS:
+        raise InputError(f"unknown coordinate convention {asked!r}", fix)
+    if declared and asked and declared != asked:
+        raise file_error(CONVENTION_FIELD, f"the file says {declared!r} but {asked!r} was asked for")
+    if asked or declared:
+        return asked or declared
+    raise file_error(CONVENTION_FIELD, "the file does not name its coordinate convention", fix)
 
 
 def read_episodes(
@@ -197,27 +221,18 @@ def read_episodes(
     if on_error not in ("raise", "collect"):
         raise ValueError(f"on_error must be 'raise' or 'collect', got {on_error!r}")
 
-    def file_error(field: str, reason: str) -> EpisodeFormatError:
-        return EpisodeFormatError(RejectedEpisode(str(path), "-", field, reason))
+    def file_error(field: str, reason: str, fix: Fix | None = None) -> EpisodeFormatError:
+        return EpisodeFormatError(RejectedEpisode(str(path), "-", field, reason), fix)
 
+    if not path.is_file():
+        raise file_error("-", "no such file" if not path.exists() else "not a file")
     try:
         data = _open_json(path)
     except (OSError, ValueError, EOFError) as e:
         raise file_error("-", f"cannot read as JSON: {e}") from e
     if not isinstance(data, dict) or not isinstance(data.get("episodes"), list):
         raise file_error("episodes", "the top level must be an object with an 'episodes' list")
-    declared = data.get(CONVENTION_FIELD)
-    if declared is not None and declared not in CONVENTIONS:
-        raise file_error(CONVENTION_FIELD, f"unknown convention {declared!r}, expected one of {CONVENTIONS}")
-    if convention is not None and convention not in CONVENTIONS:
-        raise ValueError(f"unknown convention {convention!r}, expected one of {CONVENTIONS}")
-    if declared and convention and declared != convention:
-        raise file_error(CONVENTION_FIELD, f"file says {declared!r} but {convention!r} was asked for")
-    conv = convention or declared
-    if conv is None:
-        raise file_error(
-            CONVENTION_FIELD, f"the file does not name its coordinate convention: pass one of {CONVENTIONS}"
-        )
+    conv = _convention(data.get(CONVENTION_FIELD), convention, file_error)
     episodes, rejected = [], []
     for k, record in enumerate(data["episodes"]):
         raw_id = record.get("episode_id") if isinstance(record, dict) else None
@@ -282,13 +297,15 @@ def write_episodes(path: str | Path, episodes: Sequence[Episode], convention: st
 
 
 def resolve_scene_path(scene_root: str | Path, scene_id: str) -> Path:
-    """The file a scene id names inside scene_root; ids that are absolute or climb out with '..'
-    (also through symbolic links) are refused with ValueError."""
-    root = Path(scene_root).resolve()
-    rel = Path(scene_id)
-    if rel.is_absolute() or scene_id.startswith(("/", "\\")):
+    """The file a scene id names inside scene_root. The id is what an episode file says, so it must
+    stay inside by its own words: absolute ids and '..' parts are refused (ValueError). Symbolic links
+    inside the root were made by whoever laid it out (Habitat's data/scene_datasets often links scene
+    folders) and are followed."""
+    if Path(scene_id).is_absolute() or scene_id.startswith(("/", "\\")):
         raise ValueError(f"scene id {scene_id!r} is an absolute path; it must be relative to the scene root")
-    candidate = (root / rel).resolve()
-    if not candidate.is_relative_to(root):
-        raise ValueError(f"scene id {scene_id!r} escapes the scene root {root}")
-    return candidate
+    parts = scene_id.replace("\\", "/").split("/")
+    if ".." in parts:
+        raise ValueError(
+            f"scene id {scene_id!r} climbs out with '..'; it must name a file inside the scene root"
+        )
+    return Path(scene_root).absolute() / Path(*parts)

@@ -1,4 +1,5 @@
-"""Mesh scenes: y-up glTF to MuJoCo, collision geometry close to the surface, doorways, cache."""
+"""Mesh scenes: y-up glTF to MuJoCo, collision geometry close to the surface, doorways, cache, up axes,
+the floor check and unreadable files."""
 
 import gzip
 import json
@@ -12,7 +13,8 @@ from scenes import mesh_scene
 from scenes.apartment import generate_apartment
 from scenes.dataset import load_dataset
 from scenes.episodes_gen import goal_point
-from scenes.frames import zup_to_yup
+from scenes.errors import InputError
+from scenes.frames import Z_UP_TO_Y_UP, zup_to_yup
 from scenes.glb import box_mesh, export_boxes_glb
 from scenes.mesh_scene import load_mesh_scene
 from scenes.scene import apartment_scene
@@ -178,12 +180,85 @@ def test_second_load_comes_from_the_cache_and_new_bytes_miss_it(
     assert key_a != key_b
 
 
+def _box(lo, hi) -> trimesh.Trimesh:
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    return trimesh.creation.box(
+        extents=hi - lo, transform=trimesh.transformations.translation_matrix((lo + hi) / 2)
+    )
+
+
+def room_mesh() -> trimesh.Trimesh:
+    """A 6 m x 6 m room, z up: floor slab, four 2.5 m walls, a table."""
+    parts = [
+        ([-3, -3, -0.1], [3, 3, 0]),
+        ([-3, -3, 0], [3, -2.9, 2.5]),
+        ([-3, 2.9, 0], [3, 3, 2.5]),
+        ([-3, -3, 0], [-2.9, 3, 2.5]),
+        ([2.9, -3, 0], [3, 3, 2.5]),
+        ([0, 0, 0], [1, 0.6, 0.75]),
+    ]
+    return trimesh.util.concatenate([_box(lo, hi) for lo, hi in parts])
+
+
+def write_room(path, file_up_axis: str):
+    mesh = room_mesh()
+    if file_up_axis == "y":
+        mesh.apply_transform(Z_UP_TO_Y_UP)
+    mesh.export(path)
+    return path
+
+
 def test_up_axis_must_be_given_for_formats_without_one(tmp_path):
-    path = tmp_path / "m.obj"
-    trimesh.creation.box().export(path)
-    with pytest.raises(ValueError, match="up_axis"):
+    path = write_room(tmp_path / "m.obj", "z")
+    with pytest.raises(InputError, match="m.obj: .obj files do not say which axis is up") as err:
         load_mesh_scene(path)
-    assert load_mesh_scene(path, up_axis="z").floor_height_m == pytest.approx(0.5)
+    assert err.value.cli_message().endswith("pass --up-axis y or z")
+
+
+@pytest.mark.parametrize("suffix", [".obj", ".ply"])
+@pytest.mark.parametrize("file_axis", ["y", "z"])
+def test_an_obj_or_ply_room_loads_with_its_up_axis_and_refuses_the_other(tmp_path, suffix, file_axis):
+    path = write_room(tmp_path / f"room{suffix}", file_axis)
+    scene = load_mesh_scene(path, up_axis=file_axis, cache_dir=tmp_path / "cache")
+    assert scene.floor_height_m == pytest.approx(0.0, abs=1e-6)
+    assert scene.grid.is_free(np.array([-1.5, -1.5])) and not scene.grid.is_free(np.array([0.5, 0.3]))
+    wrong = "z" if file_axis == "y" else "y"
+    with pytest.raises(InputError, match=r"room\S*: the floor found at z = 3.00 m .* below it") as err:
+        load_mesh_scene(path, up_axis=wrong, cache_dir=tmp_path / "cache")
+    assert err.value.cli_message().endswith(f"pass --up-axis {file_axis}")
+
+
+def test_a_wall_larger_than_the_floor_is_refused_with_the_numbers(tmp_path):
+    """A floor 2 m x 2 m beside a 10 m x 3 m wall: nothing lies below the floor, but it cannot be one."""
+    mesh = trimesh.util.concatenate([_box([0, 0, -0.1], [2, 2, 0]), _box([-4, -0.1, 0], [6, 0, 3])])
+    mesh.export(tmp_path / "odd.obj")
+    with pytest.raises(InputError, match=r"is 4.0 m\^2, but a vertical surface is 30.2 m\^2"):
+        load_mesh_scene(tmp_path / "odd.obj", up_axis="z")
+
+
+def _corrupt(kind: str, path):
+    good = trimesh.Scene(room_mesh()).export(file_type="glb")
+    data = {"empty": b"", "truncated": good[: len(good) // 2], "random": np.random.default_rng(0).bytes(2000)}
+    path.write_bytes(data[kind])
+    return path
+
+
+@pytest.mark.parametrize("kind", ["empty", "truncated", "random"])
+def test_an_unreadable_glb_is_an_error_naming_the_file(tmp_path, kind):
+    path = _corrupt(kind, tmp_path / f"{kind}.glb")
+    with pytest.raises(InputError, match=f"{kind}.glb: (empty file|cannot read as a .glb mesh)"):
+        load_mesh_scene(path, cache_dir=tmp_path / "cache")
+
+
+def test_a_mesh_without_triangles_or_a_file_is_an_error_naming_it(tmp_path):
+    (tmp_path / "none.obj").write_text("# no faces\nv 0 0 0\n")
+    with pytest.raises(InputError, match="none.obj: no triangles"):
+        load_mesh_scene(tmp_path / "none.obj", up_axis="z")
+    (tmp_path / "bad.gltf").write_text("{not json")
+    with pytest.raises(InputError, match="bad.gltf: cannot read as a .gltf mesh"):
+        load_mesh_scene(tmp_path / "bad.gltf")
+    with pytest.raises(InputError, match="missing.glb: no such mesh file"):
+        load_mesh_scene(tmp_path / "missing.glb")
 
 
 def test_a_textured_mesh_renders_with_its_texture(tmp_path):

@@ -106,10 +106,12 @@ def test_zup_wxyz_round_trip(tmp_path):
 
 def test_convention_is_never_guessed(tmp_path):
     path = _write(tmp_path / "e.json", [_habitat_record()])
-    with pytest.raises(EpisodeFormatError, match=CONVENTION_FIELD):
+    with pytest.raises(EpisodeFormatError, match=CONVENTION_FIELD) as err:
         read_episodes(path)
+    assert str(err.value).endswith("pass convention='habitat' or 'zup_wxyz'")
+    assert err.value.cli_message().endswith("pass --convention habitat or zup_wxyz")
     declared = _write(tmp_path / "d.json", [_habitat_record()], convention="habitat")
-    with pytest.raises(EpisodeFormatError, match="file says 'habitat'"):
+    with pytest.raises(EpisodeFormatError, match="the file says 'habitat'"):
         read_episodes(declared, convention="zup_wxyz")
 
 
@@ -131,18 +133,22 @@ BAD_CASES = {
     "wrong type position": (
         lambda r: r.__setitem__("start_position", "1,2,3"),
         "start_position",
-        "expected a list",
+        "Input should be a valid list, got '1,2,3'",
     ),
     "wrong type coordinate": (
         lambda r: r["start_position"].__setitem__(1, "0.1"),
         "start_position[1]",
-        "expected a number",
+        "Input should be a valid number, got '0.1'",
     ),
-    "wrong length": (lambda r: r["start_rotation"].pop(), "start_rotation", "expected 4 numbers"),
+    "wrong length": (
+        lambda r: r["start_rotation"].pop(),
+        "start_rotation",
+        "List should have at least 4 items, not 3",
+    ),
     "wrong type goals": (
         lambda r: r.__setitem__("goals", {"position": [0, 0, 0]}),
         "goals",
-        "expected a list",
+        "Input should be a valid list",
     ),
     "wrong type id": (
         lambda r: r.__setitem__("episode_id", [1]),
@@ -152,15 +158,23 @@ BAD_CASES = {
     "nan coordinate": (
         lambda r: r["goals"][0]["position"].__setitem__(0, float("nan")),
         "goals[0].position[0]",
-        "not finite",
+        "Input should be a finite number, got nan",
     ),
     "inf coordinate": (
         lambda r: r["reference_path"][1].__setitem__(2, float("inf")),
         "reference_path[1][2]",
-        "not finite",
+        "Input should be a finite number, got inf",
     ),
-    "empty goals": (lambda r: r.__setitem__("goals", []), "goals", "empty"),
-    "negative radius": (lambda r: r["goals"][0].__setitem__("radius", -1.0), "goals[0].radius", "positive"),
+    "empty goals": (lambda r: r.__setitem__("goals", []), "goals", "List should have at least 1 item, not 0"),
+    "negative radius": (
+        lambda r: r["goals"][0].__setitem__("radius", -1.0),
+        "goals[0].radius",
+        "greater than 0",
+    ),
+    "zero quaternion": (lambda r: r.__setitem__("start_rotation", [0, 0, 0, 0]), "start_rotation", "zero"),
+    "bool id": (lambda r: r.__setitem__("episode_id", True), "episode_id", "expected an int or a string"),
+    "empty scene id": (lambda r: r.__setitem__("scene_id", ""), "scene_id", "at least 1 character"),
+    "string trajectory": (lambda r: r.__setitem__("trajectory_id", "4"), "trajectory_id", "valid integer"),
 }
 
 
@@ -200,28 +214,32 @@ def test_unreadable_file_is_named(tmp_path):
     path.write_bytes(b"not gzip")
     with pytest.raises(EpisodeFormatError, match="broken.json.gz"):
         read_episodes(path, convention="habitat")
+    with pytest.raises(EpisodeFormatError, match="nowhere.json: episode -: field '-': no such file"):
+        read_episodes(tmp_path / "nowhere.json", convention="habitat")
     top = tmp_path / "top.json"
     top.write_text("[1, 2]")
     with pytest.raises(EpisodeFormatError, match="'episodes'"):
         read_episodes(top, convention="habitat")
 
 
-@pytest.mark.parametrize("scene_id", ["../outside.glb", "a/../../outside.glb", "/etc/passwd", "a/../../../x"])
-def test_scene_ids_escaping_the_root_are_refused(tmp_path, scene_id):
+@pytest.mark.parametrize(
+    "scene_id", ["../outside.glb", "a/../../outside.glb", "/etc/passwd", "a/../../../x", "a/../b/x.glb"]
+)
+def test_scene_ids_that_climb_out_or_are_absolute_are_refused(tmp_path, scene_id):
     root = tmp_path / "scenes"
     root.mkdir()
-    with pytest.raises(ValueError, match="escapes|absolute"):
+    with pytest.raises(ValueError, match="climbs out|absolute"):
         resolve_scene_path(root, scene_id)
 
 
-def test_symlink_out_of_the_root_is_refused(tmp_path):
-    root = tmp_path / "scenes"
+def test_symlinks_the_user_made_inside_the_root_are_followed(tmp_path):
+    root = tmp_path / "scene_datasets"
+    (tmp_path / "mp3d_data" / "abc").mkdir(parents=True)
+    (tmp_path / "mp3d_data" / "abc" / "abc.glb").write_bytes(b"x")
     root.mkdir()
-    (tmp_path / "secret").mkdir()
-    (root / "link").symlink_to(tmp_path / "secret")
-    with pytest.raises(ValueError, match="escapes"):
-        resolve_scene_path(root, "link/x.glb")
-    assert resolve_scene_path(root, "a/../b/x.glb") == (root / "b" / "x.glb").resolve()
+    (root / "mp3d").symlink_to(tmp_path / "mp3d_data")
+    path = resolve_scene_path(root, "mp3d/abc/abc.glb")
+    assert path.read_bytes() == b"x" and path.resolve() == (tmp_path / "mp3d_data/abc/abc.glb").resolve()
 
 
 def test_record_is_not_mutated_by_reading(tmp_path):

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
+import os
 import shutil
 import subprocess
 import sys
@@ -13,16 +15,24 @@ from pathlib import Path
 from navsim.episode import LoopConfig
 from navsim.recorder import MODES, RerunMode
 from navsim.sources import BUILTIN, DatasetSpec
+from scenes.errors import InputError
+from scenes.frames import UP_AXES
+from scenes.vlnce import CONVENTIONS
 
 #: the README's main job: the short study (the reference VLA dense, pruned and glued) with the oracle
 #: (upper bound) and forward-only (what a collapsed model does) on the same episodes, in one report
 MAIN_EPISODES = 20
 MAIN_OUT = "runs/main"
+#: set to 1 for a traceback with every error (as --debug)
+DEBUG_ENV = "NAVSIM_DEBUG"
 
 
 def _rerun_mode(values: list[str]) -> str:
     text = " ".join(values)
-    RerunMode.parse(text)  # validated here so a typo fails before any episode runs
+    try:
+        RerunMode.parse(text)  # validated here so a typo fails before any episode runs
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
     return text
 
 
@@ -48,29 +58,49 @@ def _eval(args) -> int:
     from navsim.report import write_report
     from navsim.runner import EvalSpec, run_eval
 
-    spec = EvalSpec(
-        navigator=args.navigator,
-        variants=tuple(v.strip() for v in args.variants.split(",") if v.strip()),
-        dataset=DatasetSpec(args.dataset, args.split, args.scenes_dir, args.convention),
-        episodes=args.episodes,
-        episode_ids=tuple(args.episode_ids.split(",")) if args.episode_ids else (),
-        workers=args.workers,
-        backend=args.backend,
-        ray_address=args.address,
-        rerun=args.rerun,
-        seed=args.seed,
-        out=args.out,
-        loop=LoopConfig(max_steps=args.max_steps),
-    )
+    try:
+        spec = EvalSpec(
+            navigator=args.navigator,
+            variants=tuple(v.strip() for v in args.variants.split(",") if v.strip()),
+            dataset=_dataset_spec(args),
+            episodes=args.episodes,
+            episode_ids=tuple(args.episode_ids.split(",")) if args.episode_ids else (),
+            workers=args.workers,
+            backend=args.backend,
+            ray_address=args.address,
+            rerun=args.rerun,
+            seed=args.seed,
+            out=args.out,
+            loop=LoopConfig(max_steps=args.max_steps),
+        )
+    except ValueError as exc:  # the options' own checks (workers, variants, ...): the user's to fix
+        raise InputError(str(exc)) from exc
     summary = run_eval(spec, progress=_progress_printer())
     files = write_report([args.out])
     for variant, m in summary.variants.items():
         print(
-            f"{variant}: {m['episodes']} episodes, {m['errors']} errors, SR {_pct(m['success'])}, "
+            f"{variant}: {m['episodes']} finished, {m['errors']} errors, SR {_pct(m['success'])}, "
             f"unsafe {_pct(m['unsafe'])}, SPL {_pct(m['spl'])}"
         )
     print(f"ran {summary.ran}, skipped {summary.skipped} finished; report {files.markdown}")
+    if summary.errors:
+        print(f"first error: {_first_error(args.out)}", file=sys.stderr)
+    if summary.episodes and summary.errors == summary.episodes:
+        print(f"navsim: error: every episode failed ({summary.errors}); see {args.out}", file=sys.stderr)
+        return 1
     return 0
+
+
+def _dataset_spec(args) -> DatasetSpec:
+    return DatasetSpec(args.dataset, args.split, args.scenes_dir, args.convention, args.up_axis)
+
+
+def _first_error(out: str) -> str:
+    from navsim.results import STATUS_ERROR, load_run
+
+    _, records = load_run(out)
+    r = next(r for r in records if r["status"] == STATUS_ERROR)
+    return f"{r['key']} (scene {r.get('scene_id', '?')}): {r['error']['type']}: {r['error']['message']}"
 
 
 def _pct(estimate: dict) -> str:
@@ -100,11 +130,11 @@ def _view(args) -> int:
     recordings = run / RECORDINGS_DIR
     if args.compare:
         if not args.episode:
-            raise SystemExit("navsim view --compare needs --episode ID")
+            raise InputError("navsim view --compare needs --episode ID")
         dataset = DatasetSpec(**config["dataset"])
         episode = next((e for e in load_episodes(dataset) if e.episode_id == args.episode), None)
         if episode is None:
-            raise SystemExit(f"{run}: no episode {args.episode} in {dataset}")
+            raise InputError(f"{run}: no episode {args.episode} in {dataset}")
         by_variant = {v: r[args.episode] for v, r in results_of(records).items() if args.episode in r}
         scene = load_scene(dataset, episode.scene_id)
         files = [
@@ -122,7 +152,7 @@ def _view(args) -> int:
         files = sorted(recordings.glob("*.rrd"))
     files = [f for f in files if f.exists()]
     if not files:
-        raise SystemExit(f"{run}: no recordings found (was the run made with --rerun off?)")
+        raise InputError(f"{run}: no recordings found (was the run made with --rerun off?)")
     viewer = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
     print("opening " + " ".join(str(f) for f in files))
     return subprocess.call([viewer, *map(str, files)])
@@ -131,13 +161,16 @@ def _view(args) -> int:
 def _scenes(args) -> int:
     from scenes import commands
 
+    dataset = getattr(args, "source", None) or args.dataset
     load_kw = (
-        {"scene_root": args.scenes_dir, "convention": args.convention} if args.dataset != BUILTIN else {}
+        {"scene_root": args.scenes_dir, "convention": args.convention, "up_axis": args.up_axis}
+        if dataset != BUILTIN
+        else {}
     )
     if args.scenes_command == "build":
-        print(commands.build(args.dataset, tuple(args.splits.split(",")), **load_kw))
+        print(commands.build(dataset, tuple(args.splits.split(",")), **load_kw))
     elif args.scenes_command == "info":
-        print(commands.info(args.dataset, **load_kw))
+        print(commands.info(dataset, **load_kw))
     else:
         return _scene_view(args)
     return 0
@@ -151,8 +184,7 @@ def _scene_view(args) -> int:
     from navsim.recorder import APPLICATION_ID, log_static_scene
     from navsim.sources import load_scene
 
-    dataset = DatasetSpec(args.dataset, args.split, args.scenes_dir, args.convention)
-    scene = load_scene(dataset, args.scene_id)
+    scene = load_scene(_dataset_spec(args), args.scene_id)
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=f"scene:{args.scene_id}")
     if args.save:
         rec.save(args.save)
@@ -176,7 +208,11 @@ def _scene_view(args) -> int:
 def _navigator_serve(args) -> int:
     from vla_bridge import serve
 
-    serve(args.spec, host=args.host, port=args.port, protocol=args.protocol, token=args.token)
+    try:
+        serve(args.spec, host=args.host, port=args.port, protocol=args.protocol, token=args.token)
+    except OSError as exc:  # the address is taken or not ours to bind
+        port = args.port if args.port is not None else "its default port"
+        raise InputError(f"cannot serve on {args.host}:{port}: {exc.strerror or exc}") from exc
     return 0
 
 
@@ -241,8 +277,23 @@ def _study(args) -> int:
     return main(argv)
 
 
+def _add_data_options(p: argparse.ArgumentParser) -> None:
+    """How a VLN-CE file and its scene folder are read (docs/user_data.md)."""
+    p.add_argument("--scenes-dir", default=None, help="scene folder the file's scene ids resolve in")
+    p.add_argument(
+        "--convention", choices=CONVENTIONS, default=None, help="coordinate convention of the file"
+    )
+    p.add_argument(
+        "--up-axis", choices=UP_AXES, default=None, help="up axis of the scene meshes (default: glTF's y)"
+    )
+    p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="tracebacks on errors")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="navsim", description=__doc__)
+    parser.add_argument(
+        "--debug", action="store_true", help=f"show tracebacks of user errors too (or {DEBUG_ENV}=1)"
+    )
     sub = parser.add_subparsers(dest="command", required=True)
 
     ev = sub.add_parser("eval", help="run a navigator (and its compressed variants) on a split")
@@ -253,8 +304,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--variants", default="dense", help="comma-separated compression variants (default dense)"
     )
     ev.add_argument("--dataset", default=BUILTIN, help="builtin (default) or a VLN-CE json[.gz] file")
-    ev.add_argument("--scenes-dir", default=None, help="scene folder for a VLN-CE file")
-    ev.add_argument("--convention", default=None, help="coordinate convention of a VLN-CE file")
+    _add_data_options(ev)
     ev.add_argument("--split", default="val_unseen")
     ev.add_argument("--episodes", type=int, default=None, help="the first N episodes of the split")
     ev.add_argument("--episode-ids", default=None, help="comma-separated episode ids instead")
@@ -293,11 +343,12 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("scene_id")
             p.add_argument("--save", default=None, help="write an .rrd file instead of spawning a viewer")
             p.add_argument("--split", default="val_unseen")
+        else:
+            p.add_argument("source", nargs="?", default=None, help="builtin or a VLN-CE json[.gz] file")
         if name == "build":
-            p.add_argument("--splits", default="val_seen,val_unseen")
+            p.add_argument("--splits", default="val_seen,val_unseen", help="of the built-in dataset")
         p.add_argument("--dataset", default=BUILTIN, help="builtin (default) or a VLN-CE json[.gz] file")
-        p.add_argument("--scenes-dir", default=None)
-        p.add_argument("--convention", default=None, help="coordinate convention of a VLN-CE file")
+        _add_data_options(p)
         p.set_defaults(func=_scenes)
 
     nv = sub.add_parser("navigator", help="navigator tools")
@@ -336,17 +387,37 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    if hasattr(args, "rerun"):
-        args.rerun = _rerun_mode(args.rerun)
-    from navsim.results import ConfigMismatchError
-    from vla_bridge.errors import NavigatorSpecError
+class _Formatter(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        return f"navsim: {record.levelname.lower()}: {record.getMessage()}"
 
+
+def _log_as_navsim() -> None:
+    """Warnings (rejected records, a doubtful floor) as `navsim: warning: ...` lines on stderr."""
+    root = logging.getLogger()
+    if not root.handlers:
+        handler = logging.StreamHandler()
+        handler.setFormatter(_Formatter())
+        root.addHandler(handler)
+        root.setLevel(logging.WARNING)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run a command. Input the user can fix (InputError) and the system's refusals (OSError: a missing
+    file, a taken port) are one `navsim: error:` line and exit status 2; other errors are bugs and keep
+    their traceback. --debug (or NAVSIM_DEBUG=1) shows every traceback."""
+    args = build_parser().parse_args(argv)
+    debug = args.debug or os.environ.get(DEBUG_ENV, "") not in ("", "0")
+    _log_as_navsim()
     try:
+        if hasattr(args, "rerun"):
+            args.rerun = _rerun_mode(args.rerun)
         return args.func(args)
-    except (NavigatorSpecError, ConfigMismatchError, FileNotFoundError) as exc:
-        print(f"navsim: error: {exc}", file=sys.stderr)
+    except (InputError, OSError) as exc:
+        if debug:
+            raise
+        message = exc.cli_message() if isinstance(exc, InputError) else str(exc)
+        print(f"navsim: error: {message}", file=sys.stderr)
         return 2
 
 

@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 
+from scenes.errors import InputError
+
 log = logging.getLogger(__name__)
 
 RUN_FILE = "run.json"
@@ -27,7 +29,7 @@ _REQUIRED_FIELDS = ("key", "variant", "episode_id", "status")
 _VERSIONED = ("legnav-bench", "mujoco", "numpy", "torch", "rerun-sdk")
 
 
-class ConfigMismatchError(RuntimeError):
+class ConfigMismatchError(InputError):
     """The run folder holds a run with a different configuration; resuming would mix two experiments."""
 
 

@@ -25,6 +25,7 @@ import numpy as np
 
 from navsim import metrics
 from navsim.episode import LoopConfig
+from navsim.preflight import check_start
 from navsim.recorder import RerunMode
 from navsim.results import STATUS_ERROR, STATUS_OK, RunStore, episode_key, split_by_status
 from navsim.sources import DatasetSpec, load_episodes
@@ -77,6 +78,7 @@ class EvalSpec:
         body = asdict(self)
         for key in ("workers", "backend", "ray_address", "rerun", "out"):
             body.pop(key)
+        body["dataset"] = self.dataset.identity()
         return body
 
 
@@ -343,6 +345,7 @@ def run_eval(
     """Run (or resume) a batch; returns the run-level summary, also written to `summary.json`."""
     should_stop = should_stop or (lambda: False)
     started = time.perf_counter()
+    check_start(spec)  # before the folder is made or touched: a refused start leaves nothing behind
     store = RunStore(spec.out)
     store.open(spec.identity(), seeds={"run": spec.seed})
     weights = prepare_variants(

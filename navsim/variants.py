@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from scenes.errors import InputError
+
 log = logging.getLogger(__name__)
 
 DENSE = "dense"
@@ -22,12 +24,15 @@ CALIBRATION_VIEWS = 4
 
 
 def is_dense(variant: str) -> bool:
-    """Parsed by the toolkit's grammar (a bad spec raises its SpecError); plain `dense` needs no torch."""
+    """Parsed by the toolkit's grammar (a bad spec is an InputError); plain `dense` needs no torch."""
     if variant == DENSE:
         return True
-    from vla_bridge.compress import parse_variant
+    from vla_bridge.compress import SpecError, parse_variant
 
-    return parse_variant(variant).is_dense
+    try:
+        return parse_variant(variant).is_dense
+    except SpecError as exc:
+        raise InputError(f"variant {variant!r}: {exc}") from exc
 
 
 def variant_path(cache_dir: Path, variant: str) -> Path:

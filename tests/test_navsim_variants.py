@@ -8,7 +8,7 @@ from navsim import variants
 from navsim.episode import LoopConfig
 from navsim.results import EPISODES_FILE, read_episodes
 from navsim.runner import EvalSpec, run_eval
-from vla_bridge.compress import SpecError
+from scenes.errors import InputError
 from vla_bridge.llava_builder import build_llava
 
 
@@ -47,7 +47,7 @@ def test_variants_are_built_once_cached_and_each_evaluated(tmp_path, monkeypatch
 
 
 def test_bad_variant_specs_fail_before_any_episode(tmp_path):
-    with pytest.raises(SpecError):
+    with pytest.raises(InputError, match="variant 'wanda-3:2'"):
         EvalSpec(navigator="oracle", variants=("wanda-3:2",), out=str(tmp_path))
 
 

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from scenes.errors import InputError
+
 
 class NavigatorError(RuntimeError):
     """A navigator could not answer: a dead or hanging server, a refused request, a model that failed."""
 
 
-class NavigatorSpecError(ValueError):
+class NavigatorSpecError(InputError):
     """A navigator spec string (``oracle``, ``hf:PATH``, ``http://HOST:PORT`` ...) that cannot be used."""

@@ -1,0 +1,7 @@
+"""`python -m navsim`: the navsim command."""
+
+import sys
+
+from navsim.cli import main
+
+sys.exit(main())

@@ -1,0 +1,96 @@
+"""What a run checks before it creates or touches its folder: the dataset loads and has episodes to run,
+every scene they need resolves and reads, the navigator spec and the variants parse, the output folder can
+be written. A refused start leaves nothing behind, so the corrected command into the same folder runs."""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+
+from navsim.sources import BUILTIN, DatasetSpec, load_episodes, load_scene
+from scenes.episode import Episode
+from scenes.errors import InputError
+
+log = logging.getLogger(__name__)
+
+#: rejected records listed by name before a run starts (the rest are counted)
+LISTED_REJECTIONS = 5
+
+
+def check_start(spec) -> list[Episode]:
+    """Every check of a run's start (an `EvalSpec`); the episodes it will run. Raises InputError."""
+    episodes = chosen_episodes(spec.dataset, spec.episodes, spec.episode_ids)
+    check_scenes(spec.dataset, episodes)
+    check_navigator(spec.navigator, spec.variants)
+    check_writable(Path(spec.out))
+    return episodes
+
+
+def chosen_episodes(dataset: DatasetSpec, first_n: int | None, ids: tuple[str, ...]) -> list[Episode]:
+    """The episodes a run will use; rejected records are logged (the first LISTED_REJECTIONS by name);
+    none loadable is an error."""
+    from navsim.sources import dataset as load
+
+    loaded = load(dataset)
+    episodes = load_episodes(dataset)
+    if not episodes:
+        first = f"; first: {loaded.rejected[0]}" if loaded.rejected else ""
+        raise InputError(f"{dataset}: no loadable episode ({len(loaded.rejected)} rejected){first}")
+    for rejected in loaded.rejected[:LISTED_REJECTIONS]:
+        log.warning("left out: %s", rejected)
+    if len(loaded.rejected) > LISTED_REJECTIONS:
+        log.warning("left out: %d more records of %s", len(loaded.rejected) - LISTED_REJECTIONS, dataset)
+    if ids:
+        index = {e.episode_id: e for e in episodes}
+        missing = [i for i in ids if i not in index]
+        if missing:
+            raise InputError(f"{dataset}: no episode(s) {', '.join(missing)} (field 'episode_id')")
+        return [index[i] for i in ids]
+    return episodes if first_n is None else episodes[:first_n]
+
+
+def check_scenes(dataset: DatasetSpec, episodes: list[Episode]) -> None:
+    """Read every mesh scene the episodes need (converted once, then cached for the workers). Built-in
+    apartment ids were checked when the episodes loaded and are built from their seeds."""
+    if dataset.name == BUILTIN or dataset.scenes_dir is None:
+        return
+    first_of: dict[str, str] = {}
+    for e in episodes:
+        first_of.setdefault(e.scene_id, e.episode_id)
+    for scene_id, episode_id in first_of.items():
+        try:
+            load_scene(dataset, scene_id)
+        except InputError as exc:
+            raise InputError(f"scene {scene_id!r} of episode {episode_id}: {exc.message}", exc.fix) from exc
+
+
+def check_navigator(navigator: str, variants: tuple[str, ...]) -> None:
+    """The navigator spec parses (cheap navigators are built and closed; a model's is checked without
+    loading it) and compressed variants have a model to compress."""
+    from navsim.variants import is_dense
+    from vla_bridge import make_navigator
+    from vla_bridge.specs import reference_checkpoint
+
+    kind, _, arg = navigator.strip().partition(":")
+    if kind == "reference" and not arg:
+        reference_checkpoint()
+    elif not (kind == "hf" and arg and Path(arg).expanduser().is_dir()):
+        make_navigator(navigator).close()
+        compressed = [v for v in variants if not is_dense(v)]
+        if compressed:
+            raise InputError(
+                f"variant {compressed[0]!r}: navigator {navigator!r} has no model to compress; "
+                "compressed variants need a model navigator (reference, hf:PATH)"
+            )
+
+
+def check_writable(out: Path) -> None:
+    """The run folder exists as a writable folder, or can be made in the nearest existing parent."""
+    existing = out
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise InputError(f"{out}: cannot be a run folder: {existing} is a file")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise InputError(f"{out}: cannot be a run folder: {existing} is not writable")

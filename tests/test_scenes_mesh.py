@@ -14,11 +14,12 @@ from scenes.apartment import generate_apartment
 from scenes.dataset import load_dataset
 from scenes.episodes_gen import goal_point
 from scenes.errors import InputError
-from scenes.frames import Z_UP_TO_Y_UP, zup_to_yup
+from scenes.frames import zup_to_yup
 from scenes.glb import box_mesh, export_boxes_glb
 from scenes.mesh_scene import load_mesh_scene
 from scenes.scene import apartment_scene
 from scenes.semantic import SemanticObject
+from tests.userdata_fixtures import box, room_mesh, write_room
 
 
 @pytest.fixture(scope="module")
@@ -180,34 +181,6 @@ def test_second_load_comes_from_the_cache_and_new_bytes_miss_it(
     assert key_a != key_b
 
 
-def _box(lo, hi) -> trimesh.Trimesh:
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    return trimesh.creation.box(
-        extents=hi - lo, transform=trimesh.transformations.translation_matrix((lo + hi) / 2)
-    )
-
-
-def room_mesh() -> trimesh.Trimesh:
-    """A 6 m x 6 m room, z up: floor slab, four 2.5 m walls, a table."""
-    parts = [
-        ([-3, -3, -0.1], [3, 3, 0]),
-        ([-3, -3, 0], [3, -2.9, 2.5]),
-        ([-3, 2.9, 0], [3, 3, 2.5]),
-        ([-3, -3, 0], [-2.9, 3, 2.5]),
-        ([2.9, -3, 0], [3, 3, 2.5]),
-        ([0, 0, 0], [1, 0.6, 0.75]),
-    ]
-    return trimesh.util.concatenate([_box(lo, hi) for lo, hi in parts])
-
-
-def write_room(path, file_up_axis: str):
-    mesh = room_mesh()
-    if file_up_axis == "y":
-        mesh.apply_transform(Z_UP_TO_Y_UP)
-    mesh.export(path)
-    return path
-
-
 def test_up_axis_must_be_given_for_formats_without_one(tmp_path):
     path = write_room(tmp_path / "m.obj", "z")
     with pytest.raises(InputError, match="m.obj: .obj files do not say which axis is up") as err:
@@ -230,7 +203,7 @@ def test_an_obj_or_ply_room_loads_with_its_up_axis_and_refuses_the_other(tmp_pat
 
 def test_a_wall_larger_than_the_floor_is_refused_with_the_numbers(tmp_path):
     """A floor 2 m x 2 m beside a 10 m x 3 m wall: nothing lies below the floor, but it cannot be one."""
-    mesh = trimesh.util.concatenate([_box([0, 0, -0.1], [2, 2, 0]), _box([-4, -0.1, 0], [6, 0, 3])])
+    mesh = trimesh.util.concatenate([box([0, 0, -0.1], [2, 2, 0]), box([-4, -0.1, 0], [6, 0, 3])])
     mesh.export(tmp_path / "odd.obj")
     with pytest.raises(InputError, match=r"is 4.0 m\^2, but a vertical surface is 30.2 m\^2"):
         load_mesh_scene(tmp_path / "odd.obj", up_axis="z")

@@ -23,7 +23,7 @@ def test_eval_writes_records_summary_recordings_and_report(tmp_path, capsys):
     assert "dense" in json.loads((out / SUMMARY_FILE).read_text())["variants"]
     assert [p.name for p in (out / RECORDINGS_DIR).glob("*.rrd")] == ["dense__1.rrd"]
     assert (out / REPORT_MD).exists()
-    assert "dense: 1 episodes, 0 errors" in capsys.readouterr().out
+    assert "dense: 1 finished, 0 errors" in capsys.readouterr().out
     assert main(["report", str(out)]) == 0
     assert (out / REPORT_CSV).exists() and "| dense | 1 | 0 |" in capsys.readouterr().out
 
@@ -34,9 +34,10 @@ def test_scene_view_saves_the_scene_and_its_grid(tmp_path):
     assert path.stat().st_size > 0
 
 
-def test_bad_rerun_mode_and_backend_fail_before_running(tmp_path):
-    with pytest.raises(ValueError, match="needs a URL"):
-        main(["eval", "--navigator", "oracle", "--rerun", "connect", "--out", str(tmp_path)])
+def test_bad_rerun_mode_and_backend_fail_before_running(tmp_path, capsys):
+    assert main(["eval", "--navigator", "oracle", "--rerun", "connect", "--out", str(tmp_path / "run")]) == 2
+    assert "navsim: error: --rerun connect needs a URL" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
     with pytest.raises(SystemExit):
         build_parser().parse_args(["eval", "--navigator", "oracle", "--backend", "slurm", "--out", "x"])
 

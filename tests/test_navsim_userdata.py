@@ -206,3 +206,11 @@ def test_scenes_info_takes_the_file_positionally_and_labels_it_by_its_name(tmp_p
 def test_load_mesh_scene_is_exported_from_scenes(tmp_path):
     scene = scenes.load_mesh_scene(write_room(tmp_path / "room.ply", "z"), up_axis="z")
     assert scene.floor_height_m == pytest.approx(0.0, abs=1e-6)
+
+
+def test_the_up_axis_is_part_of_a_runs_identity_only_when_set():
+    from navsim.runner import EvalSpec
+    from navsim.sources import DatasetSpec
+
+    assert "up_axis" not in EvalSpec().identity()["dataset"]
+    assert EvalSpec(dataset=DatasetSpec("f.json", up_axis="z")).identity()["dataset"]["up_axis"] == "z"

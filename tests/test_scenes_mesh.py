@@ -266,3 +266,11 @@ def test_a_textured_mesh_renders_with_its_texture(tmp_path):
     left, right = image[:, :24].mean(axis=(0, 1)), image[:, 40:].mean(axis=(0, 1))
     assert left[0] > 2 * left[2] + 20, left  # red where u < 0.5 (world -x, the image's left)
     assert right[2] > 2 * right[0] + 20, right  # blue where u > 0.5
+
+
+def test_a_floor_covering_little_of_the_footprint_is_a_warning_with_both_areas(caplog, tmp_path):
+    stats = mesh_scene.FloorStats(
+        floor_z_m=0.0, floor_area_m2=4.0, footprint_m2=100.0, below_fraction=0.0, largest_wall_m2=3.0
+    )
+    mesh_scene.check_floor(stats, tmp_path / "scan.glb", "y")
+    assert "scan.glb" in caplog.text and "4.0 m^2 of a 100.0 m^2 footprint (4%)" in caplog.text

@@ -214,3 +214,8 @@ def test_the_up_axis_is_part_of_a_runs_identity_only_when_set():
 
     assert "up_axis" not in EvalSpec().identity()["dataset"]
     assert EvalSpec(dataset=DatasetSpec("f.json", up_axis="z")).identity()["dataset"]["up_axis"] == "z"
+
+
+def test_a_refused_bind_address_is_one_line(tmp_path, capsys):
+    result = _in_process(capsys, ["serve", "--host", "0.0.0.0", "--runs-dir", str(tmp_path / "svc")])
+    _user_error(result, "binding to 0.0.0.0 (beyond loopback) needs a token")

@@ -7,12 +7,14 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from scenes.errors import InputError
+
 DEFAULT_PORT = 8765
 #: navigator specs that need no file or network access
 SAFE_NAVIGATORS = ("oracle", "forward", "random", "reference")
 
 
-class InsecureBindError(ValueError):
+class InsecureBindError(InputError):
     """Binding beyond loopback without a token would expose the service to anyone on the network."""
 
 

@@ -286,7 +286,6 @@ def _add_data_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--up-axis", choices=UP_AXES, default=None, help="up axis of the scene meshes (default: glTF's y)"
     )
-    p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="tracebacks on errors")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -384,7 +383,19 @@ def build_parser() -> argparse.ArgumentParser:
     mj.add_argument("--rerun", nargs="+", default=["save"], metavar="MODE")
     mj.add_argument("--out", default=MAIN_OUT)
     mj.set_defaults(func=_main_job)
+    _add_debug(parser)
     return parser
+
+
+def _add_debug(parser: argparse.ArgumentParser) -> None:
+    """--debug after any command too (`navsim eval ... --debug`), as well as before it."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for command in action.choices.values():
+                command.add_argument(
+                    "--debug", action="store_true", default=argparse.SUPPRESS, help="tracebacks on errors"
+                )
+                _add_debug(command)
 
 
 class _Formatter(logging.Formatter):

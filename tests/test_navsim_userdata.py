@@ -219,3 +219,10 @@ def test_the_up_axis_is_part_of_a_runs_identity_only_when_set():
 def test_a_refused_bind_address_is_one_line(tmp_path, capsys):
     result = _in_process(capsys, ["serve", "--host", "0.0.0.0", "--runs-dir", str(tmp_path / "svc")])
     _user_error(result, "binding to 0.0.0.0 (beyond loopback) needs a token")
+
+
+def test_debug_after_the_command_raises_the_error_itself(tmp_path):
+    from vla_bridge.errors import NavigatorSpecError
+
+    with pytest.raises(NavigatorSpecError, match="orcale"):
+        main(["eval", "--navigator", "orcale", "--out", str(tmp_path / "x"), "--debug"])

@@ -43,7 +43,7 @@ FLOOR_BIN_M = 0.02
 FLOOR_BOX_THICKNESS_M = 0.1
 FLOOR_FACE_TOLERANCE_M = 0.05  # upward triangles this close to the floor height are floor
 BELOW_MARGIN_M = 0.2  # a floor slab's underside and skirting are not "below the floor"
-MAX_BELOW_FLOOR_FRACTION = 0.5
+MAX_BELOW_FLOOR_FRACTION = 0.75  # a house of two storeys may have one below its largest floor
 MAX_WALL_TO_FLOOR_AREA = 2.0
 MIN_FLOOR_FOOTPRINT_FRACTION = 0.1
 

@@ -226,3 +226,11 @@ def test_debug_after_the_command_raises_the_error_itself(tmp_path):
 
     with pytest.raises(NavigatorSpecError, match="orcale"):
         main(["eval", "--navigator", "orcale", "--out", str(tmp_path / "x"), "--debug"])
+
+
+def test_scenes_build_takes_the_file_positionally_and_builds_it_once(tmp_path, capsys):
+    episodes, scenes_dir = user_dataset(tmp_path, "rooms/room.ply", file_up_axis="z")
+    argv = ["scenes", "build", str(episodes), "--scenes-dir", str(scenes_dir), "--convention", "habitat"]
+    assert main([*argv, "--up-axis", "z"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"{episodes}: 1 episodes, 1 scenes built") and out.count("scenes built") == 1

@@ -274,3 +274,9 @@ def test_a_floor_covering_little_of_the_footprint_is_a_warning_with_both_areas(c
     )
     mesh_scene.check_floor(stats, tmp_path / "scan.glb", "y")
     assert "scan.glb" in caplog.text and "4.0 m^2 of a 100.0 m^2 footprint (4%)" in caplog.text
+
+
+@pytest.mark.parametrize("suffix", [".glb", ".gltf"])
+def test_gltf_rooms_need_no_up_axis(tmp_path, suffix):
+    scene = load_mesh_scene(write_room(tmp_path / f"room{suffix}", "y"), cache_dir=tmp_path / "cache")
+    assert scene.floor_height_m == pytest.approx(0.0, abs=1e-6)

@@ -22,21 +22,22 @@ from scenes.vlnce import RejectedEpisode
 
 
 def build(dataset: str | Path = "builtin", splits: Sequence[str] = BUILTIN_SPLITS, **load_kw) -> str:
-    """Build (or find in the cache) every scene of the given splits, or one scene file; one summary
-    line per split."""
+    """Build (or find in the cache) every scene of the given splits (of a VLN-CE file: its own), or
+    one scene file; one summary line per split."""
     if is_scene_file(dataset):
         t0 = time.perf_counter()
-        load_scene_file(Path(dataset), cache_dir=cache_root())
+        load_scene_file(Path(dataset), cache_dir=cache_root(), up_axis=load_kw.get("up_axis"))
         return f"{dataset}: built in {time.perf_counter() - t0:.1f} s\nscene cache: {cache_root()}"
     lines = []
-    for split in splits:
+    for split in splits if str(dataset) == "builtin" else ("",):
         t0 = time.perf_counter()
-        ds = load_dataset(dataset, split, **load_kw)
+        ds = load_dataset(dataset, split or "val_unseen", **load_kw)
         for scene_id in ds.scene_ids:
             ds.scene(scene_id)
         dt = time.perf_counter() - t0
+        label = f"{ds.name}/{split}" if split else ds.name
         lines.append(
-            f"{ds.name}/{split}: {len(ds.episodes)} episodes, {len(ds.scene_ids)} scenes built in {dt:.1f} s,"
+            f"{label}: {len(ds.episodes)} episodes, {len(ds.scene_ids)} scenes built in {dt:.1f} s,"
             f" {len(ds.rejected)} rejected"
         )
         lines += [f"  rejected: {r}" for r in ds.rejected]
@@ -50,10 +51,10 @@ def is_scene_file(arg: str | Path) -> bool:
     return path.suffix.lower() in SCENE_SUFFIXES and path.is_file()
 
 
-def describe_scene_file(path: str | Path) -> str:
+def describe_scene_file(path: str | Path, up_axis: str | None = None) -> str:
     """What a scene file becomes: floor, extent, walkable cells, collision boxes (and a stage's units)."""
     path = Path(path)
-    scene = load_scene_file(path, cache_dir=cache_root())
+    scene = load_scene_file(path, cache_dir=cache_root(), up_axis=up_axis)
     (x0, y0), (x1, y1) = scene.bounds_xy
     solid = [o for o in scene.structure if o.category != "floor"]
     lines = [
@@ -81,7 +82,7 @@ def _stats(values: Sequence[float]) -> str:
 def describe(ds: Dataset) -> str:
     eps = ds.episodes
     lines = [
-        f"{ds.name} [{ds.split}]",
+        f"{ds.name} [{ds.split}]" if ds.name == "builtin" else ds.name,
         f"  episodes: {len(eps)}   scenes: {len(ds.scene_ids)}   rejected: {len(ds.rejected)}",
         f"  geodesic distance (m): {_stats([e.geodesic_distance_m for e in eps])}",
         f"  reference path length (m): {_stats([path_length_m(e.reference_path) for e in eps])}",
@@ -99,7 +100,7 @@ def info(dataset_or_file: str | Path = "builtin", **load_kw) -> str:
     """Counts, path length statistics and rejected episodes of the built-in dataset (every split
     shipped), of one VLN-CE file (load_kw: scene_root, convention), or of one scene file."""
     if is_scene_file(dataset_or_file):
-        return describe_scene_file(dataset_or_file)
+        return describe_scene_file(dataset_or_file, load_kw.get("up_axis"))
     if str(dataset_or_file) == "builtin":
         return "\n".join(describe(load_dataset("builtin", s)) for s in BUILTIN_SPLITS)
     return describe(load_dataset(dataset_or_file, **load_kw))

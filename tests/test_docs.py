@@ -6,6 +6,7 @@ its Python must compile. Pages are discovered here, so a page added later is cov
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import shlex
@@ -63,7 +64,8 @@ def blocks_of(text: str, page: str) -> list[Block]:
 
 
 def all_blocks() -> list[Block]:
-    return [b for p in doc_pages() for b in blocks_of(p.read_text(encoding="utf-8"), p.relative_to(ROOT).as_posix())]
+    pages = [(p.read_text(encoding="utf-8"), p.relative_to(ROOT).as_posix()) for p in doc_pages()]
+    return [block for text, name in pages for block in blocks_of(text, name)]
 
 
 def commands_of(code: str) -> list[list[str]]:
@@ -148,10 +150,8 @@ def run_block(block: Block, cwd: Path) -> subprocess.CompletedProcess:
         out, _ = proc.communicate()
         raise AssertionError(f"{block.id}: still running after {BLOCK_TIMEOUT_S} s\n{out}") from None
     finally:
-        try:
+        with contextlib.suppress(ProcessLookupError):
             os.killpg(proc.pid, signal.SIGTERM)
-        except ProcessLookupError:
-            pass
     return subprocess.CompletedProcess(argv, proc.returncode, out)
 
 
@@ -167,13 +167,16 @@ def test_parse_only_block(block: Block):
 @pytest.mark.parametrize("block", [b for b in BLOCKS if not b.parse_only], ids=lambda b: b.id)
 def test_block_runs(block: Block, tmp_path: Path):
     done = run_block(block, tmp_path)
-    assert done.returncode == 0, f"{block.id} exited {done.returncode}:\n{block.code}\n--- output ---\n{done.stdout}"
+    assert done.returncode == 0, (
+        f"{block.id} exited {done.returncode}:\n{block.code}\n--- output:\n{done.stdout}"
+    )
 
 
 def test_blocks_are_found(tmp_path: Path):
     page = tmp_path / "page.md"
     page.write_text(
-        "text\n```bash\necho run\n```\n\n<!-- doc: parse-only -->\n\n```python\nx = 1\n```\n```\nplain\n```\n",
+        "text\n```bash\necho run\n```\n\n<!-- doc: parse-only -->\n\n```python\nx = 1\n```\n"
+        "```\nplain\n```\n",
         encoding="utf-8",
     )
     found = blocks_of(page.read_text(), "page.md")

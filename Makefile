@@ -17,9 +17,10 @@ install: $(VENV)/.installed
 run: install
 	$(BIN)/navsim main
 
+# PYTEST_ARGS: e.g. --check (every shipped episode in the data sweeps, as .ci/run does)
 test: install
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist loadfile $(PYTEST_ARGS)
 
 lint: install
 	$(BIN)/ruff check .

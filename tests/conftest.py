@@ -1,12 +1,23 @@
 """Shared test setup. MuJoCo chooses its OpenGL backend when first imported, and test modules import it in
 collection order: pick a headless backend (EGL, else OSMesa) before any of them does. Likewise Triton's
-interpreter on a machine without CUDA."""
+interpreter on a machine without CUDA.
+
+`--check` widens the sweeps over the shipped data (every built-in episode) from their first scenes to
+all of it; CI runs it once (.ci/run)."""
 
 import os
+import shutil
+import tempfile
+from collections.abc import Callable, Sequence
 
+import pytest
 import torch
 
 from locomotion.gl import configure_gl
+
+#: the episodes a sweep over shipped data takes without --check: the first two scenes of a split
+SWEEP_EPISODES = 20
+_CACHE = pytest.StashKey[str]()
 
 # Without a GPU, our Triton kernels (vla_bridge/compress/kernels.py) run in Triton's CPU interpreter,
 # which is chosen when they are defined: before any test module imports them.
@@ -14,3 +25,30 @@ if not torch.cuda.is_available():
     os.environ.setdefault("TRITON_INTERPRET", "1")
 
 configure_gl()
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption(
+        "--check", action="store_true", help="sweep every shipped episode (default: the first scenes)"
+    )
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """One scene cache per test process unless LEGNAV_CACHE is set: parallel workers (pytest-xdist) and
+    other runs on the machine then never write the same cached scene at once."""
+    if "LEGNAV_CACHE" not in os.environ:
+        config.stash[_CACHE] = os.environ["LEGNAV_CACHE"] = tempfile.mkdtemp(prefix="legnav-test-cache-")
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    cache = config.stash.get(_CACHE, None)
+    if cache is not None:
+        shutil.rmtree(cache, ignore_errors=True)
+        del os.environ["LEGNAV_CACHE"]
+
+
+@pytest.fixture
+def sweep(request: pytest.FixtureRequest) -> Callable[[Sequence], Sequence]:
+    """What a sweep over shipped episodes covers: all of them with --check, else the first ones."""
+    full = request.config.getoption("--check")
+    return lambda episodes: episodes if full else episodes[:SWEEP_EPISODES]

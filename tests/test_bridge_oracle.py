@@ -170,14 +170,14 @@ def test_random_is_reproducible_per_episode_and_covers_every_action():
     assert set(episode(a, "x")) == set(ALL_ACTIONS)
 
 
-@pytest.mark.slow  # ~25 s: 200 episodes, ~4,500 oracle queries
-def test_oracle_reaches_the_goal_of_every_builtin_val_unseen_episode():
+@pytest.mark.slow  # with --check ~25 s: 200 episodes, ~4,500 oracle queries
+def test_oracle_reaches_the_goal_of_every_builtin_val_unseen_episode(sweep):
     from scenes import load_dataset
 
     dataset = load_dataset("builtin", "val_unseen")
     assert len(dataset.episodes) > 0 and not dataset.rejected
     failures = []
-    for episode in dataset.episodes:
+    for episode in sweep(dataset.episodes):
         grid = dataset.scene(episode.scene_id).grid
         goal_xy = np.asarray(episode.goal.position)[:2]
         out = roll_out(

@@ -39,9 +39,9 @@ def test_val_unseen_scenes_are_never_training_scenes():
     assert train_seeds <= seen  # val_seen = new episodes in training scenes
 
 
-def _check_oracle_paths(split):
+def _check_oracle_paths(split, sweep):
     ds = load_dataset("builtin", split)
-    for ep in ds.episodes:
+    for ep in sweep(ds.episodes):
         scene = ds.scene(ep.scene_id)
         grid = scene.grid
         path = ep.reference_path[:, :2]
@@ -58,13 +58,13 @@ def _check_oracle_paths(split):
         assert grid.clearance_at(ep.goal.position) >= POSE_CLEARANCE_M, ep.episode_id
 
 
-def test_val_unseen_reference_paths_are_collision_free_shortest_paths():
-    _check_oracle_paths("val_unseen")
+def test_val_unseen_reference_paths_are_collision_free_shortest_paths(sweep):
+    _check_oracle_paths("val_unseen", sweep)
 
 
 @pytest.mark.slow
-def test_val_seen_reference_paths_are_collision_free_shortest_paths():
-    _check_oracle_paths("val_seen")
+def test_val_seen_reference_paths_are_collision_free_shortest_paths(sweep):
+    _check_oracle_paths("val_seen", sweep)
 
 
 def test_shipped_episodes_are_what_the_recipe_builds():

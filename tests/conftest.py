@@ -17,7 +17,10 @@ from locomotion.gl import configure_gl
 
 #: the episodes a sweep over shipped data takes without --check: the first two scenes of a split
 SWEEP_EPISODES = 20
-_CACHE = pytest.StashKey[str]()
+#: marks a LEGNAV_CACHE that a test process made (a worker inheriting it makes its own)
+_OWN_CACHE_ENV = "LEGNAV_TEST_CACHE"
+_OWN = "unset"
+_CACHE = pytest.StashKey[tuple[str, dict]]()
 
 # Without a GPU, our Triton kernels (vla_bridge/compress/kernels.py) run in Triton's CPU interpreter,
 # which is chosen when they are defined: before any test module imports them.
@@ -34,17 +37,26 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    """One scene cache per test process unless LEGNAV_CACHE is set: parallel workers (pytest-xdist) and
-    other runs on the machine then never write the same cached scene at once."""
-    if "LEGNAV_CACHE" not in os.environ:
-        config.stash[_CACHE] = os.environ["LEGNAV_CACHE"] = tempfile.mkdtemp(prefix="legnav-test-cache-")
+    """One scene cache per test process unless the user set LEGNAV_CACHE: parallel workers (pytest-xdist,
+    which inherit the controller's environment) and other runs on the machine then never write the same
+    cached scene at once."""
+    if os.environ.get("LEGNAV_CACHE", _OWN) != os.environ.get(_OWN_CACHE_ENV, _OWN):
+        return  # the user's own cache
+    previous = {k: os.environ.get(k) for k in ("LEGNAV_CACHE", _OWN_CACHE_ENV)}
+    cache = tempfile.mkdtemp(prefix="legnav-test-cache-")
+    os.environ["LEGNAV_CACHE"] = os.environ[_OWN_CACHE_ENV] = cache
+    config.stash[_CACHE] = (cache, previous)
 
 
 def pytest_unconfigure(config: pytest.Config) -> None:
-    cache = config.stash.get(_CACHE, None)
+    cache, previous = config.stash.get(_CACHE, (None, {}))
     if cache is not None:
         shutil.rmtree(cache, ignore_errors=True)
-        del os.environ["LEGNAV_CACHE"]
+    for key, value in previous.items():
+        if value is None:
+            os.environ.pop(key, None)
+        else:
+            os.environ[key] = value
 
 
 @pytest.fixture

@@ -29,6 +29,11 @@ if not torch.cuda.is_available():
 
 configure_gl()
 
+# pytest-xdist's workers share the cores: each gets its share of PyTorch's threads, not all of them.
+_WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+if _WORKERS > 1:
+    torch.set_num_threads(max(1, (os.cpu_count() or 1) // _WORKERS))
+
 
 def pytest_addoption(parser: pytest.Parser) -> None:
     parser.addoption(

@@ -24,6 +24,7 @@ from navsim.cli import build_parser
 ROOT = Path(__file__).resolve().parent.parent
 PARSE_ONLY = "<!-- doc: parse-only -->"
 FENCE = re.compile(r"^```(\w*)\s*$")
+LINK = re.compile(r"\]\(([^)\s]+)\)")
 BLOCK_TIMEOUT_S = 120
 
 
@@ -170,6 +171,29 @@ def test_block_runs(block: Block, tmp_path: Path):
     assert done.returncode == 0, (
         f"{block.id} exited {done.returncode}:\n{block.code}\n--- output:\n{done.stdout}"
     )
+
+
+def anchor(heading: str) -> str:
+    """GitHub's id for a heading: lower case, punctuation but hyphens dropped, spaces as hyphens."""
+    return re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
+
+
+def anchors_of(page: Path) -> set[str]:
+    text = re.sub(r"^```.*?^```", "", page.read_text(encoding="utf-8"), flags=re.S | re.M)
+    return {anchor(line.lstrip("#")) for line in text.splitlines() if line.startswith("#")}
+
+
+@pytest.mark.parametrize("page", doc_pages(), ids=lambda p: p.relative_to(ROOT).as_posix())
+def test_relative_links_name_existing_files_and_headings(page: Path):
+    broken = []
+    for target in LINK.findall(page.read_text(encoding="utf-8")):
+        if re.match(r"[a-z]+:", target):
+            continue  # http:, https:, mailto:
+        path, _, fragment = target.partition("#")
+        file = (page.parent / path).resolve() if path else page
+        if not file.exists() or (fragment and file.suffix == ".md" and fragment not in anchors_of(file)):
+            broken.append(target)
+    assert not broken, f"{page.name}: broken links {broken}"
 
 
 def test_blocks_are_found(tmp_path: Path):

@@ -46,7 +46,7 @@ from vla_bridge.compress.modules import (
     sparse_kernel_available,
 )
 from vla_bridge.compress.prune import check_nm, prune_magnitude, prune_sparsegpt, prune_wanda
-from vla_bridge.compress.selection import block_lists, block_of, select_linears
+from vla_bridge.compress.selection import block_lists, block_of, family_summary, select_linears
 from vla_bridge.compress.spec import TWO_FOUR, VariantConfig, parse_variant
 
 #: budgeted variants keep up to this many times the uniform rank per layer as candidates
@@ -78,6 +78,9 @@ class CompressionReport:
     prune_seconds: float = 0.0
     prime_seconds: float = 0.0
     memory: MemoryReport | None = None
+    #: the model family whose presets applied (None: none fits), and the linears each preset selects there
+    family: str | None = None
+    preset_linears: dict[str, int] = field(default_factory=dict)
 
     @property
     def ranks(self) -> dict[str, int]:
@@ -97,6 +100,8 @@ class CompressionReport:
             "variant": self.variant,
             "base_fingerprint": self.base_fingerprint,
             "solver": self.solver,
+            "family": self.family,
+            "preset_linears": self.preset_linears,
             "calibration": self.calibration_summary(),
             "prune_seconds": self.prune_seconds,
             "prime_seconds": self.prime_seconds,
@@ -311,6 +316,7 @@ def compress_(
     *,
     include: Sequence[str] = (),
     exclude: Sequence[str] = (),
+    family: str | None = None,
     sequential: bool = False,
     solver: Solver = "svd",
     svd_dtype: torch.dtype = torch.float32,
@@ -322,7 +328,8 @@ def compress_(
     `calibration`: model inputs (dicts as a HF processor returns, or tensors), needed by Wanda, SparseGPT
     and EoRA; `forward(model, batch)` runs one (default `model(**batch)`). `sequential` selects Wanda's
     block-sequential procedure. `solver="randomized"` measures its error against the exact spectrum on
-    `error_sample_layers` layers. `sparse_kernel=None` uses cuSPARSELt wherever it applies.
+    `error_sample_layers` layers. `sparse_kernel=None` uses cuSPARSELt wherever it applies. `family`
+    names the model family whose presets apply, instead of detecting it (a spec's `@FAMILY.PRESET` wins).
     """
     config = parse_variant(variant) if isinstance(variant, str) else variant
     fingerprint = model_fingerprint(model)
@@ -338,10 +345,12 @@ def compress_(
     batches = list(calibration) if needs_stats else None
     procedure = "none" if not needs_stats else "block-sequential" if sequential else "one-pass"
     report = CompressionReport(config.to_spec(), fingerprint, procedure, len(batches or ()), solver)
+    summary = family_summary(model, config.selection.family or family)
+    report.family, report.preset_linears = summary.family, summary.preset_linears
     if config.is_dense:
         report.memory = memory_report(model)
         return report
-    targets = select_linears(model, config.selection, include=include, exclude=exclude)
+    targets = select_linears(model, config.selection, include=include, exclude=exclude, family=family)
     sample = _error_sample(list(targets), error_sample_layers) if solver == "randomized" else set()
     compressor = _Compressor(config, solver, svd_dtype, sparse_kernel, sample)
     forward = forward or default_forward

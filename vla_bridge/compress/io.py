@@ -73,6 +73,8 @@ def save_variant(model: nn.Module, path: str | Path, report: CompressionReport) 
         "variant": report.variant,
         "base_fingerprint": report.base_fingerprint,
         "solver": report.solver,
+        "family": report.family,
+        "preset_linears": report.preset_linears,
         "calibration": report.calibration_summary(),
         "ranks": report.ranks,
         "memory": memory_report(model).to_dict(),

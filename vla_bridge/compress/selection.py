@@ -1,8 +1,7 @@
-"""Which linears of a model a variant touches: module-name patterns, LLaVA presets, memory matching.
+"""Which linears of a model a variant touches: module-name patterns, per-family presets, memory matching.
 
-Names follow transformers 5's LlavaForConditionalGeneration (`model.vision_tower...`,
-`model.multi_modal_projector...`, `model.language_model...`, `lm_head`); the pre-5 names without the
-leading `model.` are accepted too. Patterns are fnmatch globs on the full module name.
+Presets other than `full` are resolved by the model's family (`families.py`), detected from its module
+tree unless named. Patterns are fnmatch globs on the full module name.
 """
 
 from __future__ import annotations
@@ -14,14 +13,9 @@ from dataclasses import dataclass
 
 from torch import nn
 
+from vla_bridge.compress.families import COMPONENTS, FamilyMatch, find_family, require_family
 from vla_bridge.compress.spec import SelectionConfig
 
-PRESET_PATTERNS: dict[str, tuple[str, ...]] = {
-    "full": ("*",),
-    "language": ("model.language_model.*", "language_model.*"),
-    "vision": ("model.vision_tower.*", "vision_tower.*"),
-    "projector": ("model.multi_modal_projector.*", "multi_modal_projector.*"),
-}
 #: never compressed: the LM head (the paper's "full" excludes it)
 ALWAYS_EXCLUDED: tuple[str, ...] = ("lm_head", "*.lm_head")
 
@@ -68,36 +62,63 @@ def chosen_blocks(n_blocks: int, fraction: float, rule: str) -> set[int]:
     raise ValueError(f"unknown block rule {rule!r}")
 
 
+@dataclass(frozen=True)
+class Patterns:
+    """The globs a selection resolves to, and the family they came from (None: none was needed)."""
+
+    include: tuple[str, ...]
+    exclude: tuple[str, ...] = ()
+    family: FamilyMatch | None = None
+
+
+def resolve_patterns(model: nn.Module, selection: SelectionConfig, family: str | None = None) -> Patterns:
+    """Explicit patterns, `*` for `full`, else the preset's component in the (named or detected) family."""
+    if selection.patterns:
+        return Patterns(selection.patterns)
+    if selection.preset == "full":
+        return Patterns(("*",))
+    match = require_family(model, selection.family or family)
+    include, exclude = match.patterns(selection.preset)
+    return Patterns(include, exclude, match)
+
+
+def _linears(model: nn.Module, patterns: Patterns, exclude: Sequence[str] = ()) -> dict[str, nn.Linear]:
+    # nn.MultiheadAttention reads its out_proj's weight directly, never calling it: not replaceable
+    opaque = tuple(f"{n}." for n, m in model.named_modules() if isinstance(m, nn.MultiheadAttention))
+    dropped = (*ALWAYS_EXCLUDED, *patterns.exclude, *exclude)
+    return {
+        name: module
+        for name, module in model.named_modules()
+        if isinstance(module, nn.Linear)
+        and not name.startswith(opaque)
+        and _matches(name, patterns.include)
+        and not _matches(name, dropped)
+    }
+
+
 def select_linears(
     model: nn.Module,
     selection: SelectionConfig | None = None,
     *,
     include: Sequence[str] = (),
     exclude: Sequence[str] = (),
+    family: str | None = None,
 ) -> dict[str, nn.Linear]:
     """The nn.Linear modules to compress, by name, in model order.
 
-    `include` patterns, when given, replace the preset's; `exclude` patterns and the LM head are always
-    removed. With `selection.fraction < 1`, blocks of each ModuleList outside the rule's choice are
-    dropped; linears in no block list stay selected.
+    `include` patterns, when given, replace the selection's; `exclude` patterns and the LM head are always
+    removed; `family` names the family whose presets apply when the selection names none. With
+    `selection.fraction < 1`, blocks of each ModuleList outside the rule's choice are dropped; linears in
+    no block list stay selected.
     """
     selection = selection or SelectionConfig()
-    patterns = tuple(include) or PRESET_PATTERNS[selection.preset]
-    # nn.MultiheadAttention reads its out_proj's weight directly, never calling it: not replaceable
-    opaque = tuple(f"{n}." for n, m in model.named_modules() if isinstance(m, nn.MultiheadAttention))
-    chosen = {
-        name: module
-        for name, module in model.named_modules()
-        if isinstance(module, nn.Linear)
-        and not name.startswith(opaque)
-        and _matches(name, patterns)
-        and not _matches(name, ALWAYS_EXCLUDED)
-        and not _matches(name, exclude)
-    }
+    patterns = Patterns(tuple(include)) if include else resolve_patterns(model, selection, family)
+    chosen = _linears(model, patterns, exclude)
     if not chosen:
+        where = "" if patterns.family is None else f" (model family {patterns.family.family.name})"
         raise ValueError(
-            f"selection {selection.to_spec()!r} (patterns {', '.join(patterns)}) matched no nn.Linear "
-            f"of {type(model).__name__}"
+            f"selection {selection.to_spec()!r} (patterns {', '.join(patterns.include)}){where} matched no "
+            f"nn.Linear of {type(model).__name__}"
         )
     if selection.fraction >= 1.0:
         return chosen
@@ -109,3 +130,23 @@ def select_linears(
         if ref is None or ref.index in keep[ref.list_name]:
             result[name] = module
     return result
+
+
+@dataclass(frozen=True)
+class FamilySummary:
+    """What the compression report and card say about the model's family: its name (None when no row
+    fits) and how many linears each preset selects in it."""
+
+    family: str | None
+    preset_linears: dict[str, int]
+
+
+def family_summary(model: nn.Module, family: str | None = None) -> FamilySummary:
+    match = find_family(model, family)
+    counts = {"full": len(_linears(model, Patterns(("*",))))}
+    if match is None:
+        return FamilySummary(None, counts)
+    for component in COMPONENTS:
+        include, exclude = match.patterns(component)
+        counts[component] = len(_linears(model, Patterns(include, exclude)))
+    return FamilySummary(match.family.name, counts)

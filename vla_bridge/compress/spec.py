@@ -9,7 +9,11 @@ A variant is named on the command line by a short string; everything downstream 
 
     PRUNER     magnitude | wanda | sparsegpt
     PATTERN    N:M (N kept of every M consecutive inputs, e.g. 2:4, 4:8) | RATIO (unstructured, 0 < r < 1)
-    SELECTION  PRESET[:FRACTION[:RULE]]   PRESET full|language|vision|projector, RULE last|first|even
+    SELECTION  TARGET[:FRACTION[:RULE]]   RULE last|first|even
+    TARGET     PRESET | FAMILY.PRESET | {GLOB[|GLOB...]}
+    PRESET     full|language|vision|projector (the last three resolved per model family, families.py)
+    FAMILY     a row of vla_bridge.compress.families.FAMILIES, overriding detection
+    GLOB       fnmatch pattern on full module names (case kept), replacing the preset
     CORRECTION gluestick-RANK | eora-RANK | gluestick-budget-RANK | eora-budget-RANK, then [:DTYPE]
     DTYPE      native | fp16 | bf16 | fp32 | int8
 """
@@ -19,6 +23,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 from typing import Literal
+
+from vla_bridge.compress.families import FAMILY_NAMES
 
 PrunerName = Literal["magnitude", "wanda", "sparsegpt"]
 CorrectionName = Literal["gluestick", "eora", "svd"]
@@ -94,7 +100,8 @@ class CorrectionConfig:
 
 @dataclass(frozen=True)
 class SelectionConfig:
-    """Which linears: a preset, and for the memory-matched baseline the fraction of blocks touched.
+    """Which linears: a preset (of a named `family`, or the detected one) or explicit `patterns`, and for
+    the memory-matched baseline the fraction of blocks touched.
 
     `fraction < 1` keeps whole blocks (the entries of each nn.ModuleList of blocks) dense; `rule` says
     which are compressed: `last` (the deepest, default: early blocks are the most sensitive), `first`, or
@@ -104,6 +111,8 @@ class SelectionConfig:
     preset: str = "full"
     fraction: float = 1.0
     rule: BlockRule = "last"
+    family: str | None = None
+    patterns: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
@@ -112,14 +121,31 @@ class SelectionConfig:
             raise SpecError(f"selection fraction must be in (0, 1], got {self.fraction}")
         if self.rule not in BLOCK_RULES:
             raise SpecError(f"block rule {self.rule!r} not one of {', '.join(BLOCK_RULES)}")
+        if self.family is not None:
+            if self.family not in FAMILY_NAMES:
+                raise SpecError(f"model family {self.family!r} not one of {', '.join(FAMILY_NAMES)}")
+            if self.preset == "full":
+                raise SpecError("a model family applies to language, vision or projector, not full")
+        bad = [p for p in self.patterns if not p or set(p) & set(PATTERN_FORBIDDEN)]
+        if bad:
+            raise SpecError(f"bad module patterns {bad}: non-empty, without any of {PATTERN_FORBIDDEN!r}")
+        if self.patterns and (self.preset != "full" or self.family is not None):
+            raise SpecError("module patterns replace the preset: give patterns or a preset, not both")
 
     def to_spec(self) -> str:
-        text = self.preset
+        if self.patterns:
+            text = "{" + "|".join(self.patterns) + "}"
+        else:
+            text = self.preset if self.family is None else f"{self.family}.{self.preset}"
         if self.fraction < 1.0 or self.rule != "last":
             text += f":{self.fraction:g}"
         if self.rule != "last":
             text += f":{self.rule}"
         return text
+
+
+#: characters a module pattern cannot hold: the spec grammar's own, and the CLI's variant separator
+PATTERN_FORBIDDEN = "{}|+@:, "
 
 
 @dataclass(frozen=True)
@@ -182,18 +208,34 @@ def parse_pattern(text: str, spec: str = "") -> SparsityPattern:
         raise SpecError(f"bad sparsity pattern {text!r} in variant spec {spec!r}: {exc}") from None
 
 
+def _parse_target(text: str, spec: str) -> tuple[dict, str]:
+    """SelectionConfig fields of the TARGET at the start of `text`, and the rest (`:FRACTION...`)."""
+    if text.startswith("{"):
+        body, close, rest = text[1:].partition("}")
+        if not close:
+            raise SpecError(f"bad selection {text!r} in variant spec {spec!r}: '{{' without '}}'")
+        return {"patterns": tuple(body.split("|"))}, rest
+    target, colon, rest = text.partition(":")
+    family, dot, preset = target.rpartition(".")
+    fields = {"preset": preset.lower()}
+    if dot:
+        fields["family"] = family.lower()
+    return fields, colon + rest
+
+
 def _parse_selection(text: str, spec: str) -> SelectionConfig:
-    parts = text.split(":")
-    if len(parts) > 3:
-        raise SpecError(f"bad selection {text!r} in variant spec {spec!r}: expected PRESET[:FRACTION[:RULE]]")
+    fields, rest = _parse_target(text, spec)
+    if rest and not rest.startswith(":"):
+        raise SpecError(f"bad selection {text!r} in variant spec {spec!r}: expected ':' after the target")
+    parts = rest[1:].split(":") if rest else []
+    if len(parts) > 2:
+        raise SpecError(f"bad selection {text!r} in variant spec {spec!r}: expected TARGET[:FRACTION[:RULE]]")
     try:
-        fraction = float(parts[1]) if len(parts) > 1 else 1.0
+        fraction = float(parts[0]) if parts else 1.0
     except ValueError:
-        raise SpecError(f"bad selection fraction {parts[1]!r} in variant spec {spec!r}") from None
+        raise SpecError(f"bad selection fraction {parts[0]!r} in variant spec {spec!r}") from None
     try:
-        return SelectionConfig(
-            preset=parts[0], fraction=fraction, rule=parts[2] if len(parts) > 2 else "last"
-        )
+        return SelectionConfig(fraction=fraction, rule=parts[1] if len(parts) > 1 else "last", **fields)
     except SpecError as exc:
         raise SpecError(f"bad selection {text!r} in variant spec {spec!r}: {exc}") from None
 
@@ -226,9 +268,14 @@ def _parse_correction(text: str, spec: str) -> CorrectionConfig:
         raise SpecError(f"bad correction {text!r} in variant spec {spec!r}: {exc}") from None
 
 
+def _lower_outside_braces(text: str) -> str:
+    """Spec words are case-insensitive; module patterns in braces keep their case."""
+    return "".join(p if p.startswith("{") else p.lower() for p in re.split(r"(\{[^}]*\}?)", text))
+
+
 def parse_variant(spec: str) -> VariantConfig:
     """Parse a variant spec string; `SpecError` names the part that is wrong."""
-    text = spec.strip().lower()
+    text = _lower_outside_braces(spec.strip())
     if not text:
         raise SpecError("empty variant spec")
     if text == "dense":

@@ -67,12 +67,17 @@ def calibration_observations(
 
 
 def _model_of(navigator, spec: str):
+    """The navigator's torch model and its `encode(observation) -> model inputs`, or why it has none."""
+    import torch
+
     model, encode = getattr(navigator, "model", None), getattr(navigator, "encode", None)
-    if model is None or encode is None:
+    if model is None or not callable(encode):
         raise ValueError(
             f"navigator {spec!r} has no model to compress; compressed variants need a model navigator "
-            "(reference, hf:PATH)"
+            "(reference, hf:PATH, or a plugin with `model` and `encode(observation)`)"
         )
+    if not isinstance(model, torch.nn.Module):
+        raise ValueError(f"navigator {spec!r}: `model` is a {type(model).__name__}, not a torch.nn.Module")
     return model, encode
 
 

@@ -9,24 +9,34 @@ serve`` accept)::
     reference               the reference VLA shipped in vla_bridge/reference/checkpoint
     http://HOST:PORT        our HTTP navigator server (https:// too)
     navila-tcp://HOST:PORT  a NaVILA-Bench VLM server (or ours speaking its protocol)
+    py:MODULE:FACTORY[?K=V&...]  a plugin: ``FACTORY(**options)`` from an importable module
+    plugin:NAME[?K=V&...]   a plugin installed as entry point NAME in the group ``legnav.navigators``
 
 Keyword options go to the navigator's constructor (``device``, ``dtype``, ``token``, ``read_timeout_s``,
-...). Heavy modules (torch, transformers, httpx) are imported only by the specs that need them.
+...); a plugin's ``?K=V`` options too, as int, float, bool (true/false) or text. A plugin factory must
+return a `Navigator`; one that also has ``model`` (a torch.nn.Module) and ``encode(observation)`` (the
+model's inputs) can be compressed. Heavy modules (torch, transformers, httpx) are imported only by the
+specs that need them.
 """
 
 from __future__ import annotations
 
+import importlib
+import importlib.metadata
 import inspect
 import os
 from collections.abc import Callable
 from pathlib import Path
-from urllib.parse import urlsplit
+from urllib.parse import parse_qsl, urlsplit
 
 from vla_bridge.errors import NavigatorSpecError
 from vla_bridge.navigator import Navigator
 
 #: the bearer token an ``http://`` navigator sends when no ``token`` option is given
 TOKEN_ENV = "LEGNAV_NAVIGATOR_TOKEN"
+#: the entry-point group installed packages register navigator factories in
+PLUGIN_GROUP = "legnav.navigators"
+PLUGIN_KINDS = ("py", "plugin")
 SPEC_FORMS = (
     "oracle",
     "teacher",
@@ -36,6 +46,8 @@ SPEC_FORMS = (
     "reference",
     "http://HOST:PORT",
     "navila-tcp://HOST:PORT",
+    "py:MODULE:FACTORY[?K=V&...]",
+    "plugin:NAME[?K=V&...]",
 )
 
 
@@ -79,6 +91,70 @@ def reference_checkpoint() -> Path:
     if not (path / "config.json").is_file():
         raise NavigatorSpecError(f"'reference': no reference checkpoint at {path} (config.json missing)")
     return path
+
+
+def _option_value(text: str) -> int | float | bool | str:
+    if text in ("true", "false"):
+        return text == "true"
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def plugin_options(spec: str, query: str) -> dict[str, int | float | bool | str]:
+    """The ``K=V&...`` after a plugin spec's ``?``, each value typed by `_option_value`."""
+    try:
+        pairs = parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query))
+    except ValueError:
+        raise NavigatorSpecError(f"{spec!r}: options after '?' must be K=V joined by '&'") from None
+    return {key: _option_value(value) for key, value in pairs}
+
+
+def _py_factory(spec: str, target: str) -> Callable:
+    module_name, colon, attr = target.partition(":")
+    if not module_name or not colon or not attr:
+        raise NavigatorSpecError(f"{spec!r}: expected py:MODULE:FACTORY, e.g. py:my_lab.navigators:build")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise NavigatorSpecError(f"{spec!r}: cannot import module {module_name!r} ({exc})") from None
+    factory = getattr(module, attr, None)
+    if not callable(factory):
+        raise NavigatorSpecError(f"{spec!r}: module {module_name!r} has no callable {attr!r}")
+    return factory
+
+
+def _entry_point_factory(spec: str, name: str) -> Callable:
+    found = importlib.metadata.entry_points(group=PLUGIN_GROUP, name=name)
+    if not found:
+        installed = sorted(ep.name for ep in importlib.metadata.entry_points(group=PLUGIN_GROUP))
+        raise NavigatorSpecError(
+            f"{spec!r}: no entry point {name!r} in group {PLUGIN_GROUP!r}; installed: "
+            f"{', '.join(installed) or 'none'}"
+        )
+    entry_point = next(iter(found))
+    try:
+        return entry_point.load()
+    except (ImportError, AttributeError) as exc:
+        raise NavigatorSpecError(
+            f"{spec!r}: entry point {entry_point.value!r} does not load ({exc})"
+        ) from None
+
+
+def _plugin(spec: str, kind: str, arg: str, options: dict) -> Navigator:
+    """A plugin navigator: its factory, called with the spec's options and the caller's, type-checked."""
+    target, _, query = arg.partition("?")
+    factory = _py_factory(spec, target) if kind == "py" else _entry_point_factory(spec, target)
+    navigator = _build(spec, "this plugin", factory, **{**plugin_options(spec, query), **options})
+    if not isinstance(navigator, Navigator):
+        raise NavigatorSpecError(
+            f"{spec!r}: the factory returned a {type(navigator).__name__}, "
+            "not a vla_bridge.navigator.Navigator"
+        )
+    return navigator
 
 
 def make_navigator(spec: str, **options) -> Navigator:
@@ -125,6 +201,10 @@ def make_navigator(spec: str, **options) -> Navigator:
         _host_port(spec)
         options.setdefault("token", os.environ.get(TOKEN_ENV))
         return _build(spec, kind, HTTPNavigator, spec, **options)
+    if kind in PLUGIN_KINDS:
+        if not arg:
+            raise NavigatorSpecError(f"{spec!r}: expected py:MODULE:FACTORY or plugin:NAME")
+        return _plugin(spec, kind, arg, options)
     if kind == "navila-tcp":
         from vla_bridge.remote.navila_tcp import NavilaTCPNavigator
 

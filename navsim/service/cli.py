@@ -21,6 +21,7 @@ def _serve(args) -> int:
         model_roots=tuple(args.model_root),
         dataset_roots=tuple(args.dataset_root),
         remote_navigators=tuple(args.remote_navigator),
+        plugin_navigators=tuple(args.plugin),
     )
     serve(config)
     return 0
@@ -38,4 +39,7 @@ def add_serve_parser(sub: argparse._SubParsersAction) -> None:
     sv.add_argument("--model-root", action="append", default=[], help="folder hf:PATH checkpoints may be in")
     sv.add_argument("--dataset-root", action="append", default=[], help="folder VLN-CE files may be in")
     sv.add_argument("--remote-navigator", action="append", default=[], help="an allowed navigator URL")
+    sv.add_argument(
+        "--plugin", action="append", default=[], help="an allowed plugin navigator (py:... or plugin:NAME)"
+    )
     sv.set_defaults(func=_serve)

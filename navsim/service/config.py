@@ -32,6 +32,8 @@ class ServiceConfig:
     dataset_roots: tuple[Path, ...] = ()
     #: remote navigators (http://..., navila-tcp://...) a run may use, exactly as written
     remote_navigators: tuple[str, ...] = ()
+    #: plugin navigators (py:MODULE:FACTORY..., plugin:NAME...) a run may use, exactly as written
+    plugin_navigators: tuple[str, ...] = ()
     poll_interval_s: float = 0.5
     extra: dict = field(default_factory=dict, compare=False)
 

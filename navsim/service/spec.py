@@ -12,6 +12,7 @@ from navsim.runner import EvalSpec
 from navsim.service.config import ServiceConfig, inside
 from navsim.sources import BUILTIN, DatasetSpec
 from vla_bridge.compress import SpecError, parse_variant
+from vla_bridge.specs import PLUGIN_KINDS
 
 MAX_EPISODE_IDS = 10_000
 SPLITS = ("train", "val_seen", "val_unseen")
@@ -45,6 +46,9 @@ def _check_navigator(spec: str, config: ServiceConfig) -> None:
     if kind in ("http", "https", "navila-tcp"):
         if spec not in config.remote_navigators:
             raise SpecRejected("navigator", f"remote navigator {spec!r} is not in the service's allowed list")
+    elif kind in PLUGIN_KINDS:
+        if spec not in config.plugin_navigators:
+            raise SpecRejected("navigator", f"plugin navigator {spec!r} is not in the service's allowed list")
     elif kind == "hf":
         if not arg or inside(arg, config.model_roots) is None:
             raise SpecRejected("navigator", f"{spec!r}: hf: checkpoints must lie inside the model roots")

@@ -3,13 +3,17 @@
 The checkpoint is loaded with ``AutoProcessor`` + ``AutoModelForImageTextToText`` (falling back to the
 class its config names), strictly from local files. The prompt is built as chat content parts so that each
 model's own chat template places its image tokens; processors without a chat template get the plain
-prompt with their image token in each slot.
+prompt with their image token in each slot. What a family's processor needs to take a query's frames
+differently lives in one table, `IMAGE_INPUTS`, keyed by the checkpoint's ``model_type``.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 import torch
@@ -30,6 +34,32 @@ _DTYPES = {"float32": torch.float32, "float16": torch.float16, "bfloat16": torch
 #: strictly local: no Hub download, and no Hub kernels, which transformers 5 fetches by default on a CUDA
 #: machine ('kernels-community/activation'): offline, loading failed there
 LOCAL_LOAD = {"local_files_only": True, "use_kernels": False}
+
+
+@dataclass(frozen=True)
+class ImageInputs:
+    """How one family's processor takes the frames of a query."""
+
+    #: images grouped in one list per prompt (else one flat list for the batch)
+    per_prompt: bool = False
+    #: image slots in the prompt's text; False: the processor places the images itself
+    in_text: bool = True
+    #: extra keyword arguments of the processor call
+    processor_options: Mapping[str, object] = field(default_factory=dict)
+
+
+#: config.model_type -> its handling; every other family takes `ImageInputs()`
+IMAGE_INPUTS: Mapping[str, ImageInputs] = MappingProxyType(
+    {
+        # one tile per frame: by default the processor splits each image into up to 4 x 4 tiles + a global one
+        "idefics3": ImageInputs(processor_options={"do_image_splitting": False}),
+        "smolvlm": ImageInputs(processor_options={"do_image_splitting": False}),
+        # PaliGemma was trained with its images before the text; its processor puts them there
+        "paligemma": ImageInputs(per_prompt=True, in_text=False),
+    }
+)
+#: what a processor may return that is not a model input at inference (PaliGemma's training labels)
+NOT_MODEL_INPUTS = ("labels",)
 
 
 def resolve_dtype(dtype: str | torch.dtype | None, device: str) -> torch.dtype:
@@ -89,12 +119,16 @@ class HFNavigator(Navigator):
             {*self._tokenizer.all_special_tokens, self._image_token}, key=len, reverse=True
         )
         self.model = _load_model(path, resolve_dtype(dtype, device)).to(self.device).eval()
+        self.image_inputs = IMAGE_INPUTS.get(self.model.config.model_type, ImageInputs())
 
     def prompt(self, instruction: str) -> str:
         """The text the processor gets for one query: the template, rendered by the chat template."""
         for token in self._special_tokens:  # an instruction must not smuggle in image slots or turn ends
             instruction = instruction.replace(token, " ")
         parts = prompt_parts(instruction, self.prompt_template, self.num_frames - 1)
+        if not self.image_inputs.in_text:  # the slots' line breaks go with them
+            text = "".join(p["text"] for p in parts if p["type"] == "text")
+            parts = [{"type": "text", "text": re.sub(r"\s*\n\s*", " ", text)}]
         if getattr(self.processor, "chat_template", None):
             messages = [{"role": "user", "content": parts}]
             return self.processor.apply_chat_template(messages, add_generation_prompt=True, tokenize=False)
@@ -103,12 +137,23 @@ class HFNavigator(Navigator):
     def encode_batch(self, observations: Sequence[Observation]) -> dict:
         """The processor's output for these observations, on the model's device and dtype."""
         texts = [self.prompt(o.instruction) for o in observations]
-        images = [
-            Image.fromarray(np.ascontiguousarray(frame, dtype=np.uint8))
+        per_prompt = [
+            [
+                Image.fromarray(np.ascontiguousarray(f, dtype=np.uint8))
+                for f in select_frames(o.frames, self.num_frames)
+            ]
             for o in observations
-            for frame in select_frames(o.frames, self.num_frames)
         ]
-        inputs = self.processor(text=texts, images=images, return_tensors="pt", padding=True)
+        images = per_prompt if self.image_inputs.per_prompt else [i for group in per_prompt for i in group]
+        inputs = self.processor(
+            text=texts,
+            images=images,
+            return_tensors="pt",
+            padding=True,
+            **self.image_inputs.processor_options,
+        )
+        for key in NOT_MODEL_INPUTS:
+            inputs.pop(key, None)
         return inputs.to(self.device, dtype=self.model.dtype)
 
     def encode(self, observation: Observation) -> dict:
@@ -125,7 +170,11 @@ class HFNavigator(Navigator):
             pad_id = self._tokenizer.eos_token_id
         with torch.inference_mode():
             out = self.model.generate(
-                **inputs, max_new_tokens=self.max_new_tokens, do_sample=False, pad_token_id=pad_id
+                **inputs,
+                max_new_tokens=self.max_new_tokens,
+                do_sample=False,
+                num_beams=1,
+                pad_token_id=pad_id,
             )
         new_tokens = out[:, inputs["input_ids"].shape[1] :]
         return [t.strip() for t in self._tokenizer.batch_decode(new_tokens, skip_special_tokens=True)]

@@ -39,7 +39,9 @@ def _chat_template(user: str, image: str, end: str, assistant: str) -> str:
     )
 
 
-def _tokenizer(special: dict[str, str], extra: dict[str, str], words: str) -> transformers.PreTrainedTokenizerFast:
+def _tokenizer(
+    special: dict[str, str], extra: dict[str, str], words: str
+) -> transformers.PreTrainedTokenizerFast:
     """Word-level tokenizer over NaVILA's sentences and `words`; `special` are pad/bos/eos/unk, `extra`
     the family's named special tokens (image_token, ...)."""
     tokens = [*special.values(), *extra.values()]

@@ -4,6 +4,7 @@ OpenVLA-shaped module trees; each preset must select exactly the expected linear
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 import transformers
@@ -304,3 +305,22 @@ def test_family_keyword_of_compress():
 def test_the_table_names_each_family_once():
     names = [f.name for f in FAMILIES]
     assert len(names) == len(set(names))
+
+
+def test_the_docs_table_is_the_family_table():
+    docs = (Path(__file__).parent.parent / "docs" / "model_families.md").read_text()
+    rows = {
+        tuple(cell.strip().strip("`") for cell in line.strip("|").split("|"))
+        for line in docs.splitlines()
+        if line.startswith("| `")
+    }
+    for family in FAMILIES:
+        cells = (
+            family.name,
+            family.models,
+            family.language,
+            family.vision,
+            family.projector,
+            family.class_hint,
+        )
+        assert cells in rows, f"docs/model_families.md: no table row for {family.name} as in FAMILIES"

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from navsim.episode import LoopConfig
 from navsim.recorder import MODES, RerunMode
+from navsim.runner import EvalSpec
 from navsim.sources import BUILTIN, DatasetSpec
 
 #: the README's main job: the short study (the reference VLA dense, pruned and glued) with the oracle
@@ -46,7 +47,7 @@ def _progress_printer():
 
 def _eval(args) -> int:
     from navsim.report import write_report
-    from navsim.runner import EvalSpec, run_eval
+    from navsim.runner import run_eval
 
     spec = EvalSpec(
         navigator=args.navigator,
@@ -61,6 +62,8 @@ def _eval(args) -> int:
         seed=args.seed,
         out=args.out,
         loop=LoopConfig(max_steps=args.max_steps),
+        frame_size_px=args.frame_size_px,
+        hfov_deg=args.hfov_deg,
     )
     summary = run_eval(spec, progress=_progress_printer())
     files = write_report([args.out])
@@ -184,7 +187,7 @@ def _main_job(args) -> int:
     """The short study and its two bounds on the first MAIN_EPISODES of built-in val_unseen, one report."""
     from navsim import study
     from navsim.report import write_report
-    from navsim.runner import EvalSpec, run_eval
+    from navsim.runner import run_eval
 
     out = Path(args.out)
     runs = []
@@ -270,6 +273,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--max-steps", type=int, default=LoopConfig().max_steps, help="control steps per episode")
+    ev.add_argument(
+        "--frame-size-px", type=int, default=EvalSpec.frame_size_px, help="square head-camera frames (px)"
+    )
+    ev.add_argument(
+        "--hfov-deg", type=float, default=EvalSpec.hfov_deg, help="head camera's horizontal field of view"
+    )
     ev.add_argument("--out", required=True)
     ev.set_defaults(func=_eval)
 

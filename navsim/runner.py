@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from locomotion.config import HEAD_CAM_HFOV_DEG
 from navsim import metrics
 from navsim.episode import LoopConfig
 from navsim.recorder import RerunMode
@@ -36,6 +37,21 @@ BACKENDS = ("local", "ray")
 _SINGLE_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 #: the traceback kept with an error record: its last lines, enough to find the failing call
 _TRACEBACK_LINES = 12
+
+
+#: frame sizes and horizontal fields of view a run may ask for
+FRAME_SIZE_RANGE_PX = (16, 1024)
+HFOV_RANGE_DEG = (10.0, 170.0)
+
+
+def check_camera(frame_size_px: int, hfov_deg: float) -> None:
+    """ValueError naming the field when the head camera's frame size or field of view is out of range."""
+    lo, hi = FRAME_SIZE_RANGE_PX
+    if not isinstance(frame_size_px, int) or not lo <= frame_size_px <= hi:
+        raise ValueError(f"frame_size_px must be an integer in [{lo}, {hi}], got {frame_size_px!r}")
+    lo_deg, hi_deg = HFOV_RANGE_DEG
+    if not lo_deg <= hfov_deg <= hi_deg:
+        raise ValueError(f"hfov_deg must be in [{lo_deg:g}, {hi_deg:g}] degrees, got {hfov_deg!r}")
 
 
 @dataclass(frozen=True)
@@ -55,6 +71,7 @@ class EvalSpec:
     out: str = "runs/latest"
     loop: LoopConfig = field(default_factory=LoopConfig)
     frame_size_px: int = 128
+    hfov_deg: float = HEAD_CAM_HFOV_DEG
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
@@ -65,6 +82,7 @@ class EvalSpec:
             raise ValueError("at least one variant is needed (e.g. dense)")
         if len(set(self.variants)) != len(self.variants):
             raise ValueError(f"variants repeat: {', '.join(self.variants)}")
+        check_camera(self.frame_size_px, self.hfov_deg)
         if self.episodes is not None and self.episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
         RerunMode.parse(self.rerun)
@@ -96,6 +114,7 @@ class EpisodeTask:
     recording_path: str | None
     recording_id: str
     weights_path: str | None = None  # a compressed variant's cached weights (None: dense)
+    hfov_deg: float = HEAD_CAM_HFOV_DEG
 
 
 @dataclass(frozen=True)
@@ -175,7 +194,13 @@ def evaluate_task(task: EpisodeTask) -> dict:
         scene = load_scene(task.dataset, episode.scene_id)
         navigator = _navigator(task)
         _seed_everything(task.seed)
-        world = World(scene, episode, settle_s=task.loop.settle_s, frame_size_px=task.frame_size_px)
+        world = World(
+            scene,
+            episode,
+            settle_s=task.loop.settle_s,
+            frame_size_px=task.frame_size_px,
+            hfov_deg=task.hfov_deg,
+        )
         try:
             geodesic = scene.grid.geodesic_field(np.asarray(episode.goal.position)[:2])
             mode = RerunMode.parse(task.rerun)
@@ -240,6 +265,7 @@ def _tasks(spec: EvalSpec, store: RunStore, weights: dict[str, str | None]) -> t
                     dataset=spec.dataset,
                     loop=spec.loop,
                     frame_size_px=spec.frame_size_px,
+                    hfov_deg=spec.hfov_deg,
                     seed=episode_seed(spec.seed, variant, episode_id),
                     rerun=spec.rerun,
                     recording_path=str(recording_path(store.recordings_dir, variant, episode_id))
@@ -346,7 +372,7 @@ def run_eval(
     store = RunStore(spec.out)
     store.open(spec.identity(), seeds={"run": spec.seed})
     weights = prepare_variants(
-        spec.navigator, spec.variants, Path(spec.out) / VARIANTS_DIR, spec.frame_size_px
+        spec.navigator, spec.variants, Path(spec.out) / VARIANTS_DIR, spec.frame_size_px, spec.hfov_deg
     )
     tasks, skipped = _tasks(spec, store, weights)
     if spec.backend == "ray":

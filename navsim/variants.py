@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from locomotion.config import HEAD_CAM_HFOV_DEG
+
 log = logging.getLogger(__name__)
 
 DENSE = "dense"
@@ -40,6 +42,7 @@ def calibration_observations(
     frame_size_px: int,
     seed: int = CALIBRATION_SEED,
     views_per_episode: int = CALIBRATION_VIEWS,
+    hfov_deg: float = HEAD_CAM_HFOV_DEG,
 ) -> list:
     """Observations along the reference paths of `n_episodes` train-split episodes: the head-camera view
     at `views_per_episode` points of each path, facing along it, each with the views before it as its
@@ -52,7 +55,7 @@ def calibration_observations(
     observations = []
     for episode in train.episodes:
         path = np.asarray(episode.reference_path)[:, :2]
-        world = World(train.scene(episode.scene_id), episode, frame_size_px=frame_size_px)
+        world = World(train.scene(episode.scene_id), episode, frame_size_px=frame_size_px, hfov_deg=hfov_deg)
         try:
             frames = [world.render()]
             observations.append(Observation(tuple(frames), episode.instruction, 0.0))
@@ -82,7 +85,11 @@ def _model_of(navigator, spec: str):
 
 
 def prepare_variants(
-    navigator_spec: str, variants: tuple[str, ...], cache_dir: Path, frame_size_px: int
+    navigator_spec: str,
+    variants: tuple[str, ...],
+    cache_dir: Path,
+    frame_size_px: int,
+    hfov_deg: float = HEAD_CAM_HFOV_DEG,
 ) -> dict[str, str | None]:
     """variant -> path of its cached weights (None for dense). Builds the missing ones."""
     from vla_bridge import make_navigator
@@ -103,7 +110,8 @@ def prepare_variants(
         try:
             model, encode = _model_of(navigator, navigator_spec)
             if batches is None:
-                batches = [encode(o) for o in calibration_observations(CALIBRATION_EPISODES, frame_size_px)]
+                views = calibration_observations(CALIBRATION_EPISODES, frame_size_px, hfov_deg=hfov_deg)
+                batches = [encode(o) for o in views]
             report = compress_(model, variant, calibration=batches)
             cache_dir.mkdir(parents=True, exist_ok=True)
             save_variant(model, path, report)

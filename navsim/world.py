@@ -1,8 +1,9 @@
 """One episode's world: the scene with the robot attached at the start pose, the learned controller,
 the head-camera renderer, contact classification and fall detection.
 
-* Rendering is headless (`locomotion.gl` picks EGL, else OSMesa) at FRAME_SIZE_PX square, shadows off
-  (with Mesa a 128 x 128 frame costs about 3 ms without shadows and 55 ms with them).
+* Rendering is headless (`locomotion.gl` picks EGL, else OSMesa) at FRAME_SIZE_PX square by default,
+  shadows off (with Mesa a 128 x 128 frame costs about 3 ms without shadows and 55 ms with them), at the
+  head camera's horizontal field of view (90 degrees unless the run sets another).
 * A collision is contact between any robot geom and any scene geom that is not walkable floor; each
   contact onset of a robot-geom / scene-geom pair is an event, the pair having been apart for more than
   CONTACT_GAP_S. Contacts are checked after every physics substep so that brief touches are not missed.
@@ -26,9 +27,11 @@ from locomotion.config import (
     FALL_MIN_BASE_HEIGHT_M,
     FALL_TILT_RAD,
     HEAD_CAM,
+    HEAD_CAM_HFOV_DEG,
     N_SUBSTEPS,
     ROOT_BODY,
     set_near_plane,
+    vertical_fov_deg,
 )
 from locomotion.controller import VelocityController
 from locomotion.robot import attach_robot, reset_standing, robot_geom_ids
@@ -65,7 +68,14 @@ class World:
 
     control_dt_s = CONTROL_DT_S
 
-    def __init__(self, scene, episode: Episode, settle_s: float = 1.0, frame_size_px: int = FRAME_SIZE_PX):
+    def __init__(
+        self,
+        scene,
+        episode: Episode,
+        settle_s: float = 1.0,
+        frame_size_px: int = FRAME_SIZE_PX,
+        hfov_deg: float = HEAD_CAM_HFOV_DEG,
+    ):
         start = np.asarray(episode.start_position, dtype=np.float64)
         self.model = attach_robot(scene.make_spec(), start, episode.start_yaw_rad).compile()
         self.model.vis.quality.shadowsize = 0
@@ -76,6 +86,10 @@ class World:
         self.floor_z_m = float(scene.floor_height_m)
         self._base = self.model.body(DEFAULT_PREFIX + ROOT_BODY).id
         self._camera = DEFAULT_PREFIX + HEAD_CAM
+        self.model.camera(self._camera).fovy[0] = vertical_fov_deg(hfov_deg)
+        offscreen = self.model.vis.global_  # MuJoCo's offscreen buffer is 640 x 480 unless made larger
+        offscreen.offwidth = max(offscreen.offwidth, frame_size_px)
+        offscreen.offheight = max(offscreen.offheight, frame_size_px)
         self._renderer = mujoco.Renderer(self.model, frame_size_px, frame_size_px)
         self._classify_geoms(scene)
         self._last_touch_s: dict[tuple[int, int], float] = {}

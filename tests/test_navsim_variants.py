@@ -17,9 +17,9 @@ def test_variants_are_built_once_cached_and_each_evaluated(tmp_path, monkeypatch
     calls = []
     real = variants.calibration_observations
 
-    def counted(n, frame_size_px, seed=variants.CALIBRATION_SEED):
+    def counted(n, frame_size_px, **options):
         calls.append(n)
-        return real(n, frame_size_px, seed)
+        return real(n, frame_size_px, **options)
 
     monkeypatch.setattr(variants, "CALIBRATION_EPISODES", 2)
     monkeypatch.setattr(variants, "calibration_observations", counted)

@@ -8,7 +8,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from navsim.runner import EvalSpec
+from navsim.runner import FRAME_SIZE_RANGE_PX, HFOV_RANGE_DEG, EvalSpec
 from navsim.service.config import ServiceConfig, inside
 from navsim.sources import BUILTIN, DatasetSpec
 from vla_bridge.compress import SpecError, parse_variant
@@ -31,6 +31,10 @@ class RunRequest(BaseModel):
     workers: int = Field(default=1, ge=1, le=256)
     rerun: Literal["off", "save"] = "save"
     seed: int = Field(default=0, ge=0, le=2**31 - 1)
+    frame_size_px: int = Field(
+        default=EvalSpec.frame_size_px, ge=FRAME_SIZE_RANGE_PX[0], le=FRAME_SIZE_RANGE_PX[1]
+    )
+    hfov_deg: float = Field(default=EvalSpec.hfov_deg, ge=HFOV_RANGE_DEG[0], le=HFOV_RANGE_DEG[1])
 
 
 class SpecRejected(ValueError):
@@ -91,6 +95,8 @@ def to_eval_spec(request: RunRequest, config: ServiceConfig, out: Path) -> EvalS
             workers=request.workers,
             rerun=request.rerun,
             seed=request.seed,
+            frame_size_px=request.frame_size_px,
+            hfov_deg=request.hfov_deg,
             out=str(out),
         )
     except ValueError as exc:

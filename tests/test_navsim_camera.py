@@ -1,0 +1,58 @@
+"""The head camera's frame size and field of view are part of a run's configuration."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pydantic
+import pytest
+
+import navsim  # noqa: F401  (headless GL before mujoco loads)
+from locomotion.config import DEFAULT_PREFIX, HEAD_CAM, vertical_fov_deg
+from navsim.cli import main
+from navsim.results import RUN_FILE
+from navsim.runner import EvalSpec
+from navsim.service.config import ServiceConfig
+from navsim.service.spec import RunRequest, to_eval_spec
+from navsim.world import World
+from tests.navsim_fixtures import episode, room_scene
+
+
+def render(frame_size_px: int, hfov_deg: float) -> tuple[np.ndarray, float]:
+    world = World(
+        room_scene(), episode((0.0, 0.0), 0.0, (2.0, 0.0)), frame_size_px=frame_size_px, hfov_deg=hfov_deg
+    )
+    try:
+        return world.render(), float(world.model.camera(DEFAULT_PREFIX + HEAD_CAM).fovy[0])
+    finally:
+        world.close()
+
+
+def test_world_renders_at_the_runs_size_and_field_of_view():
+    wide, wide_fovy = render(64, 90.0)
+    narrow, narrow_fovy = render(64, 45.0)
+    assert wide_fovy == pytest.approx(vertical_fov_deg(90.0)) and narrow_fovy == pytest.approx(45.0)
+    assert wide.shape == narrow.shape == (64, 64, 3) and not np.array_equal(wide, narrow)
+    large, _ = render(512, 97.0)  # NaVILA-Bench's frames: beyond MuJoCo's default 640 x 480 buffer height
+    assert large.shape == (512, 512, 3) and large.std() > 0
+
+
+def test_out_of_range_camera_settings_are_refused():
+    with pytest.raises(ValueError, match="frame_size_px must be an integer in"):
+        EvalSpec(frame_size_px=8)
+    with pytest.raises(ValueError, match="hfov_deg must be in"):
+        EvalSpec(hfov_deg=180.0)
+
+
+def test_cli_and_service_carry_the_camera_into_run_json(tmp_path):
+    out = tmp_path / "run"
+    args = ["eval", "--navigator", "forward", "--episodes", "1", "--max-steps", "5", "--rerun", "off"]
+    assert main([*args, "--frame-size-px", "32", "--hfov-deg", "60", "--out", str(out)]) == 0
+    config = json.loads((out / RUN_FILE).read_text())["config"]
+    assert (config["frame_size_px"], config["hfov_deg"]) == (32, 60.0)
+    service = ServiceConfig(runs_dir=tmp_path)
+    spec = to_eval_spec(RunRequest(navigator="forward", frame_size_px=384, hfov_deg=97.0), service, out)
+    assert (spec.frame_size_px, spec.hfov_deg) == (384, 97.0)
+    with pytest.raises(pydantic.ValidationError, match="hfov_deg"):
+        RunRequest(navigator="forward", hfov_deg=200.0)

@@ -1,10 +1,12 @@
 """Episode throughput of the evaluation engine: the oracle on built-in val_unseen, rerun recording on.
 
-    python -m bench.episodes [--quick] [--workers 2] [--episodes N]
+    python -m bench.episodes [--quick] [--workers 2] [--episodes N] [--frame-sizes 128,384,512]
 
 Wall time covers the whole batch as a user runs it (worker start-up, variant preparation, writing the run
 folder, the rerun files), so episodes_per_hour is what `navsim eval` delivers. The per-episode breakdown
-is the mean over episodes of the time each part took inside its worker. The last line is JSON.
+is the mean over episodes of the time each part took inside its worker. The rendering cost of one
+head-camera frame is measured apart, at each of `--frame-sizes` (a real VLA's processor takes 384 px,
+NaVILA-Bench renders 512 px). The last line is JSON.
 """
 
 from __future__ import annotations
@@ -23,6 +25,25 @@ from navsim.runner import EvalSpec, run_eval
 
 PARTS = ("physics_s", "controller_s", "render_s", "navigator_s", "recording_s")
 BAR_EPISODES_PER_HOUR = 600
+RENDER_FRAMES = 20
+
+
+def render_ms_per_frame(frame_size_px: int, frames: int = RENDER_FRAMES) -> float:
+    """Mean wall time of one head-camera render at `frame_size_px`, at the first val_unseen start."""
+    from navsim.world import World
+    from scenes.dataset import load_dataset
+
+    dataset = load_dataset("builtin", "val_unseen")
+    episode = dataset.episodes[0]
+    world = World(dataset.scene(episode.scene_id), episode, settle_s=0.0, frame_size_px=frame_size_px)
+    try:
+        world.render()  # the first render allocates the GL buffers
+        t0 = time.perf_counter()
+        for _ in range(frames):
+            world.render()
+        return 1e3 * (time.perf_counter() - t0) / frames
+    finally:
+        world.close()
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -32,6 +53,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--navigator", default="oracle")
     parser.add_argument("--rerun", default="save")
+    parser.add_argument("--frame-sizes", default="128,384,512", help="frame sizes (px) to time rendering at")
     args = parser.parse_args(argv)
     n = args.episodes or (6 if args.quick else 20)
     with tempfile.TemporaryDirectory(prefix="bench_episodes_") as out:
@@ -40,6 +62,8 @@ def main(argv: list[str] | None = None) -> dict:
         summary = run_eval(spec)
         wall_s = time.perf_counter() - t0
         records = read_episodes(Path(out) / EPISODES_FILE).records
+    # after the run: importing torch (the run does) once a GL context exists crashes the process
+    render_ms = {int(size): render_ms_per_frame(int(size)) for size in args.frame_sizes.split(",") if size}
     ok = [r["result"] for r in records if r["status"] == STATUS_OK]
     parts = {p: float(np.mean([r["timings"][p] for r in ok])) if ok else float("nan") for p in PARTS}
     sim_s = float(np.mean([r["metrics"]["sim_time_s"] for r in ok])) if ok else float("nan")
@@ -56,6 +80,7 @@ def main(argv: list[str] | None = None) -> dict:
         "sim_time_s": sim_s,
         "episode_loop_s": episode_wall_s,
         **parts,
+        "render_ms_per_frame": render_ms,
     }
     print(f"{n} episodes, {args.workers} workers, rerun {args.rerun}: {wall_s:.1f} s wall")
     print(f"throughput {figures['episodes_per_hour']:.0f} episodes/hour (bar {BAR_EPISODES_PER_HOUR})")
@@ -64,6 +89,7 @@ def main(argv: list[str] | None = None) -> dict:
         + ", ".join(f"{p} {parts[p]:.3f}" for p in PARTS)
     )
     print(f"success rate {figures['success_rate']:.2f}, errors {summary.errors}")
+    print("render per frame: " + ", ".join(f"{s} px {ms:.1f} ms" for s, ms in render_ms.items()))
     print(json.dumps(figures))
     return figures
 

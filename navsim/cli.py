@@ -45,6 +45,22 @@ def _progress_printer():
     return update
 
 
+def _frame_size_px(text: str, navigator: str) -> int:
+    """`--frame-size-px`: a number, or `auto`, the size the navigator's model was made for (else the
+    default), resolved here so that run.json holds the number."""
+    if text != "auto":
+        return int(text)
+    from vla_bridge.specs import preferred_frame_size_px
+
+    return preferred_frame_size_px(navigator) or EvalSpec.frame_size_px
+
+
+def _frame_size_arg(text: str) -> str:
+    if text != "auto" and not text.isdigit():
+        raise argparse.ArgumentTypeError(f"expected a number of pixels or 'auto', got {text!r}")
+    return text
+
+
 def _eval(args) -> int:
     from navsim.report import write_report
     from navsim.runner import run_eval
@@ -62,7 +78,7 @@ def _eval(args) -> int:
         seed=args.seed,
         out=args.out,
         loop=LoopConfig(max_steps=args.max_steps),
-        frame_size_px=args.frame_size_px,
+        frame_size_px=_frame_size_px(args.frame_size_px, args.navigator),
         hfov_deg=args.hfov_deg,
     )
     summary = run_eval(spec, progress=_progress_printer())
@@ -274,7 +290,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--max-steps", type=int, default=LoopConfig().max_steps, help="control steps per episode")
     ev.add_argument(
-        "--frame-size-px", type=int, default=EvalSpec.frame_size_px, help="square head-camera frames (px)"
+        "--frame-size-px",
+        type=_frame_size_arg,
+        default=str(EvalSpec.frame_size_px),
+        help="square head-camera frames (px), or auto: the navigator's vision tower's image size",
     )
     ev.add_argument(
         "--hfov-deg", type=float, default=EvalSpec.hfov_deg, help="head camera's horizontal field of view"

@@ -10,13 +10,15 @@ import pytest
 
 import navsim  # noqa: F401  (headless GL before mujoco loads)
 from locomotion.config import DEFAULT_PREFIX, HEAD_CAM, vertical_fov_deg
-from navsim.cli import main
+from navsim.cli import build_parser, main
 from navsim.results import RUN_FILE
 from navsim.runner import EvalSpec
 from navsim.service.config import ServiceConfig
 from navsim.service.spec import RunRequest, to_eval_spec
 from navsim.world import World
 from tests.navsim_fixtures import episode, room_scene
+from vla_bridge.llava_builder import TINY_SIZE, build_llava
+from vla_bridge.specs import preferred_frame_size_px
 
 
 def render(frame_size_px: int, hfov_deg: float) -> tuple[np.ndarray, float]:
@@ -56,3 +58,25 @@ def test_cli_and_service_carry_the_camera_into_run_json(tmp_path):
     assert (spec.frame_size_px, spec.hfov_deg) == (384, 97.0)
     with pytest.raises(pydantic.ValidationError, match="hfov_deg"):
         RunRequest(navigator="forward", hfov_deg=200.0)
+
+
+def test_auto_frame_size_is_the_vision_towers_image_size(tmp_path):
+    checkpoint = build_llava(tmp_path / "tiny")
+    assert preferred_frame_size_px(f"hf:{checkpoint}") == TINY_SIZE.image_size_px
+    assert preferred_frame_size_px("forward") is None
+    out = tmp_path / "run"
+    args = [
+        "eval",
+        "--navigator",
+        f"hf:{checkpoint}",
+        "--episodes",
+        "1",
+        "--max-steps",
+        "5",
+        "--rerun",
+        "off",
+    ]
+    assert main([*args, "--frame-size-px", "auto", "--out", str(out)]) == 0
+    assert json.loads((out / RUN_FILE).read_text())["config"]["frame_size_px"] == TINY_SIZE.image_size_px
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["eval", "--navigator", "forward", "--frame-size-px", "big", "--out", "x"])

@@ -157,6 +157,26 @@ def _plugin(spec: str, kind: str, arg: str, options: dict) -> Navigator:
     return navigator
 
 
+def preferred_frame_size_px(spec: str) -> int | None:
+    """The frame size a navigator's model was made for: the vision tower's ``image_size`` of an ``hf:`` or
+    ``reference`` checkpoint, read from its config alone; None where a spec states none (baselines,
+    remote and plugin navigators, dynamic-resolution towers such as Qwen2-VL's)."""
+    kind, _, arg = spec.strip().partition(":")
+    if kind == "hf" and arg:
+        path = Path(arg).expanduser()
+    elif kind == "reference" and not arg:
+        path = reference_checkpoint()
+    else:
+        return None
+    if not (path / "config.json").is_file():
+        raise NavigatorSpecError(f"{spec!r}: no config.json in {path}")
+    from transformers import AutoConfig
+
+    vision = getattr(AutoConfig.from_pretrained(path, local_files_only=True), "vision_config", None)
+    size = getattr(vision, "image_size", None)
+    return size if isinstance(size, int) else None
+
+
 def make_navigator(spec: str, **options) -> Navigator:
     """The navigator a spec string names (grammar in the module docstring)."""
     if not isinstance(spec, str) or not spec.strip():

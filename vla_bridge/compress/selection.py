@@ -142,6 +142,7 @@ class FamilySummary:
 
 
 def family_summary(model: nn.Module, family: str | None = None) -> FamilySummary:
+    """The named or detected family and each preset's count, so a card shows what `@language` meant."""
     match = find_family(model, family)
     counts = {"full": len(_linears(model, Patterns(("*",))))}
     if match is None:

@@ -98,6 +98,10 @@ class CorrectionConfig:
         return self.method == "eora"
 
 
+#: characters a module pattern cannot hold: the spec grammar's own, and the CLI's variant separator
+PATTERN_FORBIDDEN = "{}|+@:, "
+
+
 @dataclass(frozen=True)
 class SelectionConfig:
     """Which linears: a preset (of a named `family`, or the detected one) or explicit `patterns`, and for
@@ -142,10 +146,6 @@ class SelectionConfig:
         if self.rule != "last":
             text += f":{self.rule}"
         return text
-
-
-#: characters a module pattern cannot hold: the spec grammar's own, and the CLI's variant separator
-PATTERN_FORBIDDEN = "{}|+@:, "
 
 
 @dataclass(frozen=True)

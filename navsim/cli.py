@@ -266,7 +266,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     ev = sub.add_parser("eval", help="run a navigator (and its compressed variants) on a split")
     ev.add_argument(
-        "--navigator", required=True, help="oracle, teacher, forward, reference, hf:PATH, http://HOST:PORT"
+        "--navigator",
+        required=True,
+        help="oracle, teacher, forward, reference, hf:PATH, http://HOST:PORT, py:MODULE:FACTORY, plugin:NAME",
     )
     ev.add_argument(
         "--variants", default="dense", help="comma-separated compression variants (default dense)"

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from navsim.episode import LoopConfig
 from navsim.recorder import MODES, RerunMode
+from navsim.runner import EvalSpec
 from navsim.sources import BUILTIN, DatasetSpec
 from scenes.errors import InputError
 from scenes.frames import UP_AXES
@@ -54,9 +55,25 @@ def _progress_printer():
     return update
 
 
+def _frame_size_px(text: str, navigator: str) -> int:
+    """`--frame-size-px`: a number, or `auto`, the size the navigator's model was made for (else the
+    default), resolved here so that run.json holds the number."""
+    if text != "auto":
+        return int(text)
+    from vla_bridge.specs import preferred_frame_size_px
+
+    return preferred_frame_size_px(navigator) or EvalSpec.frame_size_px
+
+
+def _frame_size_arg(text: str) -> str:
+    if text != "auto" and not text.isdigit():
+        raise argparse.ArgumentTypeError(f"expected a number of pixels or 'auto', got {text!r}")
+    return text
+
+
 def _eval(args) -> int:
     from navsim.report import write_report
-    from navsim.runner import EvalSpec, run_eval
+    from navsim.runner import run_eval
 
     try:
         spec = EvalSpec(
@@ -72,6 +89,8 @@ def _eval(args) -> int:
             seed=args.seed,
             out=args.out,
             loop=LoopConfig(max_steps=args.max_steps),
+            frame_size_px=_frame_size_px(args.frame_size_px, args.navigator),
+            hfov_deg=args.hfov_deg,
         )
     except ValueError as exc:  # the options' own checks (workers, variants, ...): the user's to fix
         raise InputError(str(exc)) from exc
@@ -225,7 +244,7 @@ def _main_job(args) -> int:
     """The short study and its two bounds on the first MAIN_EPISODES of built-in val_unseen, one report."""
     from navsim import study
     from navsim.report import write_report
-    from navsim.runner import EvalSpec, run_eval
+    from navsim.runner import run_eval
 
     out = Path(args.out)
     runs = []
@@ -302,7 +321,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     ev = sub.add_parser("eval", help="run a navigator (and its compressed variants) on a split")
     ev.add_argument(
-        "--navigator", required=True, help="oracle, teacher, forward, reference, hf:PATH, http://HOST:PORT"
+        "--navigator",
+        required=True,
+        help="oracle, teacher, forward, reference, hf:PATH, http://HOST:PORT, py:MODULE:FACTORY, plugin:NAME",
     )
     ev.add_argument(
         "--variants", default="dense", help="comma-separated compression variants (default dense)"
@@ -324,6 +345,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--max-steps", type=int, default=LoopConfig().max_steps, help="control steps per episode")
+    ev.add_argument(
+        "--frame-size-px",
+        type=_frame_size_arg,
+        default=str(EvalSpec.frame_size_px),
+        help="square head-camera frames (px), or auto: the navigator's vision tower's image size",
+    )
+    ev.add_argument(
+        "--hfov-deg", type=float, default=EvalSpec.hfov_deg, help="head camera's horizontal field of view"
+    )
     ev.add_argument("--out", required=True)
     ev.set_defaults(func=_eval)
 

@@ -340,12 +340,12 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if hasattr(args, "rerun"):
         args.rerun = _rerun_mode(args.rerun)
-    from navsim.results import ConfigMismatchError
+    from navsim.results import ConfigMismatchError, RunLockedError
     from vla_bridge.errors import NavigatorSpecError
 
     try:
         return args.func(args)
-    except (NavigatorSpecError, ConfigMismatchError, FileNotFoundError) as exc:
+    except (NavigatorSpecError, ConfigMismatchError, RunLockedError, FileNotFoundError) as exc:
         print(f"navsim: error: {exc}", file=sys.stderr)
         return 2
 

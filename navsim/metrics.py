@@ -23,7 +23,6 @@ NDTW_THRESHOLD_M = SUCCESS_DISTANCE_M
 #: robot's path and the (sparse) reference path by arc length at this spacing
 NDTW_SPACING_M = 0.25
 CONFIDENCE = 0.95
-_Z_95 = 1.959963984540054
 BOOTSTRAP_RESAMPLES = 2000
 
 #: per-episode metrics aggregated as rates (Wilson interval) — booleans
@@ -151,28 +150,37 @@ class Estimate:
         return {"value": self.value, "low": self.low, "high": self.high, "n": self.n}
 
 
-def wilson_interval(successes: int, n: int, z: float = _Z_95) -> tuple[float, float]:
+def wilson_interval(successes: int, n: int) -> tuple[float, float]:
     """Wilson score interval for a binomial rate (well behaved at 0% and 100%, unlike the normal one)."""
     if n == 0:
         return (math.nan, math.nan)
-    p = successes / n
-    denominator = 1.0 + z * z / n
-    centre = (p + z * z / (2 * n)) / denominator
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denominator
-    return (max(0.0, centre - half), min(1.0, centre + half))
+    from scipy import stats  # imported when needed: it takes a second or two to load
+
+    ci = stats.binomtest(successes, n).proportion_ci(confidence_level=CONFIDENCE, method="wilson")
+    return (float(ci.low), float(ci.high))
 
 
 def bootstrap_interval(
     values: Sequence[float], seed: int, resamples: int = BOOTSTRAP_RESAMPLES
 ) -> tuple[float, float]:
-    """Percentile bootstrap interval of the mean, seeded so a report is reproducible."""
+    """Percentile bootstrap interval of the mean, seeded so a report is reproducible. It resamples by
+    position: callers pass the values in a fixed order (episode id), never in the order episodes ended."""
     v = np.asarray(values, dtype=np.float64)
     if v.size == 0:
         return (math.nan, math.nan)
-    rng = np.random.default_rng(seed)
-    means = v[rng.integers(0, v.size, size=(resamples, v.size))].mean(axis=1)
-    alpha = (1.0 - CONFIDENCE) / 2
-    return (float(np.quantile(means, alpha)), float(np.quantile(means, 1 - alpha)))
+    if np.all(v == v[0]):  # one value or all alike: no spread to resample (scipy warns and gives NaN)
+        return (float(v[0]), float(v[0]))
+    from scipy import stats
+
+    result = stats.bootstrap(
+        (v,),
+        np.mean,
+        n_resamples=resamples,
+        confidence_level=CONFIDENCE,
+        method="percentile",
+        rng=np.random.default_rng(seed),
+    )
+    return (float(result.confidence_interval.low), float(result.confidence_interval.high))
 
 
 def rate(values: Sequence[bool]) -> Estimate:

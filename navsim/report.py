@@ -94,7 +94,7 @@ def load_rows(runs: list[Path]) -> list[Row]:
         for variant in config["variants"]:
             ok, errors = split_by_status(r for r in records if r["variant"] == variant)
             per_episode = {}
-            for r in ok:
+            for r in sorted(ok, key=lambda r: str(r["episode_id"])):  # the resampling sees episode order
                 m = dict(r["result"]["metrics"])
                 m["memory_mb"] = _memory_mb(m)
                 per_episode[r["episode_id"]] = m

@@ -1,16 +1,21 @@
 """The run folder: `run.json` (configuration, versions, seeds), `episodes.jsonl` (one line per finished
 episode, flushed and fsynced before the next begins, so a crash loses at most the episode in flight),
-`summary.json`. Resuming skips finished episodes and refuses a different configuration.
+`summary.json`. Resuming skips finished episodes and refuses a different configuration. A lock file
+(`.lock`, holding the writer's pid) makes sure that one process at a time writes a run folder.
 """
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import json
 import logging
 import os
 import platform
 import sys
-from collections.abc import Iterable, Mapping
+import threading
+from collections.abc import Iterable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -21,6 +26,7 @@ RUN_FILE = "run.json"
 EPISODES_FILE = "episodes.jsonl"
 SUMMARY_FILE = "summary.json"
 RECORDINGS_DIR = "recordings"
+LOCK_FILE = ".lock"
 STATUS_OK = "ok"
 STATUS_ERROR = "error"
 _REQUIRED_FIELDS = ("key", "variant", "episode_id", "status")
@@ -29,6 +35,60 @@ _VERSIONED = ("legnav-bench", "mujoco", "numpy", "torch", "rerun-sdk")
 
 class ConfigMismatchError(RuntimeError):
     """The run folder holds a run with a different configuration; resuming would mix two experiments."""
+
+
+class RunLockedError(RuntimeError):
+    """Another process is writing the run folder; two writers would record the same episodes twice."""
+
+
+#: run folders this process holds, per thread: (resolved folder, thread id) -> [lock file, depth]
+_held: dict[tuple[Path, int], list] = {}
+
+
+def _holder_pid(lock_path: Path) -> str:
+    try:
+        return lock_path.read_text().strip() or "unknown"
+    except OSError:
+        return "unknown"
+
+
+@contextmanager
+def run_lock(root: str | os.PathLike, wait: bool = False) -> Iterator[None]:
+    """Hold the run folder's lock (created with the folder). Re-entrant within one thread, so a caller
+    that holds it (the service's job) can call `run_eval`, which takes it too. Without `wait`, a folder
+    held by another process (or thread) raises RunLockedError naming the holder's pid."""
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    key = (root.resolve(), threading.get_ident())
+    if key in _held:
+        _held[key][1] += 1
+        try:
+            yield
+        finally:
+            _held[key][1] -= 1
+        return
+    lock_path = root / LOCK_FILE
+    handle = open(lock_path, "a+")  # noqa: SIM115 - closed below, after the lock is released
+    try:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN):
+                raise
+            raise RunLockedError(
+                f"{root} is being written by another process (pid {_holder_pid(lock_path)}); wait for it "
+                "to finish or use another --out folder"
+            ) from None
+        handle.truncate(0)
+        handle.write(f"{os.getpid()}\n")
+        handle.flush()
+        _held[key] = [handle, 1]
+        try:
+            yield
+        finally:
+            del _held[key]
+    finally:
+        handle.close()  # closing the file releases the lock
 
 
 def episode_key(variant: str, episode_id: str) -> str:
@@ -67,8 +127,10 @@ class LoadReport:
 
 def read_episodes(path: Path) -> LoadReport:
     """Parse `episodes.jsonl`. A last line without its newline is a write torn by a crash: discarded.
-    A malformed line elsewhere is reported (file, line, what is wrong) and skipped; the others go on."""
+    A malformed line elsewhere is reported (file, line, what is wrong) and skipped; the others go on.
+    A second record of an episode already read is reported and skipped: each episode counts once."""
     report = LoadReport()
+    first_line: dict[str, int] = {}
     if not path.exists():
         return report
     data = path.read_bytes()
@@ -92,6 +154,11 @@ def read_episodes(path: Path) -> LoadReport:
         if missing:
             report.skipped.append(f"{path}: line {number}: missing field(s) {', '.join(missing)}")
             continue
+        key = str(record["key"])
+        if key in first_line:
+            report.skipped.append(f"{path}: line {number}: episode {key} repeats line {first_line[key]}")
+            continue
+        first_line[key] = number
         report.records.append(record)
     return report
 

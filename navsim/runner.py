@@ -26,7 +26,7 @@ import numpy as np
 from navsim import metrics
 from navsim.episode import LoopConfig
 from navsim.recorder import RerunMode
-from navsim.results import STATUS_ERROR, STATUS_OK, RunStore, episode_key, split_by_status
+from navsim.results import STATUS_ERROR, STATUS_OK, RunStore, episode_key, run_lock, split_by_status
 from navsim.sources import DatasetSpec, load_episodes
 from navsim.trace import EpisodeResult
 from navsim.variants import DENSE, VARIANTS_DIR, is_dense, load_navigator, prepare_variants
@@ -327,7 +327,9 @@ def _run_ray(tasks: list[EpisodeTask], address: str | None, workers: int, should
 
 
 def summarize(records: list[dict], variants: tuple[str, ...], seed: int) -> dict[str, dict]:
-    """Run-level metrics per variant from the folder's records (errors counted apart)."""
+    """Run-level metrics per variant from the folder's records (errors counted apart); the records are
+    put in episode order first, so the resampled intervals do not depend on the order episodes ended."""
+    records = sorted(records, key=lambda r: (r["variant"], str(r["episode_id"])))
     out = {}
     for variant in variants:
         ok, errors = split_by_status(r for r in records if r["variant"] == variant)
@@ -340,7 +342,17 @@ def run_eval(
     progress: Callable[[Progress], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
 ) -> RunSummary:
-    """Run (or resume) a batch; returns the run-level summary, also written to `summary.json`."""
+    """Run (or resume) a batch; returns the run-level summary, also written to `summary.json`. Holds the
+    run folder's lock throughout: RunLockedError when another process is writing it."""
+    with run_lock(spec.out):
+        return _run_eval(spec, progress, should_stop)
+
+
+def _run_eval(
+    spec: EvalSpec,
+    progress: Callable[[Progress], None] | None,
+    should_stop: Callable[[], bool] | None,
+) -> RunSummary:
     should_stop = should_stop or (lambda: False)
     started = time.perf_counter()
     store = RunStore(spec.out)

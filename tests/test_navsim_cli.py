@@ -78,3 +78,15 @@ def test_a_run_that_finishes_no_episode_prints_no_bar(capsys):
     del update
     gc.collect()
     assert capsys.readouterr().err == ""
+
+
+def test_eval_into_a_folder_another_process_writes_is_a_user_error_naming_its_pid(tmp_path, capsys):
+    from tests.test_navsim_results import held_by_another_process
+
+    out = tmp_path / "run"
+    with held_by_another_process(out) as pid:
+        args = ["eval", "--navigator", "forward", "--episodes", "1", "--max-steps", "5", "--out", str(out)]
+        assert main(args) == 2
+    err = capsys.readouterr().err
+    assert f"pid {pid}" in err and "Traceback" not in err
+    assert not (out / EPISODES_FILE).exists()

@@ -102,3 +102,49 @@ def test_every_point_of_a_large_study_has_its_own_style():
     styles = point_styles(25)
     assert len(set(styles)) == 25
     assert styles[10][0] == styles[0][0] and styles[10][1] != styles[0][1]
+
+
+def _varied_run(folder):
+    """Two variants, ten episodes each, path lengths that differ per episode (the bootstrap has work)."""
+    store = RunStore(folder)
+    store.open({"navigator": "reference", "variants": ["dense", "wanda-2:4"]})
+    for v, variant in enumerate(("dense", "wanda-2:4")):
+        for i in range(10):
+            path_m = 1.0 + 0.37 * i * (v + 1)
+            metrics = _metrics(i % 3 != v, i % 4 == 0, rss_mb=900.0 + 7.0 * i, path_m=path_m)
+            record = {"key": episode_key(variant, f"ep{i}"), "variant": variant, "episode_id": f"ep{i}"}
+            store.append({**record, "status": STATUS_OK, "result": {"metrics": metrics}})
+    return folder
+
+
+def test_shuffled_records_give_identical_summaries_and_reports(tmp_path):
+    import random
+
+    from navsim.results import load_run
+    from navsim.runner import summarize
+
+    run = _varied_run(tmp_path / "run")
+    files = write_report([run])
+    before = (files.markdown.read_text(), files.csv.read_text())
+    records = load_run(run)[1]
+    summary = summarize(records, ("dense", "wanda-2:4"), seed=0)
+    lines = (run / "episodes.jsonl").read_text().splitlines(keepends=True)
+    random.Random(7).shuffle(lines)
+    (run / "episodes.jsonl").write_text("".join(lines))
+    shuffled = load_run(run)[1]
+    assert [r["key"] for r in shuffled] != [r["key"] for r in records]
+    assert summarize(shuffled, ("dense", "wanda-2:4"), seed=0) == summary
+    files = write_report([run])
+    assert (files.markdown.read_text(), files.csv.read_text()) == before
+    low, high = summary["wanda-2:4"]["path_length_m"]["low"], summary["wanda-2:4"]["path_length_m"]["high"]
+    assert low < summary["wanda-2:4"]["path_length_m"]["value"] < high
+
+
+def test_report_counts_each_episode_once_when_the_file_repeats_records(tmp_path):
+    run = _run(tmp_path / "run", "oracle", {"dense": [(True, False), (False, False)]})
+    episodes = run / "episodes.jsonl"
+    episodes.write_text(episodes.read_text() * 2)  # as two writers into one folder would leave it
+    rows = _csv_rows(write_report([run]).csv)
+    assert rows["dense"]["episodes"] == "2"
+    assert float(rows["dense"]["success"]) == pytest.approx(0.5)
+    assert "| dense | 2 | 0 |" in (run / REPORT_MD).read_text()

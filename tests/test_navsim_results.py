@@ -1,6 +1,11 @@
 """The run folder survives crashes: resume, torn last lines, refusal of a different configuration."""
 
 import json
+import os
+import subprocess
+import sys
+import threading
+from contextlib import contextmanager
 
 import pytest
 
@@ -10,10 +15,12 @@ from navsim.results import (
     STATUS_ERROR,
     STATUS_OK,
     ConfigMismatchError,
+    RunLockedError,
     RunStore,
     episode_key,
     load_run,
     read_episodes,
+    run_lock,
 )
 
 CONFIG = {"navigator": "oracle", "variants": ["dense"], "seed": 0, "loop": {"max_steps": 2500}}
@@ -73,7 +80,7 @@ def test_malformed_middle_line_is_reported_by_file_and_line_and_others_go_on(tmp
     path = tmp_path / EPISODES_FILE
     good = json.dumps(_record("1"))
     path.write_text(
-        good + "\n" + "not json\n" + json.dumps({"key": "dense/3"}) + "\n" + good.replace('"1"', '"4"') + "\n"
+        good + "\n" + "not json\n" + json.dumps({"key": "dense/3"}) + "\n" + json.dumps(_record("4")) + "\n"
     )
     report = read_episodes(path)
     assert [r["episode_id"] for r in report.records] == ["1", "4"]
@@ -89,3 +96,61 @@ def test_load_run_reads_without_writing(tmp_path):
     store.append(_record("7"))
     run, records = load_run(tmp_path)
     assert run["config"] == CONFIG and records[0]["episode_id"] == "7"
+
+
+@contextmanager
+def held_by_another_process(folder):
+    """A child process that holds the folder's lock until its stdin closes; yields its pid."""
+    code = (
+        "import sys\nfrom navsim.results import run_lock\n"
+        "with run_lock(sys.argv[1]):\n    print('held', flush=True)\n    sys.stdin.read()"
+    )
+    child = subprocess.Popen(
+        [sys.executable, "-c", code, str(folder)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert child.stdout.readline().strip() == "held"
+        yield child.pid
+    finally:
+        child.stdin.close()
+        child.wait(timeout=30)
+
+
+def test_a_folder_held_by_another_process_is_refused_naming_its_pid(tmp_path):
+    folder = tmp_path / "run"
+    with held_by_another_process(folder) as pid:
+        with pytest.raises(RunLockedError) as refused, run_lock(folder):
+            pass
+        assert f"pid {pid})" in str(refused.value) and str(folder) in str(refused.value)
+    with run_lock(tmp_path / "run"):  # released when the holder ends
+        assert (tmp_path / "run" / ".lock").read_text().strip() == str(os.getpid())
+
+
+def test_the_lock_is_reentrant_in_its_thread_and_refused_to_another(tmp_path):
+    failures = []
+
+    def other_thread():
+        try:
+            with run_lock(tmp_path):
+                pass
+        except RunLockedError as exc:
+            failures.append(exc)
+
+    with run_lock(tmp_path):
+        with run_lock(tmp_path):  # the service's job holds it, then run_eval takes it again
+            pass
+        thread = threading.Thread(target=other_thread)
+        thread.start()
+        thread.join()
+    assert len(failures) == 1
+    with run_lock(tmp_path):  # the nested release did not drop the outer hold, the outer one did
+        pass
+
+
+def test_a_repeated_record_is_skipped_and_reported_with_its_first_line(tmp_path):
+    path = tmp_path / EPISODES_FILE
+    first, second = json.dumps(_record("a")), json.dumps(_record("b"))
+    path.write_text(f"{first}\n{second}\n{first}\n")
+    report = read_episodes(path)
+    assert [r["episode_id"] for r in report.records] == ["a", "b"]
+    assert report.skipped == [f"{path}: line 3: episode dense/a repeats line 1"]

@@ -4,16 +4,15 @@ orphan of a killed service finishes its episode in flight before the resumed job
 
 from __future__ import annotations
 
-import fcntl
 import os
 import time
 import traceback
 
+from navsim.results import run_lock
 from navsim.service import jobs
 from navsim.service.config import ServiceConfig
 from navsim.service.spec import RunRequest
 
-LOCK_FILE = ".lock"
 #: how often the job looks at the database for a cancel request
 _STOP_POLL_S = 0.5
 
@@ -30,8 +29,7 @@ def run_job(config: ServiceConfig, job_id: str, parent_pid: int, shutdown) -> No
     job = store.get(job_id)
     run_dir = config.runs_dir / job_id
     run_dir.mkdir(parents=True, exist_ok=True)
-    with open(run_dir / LOCK_FILE, "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
+    with run_lock(run_dir, wait=True):
         orphaned = lambda: shutdown.is_set() or os.getppid() != parent_pid  # noqa: E731
         try:
             spec = to_eval_spec(RunRequest(**job.spec), config, run_dir)

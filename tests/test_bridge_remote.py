@@ -150,6 +150,11 @@ def good_body(**overrides) -> dict:
     return body
 
 
+def with_elapsed(literal: str) -> bytes:
+    """A good body whose elapsed_s is this JSON literal, written as is."""
+    return json.dumps(good_body()).replace('"elapsed_s": 0.0', f'"elapsed_s": {literal}').encode()
+
+
 @pytest.mark.parametrize(
     ("content", "status", "detail"),
     [
@@ -177,6 +182,12 @@ def good_body(**overrides) -> dict:
         ),
         (json.dumps(good_body(frames=[png(4000, 8)] * 8)).encode(), 413, "px limit"),
         (json.dumps(good_body(padding="x" * 400_000)).encode(), 413, "byte limit"),
+        (b'{"instruction": "stop", "x": ' + b"[" * 100_000 + b"]" * 100_000 + b"}", 422, "nests"),
+        (with_elapsed("9" * 4000), 422, "4000 characters"),
+        (with_elapsed("1e400"), 422, "out of range"),
+        (with_elapsed("NaN"), 422, "NaN"),
+        (with_elapsed("-1.5"), 422, "elapsed_s"),
+        (with_elapsed("1e300"), 422, "elapsed_s"),
     ],
     ids=[
         "not-json",
@@ -191,6 +202,12 @@ def good_body(**overrides) -> dict:
         "not-an-image",
         "huge-image",
         "huge-body",
+        "deep-nesting",
+        "long-number",
+        "float-overflow",
+        "nan",
+        "negative-elapsed",
+        "huge-elapsed",
     ],
 )
 def test_http_malformed_requests_get_a_clear_4xx_and_the_server_stays_up(
@@ -404,6 +421,10 @@ def test_tcp_malformed_requests_are_refused_and_the_server_stays_up(tcp_server):
     with socket.create_connection((HOST, server.port), timeout=10) as s:
         send_message(s, "not an object")
         assert "JSON object" in json.loads(recv_message(s, 10_000, time.monotonic() + 10))["error"]
+    deep = b'{"query": "stop", "images": ' + b"[" * 100_000 + b"]" * 100_000 + b"}"
+    with socket.create_connection((HOST, server.port), timeout=10) as s:  # answered, not dropped
+        s.sendall(len(deep).to_bytes(8, "big") + deep)
+        assert "nests" in json.loads(recv_message(s, 10_000, time.monotonic() + 10))["error"]
     with socket.create_connection((HOST, server.port), timeout=10) as s:  # a client that gives up half-way
         s.sendall((5000).to_bytes(8, "big") + b"{")
     assert navila_bench_client(server.port, encode_frames(frames(8)), "stop") == "stop"

@@ -77,6 +77,12 @@ def test_cancel_of_a_queued_run_is_immediate(service):
         ({"navigator": "hf:/etc"}, ("body", "navigator")),
         ({"navigator": "http://10.0.0.1:80"}, ("body", "navigator")),
         ({"navigator": "oracle", "scenes_dir": "/tmp"}, ("body", "scenes_dir")),
+        ({"navigator": "forward:abc"}, ("body", "navigator")),
+        ({"navigator": "random:-1"}, ("body", "navigator")),
+        ({"navigator": "hf:/models\x00/x"}, ("body", "navigator")),
+        ({"navigator": "oracle", "dataset": "/data\x00.json"}, ("body", "dataset")),
+        ({"navigator": "oracle", "episode_ids": ["1", "no-such-episode"]}, ("body", "episode_ids[1]")),
+        ({"navigator": "oracle", "episode_ids": ["a\x00b"]}, ("body", "episode_ids")),
     ],
 )
 def test_malformed_specs_are_422_naming_the_field(service, body, field):
@@ -148,6 +154,10 @@ def test_fuzzing_the_openapi_description_finds_no_server_error(service, tmp_path
             "not_a_server_error",
             "--max-examples",
             "25",
+            "--max-time",
+            "90",
+            "--generation-allow-x00",
+            "true",
             "--seed",
             "1",
             "--no-color",
@@ -160,3 +170,39 @@ def test_fuzzing_the_openapi_description_finds_no_server_error(service, tmp_path
         cwd=tmp_path,
     )
     assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-2000:]
+
+
+def test_adversarial_bodies_and_queries_are_4xx_and_the_service_stays_up(service):
+    deep = b'{"navigator": ' + b"[" * 100_000 + b"]" * 100_000 + b"}"
+    with service.client() as c:
+        # the body limit is the first wall; the nesting check stands behind it for bodies under the limit
+        assert c.post("/runs", content=deep, headers={"content-type": "application/json"}).status_code == 413
+        nested = b'{"navigator": "oracle", "variants": ' + b"[" * 20_000 + b"]" * 20_000 + b"}"
+        r = c.post("/runs", content=nested, headers={"content-type": "application/json"})
+        assert r.status_code == 422 and "nests" in r.text
+        long_number = b'{"navigator": "oracle", "seed": ' + b"9" * 4000 + b"}"
+        r = c.post("/runs", content=long_number, headers={"content-type": "application/json"})
+        assert r.status_code == 422 and "characters" in r.text
+        for query in ("offset=99999999999999999999999", "offset=-1", "limit=0", "limit=100000"):
+            assert c.get(f"/runs?{query}").status_code == 422, query
+        run_id = c.post("/runs", json={"navigator": "oracle"}).json()["id"]
+        assert c.get(f"/runs/{run_id}/episodes?offset=99999999999999999999999").status_code == 422
+        assert c.get(f"/runs/{run_id}/files/a%00b.md").status_code == 422
+        assert c.get("/health").status_code == 200
+
+
+def test_the_files_listing_shows_only_what_can_be_downloaded(service, tmp_path):
+    outside = tmp_path / "secret.md"
+    outside.write_text("not the run's")
+    with service.client() as c:
+        run_id = c.post("/runs", json={"navigator": "oracle"}).json()["id"]
+        run_dir = service.root / "runs" / run_id
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "report.md").write_text("# report")
+        (run_dir / "escape.md").symlink_to(outside)
+        (run_dir / "alias.md").symlink_to(run_dir / "report.md")
+        listed = c.get(f"/runs/{run_id}/files").json()
+        assert listed == ["alias.md", "report.md"]
+        for name in listed:
+            assert c.get(f"/runs/{run_id}/files/{name}").status_code == 200
+        assert c.get(f"/runs/{run_id}/files/escape.md").status_code == 404

@@ -1,5 +1,6 @@
 """The HTTP API (FastAPI). Every route but /health needs the bearer token when one is configured; bodies
-over `max_body_bytes` are refused before they are read whole."""
+over `max_body_bytes` are refused before they are read whole, and a body goes through the navigator
+servers' request checks (bounded nesting and numbers) before FastAPI parses it."""
 
 from __future__ import annotations
 
@@ -20,8 +21,11 @@ from navsim.service import jobs
 from navsim.service.config import ServiceConfig
 from navsim.service.scheduler import Scheduler
 from navsim.service.spec import RunRequest, SpecRejected, to_eval_spec
+from vla_bridge.remote.validate import RequestError, parse_json, path_text_problem
 
 MAX_PAGE = 500
+#: the largest `offset` of a listing (SQLite's OFFSET is a 64-bit integer; no run holds this many rows)
+MAX_OFFSET = 10**9
 #: what a run folder may serve: reports, plots, summary and recordings, nothing else of the host
 _SERVED_SUFFIXES = (".md", ".csv", ".png", ".json", ".jsonl", ".rrd")
 
@@ -60,6 +64,16 @@ def _json_safe(value):
     if isinstance(value, list):
         return [_json_safe(v) for v in value]
     return value
+
+
+def _servable(run_dir: Path, name: str) -> Path | None:
+    """The file `name` names inside the (resolved) run folder if the service may serve it: a regular
+    file of a served kind whose real path, symlinks followed, stays inside the folder. The listing and
+    the download route both ask this, so the listing shows exactly what can be downloaded."""
+    path = (run_dir / name).resolve()
+    if run_dir not in path.parents or path.suffix not in _SERVED_SUFFIXES or not path.is_file():
+        return None
+    return path
 
 
 def _status(job: jobs.Job, run_dir: Path) -> RunStatus:
@@ -106,7 +120,7 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
 
     @app.middleware("http")
     async def limit_body(request: Request, call_next):
-        declared = request.headers.get("content-length")
+        declared, body = request.headers.get("content-length"), b""
         if declared is not None and (not declared.isdigit() or int(declared) > config.max_body_bytes):
             return JSONResponse({"detail": f"request body over {config.max_body_bytes} bytes"}, 413)
         if declared is None and request.method in ("POST", "PUT", "PATCH"):
@@ -120,6 +134,14 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
                 return {"type": "http.request", "body": body, "more_body": False}
 
             request._receive = replay
+        else:
+            body = await request.body() if request.method in ("POST", "PUT", "PATCH") else b""
+        if body:
+            try:
+                parse_json(body)
+            except RequestError as exc:
+                detail = [{"loc": ["body"], "msg": exc.detail, "type": "value_error"}]
+                return JSONResponse({"detail": detail}, exc.status)
         return await call_next(request)
 
     def job_or_404(run_id: str) -> jobs.Job:
@@ -148,7 +170,7 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
 
     @app.get("/runs", response_model=list[RunStatus], dependencies=[Depends(authorised)])
     def list_runs(
-        offset: int = Query(0, ge=0), limit: int = Query(100, ge=1, le=MAX_PAGE)
+        offset: int = Query(0, ge=0, le=MAX_OFFSET), limit: int = Query(100, ge=1, le=MAX_PAGE)
     ) -> list[RunStatus]:
         return [_status(j, config.runs_dir / j.id) for j in store.list(offset, limit)]
 
@@ -165,7 +187,7 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
 
     @app.get("/runs/{run_id}/episodes", response_model=EpisodePage, dependencies=[Depends(authorised)])
     def episodes(
-        run_id: str, offset: int = Query(0, ge=0), limit: int = Query(50, ge=1, le=MAX_PAGE)
+        run_id: str, offset: int = Query(0, ge=0, le=MAX_OFFSET), limit: int = Query(50, ge=1, le=MAX_PAGE)
     ) -> EpisodePage:
         job_or_404(run_id)
         records = read_episodes(config.runs_dir / run_id / "episodes.jsonl").records
@@ -195,19 +217,18 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
     @app.get("/runs/{run_id}/files", response_model=list[str], dependencies=[Depends(authorised)])
     def list_files(run_id: str) -> list[str]:
         job_or_404(run_id)
-        run_dir = config.runs_dir / run_id
-        return sorted(
-            str(p.relative_to(run_dir))
-            for p in run_dir.rglob("*")
-            if p.is_file() and p.suffix in _SERVED_SUFFIXES
-        )
+        run_dir = (config.runs_dir / run_id).resolve()
+        names = (str(p.relative_to(run_dir)) for p in run_dir.rglob("*"))
+        return sorted(name for name in names if _servable(run_dir, name) is not None)
 
     @app.get("/runs/{run_id}/files/{name:path}", dependencies=[Depends(authorised)])
     def download(run_id: str, name: str) -> FileResponse:
         job_or_404(run_id)
-        run_dir = (config.runs_dir / run_id).resolve()
-        path = (run_dir / name).resolve()
-        if run_dir not in path.parents or path.suffix not in _SERVED_SUFFIXES or not path.is_file():
+        problem = path_text_problem(name)
+        if problem is not None:
+            raise HTTPException(422, [{"loc": ["path", "name"], "msg": problem, "type": "value_error"}])
+        path = _servable((config.runs_dir / run_id).resolve(), name)
+        if path is None:
             raise HTTPException(404, f"no file {name!r} in run {run_id}")
         return FileResponse(path)
 

@@ -6,15 +6,19 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from navsim.runner import EvalSpec
 from navsim.service.config import ServiceConfig, inside
 from navsim.sources import BUILTIN, DatasetSpec
 from vla_bridge.compress import SpecError, parse_variant
+from vla_bridge.errors import NavigatorSpecError
+from vla_bridge.remote.validate import path_text_problem
 
 MAX_EPISODE_IDS = 10_000
 SPLITS = ("train", "val_seen", "val_unseen")
+#: navigators cheap enough to build when a run is submitted, so that a bad argument is refused at once
+_BUILT_AT_SUBMIT = ("forward", "random", "oracle")
 
 
 class RunRequest(BaseModel):
@@ -30,6 +34,16 @@ class RunRequest(BaseModel):
     workers: int = Field(default=1, ge=1, le=256)
     rerun: Literal["off", "save"] = "save"
     seed: int = Field(default=0, ge=0, le=2**31 - 1)
+
+    @field_validator("navigator", "dataset", "scenes_dir", "variants", "episode_ids")
+    @classmethod
+    def _fit_to_name_files(cls, value):
+        """These texts reach the file system (paths, recording and variant file names): no NUL bytes."""
+        for text in [value] if isinstance(value, str) else value or []:
+            problem = path_text_problem(text)
+            if problem is not None:
+                raise ValueError(problem)
+        return value
 
 
 class SpecRejected(ValueError):
@@ -52,6 +66,28 @@ def _check_navigator(spec: str, config: ServiceConfig) -> None:
         raise SpecRejected(
             "navigator", f"{spec!r}: allowed navigators are {', '.join(config.navigators)}, hf:PATH, URLs"
         )
+    elif kind in _BUILT_AT_SUBMIT:
+        from vla_bridge.specs import make_navigator
+
+        try:
+            make_navigator(spec)
+        except (NavigatorSpecError, ValueError) as exc:
+            raise SpecRejected("navigator", str(exc)) from exc
+
+
+def _check_episode_ids(spec: EvalSpec) -> None:
+    """Every requested episode exists in the dataset (else the job would fail after it started)."""
+    if not spec.episode_ids:
+        return
+    from navsim.sources import load_episodes
+
+    try:
+        known = {e.episode_id for e in load_episodes(spec.dataset)}
+    except (OSError, ValueError) as exc:
+        raise SpecRejected("dataset", f"{spec.dataset}: cannot be read ({exc})") from exc
+    for i, episode_id in enumerate(spec.episode_ids):
+        if episode_id not in known:
+            raise SpecRejected(f"episode_ids[{i}]", f"no episode {episode_id!r} in {spec.dataset}")
 
 
 def to_eval_spec(request: RunRequest, config: ServiceConfig, out: Path) -> EvalSpec:
@@ -78,7 +114,7 @@ def to_eval_spec(request: RunRequest, config: ServiceConfig, out: Path) -> EvalS
     if request.workers > config.max_workers_per_job:
         raise SpecRejected("workers", f"at most {config.max_workers_per_job} workers per job")
     try:
-        return EvalSpec(
+        spec = EvalSpec(
             navigator=request.navigator.strip(),
             variants=tuple(request.variants),
             dataset=DatasetSpec(dataset, request.split, scenes_dir),
@@ -91,3 +127,5 @@ def to_eval_spec(request: RunRequest, config: ServiceConfig, out: Path) -> EvalS
         )
     except ValueError as exc:
         raise SpecRejected("body", str(exc)) from exc
+    _check_episode_ids(spec)
+    return spec

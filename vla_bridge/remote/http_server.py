@@ -35,6 +35,8 @@ from vla_bridge.remote.wire import (
 )
 
 LOOPBACK_HOST = "127.0.0.1"
+#: the longest episode time a request may state (a year: far beyond any episode, far inside float range)
+MAX_ELAPSED_S = 3.2e7
 
 
 @dataclass(frozen=True)
@@ -153,6 +155,8 @@ def parse_request(body: bytes, limits: ServerLimits) -> Observation:
     elapsed_s = payload.get("elapsed_s", 0.0)
     if isinstance(elapsed_s, bool) or not isinstance(elapsed_s, int | float):
         raise RequestError(422, "elapsed_s: must be a number of seconds")
+    if not 0.0 <= elapsed_s <= MAX_ELAPSED_S:
+        raise RequestError(422, f"elapsed_s: {elapsed_s} is outside 0 to {MAX_ELAPSED_S:g} s")
     if "frames" not in payload:
         raise RequestError(422, "frames: missing")
     frames = request_frames(payload["frames"], NUM_FRAMES, limits.max_frame_side_px)

@@ -6,26 +6,20 @@ from __future__ import annotations
 import base64
 import binascii
 import io
-import json
 from collections.abc import Sequence
 
 import numpy as np
 from PIL import Image
 
 from vla_bridge.actions import NavAction
+from vla_bridge.remote.validate import RequestError, parse_json
+
+__all__ = ["RequestError"]  # defined with the other request checks, used through here by both servers
 
 IMAGE_FORMATS = ("jpeg", "png")
 JPEG_QUALITY = 90
 #: larger than any camera frame a navigator is shown; bigger ones are refused before being decoded
 MAX_FRAME_SIDE_PX = 2048
-
-
-class RequestError(Exception):
-    """A request a server refuses; ``status`` is the HTTP status, ``detail`` names the bad field."""
-
-    def __init__(self, status: int, detail: str):
-        super().__init__(detail)
-        self.status, self.detail = status, detail
 
 
 class FrameError(ValueError):
@@ -102,10 +96,7 @@ def request_frames(texts: object, expected: int, max_side_px: int) -> tuple[np.n
 
 
 def request_json(body: bytes) -> dict:
-    try:
-        payload = json.loads(body)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise RequestError(400, f"body is not JSON: {exc}") from None
+    payload = parse_json(body)
     if not isinstance(payload, dict):
         raise RequestError(422, f"body must be a JSON object, got {type(payload).__name__}")
     return payload

@@ -1,0 +1,93 @@
+"""The checks every server applies to a request before using it (the HTTP and NaVILA TCP navigator
+servers, and the evaluation service): JSON of bounded nesting depth and bounded numbers, and text that is
+fit to name a file. Each failure is a RequestError, a 4xx naming the field, never a server error: a
+parser's recursion limit, an integer too long to convert or a NUL byte handed to the file system would
+otherwise surface as a 500 or a dropped connection."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+
+import numpy as np
+
+#: deeper than any request of these protocols (theirs are 2 or 3 levels deep)
+MAX_JSON_DEPTH = 32
+#: characters of one JSON number: a float's 17 significant digits, sign and exponent, with room to spare
+MAX_NUMBER_CHARS = 40
+#: characters of a text that names a file or folder (Linux's PATH_MAX)
+MAX_PATH_CHARS = 4096
+_STRING = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"', re.DOTALL)
+_OPEN, _CLOSE = np.frombuffer(b"[{", np.uint8), np.frombuffer(b"]}", np.uint8)
+
+
+class RequestError(Exception):
+    """A request a server refuses; ``status`` is the HTTP status, ``detail`` names the bad field."""
+
+    def __init__(self, status: int, detail: str):
+        super().__init__(detail)
+        self.status, self.detail = status, detail
+
+
+def json_depth(body: bytes) -> int:
+    """The deepest nesting of arrays and objects in a JSON text, counted without parsing it (strings,
+    where brackets mean nothing, are blanked first)."""
+    codes = np.frombuffer(_STRING.sub(b'""', body), np.uint8)
+    brackets = codes[np.isin(codes, _OPEN) | np.isin(codes, _CLOSE)]
+    if brackets.size == 0:
+        return 0
+    steps = np.where(np.isin(brackets, _OPEN), 1, -1).astype(np.int32)
+    return int(np.cumsum(steps).max())
+
+
+def _number(text: str, convert):
+    if len(text) > MAX_NUMBER_CHARS:
+        raise RequestError(422, f"a number of {len(text)} characters (at most {MAX_NUMBER_CHARS})")
+    value = convert(text)
+    if isinstance(value, float) and not math.isfinite(value):
+        raise RequestError(422, f"number {text} is out of range")
+    return value
+
+
+def _constant(name: str):
+    raise RequestError(422, f"{name} is not a JSON number")
+
+
+def parse_json(body: bytes, max_depth: int = MAX_JSON_DEPTH) -> object:
+    """The JSON value of a request body: RequestError 400 when it is not JSON, 422 when it nests deeper
+    than `max_depth` or holds a number too long, out of float range, NaN or Infinity."""
+    if isinstance(body, str):
+        body = body.encode("utf-8")
+    depth = json_depth(body)
+    if depth > max_depth:
+        raise RequestError(422, f"body nests {depth} levels deep (at most {max_depth})")
+    try:
+        return json.loads(
+            body,
+            parse_int=lambda t: _number(t, int),
+            parse_float=lambda t: _number(t, float),
+            parse_constant=_constant,
+        )
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise RequestError(400, f"body is not JSON: {exc}") from None
+    except RecursionError:  # json_depth saw less nesting than the parser did: still the client's body
+        raise RequestError(422, f"body nests deeper than {max_depth} levels") from None
+
+
+def path_text_problem(text: str) -> str | None:
+    """Why `text` cannot name a file or folder (a NUL or another control character, over-long), else None."""
+    if len(text) > MAX_PATH_CHARS:
+        return f"longer than {MAX_PATH_CHARS} characters"
+    bad = next((c for c in text if ord(c) < 0x20 or ord(c) == 0x7F), None)
+    if bad is not None:
+        return f"holds the control character {bad!r}"
+    return None
+
+
+def check_path_text(text: str, field: str) -> str:
+    """`text` if it can name a file; RequestError 422 naming `field` otherwise."""
+    problem = path_text_problem(text)
+    if problem is not None:
+        raise RequestError(422, f"{field}: {problem}")
+    return text

@@ -107,6 +107,17 @@ def test_per_layer_ranks_respect_the_budget():
     assert allocate_ranks(cands, costs, 100.0) == {"steep": 4, "flat": 4}
 
 
+def test_aligned_ranks_are_priced_as_stored_padded_columns():
+    cands = {"steep": _candidate([10.0, 5.0, 1.0]), "flat": _candidate([3.0, 3.0, 3.0, 3.0, 3.0])}
+    costs = {"steep": 7.0, "flat": 3.0}
+    for budget in (0.0, 6.0, 13.0, 20.0, 40.0, 100.0):
+        ranks = allocate_ranks(cands, costs, budget, align=2)
+        assert sum((ranks[n] + ranks[n] % 2) * costs[n] for n in ranks) <= budget
+    assert allocate_ranks(cands, costs, 13.0, align=2) == {"steep": 0, "flat": 4}  # steep's step costs 14
+    assert allocate_ranks(cands, costs, 14.0, align=2) == {"steep": 2, "flat": 0}
+    assert allocate_ranks(cands, costs, 100.0, align=2) == {"steep": 3, "flat": 5}
+
+
 def test_int8_factors_stay_close():
     linear, pruned, x, _ = _pruned_layer()
     gap = (linear.weight.detach() - pruned).float()

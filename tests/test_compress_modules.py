@@ -176,3 +176,32 @@ def test_tuned_algorithms_are_timed_once_per_shape_and_keep_the_outputs():
     assert set(model[0].alg_ids.values()) <= set(ALG_CANDIDATES)
     assert model[3].alg_ids == model[0].alg_ids  # the same shape: timed once
     torch.testing.assert_close(after, before, rtol=1e-2, atol=1e-2)
+
+
+class Widths(nn.Module):
+    """Linears of different shapes, so a budget has a choice to make."""
+
+    def __init__(self):
+        super().__init__()
+        self.wide, self.square, self.narrow = nn.Linear(64, 96), nn.Linear(96, 96), nn.Linear(96, 32)
+
+    def forward(self, x):
+        return self.narrow(torch.relu(self.square(torch.relu(self.wide(x)))))
+
+
+@pytest.mark.parametrize("rank", [3, 12, 20])
+@pytest.mark.parametrize("dtype", ["", ":int8"])
+def test_budgeted_ranks_store_no_more_bytes_than_the_uniform_rank(rank, dtype):
+    """The budget prices what storage holds (ranks padded to FACTOR_ALIGN columns, int8 scales too)."""
+    gen = torch.Generator().manual_seed(4)
+    data = [torch.randn(2, 5, 64, generator=gen) for _ in range(2)]
+    stored = {}
+    for variant in (f"wanda-2:4+eora-{rank}{dtype}", f"wanda-2:4+eora-budget-{rank}{dtype}"):
+        torch.manual_seed(0)
+        model = Widths()
+        report = compress_(model, variant, calibration=data)
+        stored[variant] = memory_report(model).correction_bytes
+        assert all(m.stored_rank % FACTOR_ALIGN == 0 for m in (model.wide, model.square, model.narrow))
+    uniform, budgeted = stored.values()
+    assert 0 < budgeted <= uniform
+    assert report.ranks != dict.fromkeys(report.ranks, rank)  # the budget did reallocate

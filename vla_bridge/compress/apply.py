@@ -40,6 +40,7 @@ from vla_bridge.compress.correct import (
 from vla_bridge.compress.fingerprint import model_fingerprint
 from vla_bridge.compress.memory import MemoryReport, memory_report
 from vla_bridge.compress.modules import (
+    FACTOR_ALIGN,
     FLOAT_FACTOR_DTYPES,
     SPARSE_KERNEL_DTYPES,
     CompressedLinear,
@@ -228,8 +229,10 @@ class _Compressor:
             costs[name] = factor_bytes_per_rank(
                 module.out_features, module.in_features, corr.factor_dtype, module.compute_dtype
             )
-            budget += costs[name] * min(corr.rank, module.in_features, module.out_features)
-        ranks = allocate_ranks({n: f for n, (_, f, _) in self.candidates.items()}, costs, budget)
+            uniform = min(corr.rank, module.in_features, module.out_features)
+            budget += costs[name] * (uniform + (-uniform) % FACTOR_ALIGN)  # as the uniform rank is stored
+        candidates = {n: f for n, (_, f, _) in self.candidates.items()}
+        ranks = allocate_ranks(candidates, costs, budget, align=FACTOR_ALIGN)
         native = self.native_dtype
         for name, (module, factors, curve) in self.candidates.items():
             module.set_factors(factors.truncate(ranks[name]), corr.factor_dtype, native)

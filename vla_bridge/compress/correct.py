@@ -171,30 +171,36 @@ def allocate_ranks(
     cost_per_rank: Mapping[str, float],
     budget: float,
     normalize: bool = True,
+    align: int = 1,
 ) -> dict[str, int]:
     """Per-layer ranks maximising the total error reduction within `budget` (units of `cost_per_rank`).
 
     The gain of a layer's k-th rank is its k-th squared singular value (weight error for GLUESTICK, output
     error for EoRA), divided by the layer's energy when `normalize` (relative errors are comparable across
-    layers of different scale). Gains fall with k, so taking the best gain per cost first is optimal for
-    the fractional problem; ranks never exceed a candidate's rank.
+    layers of different scale). Storage holds a rank padded to a multiple of `align`, so ranks are bought
+    in steps of `align` at the price of the padded columns (a candidate's last, partial step costs a whole
+    one); the stored bytes then stay within the budget. Gains fall with k, so taking the best gain per
+    cost first is optimal for the fractional problem; ranks never exceed a candidate's rank.
     """
     ranks = dict.fromkeys(candidates, 0)
     gains = {}
     for name, cand in candidates.items():
         g = cand.spectrum[: cand.rank].double().square()
-        gains[name] = (g / cand.energy if normalize and cand.energy > 0 else g).tolist()
-    heap = [(-gains[n][0] / cost_per_rank[n], n) for n in candidates if gains[n]]
+        g = g / cand.energy if normalize and cand.energy > 0 else g
+        gains[name] = [float(g[k : k + align].sum()) for k in range(0, len(g), align)]
+    heap = [(-gains[n][0] / (align * cost_per_rank[n]), n) for n in candidates if gains[n]]
     heapq.heapify(heap)
     left = budget
+    steps = dict.fromkeys(candidates, 0)
     while heap:
         _, name = heapq.heappop(heap)
-        cost = cost_per_rank[name]
+        cost = align * cost_per_rank[name]
         if cost > left:
             continue
         left -= cost
-        ranks[name] += 1
-        k = ranks[name]
+        steps[name] += 1
+        ranks[name] = min(steps[name] * align, candidates[name].rank)
+        k = steps[name]
         if k < len(gains[name]):
             heapq.heappush(heap, (-gains[name][k] / cost, name))
     return ranks

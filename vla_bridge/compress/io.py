@@ -1,14 +1,22 @@
 """Save and load a compressed variant: `NAME.safetensors` (tensors) + `NAME.json` (the card). No pickle.
 
 The file holds only the compressed linears (W_p, bias, A, B, int8 scales); everything else comes from
-the base model it is loaded onto, so loading checks the base's fingerprint first and every layer's
-shapes against the card before touching the model: a mismatch is refused with the file, the layer and
-the field named, all problems at once.
+the base model it is loaded onto. A 2:4 W_p is stored as its kept values plus their 2-bit positions
+(`kernels.pack_two_four`: 0.5625 of its 16-bit dense bytes, as in memory) where its input width allows
+(a multiple of 32), else dense. The card records each tensor's shape, dtype and sha256.
+
+Loading proves the file before it touches the model: the base's fingerprint, the whole card (fields,
+patterns, the variant string against the layers), and every tensor (names, shapes, dtypes, digests,
+finite values, sparsity); then it builds every replacement and installs them all, or, on any problem,
+none. Every refusal is a VariantFileError naming the file, the layer and the field, all problems at once.
+Files written before positions were stored (format /1: dense W_p, no digests) are still read.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,13 +28,25 @@ from torch import nn
 
 from vla_bridge.compress.apply import CompressionReport
 from vla_bridge.compress.fingerprint import model_fingerprint
+from vla_bridge.compress.kernels import SLOTS_PER_WORD, pack_two_four, unpack_two_four
 from vla_bridge.compress.memory import memory_report
-from vla_bridge.compress.modules import SPARSE_KERNEL_DTYPES, CompressedLinear, sparse_kernel_available
+from vla_bridge.compress.modules import (
+    FLOAT_FACTOR_DTYPES,
+    SPARSE_KERNEL_DTYPES,
+    CompressedLinear,
+    sparse_kernel_available,
+)
 from vla_bridge.compress.prune import check_nm
-from vla_bridge.compress.spec import TWO_FOUR, SpecError, parse_pattern, parse_variant
+from vla_bridge.compress.spec import TWO_FOUR, SpecError, VariantConfig, parse_pattern, parse_variant
 
-CARD_FORMAT = "legnav-compressed-variant/1"
-TENSOR_FIELDS = ("weight", "bias", "a", "b", "scale")
+CARD_FORMAT = "legnav-compressed-variant/2"
+#: formats this module reads: /1 stored W_p dense and no digests
+READ_FORMATS = ("legnav-compressed-variant/1", CARD_FORMAT)
+#: a 2:4 W_p is stored as `values` + `meta` (pack_two_four) or as a dense `weight`
+TENSOR_FIELDS = ("weight", "values", "meta", "bias", "a", "b", "scale")
+#: inputs one int32 word of 2:4 positions covers (the packed form needs a multiple of it)
+PACK_INPUTS = 2 * SLOTS_PER_WORD
+FACTOR_DTYPE_NAMES = ("none", "int8", *FLOAT_FACTOR_DTYPES)
 
 
 class VariantFileError(ValueError):
@@ -44,10 +64,29 @@ def card_path_for(path: str | Path) -> Path:
     return Path(path).with_suffix(".json")
 
 
+def tensor_sha256(t: torch.Tensor) -> str:
+    """sha256 of the tensor's bytes in row-major order (what safetensors stores)."""
+    flat = t.detach().contiguous().cpu().reshape(-1)
+    return hashlib.sha256(flat.view(torch.uint8).numpy().tobytes()).hexdigest()
+
+
+def _stores_packed(module: CompressedLinear, weight: torch.Tensor | None) -> bool:
+    return weight is not None and module.pattern == TWO_FOUR and module.in_features % PACK_INPUTS == 0
+
+
 def _layer_tensors(module: CompressedLinear) -> dict[str, torch.Tensor]:
     a, b, scale = module.factors() or (None, None, None)
-    fields = {"weight": module.dense_weight(), "bias": module.bias, "a": a, "b": b, "scale": scale}
+    weight = module.dense_weight()
+    fields = {"bias": module.bias, "a": a, "b": b, "scale": scale}
+    if _stores_packed(module, weight):
+        fields["values"], fields["meta"] = pack_two_four(weight.detach().cpu())
+    else:
+        fields["weight"] = weight
     return {k: v.detach().contiguous().cpu() for k, v in fields.items() if v is not None}
+
+
+def _field_entry(t: torch.Tensor) -> dict[str, Any]:
+    return {"shape": list(t.shape), "dtype": str(t.dtype), "sha256": tensor_sha256(t)}
 
 
 def save_variant(model: nn.Module, path: str | Path, report: CompressionReport) -> SavedVariant:
@@ -66,7 +105,7 @@ def save_variant(model: nn.Module, path: str | Path, report: CompressionReport) 
             "pattern": None if module.pattern is None else module.pattern.to_spec(),
             "rank": module.rank,
             "factor_dtype": module.factor_dtype,
-            "fields": {k: {"shape": list(v.shape), "dtype": str(v.dtype)} for k, v in fields.items()},
+            "fields": {k: _field_entry(v) for k, v in fields.items()},
         }
     card = {
         "format": CARD_FORMAT,
@@ -85,31 +124,206 @@ def save_variant(model: nn.Module, path: str | Path, report: CompressionReport) 
     return SavedVariant(path, card_path, card)
 
 
+# ---- the card ------------------------------------------------------------------------------------
+
+
+def _is_int(v: object, low: int) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= low
+
+
+def _pattern_problem(v: object) -> str | None:
+    if v is None:
+        return None
+    if not isinstance(v, str):
+        return f"is {v!r}, not a pattern string or null"
+    try:
+        parse_pattern(v)
+    except (SpecError, ValueError) as exc:
+        return f"is {v!r}: {exc}"
+    return None
+
+
+#: a layer entry's fields and their checks (a message, or None when the value is good)
+_LAYER_FIELDS: dict[str, Callable[[object], str | None]] = {
+    "in_features": lambda v: None if _is_int(v, 1) else f"is {v!r}, not a positive integer",
+    "out_features": lambda v: None if _is_int(v, 1) else f"is {v!r}, not a positive integer",
+    "pattern": _pattern_problem,
+    "rank": lambda v: None if _is_int(v, 0) else f"is {v!r}, not a non-negative integer",
+    "factor_dtype": lambda v: (
+        None if v in FACTOR_DTYPE_NAMES else f"is {v!r}, not one of {FACTOR_DTYPE_NAMES}"
+    ),
+    "fields": lambda v: None if isinstance(v, dict) else f"is {v!r}, not an object",
+}
+#: the card's required top-level fields and their checks; other fields are kept and not interpreted
+_CARD_FIELDS: dict[str, Callable[[object], str | None]] = {
+    "variant": lambda v: None if isinstance(v, str) else f"is {v!r}, not a string",
+    "base_fingerprint": lambda v: None if isinstance(v, str) else f"is {v!r}, not a string",
+    "layers": lambda v: None if isinstance(v, dict) else f"is {v!r}, not an object",
+}
+
+
 def _read_card(path: Path) -> dict[str, Any]:
     card_path = card_path_for(path)
     try:
         card = json.loads(card_path.read_text())
     except FileNotFoundError:
         raise VariantFileError(f"{card_path}: card not found next to {path.name}") from None
-    except json.JSONDecodeError as exc:
-        raise VariantFileError(f"{card_path}: not valid JSON ({exc})") from None
-    if not isinstance(card, dict) or card.get("format") != CARD_FORMAT:
-        raise VariantFileError(f"{card_path}: field 'format' is not {CARD_FORMAT!r}")
-    for key in ("variant", "base_fingerprint", "layers"):
-        if key not in card:
-            raise VariantFileError(f"{card_path}: field {key!r} is missing")
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise VariantFileError(f"{card_path}: not a readable JSON card ({exc})") from None
+    if not isinstance(card, dict) or card.get("format") not in READ_FORMATS:
+        raise VariantFileError(f"{card_path}: field 'format' is not one of {READ_FORMATS}")
+    problems = _card_problems(card_path, card)
+    if problems:
+        raise VariantFileError("refusing to load:\n" + "\n".join(problems))
     return card
+
+
+def _problems_of(where: str, body: dict, checks: dict[str, Callable]) -> list[str]:
+    out = []
+    for key, check in checks.items():
+        if key not in body:
+            out.append(f"{where}: field {key!r} is missing")
+        elif (problem := check(body[key])) is not None:
+            out.append(f"{where}: field {key!r} {problem}")
+    return out
+
+
+def _card_problems(card_path: Path, card: dict[str, Any]) -> list[str]:
+    problems = _problems_of(str(card_path), card, _CARD_FIELDS)
+    if problems:
+        return problems
+    try:
+        config = parse_variant(card["variant"])
+    except SpecError as exc:
+        return [f"{card_path}: field 'variant': {exc}"]
+    for name, spec in card["layers"].items():
+        where = f"{card_path}: layer {name!r}"
+        if not isinstance(spec, dict):
+            problems.append(f"{where}: is {spec!r}, not an object")
+            continue
+        layer_problems = _problems_of(where, spec, _LAYER_FIELDS)
+        problems += layer_problems or _variant_problems(where, spec, config)
+        if not layer_problems and card["format"] == CARD_FORMAT:
+            problems += [
+                f"{where}: field {k!r} has no sha256"
+                for k, entry in spec["fields"].items()
+                if not isinstance(entry, dict) or not isinstance(entry.get("sha256"), str)
+            ]
+    return problems
+
+
+def _variant_problems(where: str, spec: dict[str, Any], config: VariantConfig) -> list[str]:
+    """What a layer holds against what the card's variant string says it must."""
+    problems = []
+    expected_pattern = None if config.prune is None else config.prune.pattern.to_spec()
+    if spec["pattern"] != expected_pattern:
+        problems.append(
+            f"{where}: field 'pattern' is {spec['pattern']!r}, the variant has {expected_pattern!r}"
+        )
+    corr = config.correction
+    if corr is None and spec["rank"]:
+        problems.append(f"{where}: field 'rank' is {spec['rank']}, the variant has no correction")
+    if corr is not None and not corr.budget and spec["rank"] > corr.rank:
+        problems.append(f"{where}: field 'rank' is {spec['rank']}, above the variant's rank {corr.rank}")
+    dtype = spec["factor_dtype"]
+    if spec["rank"] == 0 and dtype != "none":
+        problems.append(f"{where}: field 'factor_dtype' is {dtype!r} for rank 0")
+    elif spec["rank"] and corr is not None:
+        allowed = tuple(FLOAT_FACTOR_DTYPES) if corr.factor_dtype == "native" else (corr.factor_dtype,)
+        if dtype not in allowed:
+            problems.append(f"{where}: field 'factor_dtype' is {dtype!r}, the variant stores {allowed}")
+    return problems
+
+
+# ---- the tensors ---------------------------------------------------------------------------------
+
+
+def _read_tensors(path: Path, layers: dict[str, Any]) -> dict[str, dict[str, torch.Tensor]]:
+    by_layer: dict[str, dict[str, torch.Tensor]] = {name: {} for name in layers}
+    try:
+        with safe_open(str(path), framework="pt") as handle:
+            for key in handle.keys():  # noqa: SIM118 (safe_open has no __iter__)
+                name, _, field = key.rpartition(".")
+                if name not in by_layer or field not in TENSOR_FIELDS:
+                    raise VariantFileError(f"{path}: tensor {key!r} belongs to no layer of the card")
+                by_layer[name][field] = handle.get_tensor(key)
+    except VariantFileError:
+        raise
+    except Exception as exc:  # safetensors' own errors (truncated, bad header) name no file
+        raise VariantFileError(f"{path}: cannot read the tensors ({type(exc).__name__}: {exc})") from None
+    return by_layer
 
 
 def _expected_shapes(spec: dict[str, Any]) -> dict[str, tuple[int, ...]]:
     d_out, d_in, rank = spec["out_features"], spec["in_features"], spec["rank"]
     return {
         "weight": (d_out, d_in),
+        "values": (d_out, d_in // 2),
+        "meta": (d_out, d_in // PACK_INPUTS),
         "bias": (d_out,),
         "a": (d_out, rank),
         "b": (d_in, rank),
         "scale": (rank,),
     }
+
+
+def _factor_problems(where: str, spec: dict[str, Any], tensors: dict[str, torch.Tensor]) -> list[str]:
+    """The factors the card's rank and factor_dtype promise, in the dtypes it names."""
+    if not spec["rank"]:
+        extra = sorted({"a", "b", "scale"} & tensors.keys())
+        return [f"{where}: field(s) {extra} present for rank 0"] if extra else []
+    if not {"a", "b"} <= tensors.keys():
+        return [f"{where}: fields 'a' and 'b' are required for rank {spec['rank']}"]
+    dtype = spec["factor_dtype"]
+    want = torch.int8 if dtype == "int8" else FLOAT_FACTOR_DTYPES.get(dtype)
+    problems = [
+        f"{where}: field {k!r} is {tensors[k].dtype}, factor_dtype {dtype!r} stores {want}"
+        for k in ("a", "b")
+        if tensors[k].dtype != want
+    ]
+    if (dtype == "int8") != ("scale" in tensors):
+        problems.append(f"{where}: field 'scale' goes with int8 factors (and only with them)")
+    return problems
+
+
+def _tensor_problems(where: str, spec: dict[str, Any], tensors: dict[str, torch.Tensor]) -> list[str]:
+    """Each tensor against the card: listed, same shape, dtype and digest, finite values."""
+    listed, expected = spec["fields"], _expected_shapes(spec)
+    problems = [f"{where}: field {k!r} is in the card, not in the file" for k in listed if k not in tensors]
+    for key, tensor in tensors.items():
+        entry = listed.get(key)
+        if not isinstance(entry, dict):
+            problems.append(f"{where}: field {key!r} is in the file, not in the card")
+            continue
+        if tuple(tensor.shape) != expected[key]:
+            problems.append(
+                f"{where}: field {key!r} has shape {tuple(tensor.shape)}, expected {expected[key]}"
+            )
+        if entry.get("dtype") != str(tensor.dtype) or entry.get("shape") != list(tensor.shape):
+            problems.append(
+                f"{where}: field {key!r} is {tensor.dtype} {list(tensor.shape)} in the file, "
+                f"{entry.get('dtype')} {entry.get('shape')} in the card"
+            )
+        digest = entry.get("sha256")
+        if digest is not None and digest != tensor_sha256(tensor):
+            problems.append(f"{where}: field {key!r} does not match its sha256 in the card")
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            problems.append(f"{where}: field {key!r} holds non-finite values")
+    return problems
+
+
+def _weight_problems(where: str, spec: dict[str, Any], tensors: dict[str, torch.Tensor]) -> list[str]:
+    packed = {"values", "meta"} & tensors.keys()
+    if packed and ("weight" in tensors or len(packed) == 1):
+        return [f"{where}: W_p is stored as 'weight' or as 'values' + 'meta', not {sorted(tensors)}"]
+    has_weight = "weight" in tensors or bool(packed)
+    if has_weight != (spec["pattern"] is not None):
+        return [f"{where}: W_p is {'present' if has_weight else 'absent'} for pattern {spec['pattern']!r}"]
+    if packed and spec["pattern"] != TWO_FOUR.to_spec():
+        return [f"{where}: field 'values' holds a 2:4 form, the pattern is {spec['pattern']!r}"]
+    if packed and tensors["meta"].dtype != torch.int32:
+        return [f"{where}: field 'meta' is {tensors['meta'].dtype}, not torch.int32"]
+    return []
 
 
 def _check_layer(
@@ -128,31 +342,35 @@ def _check_layer(
             f"{where}: field 'shape' is ({spec['out_features']}, {spec['in_features']}) in the file, "
             f"({target.out_features}, {target.in_features}) in the model"
         )
-    expected = _expected_shapes(spec)
-    for key, tensor in tensors.items():
-        if tuple(tensor.shape) != expected[key]:
-            problems.append(
-                f"{where}: field {key!r} has shape {tuple(tensor.shape)}, expected {expected[key]}"
-            )
+    problems += _tensor_problems(where, spec, tensors)
+    problems += _weight_problems(where, spec, tensors)
+    problems += _factor_problems(where, spec, tensors)
     if ("bias" in tensors) != (target.bias is not None):
         problems.append(
             f"{where}: field 'bias' is {'present' if 'bias' in tensors else 'absent'} in the file"
         )
-    if spec["rank"] and not {"a", "b"} <= tensors.keys():
-        problems.append(f"{where}: fields 'a' and 'b' are required for rank {spec['rank']}")
-    pattern = spec.get("pattern")
-    if pattern and ":" in pattern and "weight" in tensors and not problems:
-        n, m = (int(v) for v in pattern.split(":"))
-        if not check_nm(tensors["weight"], n, m):
-            problems.append(f"{where}: field 'weight' is not {pattern} sparse")
+    if not problems and spec["pattern"] is not None and ":" in spec["pattern"]:
+        pattern = parse_pattern(spec["pattern"])
+        weight = _dense_weight(tensors)
+        if weight.shape[1] % pattern.m or not check_nm(weight, pattern.n, pattern.m):
+            problems.append(f"{where}: field 'weight' is not {spec['pattern']} sparse")
     return problems
+
+
+def _dense_weight(tensors: dict[str, torch.Tensor]) -> torch.Tensor | None:
+    if "values" in tensors:
+        return unpack_two_four(tensors["values"], tensors["meta"])
+    return tensors.get("weight")
+
+
+# ---- loading -------------------------------------------------------------------------------------
 
 
 def load_variant(model: nn.Module, path: str | Path, sparse_kernel: bool | None = None) -> dict[str, Any]:
     """Replace the model's linears by the saved compressed ones; returns the card.
 
     Refused (VariantFileError, nothing changed) when the model is not the base the file was made from,
-    or any layer's shapes differ.
+    or anything in the card or the tensors is wrong.
     """
     path = Path(path).with_suffix(".safetensors")
     card = _read_card(path)
@@ -162,17 +380,7 @@ def load_variant(model: nn.Module, path: str | Path, sparse_kernel: bool | None 
             f"{path}: made for base model {card['base_fingerprint'][:16]}..., this model is "
             f"{fingerprint[:16]}...: refusing to load onto a different base"
         )
-    try:
-        parse_variant(card["variant"])
-    except SpecError as exc:
-        raise VariantFileError(f"{card_path_for(path)}: field 'variant': {exc}") from None
-    by_layer: dict[str, dict[str, torch.Tensor]] = {name: {} for name in card["layers"]}
-    with safe_open(str(path), framework="pt") as handle:
-        for key in handle.keys():  # noqa: SIM118 (safe_open has no __iter__)
-            name, _, field = key.rpartition(".")
-            if name not in by_layer or field not in TENSOR_FIELDS:
-                raise VariantFileError(f"{path}: tensor {key!r} belongs to no layer of the card")
-            by_layer[name][field] = handle.get_tensor(key)
+    by_layer = _read_tensors(path, card["layers"])
     problems = [
         p
         for name, spec in card["layers"].items()
@@ -181,22 +389,22 @@ def load_variant(model: nn.Module, path: str | Path, sparse_kernel: bool | None 
     if problems:
         raise VariantFileError("refusing to load:\n" + "\n".join(problems))
     with torch.no_grad():
+        built = {}
         for name, spec in card["layers"].items():
-            target = model.get_submodule(name)
-            _install(model, name, target, spec, by_layer[name], sparse_kernel)
+            try:
+                built[name] = _build(model.get_submodule(name), spec, by_layer[name], sparse_kernel)
+            except (RuntimeError, ValueError) as exc:
+                raise VariantFileError(f"{path}: layer {name!r}: cannot be built ({exc})") from exc
+        for name, module in built.items():  # only now, with every layer built, is the model changed
+            model.set_submodule(name, module)
     return card
 
 
-def _install(
-    model: nn.Module,
-    name: str,
-    target: nn.Linear,
-    spec: dict[str, Any],
-    tensors: dict[str, torch.Tensor],
-    sparse_kernel: bool | None,
-) -> None:
+def _build(
+    target: nn.Linear, spec: dict[str, Any], tensors: dict[str, torch.Tensor], sparse_kernel: bool | None
+) -> CompressedLinear:
     device, dtype = target.weight.device, target.weight.dtype
-    weight = tensors.get("weight")
+    weight = _dense_weight(tensors)
     bias = tensors.get("bias")
     pattern = None if spec["pattern"] is None else parse_pattern(spec["pattern"])
     module = CompressedLinear(
@@ -219,4 +427,4 @@ def _install(
     )
     if eligible if sparse_kernel is None else sparse_kernel:
         module.enable_sparse_kernel()
-    model.set_submodule(name, module)
+    return module

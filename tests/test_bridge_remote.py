@@ -478,3 +478,43 @@ def test_serve_puts_a_spec_behind_either_protocol(protocol):
     finally:
         proc.kill()
         proc.wait(timeout=10)
+
+
+def _json_values():
+    from hypothesis import strategies as st
+
+    scalars = st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=20)
+    return st.recursive(
+        scalars,
+        lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
+        max_leaves=30,
+    )
+
+
+def test_any_body_is_an_observation_or_a_request_error_never_another_exception():
+    """Both servers' parsers, on arbitrary bytes and on arbitrary JSON: a 4xx or an observation."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from vla_bridge.remote.http_server import parse_request
+    from vla_bridge.remote.navila_tcp import parse_navila_request
+    from vla_bridge.remote.wire import RequestError
+
+    limits = ServerLimits()
+    keys = st.sampled_from(["instruction", "query", "frames", "images", "elapsed_s"])
+    bodies = (
+        st.binary(max_size=200)
+        | _json_values().map(lambda v: json.dumps(v).encode())
+        | st.dictionaries(keys, _json_values(), max_size=5).map(lambda v: json.dumps(v).encode())
+    )
+
+    @settings(max_examples=150, deadline=None, database=None, derandomize=True)
+    @given(bodies)
+    def check(body):
+        for parse in (parse_request, parse_navila_request):
+            try:
+                parse(body, limits)
+            except RequestError as exc:
+                assert 400 <= exc.status < 500
+
+    check()

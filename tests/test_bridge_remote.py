@@ -518,3 +518,26 @@ def test_any_body_is_an_observation_or_a_request_error_never_another_exception()
                 assert 400 <= exc.status < 500
 
     check()
+
+
+@pytest.mark.parametrize(
+    "value",
+    [
+        {"a": "[[[{{{", "b": [["]]]"]]},
+        {"a": 'quote " and [', "b": "backslash \\ then [", "c": [{"d": '\\"[[\\\\'}]},
+        [[[[[]]]], "}}}}"],
+        "no brackets at all",
+        {"frames": ["\\/[" * 50] * 3, "x": [1.5e3, -2, {"y": None}]},
+    ],
+)
+def test_json_depth_counts_only_brackets_outside_strings(value):
+    from vla_bridge.remote.validate import json_depth
+
+    def depth(v):
+        if isinstance(v, dict):
+            return 1 + max((depth(x) for x in v.values()), default=0)
+        if isinstance(v, list):
+            return 1 + max((depth(x) for x in v), default=0)
+        return 0
+
+    assert json_depth(json.dumps(value).encode()) == depth(value)

@@ -18,7 +18,9 @@ MAX_JSON_DEPTH = 32
 MAX_NUMBER_CHARS = 40
 #: characters of a text that names a file or folder (Linux's PATH_MAX)
 MAX_PATH_CHARS = 4096
-_STRING = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"', re.DOTALL)
+#: every byte but brackets and quotes, dropped from a body to measure its nesting
+_NOT_STRUCTURE = bytes(sorted(set(range(256)) - set(b'[]{}"')))
+_STRING = re.compile(rb'"[^"]*"')
 _OPEN, _CLOSE = np.frombuffer(b"[{", np.uint8), np.frombuffer(b"]}", np.uint8)
 
 
@@ -31,9 +33,11 @@ class RequestError(Exception):
 
 
 def json_depth(body: bytes) -> int:
-    """The deepest nesting of arrays and objects in a JSON text, counted without parsing it (strings,
-    where brackets mean nothing, are blanked first)."""
-    codes = np.frombuffer(_STRING.sub(b'""', body), np.uint8)
+    """The deepest nesting of arrays and objects in a JSON text, counted without parsing it: escaped
+    backslashes and quotes are dropped, then all but brackets and quotes, then the strings (where
+    brackets mean nothing); what is left is the bracket skeleton, short even for megabytes of frames."""
+    skeleton = body.replace(b"\\\\", b"").replace(b'\\"', b"").translate(None, _NOT_STRUCTURE)
+    codes = np.frombuffer(_STRING.sub(b"", skeleton), np.uint8)
     brackets = codes[np.isin(codes, _OPEN) | np.isin(codes, _CLOSE)]
     if brackets.size == 0:
         return 0

@@ -206,3 +206,27 @@ def test_the_files_listing_shows_only_what_can_be_downloaded(service, tmp_path):
         for name in listed:
             assert c.get(f"/runs/{run_id}/files/{name}").status_code == 200
         assert c.get(f"/runs/{run_id}/files/escape.md").status_code == 404
+
+
+def test_submit_checks_what_the_run_would_fail_on_later(tmp_path):
+    from navsim.service.spec import RunRequest, SpecRejected, to_eval_spec
+
+    models = tmp_path / "models"
+    (models / "ckpt").mkdir(parents=True)
+    (models / "weights.bin").write_text("")
+    config = ServiceConfig(runs_dir=tmp_path / "runs", model_roots=(models,))
+    cases = {
+        f"hf:{models / 'weights.bin'}": "not a checkpoint folder",
+        f"hf:{models / 'absent'}": "not a checkpoint folder",
+        "forward:abc": "not an integer",
+        "random:-1": "'random:-1': expected non-negative",
+    }
+    for navigator, message in cases.items():
+        with pytest.raises(SpecRejected, match=message) as refused:
+            to_eval_spec(RunRequest(navigator=navigator), config, tmp_path / "out")
+        assert refused.value.field == "navigator"
+    spec = to_eval_spec(RunRequest(navigator=f"hf:{models / 'ckpt'}"), config, tmp_path / "out")
+    assert spec.navigator == f"hf:{models / 'ckpt'}"
+    with pytest.raises(SpecRejected, match="no episode 'x9'") as refused:
+        to_eval_spec(RunRequest(navigator="forward", episode_ids=["1", "x9"]), config, tmp_path / "out")
+    assert refused.value.field == "episode_ids[1]"

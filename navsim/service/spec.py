@@ -60,8 +60,11 @@ def _check_navigator(spec: str, config: ServiceConfig) -> None:
         if spec not in config.remote_navigators:
             raise SpecRejected("navigator", f"remote navigator {spec!r} is not in the service's allowed list")
     elif kind == "hf":
-        if not arg or inside(arg, config.model_roots) is None:
+        resolved = inside(arg, config.model_roots) if arg else None
+        if resolved is None:
             raise SpecRejected("navigator", f"{spec!r}: hf: checkpoints must lie inside the model roots")
+        if not resolved.is_dir():
+            raise SpecRejected("navigator", f"{spec!r}: {resolved} is not a checkpoint folder")
     elif kind not in config.navigators:
         raise SpecRejected(
             "navigator", f"{spec!r}: allowed navigators are {', '.join(config.navigators)}, hf:PATH, URLs"
@@ -72,7 +75,8 @@ def _check_navigator(spec: str, config: ServiceConfig) -> None:
         try:
             make_navigator(spec)
         except (NavigatorSpecError, ValueError) as exc:
-            raise SpecRejected("navigator", str(exc)) from exc
+            named = isinstance(exc, NavigatorSpecError)  # names the spec; a constructor's error does not
+            raise SpecRejected("navigator", str(exc) if named else f"{spec!r}: {exc}") from exc
 
 
 def _check_episode_ids(spec: EvalSpec) -> None:

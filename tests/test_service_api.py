@@ -83,6 +83,7 @@ def test_cancel_of_a_queued_run_is_immediate(service):
         ({"navigator": "oracle", "dataset": "/data\x00.json"}, ("body", "dataset")),
         ({"navigator": "oracle", "episode_ids": ["1", "no-such-episode"]}, ("body", "episode_ids[1]")),
         ({"navigator": "oracle", "episode_ids": ["a\x00b"]}, ("body", "episode_ids")),
+        ({"navigator": "oracle", "dataset": "/" + "d" * 300 + ".json"}, ("body", "dataset")),
     ],
 )
 def test_malformed_specs_are_422_naming_the_field(service, body, field):
@@ -201,11 +202,14 @@ def test_the_files_listing_shows_only_what_can_be_downloaded(service, tmp_path):
         (run_dir / "report.md").write_text("# report")
         (run_dir / "escape.md").symlink_to(outside)
         (run_dir / "alias.md").symlink_to(run_dir / "report.md")
+        (run_dir / "loop.md").symlink_to(run_dir / "loop.md")
         listed = c.get(f"/runs/{run_id}/files").json()
         assert listed == ["alias.md", "report.md"]
         for name in listed:
             assert c.get(f"/runs/{run_id}/files/{name}").status_code == 200
-        assert c.get(f"/runs/{run_id}/files/escape.md").status_code == 404
+        for name in ("escape.md", "loop.md"):
+            assert c.get(f"/runs/{run_id}/files/{name}").status_code == 404, name
+        assert c.get(f"/runs/{run_id}/files/{'a' * 300}.md").status_code == 422  # beyond NAME_MAX
 
 
 def test_submit_checks_what_the_run_would_fail_on_later(tmp_path):

@@ -70,8 +70,11 @@ def _servable(run_dir: Path, name: str) -> Path | None:
     """The file `name` names inside the (resolved) run folder if the service may serve it: a regular
     file of a served kind whose real path, symlinks followed, stays inside the folder. The listing and
     the download route both ask this, so the listing shows exactly what can be downloaded."""
-    path = (run_dir / name).resolve()
-    if run_dir not in path.parents or path.suffix not in _SERVED_SUFFIXES or not path.is_file():
+    try:
+        path = (run_dir / name).resolve()
+        if run_dir not in path.parents or path.suffix not in _SERVED_SUFFIXES or not path.is_file():
+            return None
+    except (OSError, RuntimeError):  # a name too long for the file system, a symlink loop
         return None
     return path
 

@@ -53,8 +53,12 @@ class ServiceConfig:
 
 
 def inside(path: str, roots: tuple[Path, ...]) -> Path | None:
-    """The resolved path if it lies inside one of `roots` (symlinks followed), else None."""
-    resolved = Path(path).resolve()
+    """The resolved path if it lies inside one of `roots` (symlinks followed), else None (also for a
+    symlink loop)."""
+    try:
+        resolved = Path(path).resolve()
+    except (OSError, RuntimeError):
+        return None
     for root in roots:
         if resolved == root or root in resolved.parents:
             return resolved

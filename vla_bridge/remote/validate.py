@@ -18,6 +18,8 @@ MAX_JSON_DEPTH = 32
 MAX_NUMBER_CHARS = 40
 #: characters of a text that names a file or folder (Linux's PATH_MAX)
 MAX_PATH_CHARS = 4096
+#: bytes of one component of such a name (Linux's NAME_MAX)
+MAX_NAME_BYTES = 255
 #: every byte but brackets and quotes, dropped from a body to measure its nesting
 _NOT_STRUCTURE = bytes(sorted(set(range(256)) - set(b'[]{}"')))
 _STRING = re.compile(rb'"[^"]*"')
@@ -83,6 +85,8 @@ def path_text_problem(text: str) -> str | None:
     """Why `text` cannot name a file or folder (a NUL or another control character, over-long), else None."""
     if len(text) > MAX_PATH_CHARS:
         return f"longer than {MAX_PATH_CHARS} characters"
+    if any(len(part.encode("utf-8", "surrogatepass")) > MAX_NAME_BYTES for part in text.split("/")):
+        return f"has a path component longer than {MAX_NAME_BYTES} bytes"
     bad = next((c for c in text if ord(c) < 0x20 or ord(c) == 0x7F), None)
     if bad is not None:
         return f"holds the control character {bad!r}"

@@ -150,6 +150,11 @@ def good_body(**overrides) -> dict:
     return body
 
 
+def with_elapsed(literal: str) -> bytes:
+    """A good body whose elapsed_s is this JSON literal, written as is."""
+    return json.dumps(good_body()).replace('"elapsed_s": 0.0', f'"elapsed_s": {literal}').encode()
+
+
 @pytest.mark.parametrize(
     ("content", "status", "detail"),
     [
@@ -177,6 +182,12 @@ def good_body(**overrides) -> dict:
         ),
         (json.dumps(good_body(frames=[png(4000, 8)] * 8)).encode(), 413, "px limit"),
         (json.dumps(good_body(padding="x" * 400_000)).encode(), 413, "byte limit"),
+        (b'{"instruction": "stop", "x": ' + b"[" * 100_000 + b"]" * 100_000 + b"}", 422, "nests"),
+        (with_elapsed("9" * 4000), 422, "4000 characters"),
+        (with_elapsed("1e400"), 422, "out of range"),
+        (with_elapsed("NaN"), 422, "NaN"),
+        (with_elapsed("-1.5"), 422, "elapsed_s"),
+        (with_elapsed("1e300"), 422, "elapsed_s"),
     ],
     ids=[
         "not-json",
@@ -191,6 +202,12 @@ def good_body(**overrides) -> dict:
         "not-an-image",
         "huge-image",
         "huge-body",
+        "deep-nesting",
+        "long-number",
+        "float-overflow",
+        "nan",
+        "negative-elapsed",
+        "huge-elapsed",
     ],
 )
 def test_http_malformed_requests_get_a_clear_4xx_and_the_server_stays_up(
@@ -404,6 +421,10 @@ def test_tcp_malformed_requests_are_refused_and_the_server_stays_up(tcp_server):
     with socket.create_connection((HOST, server.port), timeout=10) as s:
         send_message(s, "not an object")
         assert "JSON object" in json.loads(recv_message(s, 10_000, time.monotonic() + 10))["error"]
+    deep = b'{"query": "stop", "images": ' + b"[" * 100_000 + b"]" * 100_000 + b"}"
+    with socket.create_connection((HOST, server.port), timeout=10) as s:  # answered, not dropped
+        s.sendall(len(deep).to_bytes(8, "big") + deep)
+        assert "nests" in json.loads(recv_message(s, 10_000, time.monotonic() + 10))["error"]
     with socket.create_connection((HOST, server.port), timeout=10) as s:  # a client that gives up half-way
         s.sendall((5000).to_bytes(8, "big") + b"{")
     assert navila_bench_client(server.port, encode_frames(frames(8)), "stop") == "stop"
@@ -457,3 +478,66 @@ def test_serve_puts_a_spec_behind_either_protocol(protocol):
     finally:
         proc.kill()
         proc.wait(timeout=10)
+
+
+def _json_values():
+    from hypothesis import strategies as st
+
+    scalars = st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=20)
+    return st.recursive(
+        scalars,
+        lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
+        max_leaves=30,
+    )
+
+
+def test_any_body_is_an_observation_or_a_request_error_never_another_exception():
+    """Both servers' parsers, on arbitrary bytes and on arbitrary JSON: a 4xx or an observation."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from vla_bridge.remote.http_server import parse_request
+    from vla_bridge.remote.navila_tcp import parse_navila_request
+    from vla_bridge.remote.wire import RequestError
+
+    limits = ServerLimits()
+    keys = st.sampled_from(["instruction", "query", "frames", "images", "elapsed_s"])
+    bodies = (
+        st.binary(max_size=200)
+        | _json_values().map(lambda v: json.dumps(v).encode())
+        | st.dictionaries(keys, _json_values(), max_size=5).map(lambda v: json.dumps(v).encode())
+    )
+
+    @settings(max_examples=150, deadline=None, database=None, derandomize=True)
+    @given(bodies)
+    def check(body):
+        for parse in (parse_request, parse_navila_request):
+            try:
+                parse(body, limits)
+            except RequestError as exc:
+                assert 400 <= exc.status < 500
+
+    check()
+
+
+@pytest.mark.parametrize(
+    "value",
+    [
+        {"a": "[[[{{{", "b": [["]]]"]]},
+        {"a": 'quote " and [', "b": "backslash \\ then [", "c": [{"d": '\\"[[\\\\'}]},
+        [[[[[]]]], "}}}}"],
+        "no brackets at all",
+        {"frames": ["\\/[" * 50] * 3, "x": [1.5e3, -2, {"y": None}]},
+    ],
+)
+def test_json_depth_counts_only_brackets_outside_strings(value):
+    from vla_bridge.remote.validate import json_depth
+
+    def depth(v):
+        if isinstance(v, dict):
+            return 1 + max((depth(x) for x in v.values()), default=0)
+        if isinstance(v, list):
+            return 1 + max((depth(x) for x in v), default=0)
+        return 0
+
+    assert json_depth(json.dumps(value).encode()) == depth(value)

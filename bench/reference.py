@@ -24,8 +24,8 @@ from vla_bridge.llava_builder import (
     navila_corpus,
 )
 from vla_bridge.reference import checkpoint_path
-from vla_bridge.reference.inference import MAX_NEW_TOKENS, encode_queries, load_reference
-from vla_bridge.reference.model import REFERENCE_SIZE
+from vla_bridge.reference.configuration import CARD_NAME, REFERENCE_SIZE
+from vla_bridge.reference.modeling import MAX_NEW_TOKENS, encode_queries, load_reference
 
 INSTRUCTION = "Walk past the blue sofa in the living room and stop next to the wooden table in the kitchen."
 SWEEP = {
@@ -99,7 +99,7 @@ def sweep(queries: int) -> list[dict]:
 
 def shipped(queries: int) -> list[dict]:
     model, processor = load_reference(checkpoint_path())
-    size = ModelSize(**json.loads((checkpoint_path() / "model_card.json").read_text())["size"])
+    size = ModelSize(**json.loads((checkpoint_path() / CARD_NAME).read_text())["size"])
     return [_row("shipped", model, time_queries(model, processor, size.image_size_px, queries, None), size)]
 
 

@@ -1,6 +1,6 @@
 """The reference VLA's teacher against the benchmark's oracle on train-split episodes, executed
 kinematically as demonstrations are: success, bumps, queries per episode and how predictable the labels
-are (vla_bridge.reference.teacher.label_shares). Prints a row each, then one JSON line.
+are (vla_bridge.teacher.label_shares). Prints a row each, then one JSON line.
 
     python -m bench.teacher [--scenes 20]
 """
@@ -12,14 +12,14 @@ import json
 
 import numpy as np
 
+from navsim.train.demos import run_oracle
+from navsim.train.kinematic import Footprint
+from navsim.train.training import kinematic_success, train_episodes
 from scenes.builtin import builtin_scene
 from vla_bridge.actions import parse_action
 from vla_bridge.navigator import Navigator
 from vla_bridge.oracle import OracleNavigator
-from vla_bridge.reference.demos import run_oracle
-from vla_bridge.reference.kinematic import Footprint
-from vla_bridge.reference.teacher import PursuitTeacher, label_shares
-from vla_bridge.reference.train import kinematic_success, train_episodes
+from vla_bridge.teacher import PursuitTeacher, label_shares
 
 
 def _blank(pose) -> np.ndarray:

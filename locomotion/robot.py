@@ -1,7 +1,7 @@
 """The Go2-like quadruped, authored with MjSpec from primitive geoms, and its attachment to scenes.
 
-Dimensions, masses and limits follow the public Go2 description (see shared/reference/go2.md);
-link inertias are those of the primitive shapes with the link's mass.
+Dimensions, masses and limits follow the public Go2 description (Unitree's specifications, MuJoCo
+Menagerie's unitree_go2); link inertias are those of the primitive shapes with the link's mass.
 """
 
 from __future__ import annotations

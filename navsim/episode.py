@@ -1,4 +1,4 @@
-"""The legged benchmark's episode loop (reference/navila.md): ask the navigator, turn its action into a
+"""The legged benchmark's episode loop (NaVILA, arXiv:2412.04453): ask the navigator, turn its action into a
 velocity command, run the learned controller at 50 Hz for int(duration / dt) control steps, store a frame
 every 0.5 s of simulated time, ask again; end on stop, a fall, 2,500 control steps or 1,000 control steps
 without moving. Navigator exceptions propagate: the runner records them as the episode's error.

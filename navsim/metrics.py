@@ -1,5 +1,6 @@
 """Navigation metrics as pure functions, one metric per function (habitat-lab's measures are the model;
-definitions in reference/vlnce.md), and run-level aggregation with 95% intervals.
+definitions from Anderson et al. 2018, arXiv:1807.06757, and Ilharco et al. 2019,
+arXiv:1907.05446), and run-level aggregation with 95% intervals.
 
 Per-episode metrics take plain arrays and numbers so they can be checked against hand-computed examples;
 the geodesic distance comes from `scenes` through the `GeodesicOracle` protocol.

@@ -1,4 +1,4 @@
-"""rerun 0.41 recordings of episodes (reference/rerun.md): one recording per episode, written from the
+"""rerun 0.41 recordings of episodes: one recording per episode, written from the
 `EpisodeResult` and its in-memory trace once the episode ends, so recording never perturbs the
 simulation and its cost is timed on its own. A comparison recording overlays one episode across variants,
 each under its own entity prefix and colour.

@@ -150,7 +150,7 @@ def test_a_parsed_action_must_be_one_navila_can_write():
         NavAction(F, 33)
 
 
-# reference/navila.md, row by row: (vx m/s, vy m/s, wz rad/s), duration s
+# NaVILA's legged benchmark table (arXiv:2412.04453), row by row: (vx m/s, vy m/s, wz rad/s), duration s
 NAVILA_TABLE = {
     (F, 25): ((0.5, 0.0, 0.0), 0.5),
     (F, 50): ((0.5, 0.0, 0.0), 1.0),

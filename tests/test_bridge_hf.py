@@ -16,7 +16,7 @@ from vla_bridge.history import select_frames
 from vla_bridge.llava_builder import build_llava
 from vla_bridge.observation import Observation
 from vla_bridge.prompt import NAVILA_PROMPT_TEMPLATE
-from vla_bridge.reference.inference import load_reference
+from vla_bridge.reference.modeling import load_reference
 
 #: instruction -> the answer the tiny model is taught; the answer depends only on the instruction
 LESSONS = {

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import pytest
 
 import vla_bridge
@@ -10,11 +14,11 @@ from vla_bridge.errors import NavigatorSpecError
 from vla_bridge.hf import HFNavigator
 from vla_bridge.llava_builder import build_llava
 from vla_bridge.oracle import OracleNavigator
-from vla_bridge.reference.teacher import PursuitTeacher
 from vla_bridge.remote.http_client import HTTPNavigator
 from vla_bridge.remote.navila_tcp import NavilaTCPNavigator
 from vla_bridge.remote.serve import serve
 from vla_bridge.specs import TOKEN_ENV, make_navigator
+from vla_bridge.teacher import PursuitTeacher
 
 
 def test_model_free_specs():
@@ -90,6 +94,19 @@ def test_reference_spec_loads_the_shipped_checkpoint_folder(monkeypatch, tmp_pat
     path = build_llava(tmp_path / "reference")
     monkeypatch.setattr("vla_bridge.reference.checkpoint_path", lambda: path)
     assert make_navigator("reference").path == path
+
+
+def test_making_the_reference_navigator_leaves_the_gl_backend_alone():
+    """Importing vla_bridge (the reference VLA included) chooses no OpenGL backend: entry points do."""
+    code = (
+        "import os, sys\n"
+        "from vla_bridge.specs import make_navigator\n"
+        "make_navigator('reference')\n"
+        "print([k for k in ('MUJOCO_GL', 'PYOPENGL_PLATFORM') if k in os.environ], 'mujoco' in sys.modules)"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["[]", "False"]
 
 
 def test_serve_refuses_the_oracle_and_bad_protocols():

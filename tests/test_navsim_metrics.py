@@ -1,4 +1,4 @@
-"""Navigation metrics against hand-computed examples (definitions in reference/vlnce.md)."""
+"""Navigation metrics against hand-computed examples (definitions: arXiv:1807.06757, arXiv:1907.05446)."""
 
 import math
 

@@ -5,6 +5,9 @@ import numpy as np
 import pytest
 import torch
 
+from navsim.train.dataset import IGNORE_INDEX, build_training_set
+from navsim.train.demos import EpisodeRecord
+from navsim.train.training import save_checkpoint
 from vla_bridge.actions import parse_action
 from vla_bridge.hf import HFNavigator
 from vla_bridge.llava_builder import (
@@ -18,10 +21,8 @@ from vla_bridge.llava_builder import (
     navila_corpus,
 )
 from vla_bridge.observation import Observation
-from vla_bridge.reference.dataset import IGNORE_INDEX, build_training_set
-from vla_bridge.reference.demos import EpisodeRecord
-from vla_bridge.reference.inference import encode_queries, generate_texts
-from vla_bridge.reference.train import save_checkpoint
+from vla_bridge.reference.configuration import CARD_NAME
+from vla_bridge.reference.modeling import encode_queries, generate_texts
 
 INSTRUCTION = "Walk past the blue sofa and stop beside the red lamp in the kitchen."
 
@@ -79,7 +80,7 @@ def test_training_rows_mask_the_prompt_and_pad_history_with_black(toy):
 def test_checkpoint_loads_through_the_hf_adapter_and_answers_alike(toy, tmp_path):
     processor, model = toy
     save_checkpoint(model, processor, {"name": "toy"}, tmp_path)
-    assert (tmp_path / "model_card.json").is_file()
+    assert (tmp_path / CARD_NAME).is_file()
     navigator = HFNavigator(tmp_path)
     frames = tuple(np.random.default_rng(k).integers(0, 255, (48, 48, 3), dtype=np.uint8) for k in range(4))
     via_adapter = navigator.generate_text([Observation(frames, INSTRUCTION, 2.0)])[0]

@@ -1,5 +1,5 @@
 """NaVILA's text actions: parsing what a model writes, formatting what NaVILA writes, and the legged
-benchmark's table from an action to a velocity command (reference/navila.md)."""
+benchmark's table from an action to a velocity command (NaVILA, Cheng et al. 2024, arXiv:2412.04453)."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ TURN_AMOUNTS_DEG = (15, 30, 45)
 FORWARD_SPEED_MPS = 0.5
 TURN_RATE_RADPS = math.pi / 6
 
-#: the legged benchmark's table (reference/navila.md); stop's command is empty because stop ends the episode
+#: NaVILA's legged benchmark table; stop's command is empty because stop ends the episode
 ACTION_COMMANDS: Mapping[tuple[ActionKind, int], VelocityCommand] = MappingProxyType(
     {
         (ActionKind.FORWARD, 25): VelocityCommand(vx_mps=FORWARD_SPEED_MPS, duration_s=0.5),

@@ -14,7 +14,7 @@ import numpy as np
 
 NUM_FRAMES = 8  # what NaVILA's released model takes: 7 history frames + the current one
 NUM_HISTORY_FRAMES = NUM_FRAMES - 1
-FRAME_PERIOD_S = 0.5  # a frame is stored every 0.5 s of simulated time (reference/navila.md)
+FRAME_PERIOD_S = 0.5  # a frame is stored every 0.5 s of simulated time (NaVILA's legged benchmark)
 
 
 def select_frames(frames: Sequence[np.ndarray], num_frames: int = NUM_FRAMES) -> tuple[np.ndarray, ...]:

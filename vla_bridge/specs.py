@@ -92,7 +92,7 @@ def make_navigator(spec: str, **options) -> Navigator:
 
         return OracleNavigator(_build(spec, kind, OracleConfig, **options))
     if kind == "teacher" and not arg:
-        from vla_bridge.reference.teacher import PursuitTeacher, TeacherConfig
+        from vla_bridge.teacher import PursuitTeacher, TeacherConfig
 
         return PursuitTeacher(_build(spec, kind, TeacherConfig, **options))
     if kind == "forward":

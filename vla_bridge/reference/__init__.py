@@ -1,14 +1,13 @@
 """The reference navigation VLA trained in this project: a small LLaVA (SigLIP tower, projector, Llama
-decoder) that speaks NaVILA's protocol, sized to run on a 2-core CPU and to break under 2:4 pruning."""
+decoder) that speaks NaVILA's protocol, sized to run on a 2-core CPU and to break under 2:4 pruning.
+
+What ships, in LeRobot's shape: `configuration` (its size, the card's name), `processor` (the query
+text), `modeling` (loading and batched greedy queries) and `checkpoint/`. Its training pipeline is
+simulation work and lives in `navsim.train`."""
 
 from __future__ import annotations
 
 from pathlib import Path
-
-from locomotion.gl import configure_gl
-
-# training renders frames with MuJoCo, which picks its OpenGL backend when first imported
-configure_gl()
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoint"
 

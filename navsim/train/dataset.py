@@ -10,8 +10,8 @@ import numpy as np
 import torch
 from transformers import LlavaProcessor
 
+from navsim.train.demos import EpisodeRecord
 from vla_bridge.history import select_frames
-from vla_bridge.reference.demos import EpisodeRecord
 from vla_bridge.reference.processor import user_prompt
 
 IGNORE_INDEX = -100  # positions the loss skips (the prompt and the padding)

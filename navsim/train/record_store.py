@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vla_bridge.reference.demos import EpisodeRecord
+from navsim.train.demos import EpisodeRecord
 
 FORMAT_VERSION = 1
 SUFFIX = ".npz"

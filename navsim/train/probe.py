@@ -7,7 +7,7 @@ feature is trained, with the tower, to tell "blocked within the shortest step" (
 bump at once) from free, on some apartments, and scored on others (balanced accuracy, as blocked views are
 few).
 
-    python -m vla_bridge.reference.probe [--checkpoint DIR] [--scenes 16] [--views 300] [--steps 800]
+    python -m navsim.train.probe [--checkpoint DIR] [--scenes 16] [--views 300] [--steps 800]
 """
 
 from __future__ import annotations
@@ -21,16 +21,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from navsim.train.camera import HeadCamera
+from navsim.train.dataset import pixel_values
+from navsim.train.evaluate import unseen_train_scenes
+from navsim.train.kinematic import Footprint, Pose2D
+from navsim.train.training import train_episodes
 from scenes.builtin import builtin_scene
 from scenes.navgrid import NavGrid
 from vla_bridge.actions import FORWARD_AMOUNTS_CM
 from vla_bridge.reference import checkpoint_path
-from vla_bridge.reference.camera import HeadCamera
-from vla_bridge.reference.dataset import pixel_values
-from vla_bridge.reference.evaluate import unseen_train_scenes
-from vla_bridge.reference.inference import load_reference
-from vla_bridge.reference.kinematic import Footprint, Pose2D
-from vla_bridge.reference.train import CARD_NAME, train_episodes
+from vla_bridge.reference.configuration import CARD_NAME
+from vla_bridge.reference.modeling import load_reference
 
 BLOCKED_M = FORWARD_AMOUNTS_CM[0] / 100  # blocked: the shortest forward step would bump
 FREE_PROBE_STEP_M = 0.05

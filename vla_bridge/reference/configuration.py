@@ -5,6 +5,9 @@ from __future__ import annotations
 
 from vla_bridge.llava_builder import ModelSize
 
+#: the file in a checkpoint folder that tells how it was trained (size, data, curve, rounds)
+CARD_NAME = "model_card.json"
+
 REFERENCE_SIZE = ModelSize(
     image_size_px=64,
     patch_size_px=16,

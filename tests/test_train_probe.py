@@ -4,9 +4,8 @@ import numpy as np
 import pytest
 from transformers import SiglipVisionConfig, SiglipVisionModel
 
-from scenes.navgrid import NavGrid
-from vla_bridge.reference.kinematic import Footprint, Pose2D
-from vla_bridge.reference.probe import (
+from navsim.train.kinematic import Footprint, Pose2D
+from navsim.train.probe import (
     BLOCKED_M,
     FREE_PROBE_MAX_M,
     FREE_PROBE_STEP_M,
@@ -17,7 +16,8 @@ from vla_bridge.reference.probe import (
     free_ahead_m,
     render_views,
 )
-from vla_bridge.reference.train import train_episodes
+from navsim.train.training import train_episodes
+from scenes.navgrid import NavGrid
 
 
 class WallAt:

@@ -5,8 +5,8 @@ real numbers come from the evaluation engine (`navsim`) with the learned control
 teacher demonstrations in train-split scenes the checkpoint never saw, with the true frames, black ones,
 and frames of other samples.
 
-    python -m vla_bridge.reference.evaluate [--checkpoint DIR] [--split val_unseen] [--scenes 20]
-    python -m vla_bridge.reference.evaluate --frames-ablation [--scenes 6]
+    python -m navsim.train.evaluate [--checkpoint DIR] [--split val_unseen] [--scenes 20]
+    python -m navsim.train.evaluate --frames-ablation [--scenes 6]
 """
 
 from __future__ import annotations
@@ -20,13 +20,9 @@ from pathlib import Path
 
 import torch
 
-from vla_bridge.llava_builder import ModelSize
-from vla_bridge.reference import checkpoint_path
-from vla_bridge.reference.collect import collect
-from vla_bridge.reference.dataset import TrainingSet, build_training_set
-from vla_bridge.reference.inference import load_reference
-from vla_bridge.reference.train import (
-    CARD_NAME,
+from navsim.train.collect import collect
+from navsim.train.dataset import TrainingSet, build_training_set
+from navsim.train.training import (
     TrainConfig,
     kinematic_success,
     rollout_learner,
@@ -36,6 +32,10 @@ from vla_bridge.reference.train import (
     train_episodes,
     validation_episodes,
 )
+from vla_bridge.llava_builder import ModelSize
+from vla_bridge.reference import checkpoint_path
+from vla_bridge.reference.configuration import CARD_NAME
+from vla_bridge.reference.modeling import load_reference
 
 
 def frame_ablation(model, data: TrainingSet, device: str, max_samples: int, seed: int = 0) -> dict:

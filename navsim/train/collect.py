@@ -11,13 +11,13 @@ from multiprocessing.connection import Connection, wait
 
 import numpy as np
 
+from navsim.train.camera import Augmentation, HeadCamera
+from navsim.train.demos import EpisodeRecord, learner_choice, rollout
+from navsim.train.kinematic import Footprint, Pose2D
 from scenes.builtin import builtin_scene
 from scenes.episode import Episode
 from vla_bridge.history import select_frames
-from vla_bridge.reference.camera import Augmentation, HeadCamera
-from vla_bridge.reference.demos import EpisodeRecord, learner_choice, rollout
-from vla_bridge.reference.kinematic import Footprint, Pose2D
-from vla_bridge.reference.teacher import PursuitTeacher
+from vla_bridge.teacher import PursuitTeacher
 
 #: a batch of queries, (episode index, the 8 frames the model sees) -> the learner's texts
 LearnerFn = Callable[[Sequence[tuple[int, np.ndarray]]], list[str]]

@@ -10,24 +10,12 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from vla_bridge.actions import forward, turn
-from vla_bridge.hf import HFNavigator
-from vla_bridge.llava_builder import (
-    TINY_SIZE,
-    build_config,
-    build_model,
-    build_processor,
-    build_tokenizer,
-    navila_corpus,
-)
-from vla_bridge.observation import Observation
-from vla_bridge.reference.collect import collect
-from vla_bridge.reference.dataset import build_training_set
-from vla_bridge.reference.demos import EpisodeRecord
-from vla_bridge.reference.evaluate import frame_ablation, unseen_train_scenes
-from vla_bridge.reference.record_store import save_records
-from vla_bridge.reference.train import (
-    CARD_NAME,
+from navsim.train.collect import collect
+from navsim.train.dataset import build_training_set
+from navsim.train.demos import EpisodeRecord
+from navsim.train.evaluate import frame_ablation, unseen_train_scenes
+from navsim.train.record_store import save_records
+from navsim.train.training import (
     TrainConfig,
     affordable_steps,
     fit,
@@ -40,6 +28,18 @@ from vla_bridge.reference.train import (
     train,
     train_episodes,
 )
+from vla_bridge.actions import forward, turn
+from vla_bridge.hf import HFNavigator
+from vla_bridge.llava_builder import (
+    TINY_SIZE,
+    build_config,
+    build_model,
+    build_processor,
+    build_tokenizer,
+    navila_corpus,
+)
+from vla_bridge.observation import Observation
+from vla_bridge.reference.configuration import CARD_NAME
 
 
 @pytest.mark.slow
@@ -152,7 +152,7 @@ def test_a_dagger_round_that_no_longer_fits_is_skipped_and_the_card_says_so(tmp_
 def test_the_fitted_model_is_written_before_its_validation_roll_outs(tmp_path, monkeypatch):
     """A run killed during validation (a caller's timeout) keeps the weights of the fit before it."""
     monkeypatch.setenv("MUJOCO_GL", "egl")
-    import vla_bridge.reference.train as train_module
+    import navsim.train.training as train_module
 
     def killed(*args, **kwargs):
         raise KeyboardInterrupt
@@ -169,7 +169,7 @@ def test_the_fitted_model_is_written_before_its_validation_roll_outs(tmp_path, m
 
 
 def test_a_pool_of_another_image_size_is_refused_before_any_roll_out(tmp_path, monkeypatch):
-    import vla_bridge.reference.train as train_module
+    import navsim.train.training as train_module
 
     monkeypatch.setattr(train_module, "collect", None)  # a roll-out would fail with another error
     frames = np.zeros((2, 8, 8, 3), np.uint8)
@@ -257,7 +257,7 @@ def test_the_model_learns_from_each_input_pathway(pathway, probe_records):
 
 
 def test_a_fit_ends_with_the_weights_of_its_best_heldout_point(monkeypatch):
-    import vla_bridge.reference.train as train_module
+    import navsim.train.training as train_module
 
     rng = np.random.default_rng(0)
     size = TINY_SIZE.image_size_px

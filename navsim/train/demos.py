@@ -1,6 +1,6 @@
 """Roll-outs that make the training data: the teacher's demonstrations and DAgger's learner roll-outs,
 both executed kinematically, every state labelled with the teacher's action (any privileged navigator:
-the trainer's is reference.teacher's, the tests' also the oracle).
+the trainer's is vla_bridge.teacher's, the tests' also the oracle).
 
 A roll-out is a generator so that many of them can run in lock-step while one batched model call
 answers all their queries (DAgger on a GPU): it yields each query's frame count and receives the action
@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from navsim.train.kinematic import EPISODE_LIMIT_S, Footprint, Pose2D, execute
 from scenes.episode import Episode
 from vla_bridge.actions import (
     FORWARD_AMOUNTS_CM,
@@ -27,7 +28,6 @@ from vla_bridge.actions import (
 from vla_bridge.history import FRAME_PERIOD_S
 from vla_bridge.navigator import Navigator
 from vla_bridge.observation import GeodesicOracle, Observation, PrivilegedState
-from vla_bridge.reference.kinematic import EPISODE_LIMIT_S, Footprint, Pose2D, execute
 
 
 @dataclass(frozen=True)

@@ -5,14 +5,14 @@ import math
 import mujoco
 import numpy as np
 
+from navsim.train.camera import CameraMount, HeadCamera
+from navsim.train.demos import run_oracle, safe_expert
+from navsim.train.kinematic import Footprint, Pose2D, execute
 from scenes.builtin import EPISODES_PER_SCENE, builtin_scene, split_episodes
 from scenes.navgrid import NavGrid
 from vla_bridge.actions import STOP, ActionKind, forward, parse_action, turn
 from vla_bridge.history import FRAME_PERIOD_S
 from vla_bridge.oracle import OracleNavigator
-from vla_bridge.reference.camera import CameraMount, HeadCamera
-from vla_bridge.reference.demos import run_oracle, safe_expert
-from vla_bridge.reference.kinematic import Footprint, Pose2D, execute
 
 
 def _grid(width_m: float = 4.0) -> NavGrid:

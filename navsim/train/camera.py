@@ -13,7 +13,7 @@ from PIL import Image
 
 from locomotion.config import set_near_plane, vertical_fov_deg
 from locomotion.robot import HEAD_CAM_POS_M, standing_height_m
-from vla_bridge.reference.kinematic import Pose2D
+from navsim.train.kinematic import Pose2D
 
 RIG_BODY = "reference_camera_rig"
 RIG_CAMERA = "reference_head_cam"

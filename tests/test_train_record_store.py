@@ -6,8 +6,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from vla_bridge.reference.demos import EpisodeRecord
-from vla_bridge.reference.record_store import load_record_dir, load_records, save_records
+from navsim.train.demos import EpisodeRecord
+from navsim.train.record_store import load_record_dir, load_records, save_records
 
 
 def _record(index: int, frames: int, queries: int) -> EpisodeRecord:

@@ -1,11 +1,11 @@
-"""Train the reference VLA: demonstrations by the teacher (reference.teacher), then DAgger rounds, on
+"""Train the reference VLA: demonstrations by the teacher (vla_bridge.teacher), then DAgger rounds, on
 train-split scenes; kinematic success on validation scenes after every round; the checkpoint and its
 model card in --out.
 
-    python -m vla_bridge.reference.train --out DIR            # the shipped run (any CUDA machine)
-    python -m vla_bridge.reference.train --out DIR --toy      # minutes on a CPU, for tests
-    python -m vla_bridge.reference.train --out DIR --init CKPT --seed 1 ...   # go on from a checkpoint
-    python -m vla_bridge.reference.train --out DIR --pool POOL ...   # fit earlier runs' data too
+    python -m navsim.train --out DIR            # the shipped run (any CUDA machine)
+    python -m navsim.train --out DIR --toy      # minutes on a CPU, for tests
+    python -m navsim.train --out DIR --init CKPT --seed 1 ...   # go on from a checkpoint
+    python -m navsim.train --out DIR --pool POOL ...   # fit earlier runs' data too
 
 `--init` starts from a checkpoint's weights, tokenizer and size instead of a fresh model, so that a run
 cut short by a device budget can be continued by the next (another --seed gives fresh episodes).
@@ -35,6 +35,10 @@ import torch
 import transformers
 from transformers import LlavaProcessor
 
+from navsim.train.collect import SceneJob, collect
+from navsim.train.dataset import IGNORE_INDEX, TrainingSet, build_training_set
+from navsim.train.demos import EpisodeRecord
+from navsim.train.record_store import SUFFIX, load_record_dir, save_records
 from scenes.builtin import EPISODES_PER_SCENE, split_episodes
 from scenes.dataset import load_dataset
 from scenes.episode import Episode
@@ -48,15 +52,10 @@ from vla_bridge.llava_builder import (
     build_tokenizer,
     navila_corpus,
 )
-from vla_bridge.reference.collect import SceneJob, collect
-from vla_bridge.reference.dataset import IGNORE_INDEX, TrainingSet, build_training_set
-from vla_bridge.reference.demos import EpisodeRecord
-from vla_bridge.reference.inference import generate_texts, load_reference
-from vla_bridge.reference.model import REFERENCE_SIZE
-from vla_bridge.reference.record_store import SUFFIX, load_record_dir, save_records
-from vla_bridge.reference.teacher import TeacherConfig, label_shares
+from vla_bridge.reference.configuration import CARD_NAME, REFERENCE_SIZE
+from vla_bridge.reference.modeling import generate_texts, load_reference
+from vla_bridge.teacher import TeacherConfig, label_shares
 
-CARD_NAME = "model_card.json"
 _WARM_STEPS = 10  # the first steps include CUDA start-up and autotuning; they are not timed
 #: the schedule is re-fitted to the time limit at these steps, from the mean step time since _WARM_STEPS:
 #: the first estimate is pessimistic (on the H100, 123 ms/step at step 40 against 62 ms over the run)

@@ -2,12 +2,12 @@
 
 import numpy as np
 
+from navsim.train.demos import run_oracle
+from navsim.train.kinematic import Footprint
 from scenes.builtin import EPISODES_PER_SCENE, builtin_scene, split_episodes
 from vla_bridge.actions import STOP, forward, parse_action, turn
 from vla_bridge.oracle import OracleNavigator
-from vla_bridge.reference.demos import run_oracle
-from vla_bridge.reference.kinematic import Footprint
-from vla_bridge.reference.teacher import PursuitTeacher, label_shares, point_along
+from vla_bridge.teacher import PursuitTeacher, label_shares, point_along
 
 
 def test_point_along_a_polyline_is_clamped_to_its_ends():

@@ -17,9 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
-import navsim  # noqa: F401  (headless GL before mujoco loads)
-from navsim.results import EPISODES_FILE, STATUS_OK, read_episodes
-from navsim.runner import EvalSpec, run_eval
+from locomotion.gl import configure_gl
+
+configure_gl()  # an entry point: the OpenGL backend, before mujoco is imported
+
+from navsim.results import EPISODES_FILE, STATUS_OK, read_episodes  # noqa: E402
+from navsim.runner import EvalSpec, run_eval  # noqa: E402
 
 PARTS = ("physics_s", "controller_s", "render_s", "navigator_s", "recording_s")
 BAR_EPISODES_PER_HOUR = 600

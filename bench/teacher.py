@@ -12,14 +12,18 @@ import json
 
 import numpy as np
 
-from navsim.train.demos import run_oracle
-from navsim.train.kinematic import Footprint
-from navsim.train.training import kinematic_success, train_episodes
-from scenes.builtin import builtin_scene
-from vla_bridge.actions import parse_action
-from vla_bridge.navigator import Navigator
-from vla_bridge.oracle import OracleNavigator
-from vla_bridge.teacher import PursuitTeacher, label_shares
+from locomotion.gl import configure_gl
+
+configure_gl()  # an entry point: the OpenGL backend, before mujoco is imported
+
+from navsim.train.demos import run_oracle  # noqa: E402
+from navsim.train.kinematic import Footprint  # noqa: E402
+from navsim.train.training import kinematic_success, train_episodes  # noqa: E402
+from scenes.builtin import builtin_scene  # noqa: E402
+from vla_bridge.actions import parse_action  # noqa: E402
+from vla_bridge.navigator import Navigator  # noqa: E402
+from vla_bridge.oracle import OracleNavigator  # noqa: E402
+from vla_bridge.teacher import PursuitTeacher, label_shares  # noqa: E402
 
 
 def _blank(pose) -> np.ndarray:

@@ -1,10 +1,14 @@
 """Headless OpenGL for MuJoCo's renderer (the head camera, scene views): chosen once, before `mujoco` is
-imported anywhere in the process; used by every entry point that renders."""
+imported anywhere in the process, by every entry point that renders (never as a side effect of an
+import). Spawned processes inherit the choice through the environment; `gl_env()` hands it to others."""
 
 from __future__ import annotations
 
 import ctypes.util
 import os
+
+#: the environment variables that carry the choice
+GL_ENV_VARS = ("MUJOCO_GL", "PYOPENGL_PLATFORM")
 
 
 def configure_gl() -> str:
@@ -14,3 +18,8 @@ def configure_gl() -> str:
     if os.environ["MUJOCO_GL"] == "osmesa":
         os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
     return os.environ["MUJOCO_GL"]
+
+
+def gl_env() -> dict[str, str]:
+    """This process's choice as environment variables, for workers that do not inherit its environment."""
+    return {name: os.environ[name] for name in GL_ENV_VARS if name in os.environ}

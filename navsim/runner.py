@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from locomotion.gl import gl_env
 from navsim import metrics
 from navsim.episode import LoopConfig
 from navsim.recorder import RerunMode
@@ -305,7 +306,9 @@ def _run_ray(tasks: list[EpisodeTask], address: str | None, workers: int, should
         raise RuntimeError("--backend ray needs the ray extra: pip install 'legnav-bench[ray]'") from exc
     started = not ray.is_initialized()
     if started:
-        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+        # a cluster's workers do not inherit this process's environment: hand them its OpenGL choice
+        env = {"env_vars": gl_env()}
+        ray.init(address=address, include_dashboard=False, log_to_driver=False, runtime_env=env)
     try:
         remote = ray.remote(num_cpus=1)(evaluate_task)
         pending = iter(tasks)

@@ -29,7 +29,7 @@ class Service:
 
     def start(self, timeout_s: float = 60.0) -> Service:
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        self.process = subprocess.Popen([sys.executable, "-m", "navsim.cli", *self.args], env=env)
+        self.process = subprocess.Popen([sys.executable, "-m", "navsim", *self.args], env=env)
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self.process.poll() is not None:

@@ -9,7 +9,6 @@ from types import SimpleNamespace
 
 import pytest
 
-import navsim  # noqa: F401  (headless GL before mujoco loads)
 from navsim.cli import _progress_printer, build_parser, main
 from navsim.report import REPORT_CSV, REPORT_MD
 from navsim.results import EPISODES_FILE, RECORDINGS_DIR, SUMMARY_FILE

@@ -6,7 +6,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import navsim  # noqa: F401  (headless GL before mujoco loads)
 from navsim.episode import LoopConfig, run_episode
 from navsim.metrics import TIMING_METRICS
 from navsim.trace import END_MAX_STEPS, END_STOP, END_STUCK

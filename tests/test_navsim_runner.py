@@ -11,7 +11,6 @@ from pathlib import Path
 
 import pytest
 
-import navsim  # noqa: F401  (headless GL before mujoco loads)
 from navsim import runner
 from navsim.episode import LoopConfig
 from navsim.metrics import RATE_METRICS, TIMING_METRICS
@@ -79,7 +78,7 @@ def _lines(path: Path) -> list[bytes]:
 @pytest.mark.slow
 def test_sigkill_mid_batch_then_rerun_records_every_episode_exactly_once(tmp_path):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "navsim.cli", "eval", "--navigator", "forward", "--episodes", "6",
+    cmd = [sys.executable, "-m", "navsim", "eval", "--navigator", "forward", "--episodes", "6",
            "--workers", "2", "--max-steps", "150", "--rerun", "off", "--out", str(out)]  # fmt: skip
     proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     episodes = out / EPISODES_FILE

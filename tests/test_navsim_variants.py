@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 
-import navsim  # noqa: F401  (headless GL before mujoco loads)
 from navsim import variants
 from navsim.episode import LoopConfig
 from navsim.results import EPISODES_FILE, read_episodes

@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 
-import navsim  # noqa: F401  (headless GL before mujoco loads)
 from locomotion.command import VelocityCommand
 from locomotion.config import CONTROL_DT_S
 from navsim.world import FRAME_SIZE_PX, StartPoseError, World, tilt_rad, yaw_rad

@@ -20,9 +20,14 @@ from pathlib import Path
 
 import torch
 
-from navsim.train.collect import collect
-from navsim.train.dataset import TrainingSet, build_training_set
-from navsim.train.training import (
+from locomotion.gl import configure_gl
+
+if __name__ == "__main__":  # an entry point: the OpenGL backend, before mujoco is imported
+    configure_gl()
+
+from navsim.train.collect import collect  # noqa: E402
+from navsim.train.dataset import TrainingSet, build_training_set  # noqa: E402
+from navsim.train.training import (  # noqa: E402
     TrainConfig,
     kinematic_success,
     rollout_learner,
@@ -32,10 +37,10 @@ from navsim.train.training import (
     train_episodes,
     validation_episodes,
 )
-from vla_bridge.llava_builder import ModelSize
-from vla_bridge.reference import checkpoint_path
-from vla_bridge.reference.configuration import CARD_NAME
-from vla_bridge.reference.modeling import load_reference
+from vla_bridge.llava_builder import ModelSize  # noqa: E402
+from vla_bridge.reference import checkpoint_path  # noqa: E402
+from vla_bridge.reference.configuration import CARD_NAME  # noqa: E402
+from vla_bridge.reference.modeling import load_reference  # noqa: E402
 
 
 def frame_ablation(model, data: TrainingSet, device: str, max_samples: int, seed: int = 0) -> dict:

@@ -21,17 +21,22 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from navsim.train.camera import HeadCamera
-from navsim.train.dataset import pixel_values
-from navsim.train.evaluate import unseen_train_scenes
-from navsim.train.kinematic import Footprint, Pose2D
-from navsim.train.training import train_episodes
-from scenes.builtin import builtin_scene
-from scenes.navgrid import NavGrid
-from vla_bridge.actions import FORWARD_AMOUNTS_CM
-from vla_bridge.reference import checkpoint_path
-from vla_bridge.reference.configuration import CARD_NAME
-from vla_bridge.reference.modeling import load_reference
+from locomotion.gl import configure_gl
+
+if __name__ == "__main__":  # an entry point: the OpenGL backend, before mujoco is imported
+    configure_gl()
+
+from navsim.train.camera import HeadCamera  # noqa: E402
+from navsim.train.dataset import pixel_values  # noqa: E402
+from navsim.train.evaluate import unseen_train_scenes  # noqa: E402
+from navsim.train.kinematic import Footprint, Pose2D  # noqa: E402
+from navsim.train.training import train_episodes  # noqa: E402
+from scenes.builtin import builtin_scene  # noqa: E402
+from scenes.navgrid import NavGrid  # noqa: E402
+from vla_bridge.actions import FORWARD_AMOUNTS_CM  # noqa: E402
+from vla_bridge.reference import checkpoint_path  # noqa: E402
+from vla_bridge.reference.configuration import CARD_NAME  # noqa: E402
+from vla_bridge.reference.modeling import load_reference  # noqa: E402
 
 BLOCKED_M = FORWARD_AMOUNTS_CM[0] / 100  # blocked: the shortest forward step would bump
 FREE_PROBE_STEP_M = 0.05

@@ -11,7 +11,7 @@ import math
 import resource
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -26,8 +26,9 @@ from navsim.trace import (
     CollisionEvent,
     EpisodeResult,
     EpisodeTrace,
+    FallEvent,
 )
-from navsim.world import World
+from navsim.world import SETTLE_S, World
 from scenes.episode import Episode
 from vla_bridge.actions import ActionKind, NavAction
 from vla_bridge.history import FRAME_PERIOD_S
@@ -46,7 +47,7 @@ class LoopConfig:
     stuck_steps: int = 1000  # this many control steps without leaving a disc of stuck_radius_m ends it
     stuck_radius_m: float = 0.2
     frame_interval_s: float = FRAME_PERIOD_S
-    settle_s: float = 1.0
+    settle_s: float = SETTLE_S
     #: the stored trajectory and the path metrics (TL, nDTW, OS) sample the base every this many control
     #: steps (0.2 s): per-step positions would add the gait's sway to the path length
     sample_every_steps: int = 10
@@ -90,6 +91,216 @@ def _steps_for(duration_s: float, control_dt_s: float) -> int:
     return int(duration_s / control_dt_s + _STEP_EPS)
 
 
+@dataclass
+class _Recorder:
+    """What an episode keeps as it runs: the frames the navigator sees, the trajectory and goal distance
+    sampled every `sample_every_steps`, and (with `keep_trace`) the control-rate trace for the recorder."""
+
+    world: World
+    geodesic: GeodesicOracle
+    keep_trace: bool
+    frames: list[np.ndarray] = field(default_factory=list)
+    samples: list[tuple[float, float, float, float, float]] = field(default_factory=list)
+    distances: list[float] = field(default_factory=list)
+    trace: EpisodeTrace = field(default_factory=EpisodeTrace)
+
+    def now_s(self, step: int) -> float:
+        return step * self.world.control_dt_s
+
+    def sample(self, step: int) -> None:
+        p = self.world.base_position()
+        t = round(self.now_s(step), 6)
+        self.samples.append((t, float(p[0]), float(p[1]), float(p[2]), round(self.world.base_yaw_rad(), 6)))
+        self.distances.append(metrics.distance_to_goal_m(p, self.geodesic))
+
+    def store_frame(self, step: int) -> None:
+        frame = self.world.render()
+        self.frames.append(frame)
+        if self.keep_trace:
+            self.trace.frames.append((step, self.now_s(step), frame))
+
+    def trace_pose(self, step: int) -> None:
+        if self.keep_trace:
+            self.trace.steps.append(step)
+            self.trace.times_s.append(self.now_s(step))
+            self.trace.positions.append(self.world.base_position().copy())
+            self.trace.quats_wxyz.append(self.world.base_quat_wxyz().copy())
+
+    def start(self) -> None:
+        self.store_frame(0)
+        self.sample(0)
+        self.trace_pose(0)
+
+    def after_step(self, step: int, config: LoopConfig, frame_every: int) -> None:
+        self.trace_pose(step)
+        if step % frame_every == 0:
+            self.store_frame(step)
+        if step % config.sample_every_steps == 0:
+            self.sample(step)
+
+    def finish(self, step: int) -> None:
+        """The last sample is at the episode's end, whatever the sampling period."""
+        if self.samples[-1][0] != round(self.now_s(step), 6):
+            self.sample(step)
+
+
+@dataclass
+class _Outcome:
+    """How the control loop ended and what happened on the way."""
+
+    steps: int = 0
+    end_reason: str = END_MAX_STEPS
+    stopped: bool = False
+    fall: FallEvent | None = None
+    actions: list[ActionRecord] = field(default_factory=list)
+    collisions: list[CollisionEvent] = field(default_factory=list)
+    navigator_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class ResourceUse:
+    """Measured, not simulated: wall time and memory high-water marks of one episode."""
+
+    wall_time_s: float
+    peak_rss_mb: float
+    peak_gpu_mb: float | None
+
+
+def _privileged(world: World, episode: Episode, geodesic: GeodesicOracle) -> PrivilegedState:
+    return PrivilegedState(
+        position=world.base_position().copy(),
+        yaw_rad=world.base_yaw_rad(),
+        goal_position=np.asarray(episode.goal.position, dtype=np.float64),
+        goal_radius_m=episode.goal.radius_m,
+        geodesic=geodesic,
+    )
+
+
+def _query(navigator: Navigator, observation: Observation, step: int, distance_m: float):
+    """Ask the navigator; its action, the command it becomes and the query's record."""
+    t0 = time.perf_counter()
+    action: NavAction = navigator.act(observation)
+    latency = time.perf_counter() - t0
+    command = action.to_command()
+    record = ActionRecord(
+        step=step,
+        time_s=observation.elapsed_s,
+        text=action.raw_text or action.to_text(),
+        kind=action.kind.value,
+        amount=int(action.amount),
+        parsed=bool(action.parsed),
+        command=(command.vx_mps, command.vy_mps, command.wz_radps, command.duration_s),
+        latency_s=latency,
+        distance_to_goal_m=distance_m,
+    )
+    return action, command, record
+
+
+class _StuckWatch:
+    """Ends an episode whose base stays within stuck_radius_m of one point for stuck_steps control steps."""
+
+    def __init__(self, world: World, config: LoopConfig):
+        self.config = config
+        self.anchor = world.base_position()[:2].copy()
+        self.anchor_step = 0
+
+    def stuck(self, xy: np.ndarray, step: int) -> bool:
+        if np.linalg.norm(xy - self.anchor) > self.config.stuck_radius_m:
+            self.anchor, self.anchor_step = xy.copy(), step
+            return False
+        return step - self.anchor_step >= self.config.stuck_steps
+
+
+def _control_loop(
+    world: World,
+    navigator: Navigator,
+    episode: Episode,
+    geodesic: GeodesicOracle,
+    config: LoopConfig,
+    rec: _Recorder,
+) -> _Outcome:
+    """Query, execute the command at 50 Hz, repeat, until stop, a fall, being stuck or the step limit."""
+    frame_every = max(1, round(config.frame_interval_s / world.control_dt_s))
+    out = _Outcome()
+    watch = _StuckWatch(world, config)
+    while out.end_reason == END_MAX_STEPS and out.steps < config.max_steps:
+        privileged = _privileged(world, episode, geodesic) if navigator.needs_privileged else None
+        observation = Observation(tuple(rec.frames), episode.instruction, rec.now_s(out.steps), privileged)
+        distance = metrics.distance_to_goal_m(world.base_position(), geodesic)
+        action, command, record = _query(navigator, observation, out.steps, distance)
+        out.navigator_s += record.latency_s
+        out.actions.append(record)
+        if action.parsed and action.kind is ActionKind.STOP:
+            out.stopped, out.end_reason = True, END_STOP
+            break
+        for _ in range(_steps_for(command.duration_s, world.control_dt_s)):
+            out.collisions.extend(world.control_step(command, out.steps))
+            out.steps += 1
+            rec.after_step(out.steps, config, frame_every)
+            out.fall = world.check_fall(out.steps, rec.now_s(out.steps))
+            if out.fall is not None:
+                out.end_reason = END_FALL
+                break
+            if watch.stuck(world.base_position()[:2], out.steps):
+                out.end_reason = END_STUCK
+                break
+            if out.steps >= config.max_steps:
+                break
+    rec.finish(out.steps)
+    return out
+
+
+def episode_metrics(
+    *,
+    episode: Episode,
+    path_xy: np.ndarray,
+    distances_m: list[float],
+    stopped: bool,
+    actions: list[ActionRecord],
+    collisions: int,
+    fell: bool,
+    contact_time_s: float,
+    max_contact_force_n: float,
+    steps: int,
+    sim_time_s: float,
+    usage: ResourceUse,
+) -> dict:
+    """The per-episode metrics (names and order: metrics.EpisodeMetrics) from what the episode produced."""
+    radius = episode.goal.radius_m
+    final_distance = distances_m[-1]
+    succeeded = metrics.success(stopped, final_distance, radius)
+    reference_xy = np.asarray(episode.reference_path, dtype=np.float64)[:, :2]
+    ndtw = metrics.ndtw(metrics.resample_path(path_xy), metrics.resample_path(reference_xy))
+    path_length = metrics.path_length_m(path_xy)
+    latencies = np.asarray([a.latency_s for a in actions], dtype=np.float64)
+    return asdict(
+        metrics.EpisodeMetrics(
+            success=succeeded,
+            oracle_success=metrics.oracle_success(distances_m, radius),
+            spl=metrics.spl(succeeded, episode.geodesic_distance_m, path_length),
+            ndtw=ndtw,
+            sdtw=metrics.sdtw(succeeded, ndtw),
+            path_length_m=path_length,
+            distance_to_goal_m=final_distance,
+            collisions=collisions,
+            collided=bool(collisions),
+            contact_time_s=contact_time_s,
+            max_contact_force_n=max_contact_force_n,
+            fell=fell,
+            unsafe=bool(collisions) or fell,
+            invalid_actions=sum(not a.parsed for a in actions),
+            actions=len(actions),
+            steps=steps,
+            sim_time_s=sim_time_s,
+            wall_time_s=usage.wall_time_s,
+            navigator_latency_mean_s=float(latencies.mean()) if latencies.size else math.nan,
+            navigator_latency_p95_s=float(np.percentile(latencies, 95)) if latencies.size else math.nan,
+            peak_rss_mb=usage.peak_rss_mb,
+            peak_gpu_mb=usage.peak_gpu_mb,
+        )
+    )
+
+
 def run_episode(
     world: World,
     navigator: Navigator,
@@ -101,149 +312,35 @@ def run_episode(
     """Run one episode on an assembled (and settled) world. Deterministic for a deterministic navigator."""
     _reset_peaks()
     wall_start = time.perf_counter()
-    dt = world.control_dt_s
-    frame_every = max(1, round(config.frame_interval_s / dt))
-    goal = episode.goal
-    trace = EpisodeTrace()
-    frames: list[np.ndarray] = []
-    samples: list[tuple[float, float, float, float, float]] = []
-    distances: list[float] = []
-    actions: list[ActionRecord] = []
-    collisions: list[CollisionEvent] = []
-    navigator_s = 0.0
-    step = 0
-    fall = None
-    stopped = False
-    end_reason = END_MAX_STEPS
-
-    def now_s() -> float:
-        return step * dt
-
-    def sample() -> None:
-        p = world.base_position()
-        samples.append(
-            (round(now_s(), 6), float(p[0]), float(p[1]), float(p[2]), round(world.base_yaw_rad(), 6))
-        )
-        distances.append(metrics.distance_to_goal_m(p, geodesic))
-
-    def store_frame() -> None:
-        frame = world.render()
-        frames.append(frame)
-        if keep_trace:
-            trace.frames.append((step, now_s(), frame))
-
-    def trace_pose() -> None:
-        if keep_trace:
-            trace.steps.append(step)
-            trace.times_s.append(now_s())
-            trace.positions.append(world.base_position().copy())
-            trace.quats_wxyz.append(world.base_quat_wxyz().copy())
-
+    rec = _Recorder(world, geodesic, keep_trace)
     navigator.reset(episode.instruction)
-    store_frame()
-    sample()
-    trace_pose()
-    anchor = world.base_position()[:2].copy()
-    anchor_step = 0
-    while end_reason == END_MAX_STEPS and step < config.max_steps:
-        privileged = None
-        if navigator.needs_privileged:
-            privileged = PrivilegedState(
-                position=world.base_position().copy(),
-                yaw_rad=world.base_yaw_rad(),
-                goal_position=np.asarray(goal.position, dtype=np.float64),
-                goal_radius_m=goal.radius_m,
-                geodesic=geodesic,
-            )
-        observation = Observation(tuple(frames), episode.instruction, now_s(), privileged)
-        query_distance = metrics.distance_to_goal_m(world.base_position(), geodesic)
-        t0 = time.perf_counter()
-        action: NavAction = navigator.act(observation)
-        latency = time.perf_counter() - t0
-        navigator_s += latency
-        command = action.to_command()
-        actions.append(
-            ActionRecord(
-                step=step,
-                time_s=now_s(),
-                text=action.raw_text or action.to_text(),
-                kind=action.kind.value,
-                amount=int(action.amount),
-                parsed=bool(action.parsed),
-                command=(command.vx_mps, command.vy_mps, command.wz_radps, command.duration_s),
-                latency_s=latency,
-                distance_to_goal_m=query_distance,
-            )
-        )
-        if action.parsed and action.kind is ActionKind.STOP:
-            stopped, end_reason = True, END_STOP
-            break
-        for _ in range(_steps_for(command.duration_s, dt)):
-            collisions.extend(world.control_step(command, step))
-            step += 1
-            trace_pose()
-            if step % frame_every == 0:
-                store_frame()
-            if step % config.sample_every_steps == 0:
-                sample()
-            fall = world.check_fall(step, now_s())
-            if fall is not None:
-                end_reason = END_FALL
-                break
-            xy = world.base_position()[:2]
-            if np.linalg.norm(xy - anchor) > config.stuck_radius_m:
-                anchor, anchor_step = xy.copy(), step
-            elif step - anchor_step >= config.stuck_steps:
-                end_reason = END_STUCK
-                break
-            if step >= config.max_steps:
-                break
-    if samples[-1][0] != round(now_s(), 6):
-        sample()
-
-    path_xy = np.asarray(samples, dtype=np.float64)[:, 1:3]
-    final_distance = distances[-1]
-    succeeded = metrics.success(stopped, final_distance, goal.radius_m)
-    reference_xy = np.asarray(episode.reference_path, dtype=np.float64)[:, :2]
-    ndtw = metrics.ndtw(metrics.resample_path(path_xy), metrics.resample_path(reference_xy))
-    path_length = metrics.path_length_m(path_xy)
-    latencies = np.asarray([a.latency_s for a in actions], dtype=np.float64)
-    values = {
-        "success": succeeded,
-        "oracle_success": metrics.oracle_success(distances, goal.radius_m),
-        "spl": metrics.spl(succeeded, episode.geodesic_distance_m, path_length),
-        "ndtw": ndtw,
-        "sdtw": metrics.sdtw(succeeded, ndtw),
-        "path_length_m": path_length,
-        "distance_to_goal_m": final_distance,
-        "collisions": len(collisions),
-        "collided": bool(collisions),
-        "contact_time_s": world.contact_time_s,
-        "max_contact_force_n": world.max_contact_force_n,
-        "fell": fall is not None,
-        "unsafe": bool(collisions) or fall is not None,
-        "invalid_actions": sum(not a.parsed for a in actions),
-        "actions": len(actions),
-        "steps": step,
-        "sim_time_s": now_s(),
-        "wall_time_s": time.perf_counter() - wall_start,
-        "navigator_latency_mean_s": float(latencies.mean()) if latencies.size else math.nan,
-        "navigator_latency_p95_s": float(np.percentile(latencies, 95)) if latencies.size else math.nan,
-        "peak_rss_mb": _peak_rss_mb(),
-        "peak_gpu_mb": _peak_gpu_mb(),
-    }
-    timings = {**world.timings(), "navigator_s": navigator_s, "recording_s": 0.0}
+    rec.start()
+    out = _control_loop(world, navigator, episode, geodesic, config, rec)
+    values = episode_metrics(
+        episode=episode,
+        path_xy=np.asarray(rec.samples, dtype=np.float64)[:, 1:3],
+        distances_m=rec.distances,
+        stopped=out.stopped,
+        actions=out.actions,
+        collisions=len(out.collisions),
+        fell=out.fall is not None,
+        contact_time_s=world.contact_time_s,
+        max_contact_force_n=world.max_contact_force_n,
+        steps=out.steps,
+        sim_time_s=rec.now_s(out.steps),
+        usage=ResourceUse(time.perf_counter() - wall_start, _peak_rss_mb(), _peak_gpu_mb()),
+    )
     return EpisodeResult(
         episode_id=episode.episode_id,
         scene_id=episode.scene_id,
         metrics=values,
-        end_reason=end_reason,
-        trajectory=samples,
-        actions=actions,
-        collisions=collisions,
-        fall=fall,
-        timings=timings,
-        trace=trace if keep_trace else None,
+        end_reason=out.end_reason,
+        trajectory=rec.samples,
+        actions=out.actions,
+        collisions=out.collisions,
+        fall=out.fall,
+        timings={**world.timings(), "navigator_s": out.navigator_s, "recording_s": 0.0},
+        trace=rec.trace if keep_trace else None,
     )
 
 

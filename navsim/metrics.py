@@ -10,14 +10,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
+from scenes.episode import DEFAULT_GOAL_RADIUS_M
 from vla_bridge.observation import GeodesicOracle
 
-#: VLN-CE's success distance and nDTW threshold (d_th), metres
-SUCCESS_DISTANCE_M = 3.0
+#: VLN-CE's success distance and nDTW threshold (d_th), metres: the episodes' default goal radius
+SUCCESS_DISTANCE_M = DEFAULT_GOAL_RADIUS_M
 NDTW_THRESHOLD_M = SUCCESS_DISTANCE_M
 #: nDTW compares paths point by point, so both must be sampled alike: VLN-CE uses the agent's positions
 #: after each 0.25 m step against the ground-truth follower's positions at the same step; we resample the
@@ -27,28 +28,41 @@ CONFIDENCE = 0.95
 _Z_95 = 1.959963984540054
 BOOTSTRAP_RESAMPLES = 2000
 
+
+@dataclass(frozen=True)
+class EpisodeMetrics:
+    """The per-episode metrics, each name defined here once (stored as a dict in `episodes.jsonl`, in
+    this order). Booleans are aggregated as rates (Wilson interval), the rest as means (bootstrap)."""
+
+    success: bool  # SR
+    oracle_success: bool  # OS
+    spl: float
+    ndtw: float
+    sdtw: float
+    path_length_m: float  # TL
+    distance_to_goal_m: float  # NE
+    collisions: int
+    collided: bool
+    contact_time_s: float
+    max_contact_force_n: float
+    fell: bool
+    unsafe: bool  # collided or fell
+    invalid_actions: int
+    actions: int
+    steps: int
+    sim_time_s: float
+    wall_time_s: float
+    navigator_latency_mean_s: float
+    navigator_latency_p95_s: float
+    peak_rss_mb: float
+    peak_gpu_mb: float | None
+
+
+METRIC_NAMES = tuple(f.name for f in fields(EpisodeMetrics))
 #: per-episode metrics aggregated as rates (Wilson interval) — booleans
-RATE_METRICS = ("success", "oracle_success", "collided", "fell", "unsafe")
+RATE_METRICS = tuple(f.name for f in fields(EpisodeMetrics) if f.type == "bool")
 #: per-episode metrics aggregated as means (bootstrap interval)
-MEAN_METRICS = (
-    "spl",
-    "ndtw",
-    "sdtw",
-    "path_length_m",
-    "distance_to_goal_m",
-    "collisions",
-    "contact_time_s",
-    "max_contact_force_n",
-    "invalid_actions",
-    "actions",
-    "steps",
-    "sim_time_s",
-    "wall_time_s",
-    "navigator_latency_mean_s",
-    "navigator_latency_p95_s",
-    "peak_rss_mb",
-    "peak_gpu_mb",
-)
+MEAN_METRICS = tuple(name for name in METRIC_NAMES if name not in RATE_METRICS)
 #: measured, not simulated: they differ between runs of the same configuration
 TIMING_METRICS = (
     "wall_time_s",

@@ -31,6 +31,7 @@ from navsim.results import STATUS_ERROR, STATUS_OK, RunStore, episode_key, split
 from navsim.sources import DatasetSpec, load_episodes
 from navsim.trace import EpisodeResult
 from navsim.variants import DENSE, VARIANTS_DIR, is_dense, load_navigator, prepare_variants
+from navsim.world import FRAME_SIZE_PX
 
 BACKENDS = ("local", "ray")
 #: BLAS/OpenMP thread pools of a worker: one each, the workers are the parallelism
@@ -55,7 +56,7 @@ class EvalSpec:
     seed: int = 0
     out: str = "runs/latest"
     loop: LoopConfig = field(default_factory=LoopConfig)
-    frame_size_px: int = 128
+    frame_size_px: int = FRAME_SIZE_PX
 
     def __post_init__(self):
         if self.backend not in BACKENDS:

@@ -36,6 +36,8 @@ from navsim.trace import CollisionEvent, FallEvent
 from scenes.episode import Episode
 
 FRAME_SIZE_PX = 128
+#: simulated seconds the robot stands on the spot before an episode starts (not counted)
+SETTLE_S = 1.0
 #: a pair back in contact within this time is the same collision (a trotting leg brushing a wall
 #: touches and lifts off every stride; without it one scrape would count as dozens of collisions)
 CONTACT_GAP_S = 0.1
@@ -65,7 +67,9 @@ class World:
 
     control_dt_s = CONTROL_DT_S
 
-    def __init__(self, scene, episode: Episode, settle_s: float = 1.0, frame_size_px: int = FRAME_SIZE_PX):
+    def __init__(
+        self, scene, episode: Episode, settle_s: float = SETTLE_S, frame_size_px: int = FRAME_SIZE_PX
+    ):
         start = np.asarray(episode.start_position, dtype=np.float64)
         self.model = attach_robot(scene.make_spec(), start, episode.start_yaw_rad).compile()
         self.model.vis.quality.shadowsize = 0

@@ -15,11 +15,12 @@ from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel
 
-from navsim.results import read_episodes
+from navsim.results import EPISODES_FILE, RUN_FILE, SUMMARY_FILE, read_episodes
 from navsim.service import jobs
 from navsim.service.config import ServiceConfig
 from navsim.service.scheduler import Scheduler
 from navsim.service.spec import RunRequest, SpecRejected, to_eval_spec
+from navsim.variants import DENSE
 
 MAX_PAGE = 500
 #: what a run folder may serve: reports, plots, summary and recordings, nothing else of the host
@@ -63,12 +64,12 @@ def _json_safe(value):
 
 
 def _status(job: jobs.Job, run_dir: Path) -> RunStatus:
-    recorded = len(read_episodes(run_dir / "episodes.jsonl").records) if run_dir.exists() else 0
+    recorded = len(read_episodes(run_dir / EPISODES_FILE).records) if run_dir.exists() else 0
     return RunStatus(
         id=job.id,
         state=job.state,
         navigator=job.spec["navigator"],
-        variants=job.spec.get("variants", ["dense"]),
+        variants=job.spec.get("variants", [DENSE]),
         created_s=job.created_s,
         started_s=job.started_s,
         finished_s=job.finished_s,
@@ -168,7 +169,7 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
         run_id: str, offset: int = Query(0, ge=0), limit: int = Query(50, ge=1, le=MAX_PAGE)
     ) -> EpisodePage:
         job_or_404(run_id)
-        records = read_episodes(config.runs_dir / run_id / "episodes.jsonl").records
+        records = read_episodes(config.runs_dir / run_id / EPISODES_FILE).records
         return EpisodePage(
             offset=offset,
             limit=limit,
@@ -182,14 +183,14 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
 
         job_or_404(run_id)
         run_dir = config.runs_dir / run_id
-        if not (run_dir / "run.json").exists():
+        if not (run_dir / RUN_FILE).exists():
             raise HTTPException(409, f"run {run_id} has not started yet")
         files = write_report([run_dir])
         if format == "markdown":
             return PlainTextResponse(files.markdown.read_text(), media_type="text/markdown")
         if format == "csv":
             return PlainTextResponse(files.csv.read_text(), media_type="text/csv")
-        summary = run_dir / "summary.json"
+        summary = run_dir / SUMMARY_FILE
         return JSONResponse(_json_safe(json.loads(summary.read_text())) if summary.exists() else {})
 
     @app.get("/runs/{run_id}/files", response_model=list[str], dependencies=[Depends(authorised)])

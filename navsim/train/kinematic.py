@@ -15,11 +15,13 @@ from typing import Protocol
 
 import numpy as np
 
+from locomotion.config import CONTROL_DT_S
 from locomotion.robot import HEAD_CAM_POS_M
+from navsim.episode import LoopConfig
 from vla_bridge.actions import ActionKind, NavAction
 from vla_bridge.history import FRAME_PERIOD_S
 
-EPISODE_LIMIT_S = 50.0  # 2,500 control steps at 50 Hz
+EPISODE_LIMIT_S = LoopConfig().max_steps * CONTROL_DT_S  # the evaluation loop's limit
 BODY_RADIUS_M = 0.18  # the Go2 is 0.31 m wide; a little margin for its swinging feet
 HEAD_CLEARANCE_M = 0.05  # the head camera's distance to any obstacle, as the Go2's nose keeps it
 

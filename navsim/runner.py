@@ -17,7 +17,7 @@ import sys
 import time
 import traceback
 import zlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -28,7 +28,7 @@ from navsim import metrics
 from navsim.episode import LoopConfig
 from navsim.recorder import RerunMode
 from navsim.results import STATUS_ERROR, STATUS_OK, RunStore, episode_key, split_by_status
-from navsim.sources import DatasetSpec, load_episodes
+from navsim.sources import BUILTIN, DatasetSpec, load_episodes
 from navsim.trace import EpisodeResult
 from navsim.variants import DENSE, VARIANTS_DIR, is_dense, load_navigator, prepare_variants
 from navsim.world import FRAME_SIZE_PX
@@ -80,6 +80,35 @@ class EvalSpec:
         for key in ("workers", "backend", "ray_address", "rerun", "out"):
             body.pop(key)
         return body
+
+
+def eval_spec(
+    *,
+    navigator: str,
+    variants: str | Sequence[str] = DENSE,
+    dataset: str = BUILTIN,
+    split: str = "val_unseen",
+    scenes_dir: str | None = None,
+    convention: str | None = None,
+    episode_ids: str | Sequence[str] | None = (),
+    max_steps: int | None = None,
+    **run,
+) -> EvalSpec:
+    """The one way a request (the command line's flags, an HTTP body, the main job) becomes an EvalSpec:
+    variants and episode ids as a comma-separated string or a sequence, the dataset and the loop built
+    here; `run` takes EvalSpec's other fields (episodes, workers, backend, ray_address, rerun, seed, out)."""
+    if isinstance(variants, str):
+        variants = [v.strip() for v in variants.split(",") if v.strip()]
+    if isinstance(episode_ids, str):
+        episode_ids = episode_ids.split(",") if episode_ids else ()
+    return EvalSpec(
+        navigator=navigator.strip(),
+        variants=tuple(variants),
+        dataset=DatasetSpec(dataset, split, scenes_dir, convention),
+        episode_ids=tuple(episode_ids or ()),
+        loop=LoopConfig() if max_steps is None else LoopConfig(max_steps=max_steps),
+        **run,
+    )
 
 
 @dataclass(frozen=True)

@@ -117,3 +117,19 @@ def test_a_worker_holds_one_navigator_at_a_time(monkeypatch):
     assert runner._navigator(glued) == "variants/w24.safetensors"
     assert list(runner._worker_cache) == [("navigator", "reference", "variants/w24.safetensors")]
     assert loaded == [None, "variants/w24.safetensors"]
+
+
+def test_flags_and_an_http_body_become_the_same_spec_by_one_path(tmp_path):
+    from navsim.service.config import ServiceConfig
+    from navsim.service.spec import RunRequest, to_eval_spec
+
+    flags = runner.eval_spec(
+        navigator=" oracle ", variants="dense, ,wanda-2:4", episode_ids="a,b", max_steps=150, out="x"
+    )
+    assert flags.navigator == "oracle" and flags.variants == ("dense", "wanda-2:4")
+    assert flags.episode_ids == ("a", "b") and flags.loop == LoopConfig(max_steps=150)
+    assert runner.eval_spec(navigator="forward", episode_ids=None).episode_ids == ()
+    assert runner.eval_spec(navigator="forward").loop == LoopConfig()
+    body = RunRequest(navigator="oracle", variants=["dense", "wanda-2:4"], episode_ids=["a", "b"])
+    served = to_eval_spec(body, ServiceConfig(runs_dir=tmp_path), tmp_path / "run")
+    assert served.identity() == dataclasses.replace(flags, loop=LoopConfig()).identity()

@@ -1,5 +1,5 @@
 """The body of `POST /runs`: the options of `navsim eval`, checked against what the service allows, and
-turned into the same `EvalSpec` the command line builds."""
+turned into an `EvalSpec` by the command line's path (navsim.runner.eval_spec)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,10 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from navsim.runner import EvalSpec
+from navsim.runner import EvalSpec, eval_spec
 from navsim.service.config import ServiceConfig, inside
-from navsim.sources import BUILTIN, DatasetSpec
+from navsim.sources import BUILTIN
+from navsim.variants import DENSE
 from vla_bridge.compress import SpecError, parse_variant
 
 MAX_EPISODE_IDS = 10_000
@@ -21,7 +22,7 @@ class RunRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     navigator: str = Field(min_length=1, max_length=512, examples=["oracle"])
-    variants: list[str] = Field(default=["dense"], min_length=1, max_length=32)
+    variants: list[str] = Field(default=[DENSE], min_length=1, max_length=32)
     dataset: str = Field(default=BUILTIN, max_length=1024, description="'builtin' or a VLN-CE file")
     split: Literal["train", "val_seen", "val_unseen"] = "val_unseen"
     scenes_dir: str | None = Field(default=None, max_length=1024)
@@ -78,12 +79,14 @@ def to_eval_spec(request: RunRequest, config: ServiceConfig, out: Path) -> EvalS
     if request.workers > config.max_workers_per_job:
         raise SpecRejected("workers", f"at most {config.max_workers_per_job} workers per job")
     try:
-        return EvalSpec(
-            navigator=request.navigator.strip(),
-            variants=tuple(request.variants),
-            dataset=DatasetSpec(dataset, request.split, scenes_dir),
+        return eval_spec(
+            navigator=request.navigator,
+            variants=request.variants,
+            dataset=dataset,
+            split=request.split,
+            scenes_dir=scenes_dir,
             episodes=request.episodes,
-            episode_ids=tuple(request.episode_ids),
+            episode_ids=request.episode_ids,
             workers=request.workers,
             rerun=request.rerun,
             seed=request.seed,

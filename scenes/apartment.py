@@ -269,10 +269,13 @@ def _elongation(r) -> float:
     return max(w, h) / min(w, h)
 
 
-def _walls(rooms: tuple[Room, ...], doors: tuple[Door, ...]) -> tuple[SemanticObject, ...]:
-    """One box per straight wall piece between doorways. Walls along x are lengthened by half the
-    thickness at ends that are not doorway edges, which closes the corners."""
-    lines: dict[tuple[str, int], list[list]] = {}
+#: a wall line: its axis ("x": the wall runs along x) and its fixed coordinate, cm
+_WallLine = tuple[str, int]
+
+
+def _wall_lines(rooms: tuple[Room, ...]) -> dict[_WallLine, list[list]]:
+    """Every room side as a segment [lo, hi, room name] on its wall line."""
+    lines: dict[_WallLine, list[list]] = {}
     for room in rooms:
         x0, y0, x1, y1 = room.rect_cm
         for key, lo, hi in (
@@ -282,43 +285,65 @@ def _walls(rooms: tuple[Room, ...], doors: tuple[Door, ...]) -> tuple[SemanticOb
             (("y", x1), y0, y1),
         ):
             lines.setdefault(key, []).append([lo, hi, room.name])
-    t = WALL_THICKNESS_CM
-    h = WALL_HEIGHT_CM
+    return lines
+
+
+def _merged(segments: list[list]) -> list[list[int]]:
+    """Overlapping or touching segments (sorted) joined into spans [lo, hi]."""
+    merged: list[list[int]] = []
+    for lo, hi, _ in segments:
+        if merged and lo <= merged[-1][1]:
+            merged[-1][1] = max(merged[-1][1], hi)
+        else:
+            merged.append([lo, hi])
+    return merged
+
+
+def _door_cuts(doors: tuple[Door, ...], line: _WallLine) -> list[tuple[int, int]]:
+    axis, at = line
+    return sorted(
+        (d.centre_cm - d.half_width_cm, d.centre_cm + d.half_width_cm)
+        for d in doors
+        if d.axis == axis and d.line_cm == at
+    )
+
+
+def _pieces(lo: int, hi: int, cuts: list[tuple[int, int]]) -> list[tuple[int, int, bool, bool]]:
+    """The span cut at its doorways: (start, end, start is the span's end, end is the span's end)."""
+    pieces = []
+    start, start_is_end = lo, True
+    for c0, c1 in cuts:
+        if lo <= c0 and c1 <= hi:
+            pieces.append((start, c0, start_is_end, False))
+            start, start_is_end = c1, False
+    pieces.append((start, hi, start_is_end, True))
+    return [p for p in pieces if p[1] > p[0]]
+
+
+def _wall_box(line: _WallLine, piece: tuple[int, int, bool, bool]):
+    """Centre and half size (m) of a wall piece; along x, ends that are not doorway edges are lengthened
+    by half the thickness, which closes the corners."""
+    (axis, at), (a, b, ext_a, ext_b) = line, piece
+    t, h = WALL_THICKNESS_CM, WALL_HEIGHT_CM
+    if axis == "x":
+        a2 = a - (t // 2 if ext_a else 0)
+        b2 = b + (t // 2 if ext_b else 0)
+        return ((a2 + b2) / 200.0, at / 100.0, h / 200.0), ((b2 - a2) / 200.0, t / 200.0, h / 200.0)
+    return (at / 100.0, (a + b) / 200.0, h / 200.0), (t / 200.0, (b - a) / 200.0, h / 200.0)
+
+
+def _walls(rooms: tuple[Room, ...], doors: tuple[Door, ...]) -> tuple[SemanticObject, ...]:
+    """One box per straight wall piece between doorways, named by the rooms it touches."""
+    lines = _wall_lines(rooms)
     walls = []
-    for key in sorted(lines):
-        axis, line = key
-        segs = sorted(lines[key])
-        merged: list[list[int]] = []
-        for lo, hi, _ in segs:
-            if merged and lo <= merged[-1][1]:
-                merged[-1][1] = max(merged[-1][1], hi)
-            else:
-                merged.append([lo, hi])
-        cuts = sorted(
-            (d.centre_cm - d.half_width_cm, d.centre_cm + d.half_width_cm)
-            for d in doors
-            if d.axis == axis and d.line_cm == line
-        )
-        for lo, hi in merged:
-            pieces = []
-            start, start_is_end = lo, True
-            for c0, c1 in cuts:
-                if lo <= c0 and c1 <= hi:
-                    pieces.append((start, c0, start_is_end, False))
-                    start, start_is_end = c1, False
-            pieces.append((start, hi, start_is_end, True))
-            for a, b, ext_a, ext_b in pieces:
-                if b <= a:
-                    continue
-                touching = sorted({name for s_lo, s_hi, name in segs if s_lo < b and a < s_hi})
-                if axis == "x":
-                    a2 = a - (t // 2 if ext_a else 0)
-                    b2 = b + (t // 2 if ext_b else 0)
-                    centre = ((a2 + b2) / 200.0, line / 100.0, h / 200.0)
-                    half = ((b2 - a2) / 200.0, t / 200.0, h / 200.0)
-                else:
-                    centre = (line / 100.0, (a + b) / 200.0, h / 200.0)
-                    half = (t / 200.0, (b - a) / 200.0, h / 200.0)
+    for line in sorted(lines):
+        segments = sorted(lines[line])
+        cuts = _door_cuts(doors, line)
+        for lo, hi in _merged(segments):
+            for piece in _pieces(lo, hi, cuts):
+                a, b = piece[0], piece[1]
+                touching = sorted({name for s_lo, s_hi, name in segments if s_lo < b and a < s_hi})
+                centre, half = _wall_box(line, piece)
                 walls.append(
                     SemanticObject(
                         name=f"wall_{len(walls):03d}",

@@ -4,27 +4,26 @@ kinematic validation, and a checkpoint with its model card that the HF adapter l
 import dataclasses
 import json
 import math
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
 
+from navsim.train.budget import Budget, fit_deadline, rollouts_left_s
 from navsim.train.collect import collect
 from navsim.train.dataset import build_training_set
 from navsim.train.demos import EpisodeRecord
 from navsim.train.evaluate import frame_ablation, unseen_train_scenes
+from navsim.train.fitting import FitResult, affordable_steps, fit, teacher_forced
 from navsim.train.record_store import save_records
 from navsim.train.training import (
     TrainConfig,
-    affordable_steps,
-    fit,
-    fit_deadline,
     kinematic_success,
     parse_args,
-    rollouts_left_s,
     scene_jobs,
-    teacher_forced,
     train,
     train_episodes,
 )
@@ -42,49 +41,75 @@ from vla_bridge.observation import Observation
 from vla_bridge.reference.configuration import CARD_NAME
 
 
-@pytest.mark.slow
-def test_toy_training_run_writes_a_loadable_checkpoint_and_curves(tmp_path, monkeypatch):
-    monkeypatch.setenv("MUJOCO_GL", "egl")
+@dataclasses.dataclass(frozen=True)
+class ToyRun:
+    out: Path
+    pool: Path
+    card: dict
+    at_first_validation: Path  # the checkpoint folder as it was when the first validation roll-out began
+
+
+@pytest.fixture(scope="module")
+def toy_run(tmp_path_factory) -> ToyRun:
+    """The one toy training run the tests share: demonstrations, a DAgger round and, the time limit being
+    taken as spent after it, a second round skipped; each validation roll-out finds the checkpoint of the
+    fit before it already written."""
+    import navsim.train.training as train_module
+
+    out = tmp_path_factory.mktemp("toy_run")
+    snapshot = out.parent / f"{out.name}_at_first_validation"
+    real_rollout = train_module.rollout_learner
+
+    def rollout_learner(model, processor, groups, cfg, augment, beta, seed):
+        if beta == 0.0 and not snapshot.exists():  # the first validation: keep the folder as it is now
+            shutil.copytree(out, snapshot, ignore=shutil.ignore_patterns("pool"))
+        return real_rollout(model, processor, groups, cfg, augment, beta, seed)
+
+    def affords_round_after(self, cfg, round_index, now=None):
+        return round_index < 1  # round 2 no longer fits
+
     args = [
-        "--out",
-        str(tmp_path),
-        "--toy",
-        "--train-scenes",
-        "2",
-        "--dagger-scenes",
-        "1",
-        "--steps",
-        "6,3",
-        "--eval-every",
-        "3",
-        "--val-scenes",
-        "1",
-        "--val-episodes-per-scene",
-        "2",
-    ]
-    pool = tmp_path / "pool"
-    card = train(parse_args([*args, "--pool", str(pool)]))
+        "--out", str(out), "--toy", "--train-scenes", "2", "--dagger-rounds", "2", "--dagger-scenes", "1",
+        "--steps", "6,3,3", "--eval-every", "3", "--val-scenes", "1", "--val-episodes-per-scene", "2",
+        "--pool", str(out / "pool"),
+    ]  # fmt: skip
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(train_module, "rollout_learner", rollout_learner)
+        patch.setattr(Budget, "affords_round_after", affords_round_after)
+        card = train(parse_args(args))
+    return ToyRun(out, out / "pool", card, snapshot)
+
+
+@pytest.mark.slow
+def test_toy_training_run_writes_a_loadable_checkpoint_and_curves(toy_run):
+    card = toy_run.card
     assert [r["round"] for r in card["rounds"]] == [0, 1]
     assert card["rounds"][1]["samples"] > card["rounds"][0]["samples"]  # DAgger added labelled states
     assert card["data"]["teacher_kinematic_train"]["success_rate"] >= 0.8
     teacher = card["data"]["teacher"]
     assert teacher["carrot_m"] > 0 and 0 < teacher["longest_step_share"] < 1
-    assert all("heldout_loss" in point for point in card["curve"])
+    assert all("heldout_loss" in point for point in card["curve"][:-1])  # the last: round 2's skip
     assert card["rounds"][-1]["val_kinematic"]["episodes"] == 2
-    assert json.loads((tmp_path / CARD_NAME).read_text())["parameters"] == card["parameters"]
-    navigator = HFNavigator(tmp_path)
+    assert json.loads((toy_run.out / CARD_NAME).read_text())["parameters"] == card["parameters"]
+    navigator = HFNavigator(toy_run.out)
     frame = np.zeros((128, 128, 3), np.uint8)
     action = navigator.act(Observation((frame,), "go into the kitchen", 0.0))
     assert action.raw_text is not None
 
     # the run left its demonstrations and its DAgger round's records in the pool
-    files = sorted(p.name for p in pool.iterdir())
+    files = sorted(p.name for p in toy_run.pool.iterdir())
     assert [f.split("-", 1)[1] for f in files] == ["seed0-round0.npz", "seed0-round1.npz"]
     assert card["data"]["pooled_episodes"] == 0 and card["data"]["pool_files"] == []
 
-    # a second run goes on from this checkpoint: with no steps to make it writes the same weights back,
-    # unvalidated, and it would fit the first run's records with its own (less its held-out scene's)
-    go_on = ["--out", str(tmp_path / "more"), "--toy", "--init", str(tmp_path), "--seed", "1"]
+
+@pytest.mark.slow
+def test_a_run_goes_on_from_a_checkpoint_and_fits_the_pool(toy_run, tmp_path):
+    """With no steps to make it writes the same weights back, unvalidated, and it would fit the first
+    run's records with its own (less its held-out scene's)."""
+    card = toy_run.card
+    pool = shutil.copytree(toy_run.pool, tmp_path / "pool")
+    files = sorted(p.name for p in pool.iterdir())
+    go_on = ["--out", str(tmp_path / "more"), "--toy", "--init", str(toy_run.out), "--seed", "1"]
     more = train(
         parse_args([*go_on, "--dagger-rounds", "0", "--steps", "0", "--val-scenes", "1", "--pool", str(pool)])
     )
@@ -94,11 +119,11 @@ def test_toy_training_run_writes_a_loadable_checkpoint_and_curves(tmp_path, monk
     assert more["rounds"][0]["val_kinematic"] is None
     assert len(list(pool.iterdir())) == 3
     assert more["init"] == {
-        "checkpoint": str(tmp_path),
+        "checkpoint": str(toy_run.out),
         "steps_before": card["rounds"][-1]["step"],
-        "card": json.loads((tmp_path / CARD_NAME).read_text()),
+        "card": json.loads((toy_run.out / CARD_NAME).read_text()),
     }
-    before = load_file(tmp_path / "model.safetensors")
+    before = load_file(toy_run.out / "model.safetensors")
     after = load_file(tmp_path / "more" / "model.safetensors")
     assert before.keys() == after.keys() and all(torch.equal(before[k], after[k]) for k in before)
 
@@ -136,36 +161,32 @@ def test_the_roll_outs_still_to_come_are_set_aside_before_the_fit_gets_its_time(
     assert rollouts_left_s(in_process, 1, learner_s_per_wave=2.0) == pytest.approx(2.0 * 15)
 
 
+def test_a_dagger_round_fits_only_if_its_roll_outs_and_all_after_them_do():
+    cfg = TrainConfig(out=None, dagger_rounds=2, dagger_scenes=40, val_scenes=15, workers=15)
+    budget = Budget(end=1000.0, learner_s_per_wave=30.0)
+    # after round 0: round 1's DAgger (3 waves) and validation, round 2's DAgger and validation: 240 s
+    assert budget.affords_round_after(cfg, 0, now=760.0)
+    assert not budget.affords_round_after(cfg, 0, now=761.0)
+    assert Budget(end=math.inf, learner_s_per_wave=30.0).affords_round_after(cfg, 0, now=1e9)
+
+
 @pytest.mark.slow
-def test_a_dagger_round_that_no_longer_fits_is_skipped_and_the_card_says_so(tmp_path):
-    args = ["--out", str(tmp_path), "--toy", "--train-scenes", "2", "--dagger-scenes", "1", "--steps", "5,5"]
-    card = train(
-        parse_args(args + ["--val-scenes", "1", "--val-episodes-per-scene", "1", "--time-limit-s", "1"])
-    )
-    assert [r["round"] for r in card["rounds"]] == [0]
-    assert json.loads((tmp_path / CARD_NAME).read_text())["curve"][-1]["note"] == (
-        "DAgger rounds 1..1 skipped: no time left for them"
+def test_a_dagger_round_that_no_longer_fits_is_skipped_and_the_card_says_so(toy_run):
+    assert [r["round"] for r in toy_run.card["rounds"]] == [0, 1]
+    assert json.loads((toy_run.out / CARD_NAME).read_text())["curve"][-1]["note"] == (
+        "DAgger rounds 2..2 skipped: no time left for them"
     )
 
 
 @pytest.mark.slow
-def test_the_fitted_model_is_written_before_its_validation_roll_outs(tmp_path, monkeypatch):
+def test_the_fitted_model_is_written_before_its_validation_roll_outs(toy_run):
     """A run killed during validation (a caller's timeout) keeps the weights of the fit before it."""
-    monkeypatch.setenv("MUJOCO_GL", "egl")
-    import navsim.train.training as train_module
-
-    def killed(*args, **kwargs):
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(train_module, "rollout_learner", killed)
-    args = ["--out", str(tmp_path), "--toy", "--train-scenes", "2", "--dagger-rounds", "0", "--steps", "3"]
-    with pytest.raises(KeyboardInterrupt):
-        train(parse_args(args + ["--val-scenes", "1", "--val-episodes-per-scene", "1"]))
-    card = json.loads((tmp_path / CARD_NAME).read_text())
+    folder = toy_run.at_first_validation
+    card = json.loads((folder / CARD_NAME).read_text())
     assert card["rounds"] == [] and card["data"]["final_samples"] > 0
-    assert list(tmp_path.glob("*.safetensors"))
+    assert list(folder.glob("*.safetensors"))
     frame = np.zeros((128, 128, 3), np.uint8)
-    assert HFNavigator(tmp_path).act(Observation((frame,), "go into the kitchen", 0.0)).raw_text is not None
+    assert HFNavigator(folder).act(Observation((frame,), "go into the kitchen", 0.0)).raw_text is not None
 
 
 def test_a_pool_of_another_image_size_is_refused_before_any_roll_out(tmp_path, monkeypatch):
@@ -245,7 +266,7 @@ def test_the_model_learns_from_each_input_pathway(pathway, probe_records):
     cfg = TrainConfig(
         out="unused", size=TINY_SIZE, batch_size=32, lr=2e-3, warmup_steps=20, eval_every=1000, device="cpu"
     )
-    fit(model, data, data, cfg, 400, torch.Generator().manual_seed(0), [], math.inf, 0)
+    fit(model, data, data, cfg, steps=400, generator=torch.Generator().manual_seed(0), curve=[])
     accuracy = teacher_forced(model, data, "cpu", 256, len(data))["answer_accuracy"]
     assert accuracy > majority + 0.1, (accuracy, majority)
     if pathway == "current frame":  # answers that hang on the frames: taking them away must cost accuracy
@@ -257,7 +278,7 @@ def test_the_model_learns_from_each_input_pathway(pathway, probe_records):
 
 
 def test_a_fit_ends_with_the_weights_of_its_best_heldout_point(monkeypatch):
-    import navsim.train.training as train_module
+    import navsim.train.fitting as fitting_module
 
     rng = np.random.default_rng(0)
     size = TINY_SIZE.image_size_px
@@ -286,12 +307,15 @@ def test_a_fit_ends_with_the_weights_of_its_best_heldout_point(monkeypatch):
         snapshots.append({k: v.clone() for k, v in model.state_dict().items()})
         return {"loss": next(losses), "answer_accuracy": 0.0}
 
-    monkeypatch.setattr(train_module, "teacher_forced", scripted)
+    monkeypatch.setattr(fitting_module, "teacher_forced", scripted)
     cfg = TrainConfig(
         out="unused", size=TINY_SIZE, batch_size=4, lr=1e-2, warmup_steps=1, eval_every=5, device="cpu"
     )
     curve: list[dict] = []
-    assert fit(model, data, data, cfg, 20, torch.Generator().manual_seed(0), curve, math.inf, 100) == 120
+    result = fit(
+        model, data, data, cfg, steps=20, generator=torch.Generator().manual_seed(0), curve=curve, step0=100
+    )
+    assert result == FitResult(step=120, best_step=110)
     assert [p["step"] for p in curve if "heldout_loss" in p] == [105, 110, 115, 120]
     state = model.state_dict()
     assert all(torch.equal(state[k], snapshots[1][k]) for k in state)

@@ -27,13 +27,13 @@ if __name__ == "__main__":  # an entry point: the OpenGL backend, before mujoco 
 
 from navsim.train.collect import collect  # noqa: E402
 from navsim.train.dataset import TrainingSet, build_training_set  # noqa: E402
+from navsim.train.fitting import teacher_forced  # noqa: E402
 from navsim.train.training import (  # noqa: E402
     TrainConfig,
     kinematic_success,
     rollout_learner,
     scene_jobs,
     scene_range,
-    teacher_forced,
     train_episodes,
     validation_episodes,
 )

@@ -12,8 +12,8 @@ cut short by a device budget can be continued by the next (another --seed gives 
 `--pool` aggregates data across such runs, as DAgger means to: the records in the folder are fitted with
 this run's, and this run's are added to it.
 
-Each fit ends with the weights of its best held-out loss (the curve says which step gave them): on 23 k
-samples a fit overfitted after a third of its steps, held-out accuracy falling from 0.55 to 0.48.
+Each fit ends with the weights of its best held-out loss (navsim.train.fitting; the curve says which
+step gave them), and the time limit is shared out by navsim.train.budget.
 
 Reproducible from --seed: episodes, augmentation, initialisation and batch order are all seeded."""
 
@@ -26,7 +26,7 @@ import os
 import platform
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -35,9 +35,11 @@ import torch
 import transformers
 from transformers import LlavaProcessor
 
+from navsim.train.budget import Budget
 from navsim.train.collect import SceneJob, collect
-from navsim.train.dataset import IGNORE_INDEX, TrainingSet, build_training_set
+from navsim.train.dataset import TrainingSet, build_training_set
 from navsim.train.demos import EpisodeRecord
+from navsim.train.fitting import autocast, fit
 from navsim.train.record_store import SUFFIX, load_record_dir, save_records
 from scenes.builtin import EPISODES_PER_SCENE, split_episodes
 from scenes.dataset import load_dataset
@@ -56,19 +58,6 @@ from vla_bridge.reference.configuration import CARD_NAME, REFERENCE_SIZE
 from vla_bridge.reference.modeling import generate_texts, load_reference
 from vla_bridge.teacher import TeacherConfig, label_shares
 
-_WARM_STEPS = 10  # the first steps include CUDA start-up and autotuning; they are not timed
-#: the schedule is re-fitted to the time limit at these steps, from the mean step time since _WARM_STEPS:
-#: the first estimate is pessimistic (on the H100, 123 ms/step at step 40 against 62 ms over the run)
-_RETIME_STEPS = (40, 200, 1000)
-FIT_MARGIN = 0.1  # of the time left for fitting, kept back for checkpoint writes and estimate errors
-#: a learner roll-out's seconds per wave over a demonstration's, used until the first learner roll-out of
-#: the run has been timed. A wave is one scene per worker, its episodes in lock-step (collect): a roll-out
-#: costs its waves, not its episodes, so 10 scenes of 10 episodes cost about what 10 of 2 do. Measured on
-#: the H200 run: 27.8 s a validation wave against 12.9 s a demonstration wave (an untrained learner walks
-#: until the step limit, 91 queries an episode against the oracle's 17). Counted per episode, the estimate
-#: for a 45-scene DAgger round on 15 workers (H100) was 405 s against the 129 s it took, which would have
-#: skipped the round; per wave it was 162 s
-LEARNER_WAVE_COST = 2.2
 MAX_SHARD = "14MB"  # repository rule: shards under 15 MiB
 
 
@@ -143,165 +132,6 @@ def scene_jobs(
     return jobs
 
 
-# ---- optimisation -------------------------------------------------------------------------------------
-def _lr_factor(step: int, total: int, warmup: int) -> float:
-    if step < warmup:
-        return (step + 1) / warmup
-    return 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * (step - warmup) / max(1, total - warmup)))
-
-
-def _autocast(device: str):
-    return (
-        torch.autocast("cuda", dtype=torch.bfloat16)
-        if device.startswith("cuda")
-        else torch.autocast("cpu", enabled=False)
-    )
-
-
-@torch.no_grad()
-def teacher_forced(model, data: TrainingSet, device: str, batch_size: int, max_samples: int) -> dict:
-    """Loss and answer accuracy (every answer token right) with the true prompt, on held-out samples."""
-    model.eval()
-    losses, correct = [], 0
-    total = min(len(data), max_samples)
-    for start in range(0, total, batch_size):
-        rows = torch.arange(start, min(start + batch_size, total), device=device)
-        batch = data.batch(rows)
-        with _autocast(device):
-            out = model(**batch)
-        logits = out.logits[:, :-1].float()
-        target = batch["labels"][:, 1:]
-        mask = target != IGNORE_INDEX
-        right = (logits.argmax(-1) == target) | ~mask
-        correct += int(right.all(dim=1).sum())
-        losses.append(float(out.loss) * len(rows))
-    model.train()
-    return {"loss": sum(losses) / total, "answer_accuracy": correct / total}
-
-
-def fit_deadline(
-    now: float, end: float, steps: Sequence[int], round_index: int, rollouts_left_s: float = 0.0
-) -> float:
-    """When this round's optimisation must stop. Of the time left now (its data is collected), the
-    roll-outs still to come (this round's validation, later rounds' DAgger data and validation) are set
-    aside at their estimated cost, then a margin; the rest is shared by this round and the later ones in
-    proportion to their steps. Measured from now, not from the start: a slow collection must not leave the
-    fit no time at all (it did once, on a shared GPU machine), and the roll-outs must not be cut off by the
-    caller's timeout (a run on the H100 was, in its validation, before the checkpoint was written)."""
-    if not math.isfinite(end):
-        return math.inf
-    left_s = max(0.0, end - now - rollouts_left_s) * (1.0 - FIT_MARGIN)
-    return now + left_s * steps[round_index] / sum(steps[round_index:])
-
-
-def affordable_steps(asked: int, step: int, left_s: float, per_step_s: float) -> int:
-    """The round's step count that ends by the deadline at the measured rate: never above what was asked,
-    never at or below the step already reached (the loop then ends after one more step)."""
-    return max(step + 1, min(asked, step + int(left_s / per_step_s)))
-
-
-def waves(scenes: int, workers: int) -> int:
-    """How many rounds of one scene per worker a roll-out of `scenes` scenes takes (collect)."""
-    return math.ceil(scenes / max(1, workers))
-
-
-def rollouts_left_s(cfg: TrainConfig, round_index: int, learner_s_per_wave: float) -> float:
-    """Estimated seconds of the learner roll-outs after round `round_index`'s fit: its validation, and each
-    later round's DAgger scenes and validation."""
-    later = cfg.dagger_rounds - round_index
-    val_waves = waves(cfg.val_scenes, cfg.workers)
-    dagger_waves = waves(cfg.dagger_scenes, cfg.workers)
-    return learner_s_per_wave * (val_waves * (1 + later) + dagger_waves * later)
-
-
-def fit(
-    model,
-    data: TrainingSet,
-    heldout: TrainingSet,
-    cfg: TrainConfig,
-    steps: int,
-    generator: torch.Generator,
-    curve: list[dict],
-    deadline: float,
-    step0: int,
-) -> int:
-    """Optimise for `steps` steps (fewer if the deadline comes first) and end with the weights of the best
-    held-out loss among the curve's points; returns the step count reached."""
-    device = cfg.device
-    decay = [p for n, p in model.named_parameters() if p.ndim >= 2]
-    no_decay = [p for n, p in model.named_parameters() if p.ndim < 2]
-    optimiser = torch.optim.AdamW(
-        [{"params": decay, "weight_decay": cfg.weight_decay}, {"params": no_decay, "weight_decay": 0.0}],
-        lr=cfg.lr,
-        betas=(0.9, 0.98),
-    )
-    model.train()
-    start = warm = time.perf_counter()
-    best: tuple[float, int, dict] | None = None  # held-out loss, step, weights
-    evaluated = 0  # the last step with a held-out point
-
-    def evaluate(done: int, loss: torch.Tensor) -> None:
-        nonlocal best, evaluated
-        evaluated = done
-        heldout_metrics = teacher_forced(model, heldout, device, 256, cfg.heldout_samples)
-        point = {
-            "step": step0 + done,
-            "train_loss": loss.item(),
-            "seconds": time.perf_counter() - start,
-            **{f"heldout_{k}": v for k, v in heldout_metrics.items()},
-        }
-        curve.append(point)
-        print(json.dumps(point), flush=True)
-        if best is None or heldout_metrics["loss"] < best[0]:
-            weights = {k: v.detach().clone() for k, v in model.state_dict().items()}
-            best = (heldout_metrics["loss"], step0 + done, weights)
-
-    step, asked = 0, steps
-    loss = torch.tensor(math.nan)  # the last step's, for the curve
-    while step < steps:
-        if time.time() > deadline:  # the machine slowed down after the schedule was fitted
-            curve.append(
-                {"step": step0 + step, "note": f"stopped at the time limit, {steps - step} steps early"}
-            )
-            if step > evaluated:  # the weights that end the fit get their point
-                evaluate(step, loss)
-            steps = step
-            break
-        if step == _WARM_STEPS:
-            warm = time.perf_counter()
-        if step in _RETIME_STEPS and math.isfinite(deadline):
-            # fit the schedule to the time left, so that the learning rate still decays to its end
-            per_step_s = (time.perf_counter() - warm) / (step - _WARM_STEPS)
-            fitted = affordable_steps(asked, step, deadline - time.time(), per_step_s)
-            if fitted != steps:
-                curve.append(
-                    {
-                        "step": step0 + step,
-                        "note": f"steps set to {fitted} of the {asked} asked by the time limit "
-                        f"({per_step_s * 1000:.1f} ms/step)",
-                    }
-                )
-                steps = fitted
-        for group in optimiser.param_groups:
-            group["lr"] = cfg.lr * _lr_factor(step, steps, cfg.warmup_steps)
-        rows = torch.randint(0, len(data), (cfg.batch_size,), generator=generator).to(device)
-        batch = data.batch(rows)
-        with _autocast(device):
-            loss = model(**batch).loss
-        optimiser.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-        optimiser.step()
-        if (step + 1) % cfg.eval_every == 0 or step + 1 == steps:
-            evaluate(step + 1, loss)
-        step += 1
-    if best is not None and best[1] != step0 + steps:
-        model.load_state_dict(best[2])
-        note = f"weights of step {best[1]} restored (held-out loss {best[0]:.4f})"
-        curve.append({"step": step0 + steps, "note": note})
-    return step0 + steps
-
-
 # ---- roll-outs with the learner -----------------------------------------------------------------------
 def learner_fn(model, processor: LlavaProcessor, chunk: int = 256):
     def answer(queries):
@@ -309,7 +139,7 @@ def learner_fn(model, processor: LlavaProcessor, chunk: int = 256):
         texts: list[str] = []
         for start in range(0, len(queries), chunk):
             part = queries[start : start + chunk]
-            with _autocast(str(model.device)):
+            with autocast(str(model.device)):
                 texts += generate_texts(
                     model,
                     processor,
@@ -378,132 +208,192 @@ def steps_before(card: dict) -> int:
     return own + card.get("init", {}).get("steps_before", 0)
 
 
-def train(cfg: TrainConfig) -> dict:
-    init_card = None
-    if cfg.init is not None:
-        init_card = json.loads((cfg.init / CARD_NAME).read_text())
-        cfg = replace(cfg, size=ModelSize(**init_card["size"]))  # the checkpoint's size, not the default
-    if len(cfg.steps) < cfg.dagger_rounds + 1:
-        raise ValueError(
-            f"--steps gives {len(cfg.steps)} step counts; {cfg.dagger_rounds} DAgger rounds need "
-            f"{cfg.dagger_rounds + 1} (one for the demonstrations, one per round)"
-        )
+@dataclass
+class _Run:
+    """What a training run carries from round to round."""
+
+    cfg: TrainConfig
+    init_card: dict | None
+    started: float
+    budget: Budget
+    timings: dict[str, float]
+    generator: torch.Generator
+    model: object
+    processor: LlavaProcessor
+    demos: list[EpisodeRecord]  # the teacher's demonstrations (held-out scenes included)
+    heldout: TrainingSet  # the demonstrations of the held-out scenes, for the curves
+    pool: list[EpisodeRecord]  # what the fits see: demonstrations, DAgger records, earlier runs' records
+    pooled: int  # of the pool, episodes from earlier runs' --pool files
+    pool_files: list[str]
+    val_groups: list[list[Episode]]
+    curve: list[dict] = field(default_factory=list)
+    rounds: list[dict] = field(default_factory=list)
+    step: int = 0
+
+    def card(self, data: TrainingSet) -> dict:
+        sizes = {"episodes": len(self.pool), "pooled_episodes": self.pooled, "pool_files": self.pool_files}
+        return model_card(self, data, sizes)
+
+
+def _with_init(cfg: TrainConfig) -> tuple[TrainConfig, dict | None]:
+    """The configuration with an --init checkpoint's size (not the default), and that checkpoint's card."""
+    if cfg.init is None:
+        return cfg, None
+    init_card = json.loads((cfg.init / CARD_NAME).read_text())
+    return replace(cfg, size=ModelSize(**init_card["size"])), init_card
+
+
+def _start(cfg: TrainConfig, init_card: dict | None) -> _Run:
+    """The teacher's demonstrations, the model (fresh or --init's), the held-out scenes and the pool."""
     started = time.time()
-    end = started + cfg.time_limit_s
     pooled, pool_files = load_pool(cfg)  # before any roll-out: a bad pool file fails the run at once
     torch.manual_seed(cfg.seed)
     generator = torch.Generator().manual_seed(cfg.seed)
     timings: dict[str, float] = {}
-
     t = time.perf_counter()
     demo_groups = train_episodes(scene_range(cfg.train_scenes, cfg.dagger_scenes, 0), cfg.seed, cfg.workers)
     val_groups = validation_episodes(cfg.val_split, cfg.val_scenes, cfg.val_episodes_per_scene)
     timings["episodes_s"] = time.perf_counter() - t
-
     t = time.perf_counter()
-    records = collect(
-        scene_jobs(demo_groups, cfg.size.image_size_px, True, cfg.seed),
-        None,
-        cfg.workers if cfg.workers > 1 else 0,
-    )
+    records = collect(scene_jobs(demo_groups, cfg.size.image_size_px, True, cfg.seed), None, _processes(cfg))
     timings["demos_s"] = time.perf_counter() - t
     print(
         f"demos: {len(records)} episodes, {sum(len(r.labels) for r in records)} samples, "
         f"teacher kinematic {kinematic_success(records)} in {timings['demos_s']:.0f} s",
         flush=True,
     )
+    model, processor = _model(cfg, records)
+    heldout_scenes = _heldout_scenes(cfg, records)
+    heldout = build_training_set([r for r in records if r.scene_id in heldout_scenes], processor)
+    earlier = [r for r in pooled if r.scene_id not in heldout_scenes]
+    keep(cfg, records, started, 0)
+    return _Run(
+        cfg=cfg,
+        init_card=init_card,
+        started=started,
+        budget=Budget.start(cfg, started, timings["demos_s"], len(demo_groups)),
+        timings=timings,
+        generator=generator,
+        model=model,
+        processor=processor,
+        demos=records,
+        heldout=heldout.to(cfg.device),
+        pool=[r for r in records if r.scene_id not in heldout_scenes] + earlier,
+        pooled=len(earlier),
+        pool_files=pool_files,
+        val_groups=val_groups,
+    )
 
-    if cfg.init is None:
-        tokenizer = build_tokenizer(navila_corpus(sorted({r.instruction for r in records})))
-        processor = build_processor(tokenizer, cfg.size)
-        model = build_model(build_config(cfg.size, tokenizer), cfg.seed).to(cfg.device)
-    else:
-        model, processor = load_reference(cfg.init, device=cfg.device)
 
+def _processes(cfg: TrainConfig) -> int:
+    """Rendering processes for collect (0: in this one)."""
+    return cfg.workers if cfg.workers > 1 else 0
+
+
+def _model(cfg: TrainConfig, records: Sequence[EpisodeRecord]):
+    """A fresh model and processor (tokenizer from the demonstrations' instructions), or --init's."""
+    if cfg.init is not None:
+        return load_reference(cfg.init, device=cfg.device)
+    tokenizer = build_tokenizer(navila_corpus(sorted({r.instruction for r in records})))
+    processor = build_processor(tokenizer, cfg.size)
+    return build_model(build_config(cfg.size, tokenizer), cfg.seed).to(cfg.device), processor
+
+
+def _heldout_scenes(cfg: TrainConfig, records: Sequence[EpisodeRecord]) -> set[str]:
     by_scene = sorted({r.scene_id for r in records})
     if len(by_scene) < 2:
         raise ValueError("training needs at least 2 train scenes: one is held out for the loss curves")
-    heldout_scenes = set(
-        by_scene[: min(len(by_scene) - 1, max(1, int(len(by_scene) * cfg.heldout_fraction)))]
-    )
-    heldout = build_training_set([r for r in records if r.scene_id in heldout_scenes], processor).to(
-        cfg.device
-    )
-    earlier = [r for r in pooled if r.scene_id not in heldout_scenes]
-    keep(cfg, records, started, 0)
-    pool = [r for r in records if r.scene_id not in heldout_scenes] + earlier
+    return set(by_scene[: min(len(by_scene) - 1, max(1, int(len(by_scene) * cfg.heldout_fraction)))])
 
-    curve: list[dict] = []
-    rounds: list[dict] = []
-    step = 0
-    # wall seconds per wave of a learner roll-out; estimated from the demonstrations until measured
-    learner_s = LEARNER_WAVE_COST * timings["demos_s"] / waves(len(demo_groups), cfg.workers)
+
+def _dagger_data(run: _Run, round_index: int) -> None:
+    """Round `round_index`'s learner roll-outs on fresh train scenes, labelled by the teacher, pooled."""
+    cfg = run.cfg
+    beta = cfg.dagger_betas[min(round_index - 1, len(cfg.dagger_betas) - 1)]
+    groups = train_episodes(
+        scene_range(cfg.train_scenes, cfg.dagger_scenes, round_index), cfg.seed, cfg.workers
+    )
+    t = time.perf_counter()
+    new = rollout_learner(run.model, run.processor, groups, cfg, True, beta, cfg.seed + round_index)
+    run.timings[f"dagger{round_index}_rollouts_s"] = time.perf_counter() - t
+    run.budget.measured(run.timings[f"dagger{round_index}_rollouts_s"], len(groups), cfg.workers)
+    keep(cfg, new, run.started, round_index)
+    run.pool += new
+    print(
+        f"dagger round {round_index} (beta {beta}): {len(new)} episodes, "
+        f"{sum(len(r.labels) for r in new)} samples, {kinematic_success(new)}",
+        flush=True,
+    )
+
+
+def _validate(run: _Run, round_index: int) -> dict:
+    """Kinematic success of the learner alone on the validation episodes."""
+    cfg = run.cfg
+    t = time.perf_counter()
+    val = kinematic_success(
+        rollout_learner(run.model, run.processor, run.val_groups, cfg, False, 0.0, cfg.seed)
+    )
+    run.timings[f"val{round_index}_s"] = time.perf_counter() - t
+    run.budget.measured(run.timings[f"val{round_index}_s"], len(run.val_groups), cfg.workers)
+    return val
+
+
+def _round(run: _Run, round_index: int) -> dict:
+    """One round: its DAgger data (none for round 0), a fit on the pool, the checkpoint, its validation."""
+    cfg = run.cfg
+    if round_index > 0:
+        _dagger_data(run, round_index)
+    t = time.perf_counter()
+    data = build_training_set(run.pool, run.processor).to(cfg.device)
+    step_before = run.step
+    run.step = fit(
+        run.model,
+        data,
+        run.heldout,
+        cfg,
+        steps=cfg.steps[round_index],
+        generator=run.generator,
+        curve=run.curve,
+        deadline=run.budget.fit_deadline(cfg, round_index),
+        step0=run.step,
+    ).step
+    run.timings[f"fit{round_index}_s"] = time.perf_counter() - t
+    # written before the validation roll-outs too, so that a run killed during them keeps this fit
+    save_checkpoint(run.model, run.processor, run.card(data), cfg.out)
+    # no steps made: the weights are those the round began with, validated by their own run
+    val = None if run.step == step_before else _validate(run, round_index)
+    run.rounds.append(
+        {
+            "round": round_index,
+            "episodes": len(run.pool),
+            "samples": len(data),
+            "step": run.step,
+            "val_kinematic": val,
+        }
+    )
+    print(json.dumps(run.rounds[-1]), flush=True)
+    card = run.card(data)
+    write_card(card, cfg.out)  # the weights were written after the fit
+    return card
+
+
+def train(cfg: TrainConfig) -> dict:
+    """Demonstrations, then each DAgger round while the time limit affords it; the last model card."""
+    cfg, init_card = _with_init(cfg)
+    if len(cfg.steps) < cfg.dagger_rounds + 1:
+        raise ValueError(
+            f"--steps gives {len(cfg.steps)} step counts; {cfg.dagger_rounds} DAgger rounds need "
+            f"{cfg.dagger_rounds + 1} (one for the demonstrations, one per round)"
+        )
+    run = _start(cfg, init_card)
     for round_index in range(cfg.dagger_rounds + 1):
-        if round_index > 0:
-            beta = cfg.dagger_betas[min(round_index - 1, len(cfg.dagger_betas) - 1)]
-            scenes = scene_range(cfg.train_scenes, cfg.dagger_scenes, round_index)
-            groups = train_episodes(scenes, cfg.seed, cfg.workers)
-            t = time.perf_counter()
-            new = rollout_learner(model, processor, groups, cfg, True, beta, cfg.seed + round_index)
-            timings[f"dagger{round_index}_rollouts_s"] = time.perf_counter() - t
-            learner_s = timings[f"dagger{round_index}_rollouts_s"] / waves(len(groups), cfg.workers)
-            keep(cfg, new, started, round_index)
-            pool += new
-            print(
-                f"dagger round {round_index} (beta {beta}): {len(new)} episodes, "
-                f"{sum(len(r.labels) for r in new)} samples, {kinematic_success(new)}",
-                flush=True,
-            )
-        t = time.perf_counter()
-        data = build_training_set(pool, processor).to(cfg.device)
-        step_before = step
-        step = fit(
-            model,
-            data,
-            heldout,
-            cfg,
-            cfg.steps[round_index],
-            generator,
-            curve,
-            fit_deadline(
-                time.time(),
-                end,
-                cfg.steps[: cfg.dagger_rounds + 1],
-                round_index,
-                rollouts_left_s(cfg, round_index, learner_s),
-            ),
-            step,
-        )
-        timings[f"fit{round_index}_s"] = time.perf_counter() - t
-        # written before the validation roll-outs too, so that a run killed during them keeps this fit
-        sizes = {"episodes": len(pool), "pooled_episodes": len(earlier), "pool_files": pool_files}
-        card = model_card(cfg, model, rounds, curve, timings, started, records, data, sizes, init_card)
-        save_checkpoint(model, processor, card, cfg.out)
-        if step == step_before:  # the weights are those the round began with, validated by their own run
-            val = None
-        else:
-            t = time.perf_counter()
-            val = kinematic_success(rollout_learner(model, processor, val_groups, cfg, False, 0.0, cfg.seed))
-            timings[f"val{round_index}_s"] = time.perf_counter() - t
-            learner_s = timings[f"val{round_index}_s"] / waves(len(val_groups), cfg.workers)
-        rounds.append(
-            {
-                "round": round_index,
-                "episodes": len(pool),
-                "samples": len(data),
-                "step": step,
-                "val_kinematic": val,
-            }
-        )
-        print(json.dumps(rounds[-1]), flush=True)
-        card = model_card(cfg, model, rounds, curve, timings, started, records, data, sizes, init_card)
-        write_card(card, cfg.out)  # the weights were written after the fit
-        dagger_s = learner_s * waves(cfg.dagger_scenes, cfg.workers)
-        later_s = dagger_s + rollouts_left_s(cfg, round_index + 1, learner_s)
-        if round_index < cfg.dagger_rounds and time.time() + later_s > end:
+        card = _round(run, round_index)
+        if round_index < cfg.dagger_rounds and not run.budget.affords_round_after(cfg, round_index):
             skipped = f"{round_index + 1}..{cfg.dagger_rounds}"
-            curve.append({"step": step, "note": f"DAgger rounds {skipped} skipped: no time left for them"})
-            card["curve"] = curve
+            run.curve.append(
+                {"step": run.step, "note": f"DAgger rounds {skipped} skipped: no time left for them"}
+            )
+            card["curve"] = run.curve
             write_card(card, cfg.out)
             break
     return card
@@ -530,10 +420,10 @@ def keep(cfg: TrainConfig, records: Sequence[EpisodeRecord], started: float, rou
         save_records(records, cfg.pool / f"{stamp}-seed{cfg.seed}-round{round_index}{SUFFIX}")
 
 
-def model_card(
-    cfg, model, rounds, curve, timings, started, demo_records, data, sizes: dict, init_card: dict | None
-) -> dict:
-    params = sum(p.numel() for p in model.parameters())
+def model_card(run: _Run, data: TrainingSet, sizes: dict) -> dict:
+    """The checkpoint's card: size, configuration, data, rounds, curve, timings, device and versions."""
+    cfg, demo_records, init_card = run.cfg, run.demos, run.init_card
+    params = sum(p.numel() for p in run.model.parameters())
     last_scene = scene_range(cfg.train_scenes, cfg.dagger_scenes, cfg.dagger_rounds).stop - 1
     init = (
         {}
@@ -570,10 +460,10 @@ def model_card(
             "split": f"train apartments 0..{last_scene} "
             f"(scenes.build_train_split's recipe); kinematic validation on built-in {cfg.val_split}",
         },
-        "rounds": rounds,
-        "curve": curve,
-        "timings_s": timings,
-        "wall_time_s": time.time() - started,
+        "rounds": run.rounds,
+        "curve": run.curve,
+        "timings_s": run.timings,
+        "wall_time_s": time.time() - run.started,
         "device": torch.cuda.get_device_name(0)
         if cfg.device.startswith("cuda")
         else platform.processor() or "cpu",

@@ -129,3 +129,14 @@ def test_paired_difference_uses_only_shared_episodes():
     diff = m.paired_difference(treatment, baseline, seed=0)
     assert diff.n == 2 and diff.value == pytest.approx(0.5)
     assert diff.low <= diff.value <= diff.high
+
+
+def test_every_metric_the_report_shows_is_one_an_episode_has():
+    from navsim import report
+
+    derived = {"memory_mb"}  # the report's: the GPU peak, else the RSS peak
+    shown = {metric for _, metric, _, _ in report._COLUMNS} | {metric for _, metric, _ in report._DELTAS}
+    assert shown - derived <= set(m.METRIC_NAMES)
+    assert set(m.RATE_METRICS) | set(m.MEAN_METRICS) == set(m.METRIC_NAMES)
+    assert set(m.TIMING_METRICS) <= set(m.MEAN_METRICS)
+    assert m.SUCCESS_DISTANCE_M == 3.0  # the episodes' default goal radius

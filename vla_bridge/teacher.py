@@ -8,10 +8,10 @@ path's exact direction, which no frame shows. Measured on 200 train-split episod
 labels were 15-degree turns and 16% undid a turn just made. Aiming at a point a metre along the path,
 turning when it is more than 15 degrees off, cuts those shares to 10% and 2% and doubles that of the
 longest step (28% to 56%), every episode still reached (`python -m bench.teacher`; the collision check is
-`demos.safe_expert`'s, applied after it as after the oracle). A 20-degree tolerance would cut the small
-turns to 3%, but the walking robot then touches obstacles more: in the first 20 built-in episodes of
-val_unseen 5 against none at 15 degrees, of val_seen 7 against 3 (the oracle's: 3); 19 or 20 of each 20
-succeed (`navsim eval --navigator teacher --split S --episodes 20`).
+navsim.train.demos.safe_expert's, applied after it as after the oracle). A 20-degree tolerance would
+cut the small turns to 3%, but the walking robot then touches obstacles more: in the first 20 built-in
+episodes of val_unseen 5 against none at 15 degrees, of val_seen 7 against 3 (the oracle's: 3); 19 or 20
+of each 20 succeed (`navsim eval --navigator teacher --split S --episodes 20`).
 """
 
 from __future__ import annotations

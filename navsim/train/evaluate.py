@@ -42,6 +42,8 @@ from vla_bridge.reference import checkpoint_path  # noqa: E402
 from vla_bridge.reference.configuration import CARD_NAME  # noqa: E402
 from vla_bridge.reference.modeling import load_reference  # noqa: E402
 
+PROG = "python -m navsim.train.evaluate"  # the entry point, as the help shows it
+
 
 def frame_ablation(model, data: TrainingSet, device: str, max_samples: int, seed: int = 0) -> dict:
     """Teacher-forced loss and answer accuracy with the true frames, all-black frames, and the frames of
@@ -67,7 +69,9 @@ def unseen_train_scenes(card: dict, count: int) -> range:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--checkpoint", type=Path, default=checkpoint_path())
     p.add_argument("--split", default="val_unseen")
     p.add_argument("--scenes", type=int, default=20)

@@ -38,6 +38,8 @@ from vla_bridge.reference import checkpoint_path  # noqa: E402
 from vla_bridge.reference.configuration import CARD_NAME  # noqa: E402
 from vla_bridge.reference.modeling import load_reference  # noqa: E402
 
+PROG = "python -m navsim.train.probe"  # the entry point, as the help shows it
+
 BLOCKED_M = FORWARD_AMOUNTS_CM[0] / 100  # blocked: the shortest forward step would bump
 FREE_PROBE_STEP_M = 0.05
 FREE_PROBE_MAX_M = 1.5
@@ -135,7 +137,9 @@ def _concat(views: list[Views]) -> Views:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--checkpoint", type=Path, default=checkpoint_path())
     p.add_argument("--scenes", type=int, default=16, help="unseen train apartments; the last fifth: test")
     p.add_argument("--views", type=int, default=300, help="per apartment")

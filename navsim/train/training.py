@@ -58,6 +58,8 @@ from vla_bridge.reference.configuration import CARD_NAME, REFERENCE_SIZE
 from vla_bridge.reference.modeling import generate_texts, load_reference
 from vla_bridge.teacher import TeacherConfig, label_shares
 
+PROG = "python -m navsim.train"  # the entry point, as the help shows it
+
 MAX_SHARD = "14MB"  # repository rule: shards under 15 MiB
 
 
@@ -173,6 +175,7 @@ def kinematic_success(records: Sequence[EpisodeRecord]) -> dict:
 def rollout_learner(
     model, processor, groups: Sequence[list[Episode]], cfg: TrainConfig, augment: bool, beta: float, seed: int
 ) -> list[EpisodeRecord]:
+
     answer, instruction_of = learner_fn(model, processor)
     index = 0
     for episodes in groups:
@@ -473,7 +476,9 @@ def model_card(run: _Run, data: TrainingSet, sizes: dict) -> dict:
 
 
 def parse_args(argv: Sequence[str] | None = None) -> TrainConfig:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--toy", action="store_true", help="a tiny model on a few scenes (CPU tests)")
     p.add_argument("--seed", type=int)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from navsim.episode import LoopConfig
 from navsim.recorder import MODES, RerunMode
-from navsim.runner import EvalSpec
+from navsim.runner import EvalSpec, eval_spec
 from navsim.sources import BUILTIN, DatasetSpec
 from scenes.errors import InputError
 from scenes.frames import UP_AXES
@@ -76,19 +76,23 @@ def _eval(args) -> int:
     from navsim.runner import run_eval
 
     try:
-        spec = EvalSpec(
+        spec = eval_spec(
             navigator=args.navigator,
-            variants=tuple(v.strip() for v in args.variants.split(",") if v.strip()),
-            dataset=_dataset_spec(args),
+            variants=args.variants,
+            dataset=args.dataset,
+            split=args.split,
+            scenes_dir=args.scenes_dir,
+            convention=args.convention,
+            up_axis=args.up_axis,
             episodes=args.episodes,
-            episode_ids=tuple(args.episode_ids.split(",")) if args.episode_ids else (),
+            episode_ids=args.episode_ids,
             workers=args.workers,
             backend=args.backend,
             ray_address=args.address,
             rerun=args.rerun,
             seed=args.seed,
             out=args.out,
-            loop=LoopConfig(max_steps=args.max_steps),
+            max_steps=args.max_steps,
             frame_size_px=_frame_size_px(args.frame_size_px, args.navigator),
             hfov_deg=args.hfov_deg,
         )
@@ -253,13 +257,13 @@ def _main_job(args) -> int:
         ("oracle", ("dense",)),
         ("forward", ("dense",)),
     ):
-        spec = EvalSpec(
+        spec = eval_spec(
             navigator=navigator,
-            dataset=DatasetSpec(BUILTIN, "val_unseen"),
+            variants=variants,
+            split="val_unseen",
             episodes=args.episodes,
             workers=args.workers,
             rerun=args.rerun,
-            variants=variants,
             out=str(out / navigator),
         )
         print(f"== {navigator} {', '.join(variants)}: {args.episodes} episodes of val_unseen -> {spec.out}")

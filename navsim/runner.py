@@ -17,21 +17,23 @@ import sys
 import time
 import traceback
 import zlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from locomotion.config import HEAD_CAM_HFOV_DEG
+from locomotion.gl import gl_env
 from navsim import metrics
 from navsim.episode import LoopConfig
 from navsim.preflight import check_start
 from navsim.recorder import RerunMode
 from navsim.results import STATUS_ERROR, STATUS_OK, RunStore, episode_key, run_lock, split_by_status
-from navsim.sources import DatasetSpec, load_episodes
+from navsim.sources import BUILTIN, DatasetSpec, load_episodes
 from navsim.trace import EpisodeResult
 from navsim.variants import DENSE, VARIANTS_DIR, is_dense, load_navigator, prepare_variants
+from navsim.world import FRAME_SIZE_PX
 
 BACKENDS = ("local", "ray")
 #: BLAS/OpenMP thread pools of a worker: one each, the workers are the parallelism
@@ -71,7 +73,7 @@ class EvalSpec:
     seed: int = 0
     out: str = "runs/latest"
     loop: LoopConfig = field(default_factory=LoopConfig)
-    frame_size_px: int = 128
+    frame_size_px: int = FRAME_SIZE_PX
     hfov_deg: float = HEAD_CAM_HFOV_DEG
 
     def __post_init__(self):
@@ -102,6 +104,37 @@ class EvalSpec:
             del body["hfov_deg"]
         body["dataset"] = self.dataset.identity()
         return body
+
+
+def eval_spec(
+    *,
+    navigator: str,
+    variants: str | Sequence[str] = DENSE,
+    dataset: str = BUILTIN,
+    split: str = "val_unseen",
+    scenes_dir: str | None = None,
+    convention: str | None = None,
+    up_axis: str | None = None,
+    episode_ids: str | Sequence[str] | None = (),
+    max_steps: int | None = None,
+    **run,
+) -> EvalSpec:
+    """The one way a request (the command line's flags, an HTTP body, the main job) becomes an EvalSpec:
+    variants and episode ids as a comma-separated string or a sequence, the dataset and the loop built
+    here; `run` takes EvalSpec's other fields (episodes, workers, backend, ray_address, rerun, seed, out,
+    frame_size_px, hfov_deg)."""
+    if isinstance(variants, str):
+        variants = [v.strip() for v in variants.split(",") if v.strip()]
+    if isinstance(episode_ids, str):
+        episode_ids = episode_ids.split(",") if episode_ids else ()
+    return EvalSpec(
+        navigator=navigator.strip(),
+        variants=tuple(variants),
+        dataset=DatasetSpec(dataset, split, scenes_dir, convention, up_axis),
+        episode_ids=tuple(episode_ids or ()),
+        loop=LoopConfig() if max_steps is None else LoopConfig(max_steps=max_steps),
+        **run,
+    )
 
 
 @dataclass(frozen=True)
@@ -337,7 +370,9 @@ def _run_ray(tasks: list[EpisodeTask], address: str | None, workers: int, should
         raise RuntimeError("--backend ray needs the ray extra: pip install 'legnav-bench[ray]'") from exc
     started = not ray.is_initialized()
     if started:
-        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+        # a cluster's workers do not inherit this process's environment: hand them its OpenGL choice
+        env = {"env_vars": gl_env()}
+        ray.init(address=address, include_dashboard=False, log_to_driver=False, runtime_env=env)
     try:
         remote = ray.remote(num_cpus=1)(evaluate_task)
         pending = iter(tasks)

@@ -39,6 +39,8 @@ from navsim.trace import CollisionEvent, FallEvent
 from scenes.episode import Episode
 
 FRAME_SIZE_PX = 128
+#: simulated seconds the robot stands on the spot before an episode starts (not counted)
+SETTLE_S = 1.0
 #: a pair back in contact within this time is the same collision (a trotting leg brushing a wall
 #: touches and lifts off every stride; without it one scrape would count as dozens of collisions)
 CONTACT_GAP_S = 0.1
@@ -72,7 +74,7 @@ class World:
         self,
         scene,
         episode: Episode,
-        settle_s: float = 1.0,
+        settle_s: float = SETTLE_S,
         frame_size_px: int = FRAME_SIZE_PX,
         hfov_deg: float = HEAD_CAM_HFOV_DEG,
     ):

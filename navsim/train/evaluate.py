@@ -5,8 +5,8 @@ real numbers come from the evaluation engine (`navsim`) with the learned control
 teacher demonstrations in train-split scenes the checkpoint never saw, with the true frames, black ones,
 and frames of other samples.
 
-    python -m vla_bridge.reference.evaluate [--checkpoint DIR] [--split val_unseen] [--scenes 20]
-    python -m vla_bridge.reference.evaluate --frames-ablation [--scenes 6]
+    python -m navsim.train.evaluate [--checkpoint DIR] [--split val_unseen] [--scenes 20]
+    python -m navsim.train.evaluate --frames-ablation [--scenes 6]
 """
 
 from __future__ import annotations
@@ -20,22 +20,29 @@ from pathlib import Path
 
 import torch
 
-from vla_bridge.llava_builder import ModelSize
-from vla_bridge.reference import checkpoint_path
-from vla_bridge.reference.collect import collect
-from vla_bridge.reference.dataset import TrainingSet, build_training_set
-from vla_bridge.reference.inference import load_reference
-from vla_bridge.reference.train import (
-    CARD_NAME,
+from locomotion.gl import configure_gl
+
+if __name__ == "__main__":  # an entry point: the OpenGL backend, before mujoco is imported
+    configure_gl()
+
+from navsim.train.collect import collect  # noqa: E402
+from navsim.train.dataset import TrainingSet, build_training_set  # noqa: E402
+from navsim.train.fitting import teacher_forced  # noqa: E402
+from navsim.train.training import (  # noqa: E402
     TrainConfig,
     kinematic_success,
     rollout_learner,
     scene_jobs,
     scene_range,
-    teacher_forced,
     train_episodes,
     validation_episodes,
 )
+from vla_bridge.llava_builder import ModelSize  # noqa: E402
+from vla_bridge.reference import checkpoint_path  # noqa: E402
+from vla_bridge.reference.configuration import CARD_NAME  # noqa: E402
+from vla_bridge.reference.modeling import load_reference  # noqa: E402
+
+PROG = "python -m navsim.train.evaluate"  # the entry point, as the help shows it
 
 
 def frame_ablation(model, data: TrainingSet, device: str, max_samples: int, seed: int = 0) -> dict:
@@ -62,7 +69,9 @@ def unseen_train_scenes(card: dict, count: int) -> range:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--checkpoint", type=Path, default=checkpoint_path())
     p.add_argument("--split", default="val_unseen")
     p.add_argument("--scenes", type=int, default=20)

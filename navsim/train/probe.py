@@ -7,7 +7,7 @@ feature is trained, with the tower, to tell "blocked within the shortest step" (
 bump at once) from free, on some apartments, and scored on others (balanced accuracy, as blocked views are
 few).
 
-    python -m vla_bridge.reference.probe [--checkpoint DIR] [--scenes 16] [--views 300] [--steps 800]
+    python -m navsim.train.probe [--checkpoint DIR] [--scenes 16] [--views 300] [--steps 800]
 """
 
 from __future__ import annotations
@@ -21,16 +21,24 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from scenes.builtin import builtin_scene
-from scenes.navgrid import NavGrid
-from vla_bridge.actions import FORWARD_AMOUNTS_CM
-from vla_bridge.reference import checkpoint_path
-from vla_bridge.reference.camera import HeadCamera
-from vla_bridge.reference.dataset import pixel_values
-from vla_bridge.reference.evaluate import unseen_train_scenes
-from vla_bridge.reference.inference import load_reference
-from vla_bridge.reference.kinematic import Footprint, Pose2D
-from vla_bridge.reference.train import CARD_NAME, train_episodes
+from locomotion.gl import configure_gl
+
+if __name__ == "__main__":  # an entry point: the OpenGL backend, before mujoco is imported
+    configure_gl()
+
+from navsim.train.camera import HeadCamera  # noqa: E402
+from navsim.train.dataset import pixel_values  # noqa: E402
+from navsim.train.evaluate import unseen_train_scenes  # noqa: E402
+from navsim.train.kinematic import Footprint, Pose2D  # noqa: E402
+from navsim.train.training import train_episodes  # noqa: E402
+from scenes.builtin import builtin_scene  # noqa: E402
+from scenes.navgrid import NavGrid  # noqa: E402
+from vla_bridge.actions import FORWARD_AMOUNTS_CM  # noqa: E402
+from vla_bridge.reference import checkpoint_path  # noqa: E402
+from vla_bridge.reference.configuration import CARD_NAME  # noqa: E402
+from vla_bridge.reference.modeling import load_reference  # noqa: E402
+
+PROG = "python -m navsim.train.probe"  # the entry point, as the help shows it
 
 BLOCKED_M = FORWARD_AMOUNTS_CM[0] / 100  # blocked: the shortest forward step would bump
 FREE_PROBE_STEP_M = 0.05
@@ -129,7 +137,9 @@ def _concat(views: list[Views]) -> Views:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--checkpoint", type=Path, default=checkpoint_path())
     p.add_argument("--scenes", type=int, default=16, help="unseen train apartments; the last fifth: test")
     p.add_argument("--views", type=int, default=300, help="per apartment")

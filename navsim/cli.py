@@ -61,6 +61,7 @@ def _eval(args) -> int:
         seed=args.seed,
         out=args.out,
         loop=LoopConfig(max_steps=args.max_steps),
+        navigator_server=args.navigator_server,
     )
     summary = run_eval(spec, progress=_progress_printer())
     files = write_report([args.out])
@@ -238,12 +239,25 @@ def _study(args) -> int:
         str(args.workers),
         "--out",
         args.out,
+        "--navigator-server",
+        args.navigator_server,
         "--rerun",
         *args.rerun.split(),
     ]
     if episodes is not None:
         argv += ["--episodes", str(episodes)]
     return main(argv)
+
+
+def _add_navigator_server(parser: argparse.ArgumentParser) -> None:
+    from navsim.navigator_server import OFF, SERVER_MODES
+
+    parser.add_argument(
+        "--navigator-server",
+        choices=SERVER_MODES,
+        default=OFF,
+        help="one navigator process per variant, batching all workers' queries (auto: on the GPU if any)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -276,6 +290,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--max-steps", type=int, default=LoopConfig().max_steps, help="control steps per episode")
     ev.add_argument("--out", required=True)
+    _add_navigator_server(ev)
     ev.set_defaults(func=_eval)
 
     rp = sub.add_parser("report", help="tables and plots of one or more run folders")
@@ -328,6 +343,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--workers", type=int, default=2)
     st.add_argument("--rerun", nargs="+", default=["save"], metavar="MODE")
     st.add_argument("--out", default="runs/study")
+    _add_navigator_server(st)
     st.set_defaults(func=_study)
 
     mj = sub.add_parser(

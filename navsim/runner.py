@@ -18,12 +18,14 @@ import time
 import traceback
 import zlib
 from collections.abc import Callable, Iterator
+from contextlib import closing
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from navsim import metrics
+from navsim import navigator_server as served
 from navsim.episode import LoopConfig
 from navsim.recorder import RerunMode
 from navsim.results import STATUS_ERROR, STATUS_OK, RunStore, episode_key, split_by_status
@@ -55,6 +57,7 @@ class EvalSpec:
     out: str = "runs/latest"
     loop: LoopConfig = field(default_factory=LoopConfig)
     frame_size_px: int = 128
+    navigator_server: str = served.OFF  # or auto | cpu | cuda: one navigator process per variant
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
@@ -68,6 +71,7 @@ class EvalSpec:
         if self.episodes is not None and self.episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
         RerunMode.parse(self.rerun)
+        served.check_server_mode(self.navigator_server, self.navigator, self.backend)
         for variant in self.variants:
             is_dense(variant)  # a bad variant spec fails here, naming its bad part, before any episode runs
 
@@ -75,7 +79,7 @@ class EvalSpec:
         """The configuration stored in run.json and compared on resume: where and how fast it runs
         (workers, backend, rerun sink, output folder) does not change the results, so it is left out."""
         body = asdict(self)
-        for key in ("workers", "backend", "ray_address", "rerun", "out"):
+        for key in ("workers", "backend", "ray_address", "rerun", "out", "navigator_server"):
             body.pop(key)
         return body
 
@@ -96,6 +100,7 @@ class EpisodeTask:
     recording_path: str | None
     recording_id: str
     weights_path: str | None = None  # a compressed variant's cached weights (None: dense)
+    navigator_url: str | None = None  # the run's navigator server for this variant, if it has one
 
 
 @dataclass(frozen=True)
@@ -151,6 +156,8 @@ def _cached(key, build):
 def _navigator(task: EpisodeTask):
     """The worker holds one navigator at a time: another variant's model left resident would count in this
     episode's measured peak memory (tasks come variant by variant, so each worker loads each variant once)."""
+    if task.navigator_url is not None:
+        return _cached(("served", task.navigator_url), lambda: served.served_navigator(task.navigator_url))
     key = ("navigator", task.navigator, task.weights_path)
     stale = [k for k in _worker_cache if k[0] == "navigator" and k != key]
     for k in stale:
@@ -326,6 +333,34 @@ def _run_ray(tasks: list[EpisodeTask], address: str | None, workers: int, should
             ray.shutdown()
 
 
+def _stream(spec: EvalSpec, tasks: list[EpisodeTask], should_stop) -> Iterator[dict]:
+    if spec.navigator_server != served.OFF:
+        base = served.ServerConfig(
+            navigator=spec.navigator,
+            variant="",
+            cache_dir=str(Path(spec.out) / VARIANTS_DIR),
+            frame_size_px=spec.frame_size_px,
+            device=spec.navigator_server,
+            max_batch=spec.workers,
+        )
+        return served.run_with_servers(
+            tasks,
+            base=base,
+            run_dir=Path(spec.out),
+            run_group=lambda group: _run_backend(spec, group, should_stop),
+            should_stop=should_stop,
+        )
+    return _run_backend(spec, tasks, should_stop)
+
+
+def _run_backend(spec: EvalSpec, tasks: list[EpisodeTask], should_stop) -> Iterator[dict]:
+    if spec.backend == "ray":
+        return _run_ray(tasks, spec.ray_address, spec.workers, should_stop)
+    if spec.workers == 1:
+        return _run_inline(tasks, should_stop)
+    return _run_local(tasks, spec.workers, should_stop)
+
+
 def summarize(records: list[dict], variants: tuple[str, ...], seed: int) -> dict[str, dict]:
     """Run-level metrics per variant from the folder's records (errors counted apart)."""
     out = {}
@@ -345,34 +380,32 @@ def run_eval(
     started = time.perf_counter()
     store = RunStore(spec.out)
     store.open(spec.identity(), seeds={"run": spec.seed})
-    weights = prepare_variants(
-        spec.navigator, spec.variants, Path(spec.out) / VARIANTS_DIR, spec.frame_size_px
-    )
+    if spec.navigator_server == served.OFF:
+        weights = prepare_variants(
+            spec.navigator, spec.variants, Path(spec.out) / VARIANTS_DIR, spec.frame_size_px
+        )
+    else:  # each variant's server builds it
+        weights = dict.fromkeys(spec.variants)
     tasks, skipped = _tasks(spec, store, weights)
-    if spec.backend == "ray":
-        stream = _run_ray(tasks, spec.ray_address, spec.workers, should_stop)
-    elif spec.workers == 1:
-        stream = _run_inline(tasks, should_stop)
-    else:
-        stream = _run_local(tasks, spec.workers, should_stop)
     successes = finished_ok = done = 0
-    for record in stream:
-        store.append(record)
-        done += 1
-        if record["status"] == STATUS_OK:
-            finished_ok += 1
-            successes += bool(record["result"]["metrics"]["success"])
-        if progress is not None:
-            progress(
-                Progress(
-                    done=done,
-                    total=len(tasks),
-                    key=record["key"],
-                    status=record["status"],
-                    success_rate=successes / finished_ok if finished_ok else float("nan"),
-                    elapsed_s=time.perf_counter() - started,
+    with closing(_stream(spec, tasks, should_stop)) as stream:  # closed on error: servers stop with it
+        for record in stream:
+            store.append(record)
+            done += 1
+            if record["status"] == STATUS_OK:
+                finished_ok += 1
+                successes += bool(record["result"]["metrics"]["success"])
+            if progress is not None:
+                progress(
+                    Progress(
+                        done=done,
+                        total=len(tasks),
+                        key=record["key"],
+                        status=record["status"],
+                        success_rate=successes / finished_ok if finished_ok else float("nan"),
+                        elapsed_s=time.perf_counter() - started,
+                    )
                 )
-            )
     records = store.records()
     summary = RunSummary(
         out=str(spec.out),

@@ -76,15 +76,32 @@ def _model_of(navigator, spec: str):
     return model, encode
 
 
+class _Calibration:
+    """The calibration batches, collected on first use and kept: a run whose variants need no statistics
+    (magnitude pruning, plain SVD) renders no calibration views at all."""
+
+    def __init__(self, frame_size_px: int):
+        self.frame_size_px = frame_size_px
+        self._batches: list | None = None
+        self.encode = None  # set to the model being compressed before it iterates
+
+    def __iter__(self):
+        if self._batches is None:
+            views = calibration_observations(CALIBRATION_EPISODES, self.frame_size_px)
+            self._batches = [self.encode(o) for o in views]
+        return iter(self._batches)
+
+
 def prepare_variants(
-    navigator_spec: str, variants: tuple[str, ...], cache_dir: Path, frame_size_px: int
+    navigator_spec: str, variants: tuple[str, ...], cache_dir: Path, frame_size_px: int, **options
 ) -> dict[str, str | None]:
-    """variant -> path of its cached weights (None for dense). Builds the missing ones."""
+    """variant -> path of its cached weights (None for dense). Builds the missing ones; `options` go to
+    the navigator (``device="cuda"``)."""
     from vla_bridge import make_navigator
     from vla_bridge.compress import compress_, save_variant
 
     paths: dict[str, str | None] = {}
-    batches = None
+    calibration = _Calibration(frame_size_px)
     for variant in variants:
         if is_dense(variant):
             paths[variant] = None
@@ -94,12 +111,11 @@ def prepare_variants(
         if path.exists():
             log.info("variant %s: cached at %s", variant, path)
             continue
-        navigator = make_navigator(navigator_spec)  # compress_ works in place: a fresh model per variant
+        navigator = make_navigator(navigator_spec, **options)  # compress_ works in place: a fresh model
         try:
             model, encode = _model_of(navigator, navigator_spec)
-            if batches is None:
-                batches = [encode(o) for o in calibration_observations(CALIBRATION_EPISODES, frame_size_px)]
-            report = compress_(model, variant, calibration=batches)
+            calibration.encode = encode  # the open model's; batches once encoded are kept
+            report = compress_(model, variant, calibration=calibration)
             cache_dir.mkdir(parents=True, exist_ok=True)
             save_variant(model, path, report)
             log.info("variant %s: built and cached at %s", variant, path)
@@ -108,11 +124,11 @@ def prepare_variants(
     return paths
 
 
-def load_navigator(navigator_spec: str, weights_path: str | None):
+def load_navigator(navigator_spec: str, weights_path: str | None, **options):
     """The navigator of a worker: the dense model, with a variant's cached weights installed if given."""
     from vla_bridge import make_navigator
 
-    navigator = make_navigator(navigator_spec)
+    navigator = make_navigator(navigator_spec, **options)
     if weights_path is not None:
         from vla_bridge.compress import load_variant
 

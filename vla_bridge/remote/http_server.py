@@ -84,6 +84,7 @@ class Batcher:
         self._queue: asyncio.Queue | None = None
         self._task: asyncio.Task | None = None
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="navigator")
+        self.queries = self.batches = 0  # answered through act_batch: how well concurrent callers batch
 
     async def start(self) -> None:
         self._queue = asyncio.Queue()
@@ -129,6 +130,7 @@ class Batcher:
                     if not future.done():
                         future.set_exception(exc)
                 continue
+            self.queries, self.batches = self.queries + len(batch), self.batches + 1
             for (_, future), action in zip(batch, actions, strict=True):
                 if not future.done():
                     future.set_result((action, len(batch)))
@@ -179,7 +181,13 @@ def build_app(navigator: Navigator, token: str | None = None, limits: ServerLimi
 
     @app.get("/health")
     async def health() -> dict:
-        return {"status": "ok", "navigator": type(navigator).__name__, "frames": NUM_FRAMES}
+        return {
+            "status": "ok",
+            "navigator": type(navigator).__name__,
+            "frames": NUM_FRAMES,
+            "queries": batcher.queries,
+            "batches": batcher.batches,
+        }
 
     @app.post("/act")
     async def act(request: Request):

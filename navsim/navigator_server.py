@@ -1,0 +1,213 @@
+"""One navigator process per variant, shared by all simulation workers of a batch run.
+
+With ``navigator_server`` other than ``off``, the runner starts, for each variant in turn, a process that
+builds the variant (compressed once, cached in the run folder as without a server) and serves it with
+`vla_bridge.remote.http_server` on loopback, where concurrent queries of the workers are answered in one
+``act_batch``. Workers get an HTTP navigator (lossless PNG frames, so the model sees what it would see
+in-process). The process is stopped with the variant's episodes, on error and Ctrl-C too; if the run is
+killed outright it sees its stdin close and exits, so it never outlives the run.
+
+    python -m navsim.navigator_server CONFIG_JSON   (started by the runner; prints {"port": N} when ready)
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import json
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+SERVER_MODES = ("off", "auto", "cpu", "cuda")
+OFF = "off"
+LOGS_DIR = "navigator_servers"
+#: navigators that read the simulator's privileged state or already are a remote server
+_UNSERVABLE = ("oracle", "teacher")
+_REMOTE = ("http://", "https://", "navila-tcp://")
+#: a query may wait for a batch of every worker's queries ahead of it (a large model on a CPU is slow)
+READ_TIMEOUT_S = 600.0
+_STOP_GRACE_S = 10.0
+_LOG_TAIL_CHARS = 2000
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    """What one variant's navigator process needs; JSON on its command line."""
+
+    navigator: str
+    variant: str
+    cache_dir: str  # the run folder's variants cache
+    frame_size_px: int
+    device: str  # auto | cpu | cuda
+    max_batch: int
+
+
+def check_server_mode(mode: str, navigator: str, backend: str) -> None:
+    """ValueError, naming the problem, for a server mode that cannot work with this run."""
+    if mode not in SERVER_MODES:
+        raise ValueError(f"navigator_server must be one of {', '.join(SERVER_MODES)}, got {mode!r}")
+    if mode == OFF:
+        return
+    if backend != "local":
+        raise ValueError(
+            f"navigator_server {mode!r} serves on loopback, so it needs backend local, not {backend!r}"
+        )
+    spec = navigator.strip()
+    if spec in _UNSERVABLE:
+        raise ValueError(
+            f"navigator {spec!r} reads privileged state: it cannot be served (navigator_server off)"
+        )
+    if spec.startswith(_REMOTE):
+        raise ValueError(f"navigator {spec!r} is already a server: use navigator_server off")
+
+
+def _resolve_device(device: str, navigator: str) -> dict:
+    """The navigator's device option: only model navigators (hf:PATH, reference) take one."""
+    if not (navigator.startswith("hf:") or navigator == "reference"):
+        return {}
+    if device == "auto":
+        import torch
+
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    return {"device": device}
+
+
+def _serve(config: ServerConfig) -> None:
+    """Build the variant as a worker would (cached weights installed on the dense model), serve it on
+    loopback, print the port, and serve until stdin closes."""
+    from navsim.variants import load_navigator, prepare_variants
+    from vla_bridge.remote.http_server import BackgroundHTTPServer, ServerLimits
+
+    options = _resolve_device(config.device, config.navigator)
+    weights = prepare_variants(
+        config.navigator, (config.variant,), Path(config.cache_dir), config.frame_size_px, **options
+    )
+    navigator = load_navigator(config.navigator, weights[config.variant], **options)
+    try:
+        if navigator.needs_privileged:
+            raise ValueError(f"navigator {config.navigator!r} needs privileged state: it cannot be served")
+        limits = ServerLimits(max_batch=config.max_batch)
+        with BackgroundHTTPServer(navigator, limits=limits) as server:
+            print(json.dumps({"port": server.port}), flush=True)
+            sys.stdin.read()  # returns when the runner closes the pipe or dies
+    finally:
+        navigator.close()
+
+
+class NavigatorServer:
+    """The process serving one variant; a context manager that stops it however the block ends."""
+
+    def __init__(self, config: ServerConfig, log_path: Path):
+        self.config = config
+        self.log_path = log_path
+        self.url: str | None = None
+        self.startup_s = 0.0
+        self._process: subprocess.Popen | None = None
+
+    def __enter__(self) -> NavigatorServer:
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        started = time.perf_counter()
+        with open(self.log_path, "ab") as log:
+            self._process = subprocess.Popen(
+                [sys.executable, "-m", "navsim.navigator_server", json.dumps(asdict(self.config))],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                stderr=log,
+                text=True,
+            )
+        try:
+            line = self._process.stdout.readline()  # EOF if it fails while building
+            if not line:
+                raise RuntimeError(
+                    f"navigator server for variant {self.config.variant!r} exited with code "
+                    f"{self._process.wait()} before serving; {self.log_path} ends:\n{self._log_tail()}"
+                )
+            self.url = f"http://127.0.0.1:{json.loads(line)['port']}"
+        except BaseException:
+            self.stop()
+            raise
+        self.startup_s = time.perf_counter() - started
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.stop()
+
+    @property
+    def pid(self) -> int | None:
+        return None if self._process is None else self._process.pid
+
+    def health(self) -> dict:
+        import httpx
+
+        return httpx.get(f"{self.url}/health", timeout=5.0).json()
+
+    def stop(self) -> None:
+        """Close its stdin (it exits on its own), then terminate, then kill: no process is left."""
+        process = self._process
+        if process is None or process.poll() is not None:
+            return
+        with contextlib.suppress(OSError):
+            process.stdin.close()
+        for finish in (lambda: None, process.terminate, process.kill):
+            finish()
+            try:
+                process.wait(timeout=_STOP_GRACE_S)
+                break
+            except subprocess.TimeoutExpired:
+                continue
+        with contextlib.suppress(OSError):
+            process.stdout.close()
+
+    def _log_tail(self) -> str:
+        try:
+            return self.log_path.read_text(errors="replace")[-_LOG_TAIL_CHARS:]
+        except OSError:
+            return "(no log)"
+
+
+def log_path(run_dir: Path, variant: str) -> Path:
+    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in variant)
+    return run_dir / LOGS_DIR / f"{safe}.log"
+
+
+def served_navigator(url: str):
+    """A worker's navigator for a run's server: PNG frames (lossless), a read timeout for long queues."""
+    from vla_bridge.remote.http_client import HTTPNavigator
+
+    return HTTPNavigator(url, image_format="png", read_timeout_s=READ_TIMEOUT_S)
+
+
+def run_with_servers(
+    tasks: Sequence,
+    *,
+    base: ServerConfig,
+    run_dir: Path,
+    run_group: Callable[[list], Iterator[dict]],
+    should_stop: Callable[[], bool],
+) -> Iterator[dict]:
+    """Each variant's tasks (they come variant by variant) run by `run_group` while that variant's server
+    is up, the tasks pointed at it; the records are yielded as they come."""
+    for variant, group in itertools.groupby(tasks, key=lambda t: t.variant):
+        if should_stop():
+            return
+        config = replace(base, variant=variant)
+        with NavigatorServer(config, log_path(run_dir, variant)) as server:
+            yield from run_group([replace(t, navigator_url=server.url) for t in group])
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the runner, which stops this process
+    import navsim  # noqa: F401  (headless GL before mujoco loads: calibration renders views)
+
+    _serve(ServerConfig(**json.loads(argv[0])))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

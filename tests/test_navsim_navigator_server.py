@@ -1,0 +1,167 @@
+"""One navigator process per variant: real servers on loopback, the same episodes as in-process, and no
+server process outliving its run (finished, failed, or killed)."""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import navsim  # noqa: F401  (headless GL before mujoco loads)
+from navsim import navigator_server as served
+from navsim.cli import build_parser
+from navsim.episode import LoopConfig
+from navsim.metrics import TIMING_METRICS
+from navsim.results import EPISODES_FILE, read_episodes
+from navsim.runner import EvalSpec, run_eval
+from navsim.variants import VARIANTS_DIR
+from vla_bridge.observation import Observation
+
+SHORT = LoopConfig(max_steps=50)
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _spec(out, **kw):
+    return EvalSpec(
+        **{"navigator": "forward", "episodes": 2, "rerun": "off", "loop": SHORT, "out": str(out), **kw}
+    )
+
+
+def _servers_mentioning(text: str) -> list[int]:
+    """Live navigator server processes whose command line names `text` (their run's folder)."""
+    pids = []
+    for proc in Path("/proc").iterdir():
+        try:
+            cmdline = (proc / "cmdline").read_bytes().decode(errors="replace")
+        except OSError:
+            continue
+        if "navsim.navigator_server" in cmdline and text in cmdline:
+            pids.append(int(proc.name))
+    return pids
+
+
+def _episodes(folder: Path) -> dict:
+    """key -> what the navigator did and what it achieved (timings and memory apart)."""
+    out = {}
+    for r in read_episodes(folder / EPISODES_FILE).records:
+        assert r["status"] == "ok", r.get("error")
+        metrics = {k: v for k, v in r["result"]["metrics"].items() if k not in TIMING_METRICS}
+        out[r["key"]] = (metrics, [a["text"] for a in r["result"]["actions"]], r["result"]["trajectory"])
+    return out
+
+
+@pytest.mark.slow
+def test_a_served_model_gives_the_same_episodes_as_in_process(tmp_path):
+    """The reference VLA reads its frames (PNG on the wire, lossless) and moves the robot: two queries
+    an episode in 2 s, for the dense model and a variant the server builds."""
+    kw = {"navigator": "reference", "variants": ("dense", "magnitude-2:4"), "loop": LoopConfig(max_steps=100)}
+    run_eval(_spec(tmp_path / "local", **kw))
+    summary = run_eval(_spec(tmp_path / "served", navigator_server="cpu", **kw))
+    assert summary.errors == 0 and summary.ran == 4
+    local = _episodes(tmp_path / "local")
+    assert sum(len(texts) for _, texts, _ in local.values()) >= 8
+    assert _episodes(tmp_path / "served") == local
+    assert [p.name for p in (tmp_path / "served" / VARIANTS_DIR).glob("*.safetensors")] == [
+        "magnitude-2_4.safetensors"
+    ], "the server built the variant into the run folder's cache"
+    assert sorted(p.name for p in (tmp_path / "served" / served.LOGS_DIR).iterdir()) == [
+        "dense.log",
+        "magnitude-2_4.log",
+    ]
+    assert _servers_mentioning(str(tmp_path)) == []
+
+
+def test_the_server_batches_concurrent_queries_and_stops_with_its_block(tmp_path):
+    config = served.ServerConfig("forward", "dense", str(tmp_path / "variants"), 32, "auto", max_batch=8)
+    frames = tuple(np.zeros((32, 32, 3), np.uint8) for _ in range(3))
+    with served.NavigatorServer(config, tmp_path / "dense.log") as server:
+        navigator = served.served_navigator(server.url)
+        observations = [Observation(frames, f"walk to door {i}", 1.0) for i in range(6)]
+        with ThreadPoolExecutor(6) as pool:
+            actions = list(pool.map(navigator.act, observations))
+        navigator.close()
+        health = server.health()
+        pid = server.pid
+    assert {a.to_text() for a in actions} == {"The next action is move forward 25 cm"}
+    assert health["queries"] == 6 and health["batches"] < 6, health
+    assert not Path(f"/proc/{pid}").exists(), "stopped and reaped when the block ended"
+
+
+def test_a_failed_run_stops_its_server(tmp_path):
+    def fail(_progress):
+        raise RuntimeError("the caller's progress callback failed")
+
+    with pytest.raises(RuntimeError, match="progress callback"):
+        run_eval(_spec(tmp_path, episodes=1, navigator_server="auto"), progress=fail)
+    assert _servers_mentioning(str(tmp_path)) == []
+
+
+def test_the_server_exits_when_its_runner_is_killed(tmp_path):
+    script = textwrap.dedent(f"""
+        import sys, time
+        from pathlib import Path
+        from navsim import navigator_server as served
+        config = served.ServerConfig("forward", "dense", {str(tmp_path)!r}, 32, "cpu", 2)
+        server = served.NavigatorServer(config, Path({str(tmp_path / "dense.log")!r})).__enter__()
+        print(server.pid, flush=True)
+        time.sleep(600)
+    """)
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    runner = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        pid = int(runner.stdout.readline())
+        os.kill(runner.pid, signal.SIGKILL)  # no cleanup code runs in the runner
+        runner.wait()
+        deadline = time.monotonic() + 30
+        while _servers_mentioning(str(tmp_path)) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert _servers_mentioning(str(tmp_path)) == [], f"server {pid} outlived its runner"
+    finally:
+        runner.kill()
+
+
+def test_a_server_that_cannot_build_its_navigator_fails_the_run_naming_its_log(tmp_path):
+    empty = tmp_path / "not_a_checkpoint"
+    empty.mkdir()
+    with pytest.raises(RuntimeError, match=r"(?s)variant 'dense' exited.*dense\.log.*no config\.json"):
+        run_eval(_spec(tmp_path / "run", navigator=f"hf:{empty}", navigator_server="cpu"))
+
+
+@pytest.mark.parametrize(
+    ("kw", "message"),
+    [
+        ({"navigator": "oracle"}, "reads privileged state"),
+        ({"backend": "ray"}, "needs backend local"),
+        ({"navigator": "http://127.0.0.1:9"}, "already a server"),
+        ({"navigator_server": "gpu"}, "must be one of off, auto, cpu, cuda"),
+    ],
+)
+def test_server_modes_that_cannot_work_are_refused_before_the_run(tmp_path, kw, message):
+    with pytest.raises(ValueError, match=message):
+        _spec(tmp_path, **{"navigator_server": "auto", **kw})
+    assert not tmp_path.joinpath("run.json").exists()
+
+
+def test_the_server_mode_is_not_part_of_the_experiment(tmp_path):
+    assert _spec(tmp_path, navigator_server="auto").identity() == _spec(tmp_path).identity()
+
+
+def test_eval_and_study_take_the_option(monkeypatch):
+    args = build_parser().parse_args(
+        ["eval", "--navigator", "reference", "--out", "x", "--navigator-server", "auto"]
+    )
+    assert args.navigator_server == "auto"
+    seen = []
+    monkeypatch.setattr("navsim.cli.main", lambda argv: seen.append(argv) or 0)
+    from navsim import cli
+
+    study = build_parser().parse_args(["study", "--short", "--navigator-server", "cuda"])
+    study.rerun = "off"
+    cli._study(study)
+    assert seen[0][seen[0].index("--navigator-server") + 1] == "cuda"

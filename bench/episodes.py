@@ -4,7 +4,9 @@
 
 Wall time covers the whole batch as a user runs it (worker start-up, variant preparation, writing the run
 folder, the rerun files), so episodes_per_hour is what `navsim eval` delivers. The per-episode breakdown
-is the mean over episodes of the time each part took inside its worker. The last line is JSON.
+is the mean over episodes of the time each part took inside its worker; overhead_s is the rest of a
+worker's time per episode (worker start, dataset load, world assembly and settling, scheduling):
+wall_s x workers / episodes - episode_loop_s - recording_s. The last line is JSON.
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ def main(argv: list[str] | None = None) -> dict:
     parts = {p: float(np.mean([r["timings"][p] for r in ok])) if ok else float("nan") for p in PARTS}
     sim_s = float(np.mean([r["metrics"]["sim_time_s"] for r in ok])) if ok else float("nan")
     episode_wall_s = float(np.mean([r["metrics"]["wall_time_s"] for r in ok])) if ok else float("nan")
+    overhead_s = wall_s * args.workers / n - episode_wall_s - parts["recording_s"]
     figures = {
         "episodes": n,
         "errors": summary.errors,
@@ -56,6 +59,7 @@ def main(argv: list[str] | None = None) -> dict:
         "sim_time_s": sim_s,
         "episode_loop_s": episode_wall_s,
         **parts,
+        "overhead_s": overhead_s,
     }
     print(f"{n} episodes, {args.workers} workers, rerun {args.rerun}: {wall_s:.1f} s wall")
     print(f"throughput {figures['episodes_per_hour']:.0f} episodes/hour (bar {BAR_EPISODES_PER_HOUR})")
@@ -63,6 +67,7 @@ def main(argv: list[str] | None = None) -> dict:
         f"per episode: {sim_s:.1f} s simulated, loop {episode_wall_s:.2f} s; "
         + ", ".join(f"{p} {parts[p]:.3f}" for p in PARTS)
     )
+    print(f"overhead outside the loop and recording: {overhead_s:.2f} s of a worker per episode")
     print(f"success rate {figures['success_rate']:.2f}, errors {summary.errors}")
     print(json.dumps(figures))
     return figures

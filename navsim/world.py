@@ -32,6 +32,7 @@ from locomotion.config import (
 )
 from locomotion.controller import VelocityController
 from locomotion.robot import attach_robot, reset_standing, robot_geom_ids
+from navsim.render import CameraRenderer
 from navsim.trace import CollisionEvent, FallEvent
 from scenes.episode import Episode
 
@@ -76,7 +77,7 @@ class World:
         self.floor_z_m = float(scene.floor_height_m)
         self._base = self.model.body(DEFAULT_PREFIX + ROOT_BODY).id
         self._camera = DEFAULT_PREFIX + HEAD_CAM
-        self._renderer = mujoco.Renderer(self.model, frame_size_px, frame_size_px)
+        self._renderer = CameraRenderer(self.model, frame_size_px, frame_size_px)
         self._classify_geoms(scene)
         self._last_touch_s: dict[tuple[int, int], float] = {}
         self._force = np.zeros(6)
@@ -213,8 +214,7 @@ class World:
 
     def render(self) -> np.ndarray:
         t0 = time.perf_counter()
-        self._renderer.update_scene(self.data, camera=self._camera)
-        frame = self._renderer.render().copy()
+        frame = self._renderer.render(self.data, self._camera)
         self._render_s += time.perf_counter() - t0
         return frame
 

@@ -310,24 +310,27 @@ def _run_ray(tasks: list[EpisodeTask], address: str | None, workers: int, should
         import ray
     except ImportError as exc:
         raise RuntimeError("--backend ray needs the ray extra: pip install 'legnav-bench[ray]'") from exc
+    from navsim import ray_files
+
     started = not ray.is_initialized()
     if started:
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
     try:
-        remote = ray.remote(num_cpus=1)(evaluate_task)
+        shipment = ray.put(ray_files.pack(tasks))  # nodes need not see the driver's files
+        remote = ray.remote(num_cpus=1)(ray_files.evaluate_shipped)
         pending = iter(tasks)
-        in_flight = []
+        in_flight: dict = {}
         limit = max(2 * workers, 2)
         while True:
             while len(in_flight) < limit and not should_stop():
                 task = next(pending, None)
                 if task is None:
                     break
-                in_flight.append(remote.remote(task))
+                in_flight[remote.remote(task, shipment)] = task
             if not in_flight:
                 return
-            done, in_flight = ray.wait(in_flight, num_returns=1)
-            yield ray.get(done[0])
+            done, _ = ray.wait(list(in_flight), num_returns=1)
+            yield ray_files.store_recording(ray.get(done[0]), in_flight.pop(done[0]))
     finally:
         if started:
             ray.shutdown()

@@ -1,0 +1,113 @@
+"""Files a Ray task needs, carried through Ray's object store, for clusters whose nodes share no disk.
+
+The driver packs what its tasks read (a user dataset's episode file and scene folder, the variants'
+cached weights and cards) into one object; each node writes it once into its own temporary folder
+(named by the content's digest) and the task reads it there. A task writes its recording locally and
+returns its bytes, which the driver stores in the run folder: only the driver writes there.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from navsim.sources import BUILTIN
+
+#: the record key carrying a recording's bytes from a task back to the driver
+RECORDING_KEY = "_recording_bytes"
+NODE_DIR = "legnav_ray"
+
+
+@dataclass(frozen=True)
+class Shipment:
+    digest: str
+    files: dict[str, bytes]  # path inside the node's folder -> content
+    local: dict[str, str]  # the driver's path -> its path inside the node's folder
+
+
+def _tree(root: Path, prefix: str) -> dict[str, bytes]:
+    if root.is_file():
+        return {prefix: root.read_bytes()}
+    files = sorted(p for p in root.rglob("*") if p.is_file())
+    return {f"{prefix}/{p.relative_to(root).as_posix()}": p.read_bytes() for p in files}
+
+
+def pack(tasks) -> Shipment:
+    """Every file the tasks read, under names that keep a scene folder's layout."""
+    from vla_bridge.compress.io import card_path_for
+
+    roots: dict[str, str] = {}
+    for task in tasks:
+        if task.dataset.name != BUILTIN:
+            roots.setdefault(task.dataset.name, f"dataset/{Path(task.dataset.name).name}")
+            if task.dataset.scenes_dir:
+                roots.setdefault(task.dataset.scenes_dir, "scenes")
+        if task.weights_path is not None:
+            weights = Path(task.weights_path)
+            roots.setdefault(str(weights), f"variants/{weights.name}")
+            card = card_path_for(weights)
+            roots.setdefault(str(card), f"variants/{card.name}")
+    files: dict[str, bytes] = {}
+    for path, name in roots.items():
+        files.update(_tree(Path(path), name))
+    digest = hashlib.sha256()
+    for name in sorted(files):
+        digest.update(name.encode() + b"\0" + hashlib.sha256(files[name]).digest())
+    return Shipment(digest.hexdigest()[:16], files, roots)
+
+
+def _materialise(shipment: Shipment) -> Path:
+    """The shipment's folder on this node, written once (atomically: tasks on one node may race)."""
+    root = Path(tempfile.gettempdir()) / NODE_DIR / shipment.digest
+    if root.exists():
+        return root
+    root.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f"{shipment.digest}.", dir=root.parent))
+    for name, content in shipment.files.items():
+        target = staging / name
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_bytes(content)
+    try:
+        os.rename(staging, root)
+    except OSError:  # another task of this node got there first
+        shutil.rmtree(staging, ignore_errors=True)
+    return root
+
+
+def localise(task, shipment: Shipment, recording_dir: Path):
+    """The task with its paths pointing into this node's copy, and its recording written locally."""
+    root = _materialise(shipment)
+
+    def here(path: str | None) -> str | None:
+        return None if path is None else str(root / shipment.local[path]) if path in shipment.local else path
+
+    dataset = replace(task.dataset, name=here(task.dataset.name), scenes_dir=here(task.dataset.scenes_dir))
+    recording = None if task.recording_path is None else str(recording_dir / Path(task.recording_path).name)
+    return replace(task, dataset=dataset, weights_path=here(task.weights_path), recording_path=recording)
+
+
+def evaluate_shipped(task, shipment: Shipment) -> dict:
+    """A Ray task: `runner.evaluate_task` on this node's copy of the files; the recording comes back."""
+    from navsim.runner import evaluate_task
+
+    with tempfile.TemporaryDirectory(prefix="legnav_rec_") as recordings:
+        record = evaluate_task(localise(task, shipment, Path(recordings)))
+        if task.recording_path is not None:
+            local = Path(recordings) / Path(task.recording_path).name
+            if local.exists():
+                record[RECORDING_KEY] = local.read_bytes()
+    return record
+
+
+def store_recording(record: dict, task) -> dict:
+    """On the driver: the returned recording written where the run keeps it; the record without it."""
+    content = record.pop(RECORDING_KEY, None)
+    if content is not None and task.recording_path is not None:
+        path = Path(task.recording_path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(content)
+    return record

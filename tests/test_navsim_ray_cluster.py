@@ -1,0 +1,143 @@
+"""Ray across nodes that share no disk: a real two-node cluster on loopback (each node its own temporary
+folder); the tasks get the user dataset and the variants through the object store, never from the
+driver's folders, and the episodes match the local backend's."""
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import pytest
+
+import navsim  # noqa: F401  (headless GL before mujoco loads)
+from navsim import ray_files
+from navsim.episode import LoopConfig
+from navsim.metrics import TIMING_METRICS
+from navsim.results import EPISODES_FILE, RECORDINGS_DIR, read_episodes
+from navsim.runner import EpisodeTask, EvalSpec, run_eval
+from navsim.sources import DatasetSpec
+from navsim.variants import VARIANTS_DIR
+from scenes.dataset import load_dataset
+from scenes.vlnce import write_episodes
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _ray(*args: str, env: dict) -> None:
+    ray = str(Path(sys.executable).with_name("ray"))
+    subprocess.run(
+        [ray, *args], check=True, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, timeout=180
+    )
+
+
+@pytest.fixture
+def two_node_cluster():
+    pytest.importorskip("ray")
+    port = _free_port()
+    head_tmp, worker_tmp = tempfile.mkdtemp(prefix="rh"), tempfile.mkdtemp(prefix="rw")  # short: socket paths
+    env = {**os.environ, "PYTHONPATH": str(REPO), "RAY_USAGE_STATS_ENABLED": "0"}
+    common = ("--node-ip-address=127.0.0.1", "--num-cpus=1", "--disable-usage-stats")
+    try:
+        _ray(
+            "start",
+            "--head",
+            f"--port={port}",
+            f"--temp-dir={head_tmp}",
+            "--include-dashboard=false",
+            *common,
+            env=env,
+        )
+        _ray("start", f"--address=127.0.0.1:{port}", f"--temp-dir={worker_tmp}", *common, env=env)
+        status = subprocess.run(
+            [str(Path(sys.executable).with_name("ray")), "status", f"--address=127.0.0.1:{port}"],
+            env=env, capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert status.stdout.count(" node_") == 2, status.stdout
+        yield f"127.0.0.1:{port}"
+    finally:
+        subprocess.run(
+            [str(Path(sys.executable).with_name("ray")), "stop", "--force"], env=env, capture_output=True
+        )
+        shutil.rmtree(head_tmp, ignore_errors=True)
+        shutil.rmtree(worker_tmp, ignore_errors=True)
+
+
+def _episodes(folder: Path) -> dict:
+    out = {}
+    for r in read_episodes(folder / EPISODES_FILE).records:
+        assert r["status"] == "ok", r.get("error")
+        metrics = {k: v for k, v in r["result"]["metrics"].items() if k not in TIMING_METRICS}
+        out[r["key"]] = (metrics, [a["text"] for a in r["result"]["actions"]])
+    return out
+
+
+@pytest.mark.slow
+def test_a_cluster_sharing_no_disk_gets_dataset_and_variants_through_ray(
+    tmp_path, monkeypatch, two_node_cluster
+):
+    user = tmp_path / "user"
+    dataset_file = write_episodes(user / "mine.json.gz", load_dataset("builtin", "val_unseen").episodes[:2])
+    kw = {
+        "navigator": "reference",
+        "variants": ("dense", "magnitude-2:4"),
+        "dataset": DatasetSpec(str(dataset_file), "val_unseen"),
+        "loop": LoopConfig(max_steps=25),
+        "rerun": "save",
+    }
+    run_eval(EvalSpec(out=str(tmp_path / "local"), **kw))
+
+    real_pack, hidden = ray_files.pack, tmp_path / "hidden"
+
+    def pack_then_hide(tasks):
+        """Once packed, the driver's dataset and variant files are gone: a task reading them would fail."""
+        shipment = real_pack(tasks)
+        hidden.mkdir()
+        shutil.move(user, hidden / "user")
+        shutil.move(tmp_path / "ray" / VARIANTS_DIR, hidden / VARIANTS_DIR)
+        return shipment
+
+    monkeypatch.setattr(ray_files, "pack", pack_then_hide)
+    summary = run_eval(
+        EvalSpec(out=str(tmp_path / "ray"), backend="ray", ray_address=two_node_cluster, workers=2, **kw)
+    )
+    assert summary.errors == 0 and summary.ran == 4
+    assert hidden.joinpath(VARIANTS_DIR).is_dir() and not user.exists()
+    assert _episodes(tmp_path / "ray") == _episodes(tmp_path / "local")
+    recordings = sorted(p.name for p in (tmp_path / "ray" / RECORDINGS_DIR).glob("*.rrd"))
+    assert recordings == sorted(p.name for p in (tmp_path / "local" / RECORDINGS_DIR).glob("*.rrd"))
+    assert len(recordings) == 4 and all(
+        (tmp_path / "ray" / RECORDINGS_DIR / n).stat().st_size > 0 for n in recordings
+    )
+
+
+def test_a_shipment_keeps_a_scene_folders_layout_and_tasks_read_their_copy(tmp_path, monkeypatch):
+    (tmp_path / "node").mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "node"))  # the node's temporary folder
+    scenes = tmp_path / "scenes"
+    (scenes / "mp3d" / "a").mkdir(parents=True)
+    (scenes / "mp3d" / "a" / "a.glb").write_bytes(b"glb")
+    episodes = tmp_path / "val.json.gz"
+    episodes.write_bytes(b"episodes")
+    task = EpisodeTask(
+        key="dense/1", variant="dense", episode_index=0, navigator="forward",
+        dataset=DatasetSpec(str(episodes), "val", str(scenes)), loop=LoopConfig(), frame_size_px=32, seed=0,
+        rerun="save", recording_path=str(tmp_path / "run" / "recordings" / "dense__1.rrd"), recording_id="r",
+    )  # fmt: skip
+    shipment = ray_files.pack([task])
+    assert sorted(shipment.files) == ["dataset/val.json.gz", "scenes/mp3d/a/a.glb"]
+    local = ray_files.localise(task, shipment, tmp_path / "node_recordings")
+    assert Path(local.dataset.scenes_dir, "mp3d", "a", "a.glb").read_bytes() == b"glb"
+    assert Path(local.dataset.name).read_bytes() == b"episodes"
+    assert Path(local.dataset.name).is_relative_to(tmp_path / "node" / ray_files.NODE_DIR)
+    assert local.recording_path == str(tmp_path / "node_recordings" / "dense__1.rrd")
+    record = ray_files.store_recording({"key": "dense/1", ray_files.RECORDING_KEY: b"rrd"}, task)
+    assert record == {"key": "dense/1"} and Path(task.recording_path).read_bytes() == b"rrd"

@@ -165,3 +165,30 @@ def test_eval_and_study_take_the_option(monkeypatch):
     study.rerun = "off"
     cli._study(study)
     assert seen[0][seen[0].index("--navigator-server") + 1] == "cuda"
+
+
+def test_ctrl_c_stops_the_run_and_its_server(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "navsim", "eval", "--navigator", "forward", "--episodes", "6",
+           "--workers", "2", "--max-steps", "400", "--rerun", "off", "--navigator-server", "auto",
+           "--out", str(out)]  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = subprocess.Popen(
+        cmd, start_new_session=True, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while not _servers_mentioning(str(tmp_path)) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert _servers_mentioning(str(tmp_path)), "the run started its navigator server"
+        time.sleep(1.0)
+        os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C sends: the whole foreground group
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode != 0
+    deadline = time.monotonic() + 15
+    while _servers_mentioning(str(tmp_path)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert _servers_mentioning(str(tmp_path)) == []

@@ -38,8 +38,6 @@ def _tree(root: Path, prefix: str) -> dict[str, bytes]:
 
 def pack(tasks) -> Shipment:
     """Every file the tasks read, under names that keep a scene folder's layout."""
-    from vla_bridge.compress.io import card_path_for
-
     roots: dict[str, str] = {}
     for task in tasks:
         if task.dataset.name != BUILTIN:
@@ -47,6 +45,8 @@ def pack(tasks) -> Shipment:
             if task.dataset.scenes_dir:
                 roots.setdefault(task.dataset.scenes_dir, "scenes")
         if task.weights_path is not None:
+            from vla_bridge.compress.io import card_path_for  # torch: only for runs with variants
+
             weights = Path(task.weights_path)
             roots.setdefault(str(weights), f"variants/{weights.name}")
             card = card_path_for(weights)

@@ -8,6 +8,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import pytest
@@ -39,6 +40,21 @@ def _ray(*args: str, env: dict) -> None:
     )
 
 
+def _wait_for_nodes(count: int, address: str, env: dict, timeout_s: float = 90.0) -> None:
+    """`ray status` lists a node a few seconds after it joined."""
+    ray = str(Path(sys.executable).with_name("ray"))
+    deadline, text = time.monotonic() + timeout_s, ""
+    while time.monotonic() < deadline:
+        status = subprocess.run(
+            [ray, "status", f"--address={address}"], env=env, capture_output=True, text=True
+        )
+        text = status.stdout
+        if text.count(" node_") >= count:
+            return
+        time.sleep(1.0)
+    raise AssertionError(f"the cluster did not reach {count} nodes:\n{text}")
+
+
 @pytest.fixture
 def two_node_cluster():
     pytest.importorskip("ray")
@@ -57,12 +73,8 @@ def two_node_cluster():
             env=env,
         )
         _ray("start", f"--address=127.0.0.1:{port}", f"--temp-dir={worker_tmp}", *common, env=env)
-        status = subprocess.run(
-            [str(Path(sys.executable).with_name("ray")), "status", f"--address=127.0.0.1:{port}"],
-            env=env, capture_output=True, text=True, timeout=60,
-        )  # fmt: skip
-        assert status.stdout.count(" node_") == 2, status.stdout
-        yield f"127.0.0.1:{port}"
+        _wait_for_nodes(2, f"127.0.0.1:{port}", env)
+        yield f"127.0.0.1:{port}", Path(worker_tmp)
     finally:
         subprocess.run(
             [str(Path(sys.executable).with_name("ray")), "stop", "--force"], env=env, capture_output=True
@@ -106,10 +118,13 @@ def test_a_cluster_sharing_no_disk_gets_dataset_and_variants_through_ray(
         return shipment
 
     monkeypatch.setattr(ray_files, "pack", pack_then_hide)
+    address, worker_node_tmp = two_node_cluster
     summary = run_eval(
-        EvalSpec(out=str(tmp_path / "ray"), backend="ray", ray_address=two_node_cluster, workers=2, **kw)
+        EvalSpec(out=str(tmp_path / "ray"), backend="ray", ray_address=address, workers=2, **kw)
     )
     assert summary.errors == 0 and summary.ran == 4
+    worker_logs = [p.read_text(errors="replace") for p in worker_node_tmp.glob("session_*/logs/worker-*.out")]
+    assert any("evaluate_shipped" in text for text in worker_logs), "the second node ran episodes too"
     assert hidden.joinpath(VARIANTS_DIR).is_dir() and not user.exists()
     assert _episodes(tmp_path / "ray") == _episodes(tmp_path / "local")
     recordings = sorted(p.name for p in (tmp_path / "ray" / RECORDINGS_DIR).glob("*.rrd"))

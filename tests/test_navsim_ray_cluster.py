@@ -4,6 +4,7 @@ driver's folders, and the episodes match the local backend's."""
 
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -156,3 +157,37 @@ def test_a_shipment_keeps_a_scene_folders_layout_and_tasks_read_their_copy(tmp_p
     assert local.recording_path == str(tmp_path / "node_recordings" / "dense__1.rrd")
     record = ray_files.store_recording({"key": "dense/1", ray_files.RECORDING_KEY: b"rrd"}, task)
     assert record == {"key": "dense/1"} and Path(task.recording_path).read_bytes() == b"rrd"
+
+
+def _raylet_of(node_tmp: Path) -> int:
+    for proc in Path("/proc").iterdir():
+        try:
+            cmdline = (proc / "cmdline").read_bytes().decode(errors="replace")
+        except OSError:
+            continue
+        if "raylet" in cmdline.split("\0")[0] and str(node_tmp) in cmdline:
+            return int(proc.name)
+    raise AssertionError(f"no raylet runs with {node_tmp}")
+
+
+@pytest.mark.slow
+def test_a_worker_node_lost_mid_run_loses_and_repeats_no_episode(tmp_path, two_node_cluster):
+    address, worker_node_tmp = two_node_cluster
+    raylet = _raylet_of(worker_node_tmp)
+    killed = []
+
+    def kill_the_worker_node(progress):
+        if not killed:
+            os.kill(raylet, signal.SIGKILL)  # the node's tasks die with it
+            killed.append(progress.done)
+
+    spec = EvalSpec(
+        navigator="forward", episodes=6, rerun="off", loop=LoopConfig(max_steps=300),
+        out=str(tmp_path / "ray"), backend="ray", ray_address=address, workers=2,
+    )  # fmt: skip
+    summary = run_eval(spec, progress=kill_the_worker_node)
+    keys = [r["key"] for r in read_episodes(tmp_path / "ray" / EPISODES_FILE).records]
+    assert killed == [1] and summary.errors == 0
+    worker_logs = [p.read_text(errors="replace") for p in worker_node_tmp.glob("session_*/logs/worker-*.out")]
+    assert any("evaluate_shipped" in text for text in worker_logs), "the lost node had taken episodes"
+    assert sorted(keys) == sorted(set(keys)) and len(keys) == 6

@@ -2,6 +2,7 @@
 folder); the tasks get the user dataset and the variants through the object store, never from the
 driver's folders, and the episodes match the local backend's."""
 
+import contextlib
 import os
 import shutil
 import signal
@@ -56,6 +57,56 @@ def _wait_for_nodes(count: int, address: str, env: dict, timeout_s: float = 90.0
     raise AssertionError(f"the cluster did not reach {count} nodes:\n{text}")
 
 
+def _processes_naming(text: str) -> list[tuple[int, str]]:
+    out = []
+    for proc in Path("/proc").iterdir():
+        try:
+            cmdline = (proc / "cmdline").read_bytes().decode(errors="replace")
+        except OSError:
+            continue
+        if proc.name.isdigit() and text in cmdline:
+            out.append((int(proc.name), cmdline))
+    return out
+
+
+def _uses(proc: Path, folders: tuple[str, ...]) -> bool:
+    """Names one of the folders on its command line or has a file open in one (Ray's agents rename
+    themselves, which overwrites their command line and environment, but keep their logs open)."""
+    try:
+        cmdline = (proc / "cmdline").read_bytes().decode(errors="replace")
+        if any(folder in cmdline for folder in folders):
+            return True
+        for fd in (proc / "fd").iterdir():
+            with contextlib.suppress(OSError):
+                if any(os.readlink(fd).startswith(folder) for folder in folders):
+                    return True
+    except OSError:
+        return False
+    return False
+
+
+def _cluster_processes(*folders: str) -> list[int]:
+    """Every process of the test's cluster: each uses its node's temporary folder."""
+    me = os.getpid()
+    return [
+        int(p.name)
+        for p in Path("/proc").iterdir()
+        if p.name.isdigit() and int(p.name) != me and _uses(p, folders)
+    ]
+
+
+def _stop_cluster(*folders: str) -> None:
+    """Its processes, by id, terminated then killed: `ray stop` would stop every cluster on the machine."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        pids = _cluster_processes(*folders)
+        for pid in pids:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, sig)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and any(Path(f"/proc/{p}").exists() for p in pids):
+            time.sleep(0.2)
+
+
 @pytest.fixture
 def two_node_cluster():
     pytest.importorskip("ray")
@@ -77,9 +128,8 @@ def two_node_cluster():
         _wait_for_nodes(2, f"127.0.0.1:{port}", env)
         yield f"127.0.0.1:{port}", Path(worker_tmp)
     finally:
-        subprocess.run(
-            [str(Path(sys.executable).with_name("ray")), "stop", "--force"], env=env, capture_output=True
-        )
+        _stop_cluster(head_tmp, worker_tmp)
+        assert _cluster_processes(head_tmp, worker_tmp) == [], "no process of the test's cluster is left"
         shutil.rmtree(head_tmp, ignore_errors=True)
         shutil.rmtree(worker_tmp, ignore_errors=True)
 
@@ -160,14 +210,9 @@ def test_a_shipment_keeps_a_scene_folders_layout_and_tasks_read_their_copy(tmp_p
 
 
 def _raylet_of(node_tmp: Path) -> int:
-    for proc in Path("/proc").iterdir():
-        try:
-            cmdline = (proc / "cmdline").read_bytes().decode(errors="replace")
-        except OSError:
-            continue
-        if "raylet" in cmdline.split("\0")[0] and str(node_tmp) in cmdline:
-            return int(proc.name)
-    raise AssertionError(f"no raylet runs with {node_tmp}")
+    pids = [pid for pid, cmdline in _processes_naming(str(node_tmp)) if "raylet" in cmdline.split("\0")[0]]
+    assert pids, f"no raylet runs with {node_tmp}"
+    return pids[0]
 
 
 @pytest.mark.slow

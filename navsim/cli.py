@@ -95,6 +95,7 @@ def _eval(args) -> int:
             max_steps=args.max_steps,
             frame_size_px=_frame_size_px(args.frame_size_px, args.navigator),
             hfov_deg=args.hfov_deg,
+            navigator_server=args.navigator_server,
         )
     except ValueError as exc:  # the options' own checks (workers, variants, ...): the user's to fix
         raise InputError(str(exc)) from exc
@@ -297,6 +298,8 @@ def _study(args) -> int:
         str(args.workers),
         "--out",
         args.out,
+        "--navigator-server",
+        args.navigator_server,
         "--rerun",
         *args.rerun.split(),
     ]
@@ -313,6 +316,17 @@ def _add_data_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--up-axis", choices=UP_AXES, default=None, help="up axis of the scene meshes (default: glTF's y)"
+    )
+
+
+def _add_navigator_server(parser: argparse.ArgumentParser) -> None:
+    from navsim.navigator_server import OFF, SERVER_MODES
+
+    parser.add_argument(
+        "--navigator-server",
+        choices=SERVER_MODES,
+        default=OFF,
+        help="one navigator process per variant, batching all workers' queries (auto: on the GPU if any)",
     )
 
 
@@ -359,6 +373,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--hfov-deg", type=float, default=EvalSpec.hfov_deg, help="head camera's horizontal field of view"
     )
     ev.add_argument("--out", required=True)
+    _add_navigator_server(ev)
     ev.set_defaults(func=_eval)
 
     rp = sub.add_parser("report", help="tables and plots of one or more run folders")
@@ -412,6 +427,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--workers", type=int, default=2)
     st.add_argument("--rerun", nargs="+", default=["save"], metavar="MODE")
     st.add_argument("--out", default="runs/study")
+    _add_navigator_server(st)
     st.set_defaults(func=_study)
 
     mj = sub.add_parser(

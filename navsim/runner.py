@@ -18,6 +18,7 @@ import time
 import traceback
 import zlib
 from collections.abc import Callable, Iterator, Sequence
+from contextlib import closing
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -26,6 +27,7 @@ import numpy as np
 from locomotion.config import HEAD_CAM_HFOV_DEG
 from locomotion.gl import gl_env
 from navsim import metrics
+from navsim import navigator_server as served
 from navsim.episode import LoopConfig
 from navsim.preflight import check_start
 from navsim.recorder import RerunMode
@@ -75,6 +77,7 @@ class EvalSpec:
     loop: LoopConfig = field(default_factory=LoopConfig)
     frame_size_px: int = FRAME_SIZE_PX
     hfov_deg: float = HEAD_CAM_HFOV_DEG
+    navigator_server: str = served.OFF  # or auto | cpu | cuda: one navigator process per variant
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
@@ -89,6 +92,7 @@ class EvalSpec:
         if self.episodes is not None and self.episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
         RerunMode.parse(self.rerun)
+        served.check_server_mode(self.navigator_server, self.navigator, self.backend)
         for variant in self.variants:
             is_dense(variant)  # a bad variant spec fails here, naming its bad part, before any episode runs
 
@@ -98,7 +102,7 @@ class EvalSpec:
         field of view is stored only where it is not the default, so folders written before it existed
         still resume."""
         body = asdict(self)
-        for key in ("workers", "backend", "ray_address", "rerun", "out"):
+        for key in ("workers", "backend", "ray_address", "rerun", "out", "navigator_server"):
             body.pop(key)
         if body["hfov_deg"] == HEAD_CAM_HFOV_DEG:
             del body["hfov_deg"]
@@ -154,6 +158,7 @@ class EpisodeTask:
     recording_id: str
     weights_path: str | None = None  # a compressed variant's cached weights (None: dense)
     hfov_deg: float = HEAD_CAM_HFOV_DEG
+    navigator_url: str | None = None  # the run's navigator server for this variant, if it has one
 
 
 @dataclass(frozen=True)
@@ -209,12 +214,14 @@ def _cached(key, build):
 def _navigator(task: EpisodeTask):
     """The worker holds one navigator at a time: another variant's model left resident would count in this
     episode's measured peak memory (tasks come variant by variant, so each worker loads each variant once)."""
-    key = ("navigator", task.navigator, task.weights_path)
+    key = ("navigator", task.navigator_url or task.navigator, task.weights_path)
     stale = [k for k in _worker_cache if k[0] == "navigator" and k != key]
     for k in stale:
         del _worker_cache[k]
     if stale:
         gc.collect()
+    if task.navigator_url is not None:  # the variant's server: a client, the model is there
+        return _cached(key, lambda: served.served_navigator(task.navigator_url))
     return _cached(key, lambda: load_navigator(task.navigator, task.weights_path))
 
 
@@ -368,29 +375,61 @@ def _run_ray(tasks: list[EpisodeTask], address: str | None, workers: int, should
         import ray
     except ImportError as exc:
         raise RuntimeError("--backend ray needs the ray extra: pip install 'legnav-bench[ray]'") from exc
+    from navsim import ray_files
+
     started = not ray.is_initialized()
     if started:
         # a cluster's workers do not inherit this process's environment: hand them its OpenGL choice
         env = {"env_vars": gl_env()}
         ray.init(address=address, include_dashboard=False, log_to_driver=False, runtime_env=env)
     try:
-        remote = ray.remote(num_cpus=1)(evaluate_task)
+        shipment = ray.put(ray_files.pack(tasks))  # nodes need not see the driver's files
+        remote = ray.remote(num_cpus=1)(ray_files.evaluate_shipped)
         pending = iter(tasks)
-        in_flight = []
+        in_flight: dict = {}
         limit = max(2 * workers, 2)
         while True:
             while len(in_flight) < limit and not should_stop():
                 task = next(pending, None)
                 if task is None:
                     break
-                in_flight.append(remote.remote(task))
+                in_flight[remote.remote(task, shipment)] = task
             if not in_flight:
                 return
-            done, in_flight = ray.wait(in_flight, num_returns=1)
-            yield ray.get(done[0])
+            done, _ = ray.wait(list(in_flight), num_returns=1)
+            yield ray_files.store_recording(ray.get(done[0]), in_flight.pop(done[0]))
     finally:
         if started:
             ray.shutdown()
+
+
+def _stream(spec: EvalSpec, tasks: list[EpisodeTask], should_stop) -> Iterator[dict]:
+    if spec.navigator_server != served.OFF:
+        base = served.ServerConfig(
+            navigator=spec.navigator,
+            variant="",
+            cache_dir=str(Path(spec.out) / VARIANTS_DIR),
+            frame_size_px=spec.frame_size_px,
+            hfov_deg=spec.hfov_deg,
+            device=spec.navigator_server,
+            max_batch=spec.workers,
+        )
+        return served.run_with_servers(
+            tasks,
+            base=base,
+            run_dir=Path(spec.out),
+            run_group=lambda group: _run_backend(spec, group, should_stop),
+            should_stop=should_stop,
+        )
+    return _run_backend(spec, tasks, should_stop)
+
+
+def _run_backend(spec: EvalSpec, tasks: list[EpisodeTask], should_stop) -> Iterator[dict]:
+    if spec.backend == "ray":
+        return _run_ray(tasks, spec.ray_address, spec.workers, should_stop)
+    if spec.workers == 1:
+        return _run_inline(tasks, should_stop)
+    return _run_local(tasks, spec.workers, should_stop)
 
 
 def summarize(records: list[dict], variants: tuple[str, ...], seed: int) -> dict[str, dict]:
@@ -425,34 +464,32 @@ def _run_eval(
     started = time.perf_counter()
     store = RunStore(spec.out)
     store.open(spec.identity(), seeds={"run": spec.seed})
-    weights = prepare_variants(
-        spec.navigator, spec.variants, Path(spec.out) / VARIANTS_DIR, spec.frame_size_px, spec.hfov_deg
-    )
+    if spec.navigator_server == served.OFF:
+        weights = prepare_variants(
+            spec.navigator, spec.variants, Path(spec.out) / VARIANTS_DIR, spec.frame_size_px, spec.hfov_deg
+        )
+    else:  # each variant's server builds it
+        weights = dict.fromkeys(spec.variants)
     tasks, skipped = _tasks(spec, store, weights)
-    if spec.backend == "ray":
-        stream = _run_ray(tasks, spec.ray_address, spec.workers, should_stop)
-    elif spec.workers == 1:
-        stream = _run_inline(tasks, should_stop)
-    else:
-        stream = _run_local(tasks, spec.workers, should_stop)
     successes = finished_ok = done = 0
-    for record in stream:
-        store.append(record)
-        done += 1
-        if record["status"] == STATUS_OK:
-            finished_ok += 1
-            successes += bool(record["result"]["metrics"]["success"])
-        if progress is not None:
-            progress(
-                Progress(
-                    done=done,
-                    total=len(tasks),
-                    key=record["key"],
-                    status=record["status"],
-                    success_rate=successes / finished_ok if finished_ok else float("nan"),
-                    elapsed_s=time.perf_counter() - started,
+    with closing(_stream(spec, tasks, should_stop)) as stream:  # closed on error: servers stop with it
+        for record in stream:
+            store.append(record)
+            done += 1
+            if record["status"] == STATUS_OK:
+                finished_ok += 1
+                successes += bool(record["result"]["metrics"]["success"])
+            if progress is not None:
+                progress(
+                    Progress(
+                        done=done,
+                        total=len(tasks),
+                        key=record["key"],
+                        status=record["status"],
+                        success_rate=successes / finished_ok if finished_ok else float("nan"),
+                        elapsed_s=time.perf_counter() - started,
+                    )
                 )
-            )
     records = store.records()
     summary = RunSummary(
         out=str(spec.out),

@@ -35,6 +35,7 @@ from locomotion.config import (
 )
 from locomotion.controller import VelocityController
 from locomotion.robot import attach_robot, reset_standing, robot_geom_ids
+from navsim.render import CameraRenderer
 from navsim.trace import CollisionEvent, FallEvent
 from scenes.episode import Episode
 
@@ -92,7 +93,7 @@ class World:
         offscreen = self.model.vis.global_  # MuJoCo's offscreen buffer is 640 x 480 unless made larger
         offscreen.offwidth = max(offscreen.offwidth, frame_size_px)
         offscreen.offheight = max(offscreen.offheight, frame_size_px)
-        self._renderer = mujoco.Renderer(self.model, frame_size_px, frame_size_px)
+        self._renderer = CameraRenderer(self.model, frame_size_px, frame_size_px)
         self._classify_geoms(scene)
         self._last_touch_s: dict[tuple[int, int], float] = {}
         self._force = np.zeros(6)
@@ -229,8 +230,7 @@ class World:
 
     def render(self) -> np.ndarray:
         t0 = time.perf_counter()
-        self._renderer.update_scene(self.data, camera=self._camera)
-        frame = self._renderer.render().copy()
+        frame = self._renderer.render(self.data, self._camera)
         self._render_s += time.perf_counter() - t0
         return frame
 

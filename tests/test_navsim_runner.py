@@ -16,6 +16,7 @@ from navsim.episode import LoopConfig
 from navsim.metrics import RATE_METRICS, TIMING_METRICS
 from navsim.results import EPISODES_FILE, SUMMARY_FILE, ConfigMismatchError, read_episodes
 from navsim.runner import EvalSpec, run_eval
+from navsim.sources import DatasetSpec, load_episodes
 
 SHORT = LoopConfig(max_steps=100)  # 2 s episodes: the tests check bookkeeping, not navigation
 
@@ -123,13 +124,14 @@ def test_flags_and_an_http_body_become_the_same_spec_by_one_path(tmp_path):
     from navsim.service.config import ServiceConfig
     from navsim.service.spec import RunRequest, to_eval_spec
 
+    a, b = (e.episode_id for e in load_episodes(DatasetSpec())[:2])  # the service checks that they exist
     flags = runner.eval_spec(
-        navigator=" oracle ", variants="dense, ,wanda-2:4", episode_ids="a,b", max_steps=150, out="x"
+        navigator=" oracle ", variants="dense, ,wanda-2:4", episode_ids=f"{a},{b}", max_steps=150, out="x"
     )
     assert flags.navigator == "oracle" and flags.variants == ("dense", "wanda-2:4")
-    assert flags.episode_ids == ("a", "b") and flags.loop == LoopConfig(max_steps=150)
+    assert flags.episode_ids == (a, b) and flags.loop == LoopConfig(max_steps=150)
     assert runner.eval_spec(navigator="forward", episode_ids=None).episode_ids == ()
     assert runner.eval_spec(navigator="forward").loop == LoopConfig()
-    body = RunRequest(navigator="oracle", variants=["dense", "wanda-2:4"], episode_ids=["a", "b"])
+    body = RunRequest(navigator="oracle", variants=["dense", "wanda-2:4"], episode_ids=[a, b])
     served = to_eval_spec(body, ServiceConfig(runs_dir=tmp_path), tmp_path / "run")
     assert served.identity() == dataclasses.replace(flags, loop=LoopConfig()).identity()

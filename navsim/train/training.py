@@ -211,6 +211,32 @@ def steps_before(card: dict) -> int:
     return own + card.get("init", {}).get("steps_before", 0)
 
 
+def fit_throughput(card: dict) -> dict:
+    """One run's fits from its card alone: optimiser steps, samples seen, seconds, samples per second."""
+    steps = card["rounds"][-1]["step"] if card.get("rounds") else 0
+    seconds = sum(v for k, v in card.get("timings_s", {}).items() if k.startswith("fit"))
+    samples = steps * card.get("training", {}).get("batch_size", 0)
+    rate = samples / seconds if seconds > 0 else None
+    return {"optimiser_steps": steps, "samples_seen": samples, "fit_s": seconds, "samples_per_s": rate}
+
+
+def lineage(card: dict) -> list[dict]:
+    """Every run behind a checkpoint, this one first: where it ran, for how long, and its fits."""
+    runs = []
+    while card is not None:
+        runs.append(
+            {
+                "device": card.get("device"),
+                "wall_time_s": card.get("wall_time_s"),
+                "seed": card.get("training", {}).get("seed"),
+                "final_samples": card.get("data", {}).get("final_samples"),
+                **fit_throughput(card),
+            }
+        )
+        card = card.get("init", {}).get("card")
+    return runs
+
+
 @dataclass
 class _Run:
     """What a training run carries from round to round."""
@@ -439,7 +465,7 @@ def model_card(run: _Run, data: TrainingSet, sizes: dict) -> dict:
             }
         }
     )
-    return {
+    card = {
         "name": "legnav reference VLA",
         "architecture": "LlavaForConditionalGeneration: SigLIP tower, 2-layer GELU projector, Llama decoder",
         "size": cfg.size.to_dict(),
@@ -473,6 +499,7 @@ def model_card(run: _Run, data: TrainingSet, sizes: dict) -> dict:
         "versions": {"torch": torch.__version__, "transformers": transformers.__version__},
         **init,
     }
+    return card | {"fit": fit_throughput(card), "lineage": lineage(card)}
 
 
 def parse_args(argv: Sequence[str] | None = None) -> TrainConfig:

@@ -66,9 +66,9 @@ def check_scenes(dataset: DatasetSpec, episodes: list[Episode]) -> None:
 
 
 def check_navigator(navigator: str, variants: tuple[str, ...]) -> None:
-    """The navigator spec parses (cheap navigators are built and closed; a model's is checked without
-    loading it) and compressed variants have a model to compress."""
-    from navsim.variants import is_dense
+    """The navigator spec parses (navigators are built and closed, the reference and hf: models are
+    checked without loading them) and compressed variants have a model to compress."""
+    from navsim.variants import is_dense, model_of
     from vla_bridge import make_navigator
     from vla_bridge.specs import reference_checkpoint
 
@@ -76,13 +76,15 @@ def check_navigator(navigator: str, variants: tuple[str, ...]) -> None:
     if kind == "reference" and not arg:
         reference_checkpoint()
     elif not (kind == "hf" and arg and Path(arg).expanduser().is_dir()):
-        make_navigator(navigator).close()
         compressed = [v for v in variants if not is_dense(v)]
-        if compressed:
-            raise InputError(
-                f"variant {compressed[0]!r}: navigator {navigator!r} has no model to compress; "
-                "compressed variants need a model navigator (reference, hf:PATH)"
-            )
+        built = make_navigator(navigator)
+        try:
+            if compressed:
+                model_of(built, navigator)
+        except ValueError as exc:
+            raise InputError(f"variant {compressed[0]!r}: {exc}") from exc
+        finally:
+            built.close()
 
 
 def check_writable(out: Path) -> None:

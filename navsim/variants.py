@@ -73,7 +73,7 @@ def calibration_observations(
     return observations
 
 
-def _model_of(navigator, spec: str):
+def model_of(navigator, spec: str):
     """The navigator's torch model and its `encode(observation) -> model inputs`, or why it has none."""
     import torch
 
@@ -130,7 +130,7 @@ def prepare_variants(
             continue
         navigator = make_navigator(navigator_spec, **options)  # compress_ works in place: a fresh model
         try:
-            model, encode = _model_of(navigator, navigator_spec)
+            model, encode = model_of(navigator, navigator_spec)
             calibration.encode = encode  # the open model's; batches once encoded are kept
             report = compress_(model, variant, calibration=calibration)
             cache_dir.mkdir(parents=True, exist_ok=True)
@@ -149,6 +149,6 @@ def load_navigator(navigator_spec: str, weights_path: str | None, **options):
     if weights_path is not None:
         from vla_bridge.compress import load_variant
 
-        model, _ = _model_of(navigator, navigator_spec)
+        model, _ = model_of(navigator, navigator_spec)
         load_variant(model, weights_path)
     return navigator

@@ -24,7 +24,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from navsim import metrics, topdown  # noqa: E402
-from navsim.results import load_run, split_by_status  # noqa: E402
+from navsim.results import RunStore, load_run, split_by_status  # noqa: E402
 from navsim.sources import DatasetSpec, load_episodes, load_scene  # noqa: E402
 from navsim.trace import EpisodeResult  # noqa: E402
 from navsim.variants import VARIANTS_DIR, is_dense  # noqa: E402
@@ -175,15 +175,15 @@ def row_kinds(rows: list[Row]) -> topdown.RowKinds:
             target = corrected if config.correction is not None else pruned
             target.append((config.selection != SelectionConfig(), row.label))
     return topdown.RowKinds(
-        rows[0].label, tuple(label for _, label in sorted(pruned, key=lambda p: p[0])),
+        rows[0].label,
+        tuple(label for _, label in sorted(pruned, key=lambda p: p[0])),
         tuple(label for _, label in corrected),
     )
 
 
-def episode_loader(run: Path):
-    """(grid, episode) by episode id, from the run's own dataset, for the maps."""
-    body, _ = load_run(run)
-    dataset = body["config"].get("dataset")
+def episode_loader(run: Path, config: dict):
+    """(grid, episode) by episode id, from the dataset of the run's configuration, for the maps."""
+    dataset = config.get("dataset")
 
     def load(episode_id: str):
         if dataset is None:
@@ -200,12 +200,21 @@ def episode_loader(run: Path):
 def maps_markdown(maps: list[tuple[topdown.Selection, Path]], out: Path) -> list[str]:
     if not maps:
         return []
-    lines = ["", "## Episode maps", "",
-             "Floor plan from the scene's grid; dashed: the reference path; dotted circle: the goal; "
-             "squares: stops; crosses: collisions; red stars: falls.", ""]
+    lines = [
+        "",
+        "## Episode maps",
+        "",
+        "Floor plan from the scene's grid; dashed: the reference path; dotted circle: the goal; "
+        "squares: stops; crosses: collisions; red stars: falls.",
+        "",
+    ]
     for selection, path in maps:
-        lines += [f"**{selection.caption}** (episode {selection.episode_id})", "",
-                  f"![episode {selection.episode_id}]({path.relative_to(out).as_posix()})", ""]
+        lines += [
+            f"**{selection.caption}** (episode {selection.episode_id})",
+            "",
+            f"![episode {selection.episode_id}]({path.relative_to(out).as_posix()})",
+            "",
+        ]
     return lines
 
 
@@ -294,7 +303,8 @@ def write_report(runs: list[str | Path], out: str | Path | None = None, seed: in
     maps = []
     if rows:
         results = {row.label: row.results or {} for row in rows}
-        maps = topdown.write_maps(results, row_kinds(rows), episode_loader(runs[0]), out)
+        load_episode = episode_loader(runs[0], RunStore(runs[0]).config())
+        maps = topdown.write_maps(results, row_kinds(rows), load_episode, out)
     md = out / REPORT_MD
     md.write_text(markdown(header, cells, runs) + "\n".join(maps_markdown(maps, out)))
     csv_path = out / REPORT_CSV

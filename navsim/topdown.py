@@ -47,7 +47,8 @@ class Selection:
 
 
 def _first(ids: Sequence[str], taken: set[str]) -> str | None:
-    return next((i for i in ids if i not in taken), None) or (ids[0] if ids else None)
+    fresh = [i for i in ids if i not in taken]
+    return (fresh or list(ids) or [None])[0]
 
 
 def select_episodes(success: Mapping[str, Mapping[str, bool]], kinds: RowKinds) -> list[Selection]:

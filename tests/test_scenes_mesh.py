@@ -18,7 +18,7 @@ from scenes.frames import zup_to_yup
 from scenes.glb import box_mesh, export_boxes_glb
 from scenes.mesh_scene import load_mesh_scene
 from scenes.scene import apartment_scene
-from scenes.semantic import SemanticObject
+from tests.room_fixtures import two_rooms
 from tests.userdata_fixtures import box, room_mesh, write_room
 
 
@@ -113,33 +113,9 @@ def test_collision_boxes_follow_the_surface_within_5cm_from_floor_to_1m(apartmen
     assert _box_distance(centres, aabbs).max() <= 0.05
 
 
-def _two_rooms(door_width_m):
-    lo, hi = 3.0 - door_width_m / 2, 3.0 + door_width_m / 2
-
-    def box(name, cat, x0, y0, z0, x1, y1, z1):
-        return SemanticObject(
-            name,
-            cat,
-            "",
-            "",
-            ((x0 + x1) / 2, (y0 + y1) / 2, (z0 + z1) / 2),
-            ((x1 - x0) / 2, (y1 - y0) / 2, (z1 - z0) / 2),
-        )
-
-    return [
-        box("floor", "floor", 0, 0, -0.1, 8, 6, 0),
-        box("w_s", "wall", 0, -0.06, 0, 8, 0.06, 2.5),
-        box("w_n", "wall", 0, 5.94, 0, 8, 6.06, 2.5),
-        box("w_w", "wall", -0.06, 0, 0, 0.06, 6, 2.5),
-        box("w_e", "wall", 7.94, 0, 0, 8.06, 6, 2.5),
-        box("mid_a", "wall", 3.94, 0, 0, 4.06, lo, 2.5),
-        box("mid_b", "wall", 3.94, hi, 0, 4.06, 6, 2.5),
-    ]
-
-
 @pytest.mark.parametrize("width_m, passable", [(0.80, True), (0.40, False)])
 def test_doorway_in_a_mesh_scene(tmp_path, width_m, passable):
-    glb = export_boxes_glb(_two_rooms(width_m), tmp_path / "rooms.glb")
+    glb = export_boxes_glb(two_rooms(width_m), tmp_path / "rooms.glb")
     scene = load_mesh_scene(glb, cache_dir=tmp_path / "cache")
     a, b = np.array([2.0, 3.0]), np.array([6.0, 3.0])
     assert scene.grid.is_free(a) and scene.grid.is_free(b)
@@ -147,7 +123,7 @@ def test_doorway_in_a_mesh_scene(tmp_path, width_m, passable):
 
 
 def test_mesh_scene_compiles_and_a_box_rests_on_its_floor(tmp_path):
-    scene = load_mesh_scene(export_boxes_glb(_two_rooms(1.0), tmp_path / "r.glb"))
+    scene = load_mesh_scene(export_boxes_glb(two_rooms(1.0), tmp_path / "r.glb"))
     spec = scene.make_spec()
     body = spec.worldbody.add_body(name="probe", pos=[2.0, 3.0, 0.4])
     body.add_freejoint()
@@ -175,7 +151,7 @@ def test_second_load_comes_from_the_cache_and_new_bytes_miss_it(
         again = load_mesh_scene(boxes_scene.glb_path, cache_dir=cache)
     assert np.array_equal(again.grid.free, first.grid.free)
     changed = tmp_path / "changed.glb"
-    export_boxes_glb(_two_rooms(1.0), changed)
+    export_boxes_glb(two_rooms(1.0), changed)
     key_a = mesh_scene.content_hash(boxes_scene.glb_path, {"up_axis": "y"})
     key_b = mesh_scene.content_hash(changed, {"up_axis": "y"})
     assert key_a != key_b

@@ -12,9 +12,9 @@ from scenes.episode import Episode, Goal
 from scenes.frames import zup_to_yup
 from scenes.glb import export_boxes_glb
 from scenes.mesh_scene import load_mesh_scene
-from scenes.semantic import SemanticObject
 from scenes.usd_scene import UsdOptions, UsdSceneError, fan_triangles, load_usd_scene, read_stage
 from scenes.vlnce import write_episodes
+from tests.room_fixtures import two_rooms
 
 CUBE_POINTS = [(x, y, z) for z in (0, 1) for y in (0, 1) for x in (0, 1)]
 CUBE_QUADS = [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]]
@@ -322,26 +322,6 @@ def test_malformed_stages_are_refused_naming_file_and_prim(tmp_path):
         read_stage(tmp_path / "absent.usd")
 
 
-def _two_rooms(door_width_m):
-    """Two 4 x 6 m rooms, 12 cm walls 2.5 m tall, a doorway in the middle wall (as test_scenes_mesh)."""
-    lo, hi = 3.0 - door_width_m / 2, 3.0 + door_width_m / 2
-
-    def box(name, cat, x0, y0, z0, x1, y1, z1):
-        centre = ((x0 + x1) / 2, (y0 + y1) / 2, (z0 + z1) / 2)
-        return SemanticObject(name, cat, "", "", centre, ((x1 - x0) / 2, (y1 - y0) / 2, (z1 - z0) / 2))
-
-    return [
-        box("floor", "floor", 0, 0, -0.1, 8, 6, 0),
-        box("w_s", "wall", 0, -0.06, 0, 8, 0.06, 2.5),
-        box("w_n", "wall", 0, 5.94, 0, 8, 6.06, 2.5),
-        box("w_w", "wall", -0.06, 0, 0, 0.06, 6, 2.5),
-        box("w_e", "wall", 7.94, 0, 0, 8.06, 6, 2.5),
-        box("mid_a", "wall", 3.94, 0, 0, 4.06, lo, 2.5),
-        box("mid_b", "wall", 3.94, hi, 0, 4.06, 6, 2.5),
-        box("table", "table", 1.5, 4.0, 0, 2.5, 5.0, 0.75),
-    ]
-
-
 def _rooms_usd(boxes, path):
     """The boxes as quad meshes in centimetres, y up, under two nested xforms (rotated and scaled):
     points are authored in the innermost frame so that the world geometry is the boxes'."""
@@ -369,7 +349,7 @@ def _rooms_usd(boxes, path):
 @pytest.fixture(scope="module")
 def same_room(tmp_path_factory):
     root = tmp_path_factory.mktemp("same_room")
-    boxes = _two_rooms(0.80)
+    boxes = two_rooms(0.80, with_table=True)
     glb = load_mesh_scene(export_boxes_glb(boxes, root / "rooms.glb"), cache_dir=root / "cache")
     usd = load_usd_scene(_rooms_usd(boxes, root / "rooms.usda"), cache_dir=root / "cache")
     return glb, usd
@@ -451,7 +431,7 @@ def test_navila_bench_layout_and_glb_side_by_side_are_both_found(tmp_path, monke
     (root / "zsNo4HB9uLZ").mkdir(parents=True)
     _tiny_room_usd(root / "zsNo4HB9uLZ" / "zsNo4HB9uLZ.usd")
     (root / "mp3d" / "QUCTc6BB5sX").mkdir(parents=True)
-    export_boxes_glb(_two_rooms(1.0), root / "mp3d" / "QUCTc6BB5sX" / "QUCTc6BB5sX.glb")
+    export_boxes_glb(two_rooms(1.0, with_table=True), root / "mp3d" / "QUCTc6BB5sX" / "QUCTc6BB5sX.glb")
     usd_file = root / "zsNo4HB9uLZ" / "zsNo4HB9uLZ.usd"
     assert find_scene_file(root, "mp3d/zsNo4HB9uLZ/zsNo4HB9uLZ.glb") == usd_file.resolve()
     assert find_scene_file(root, "zsNo4HB9uLZ") == usd_file.resolve()
@@ -485,7 +465,7 @@ def test_scenes_info_build_and_view_take_a_usd_file(tmp_path, monkeypatch, capsy
     from navsim.cli import main
 
     monkeypatch.setenv("LEGNAV_CACHE", str(tmp_path / "cache"))
-    path = _rooms_usd(_two_rooms(0.8), tmp_path / "rooms.usda")
+    path = _rooms_usd(two_rooms(0.8, with_table=True), tmp_path / "rooms.usda")
     assert main(["scenes", "build", "--dataset", str(path)]) == 0
     assert "rooms.usda: built in" in capsys.readouterr().out
     assert main(["scenes", "info", "--dataset", str(path)]) == 0

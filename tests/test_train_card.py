@@ -3,7 +3,7 @@
 import json
 from pathlib import Path
 
-from navsim.train.training import fit_throughput, lineage
+from navsim.train.training import fit_throughput, lineage, steps_before
 
 CHECKPOINT_CARD = Path(__file__).parents[1] / "vla_bridge" / "reference" / "checkpoint" / "model_card.json"
 
@@ -20,10 +20,6 @@ def _card(seed, steps, fit_s, device, init=None):
     if init is not None:
         card["init"] = {"steps_before": steps_before(init), "card": init}
     return card
-
-
-def steps_before(card):
-    return card["rounds"][-1]["step"] + card.get("init", {}).get("steps_before", 0)
 
 
 def test_fit_throughput_counts_every_fit_of_the_run_and_its_batch():

@@ -18,12 +18,12 @@ import json
 import signal
 import subprocess
 import sys
-import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from locomotion.config import HEAD_CAM_HFOV_DEG
+from navsim.results import file_stem
 
 SERVER_MODES = ("off", "auto", "cpu", "cuda")
 OFF = "off"
@@ -114,12 +114,10 @@ class NavigatorServer:
         self.config = config
         self.log_path = log_path
         self.url: str | None = None
-        self.startup_s = 0.0
         self._process: subprocess.Popen | None = None
 
     def __enter__(self) -> NavigatorServer:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
-        started = time.perf_counter()
         with open(self.log_path, "ab") as log:
             self._process = subprocess.Popen(
                 [sys.executable, "-m", "navsim.navigator_server", json.dumps(asdict(self.config))],
@@ -139,7 +137,6 @@ class NavigatorServer:
         except BaseException:
             self.stop()
             raise
-        self.startup_s = time.perf_counter() - started
         return self
 
     def __exit__(self, *exc_info: object) -> None:
@@ -179,8 +176,7 @@ class NavigatorServer:
 
 
 def log_path(run_dir: Path, variant: str) -> Path:
-    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in variant)
-    return run_dir / LOGS_DIR / f"{safe}.log"
+    return run_dir / LOGS_DIR / f"{file_stem(variant)}.log"
 
 
 def served_navigator(url: str):

@@ -26,7 +26,6 @@ import matplotlib.pyplot as plt  # noqa: E402
 from navsim import metrics, topdown  # noqa: E402
 from navsim.results import RunStore, load_run, split_by_status  # noqa: E402
 from navsim.sources import DatasetSpec, load_episodes, load_scene  # noqa: E402
-from navsim.trace import EpisodeResult  # noqa: E402
 from navsim.variants import VARIANTS_DIR, is_dense  # noqa: E402
 
 REPORT_MD = "report.md"
@@ -60,7 +59,7 @@ class Row:
     per_episode: dict[str, dict[str, float]]  # episode id -> metric -> value
     model_mb: float | None = None  # the navigator model's accounted bytes (None: not a compressed model)
     variant: str = "dense"
-    results: dict[str, EpisodeResult] | None = None  # episode id -> result, for the episode maps
+    results: dict[str, dict] | None = None  # episode id -> its stored result (JSON), for the episode maps
 
 
 @dataclass(frozen=True)
@@ -104,7 +103,7 @@ def load_rows(runs: list[Path]) -> list[Row]:
                 m["memory_mb"] = _memory_mb(m)
                 per_episode[r["episode_id"]] = m
                 if "trajectory" in r["result"]:
-                    results[r["episode_id"]] = EpisodeResult.from_json(r["result"])
+                    results[r["episode_id"]] = r["result"]
             label = f"{config['navigator']}:{variant}" if len(navigators) > 1 else variant
             mb = model_mb.get("dense" if is_dense(variant) else variant)
             rows.append(Row(label, len(ok), len(errors), per_episode, mb, variant, results))
@@ -303,8 +302,9 @@ def write_report(runs: list[str | Path], out: str | Path | None = None, seed: in
     maps = []
     if rows:
         results = {row.label: row.results or {} for row in rows}
+        success = {row.label: {e: bool(m["success"]) for e, m in row.per_episode.items()} for row in rows}
         load_episode = episode_loader(runs[0], RunStore(runs[0]).config())
-        maps = topdown.write_maps(results, row_kinds(rows), load_episode, out)
+        maps = topdown.write_maps(success, results, row_kinds(rows), load_episode, out)
     md = out / REPORT_MD
     md.write_text(markdown(header, cells, runs) + "\n".join(maps_markdown(maps, out)))
     csv_path = out / REPORT_CSV

@@ -93,6 +93,11 @@ def run_lock(root: str | os.PathLike, wait: bool = False) -> Iterator[None]:
         handle.close()  # closing the file releases the lock
 
 
+def file_stem(text: str) -> str:
+    """A name made of what a file name may hold: letters, digits, '-', '_' and '.'; others become '_'."""
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in text)
+
+
 def episode_key(variant: str, episode_id: str) -> str:
     return f"{variant}/{episode_id}"
 

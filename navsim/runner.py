@@ -31,7 +31,15 @@ from navsim import navigator_server as served
 from navsim.episode import LoopConfig
 from navsim.preflight import check_start
 from navsim.recorder import RerunMode
-from navsim.results import STATUS_ERROR, STATUS_OK, RunStore, episode_key, run_lock, split_by_status
+from navsim.results import (
+    STATUS_ERROR,
+    STATUS_OK,
+    RunStore,
+    episode_key,
+    file_stem,
+    run_lock,
+    split_by_status,
+)
 from navsim.sources import BUILTIN, DatasetSpec, load_episodes
 from navsim.trace import EpisodeResult
 from navsim.variants import DENSE, VARIANTS_DIR, is_dense, load_navigator, prepare_variants
@@ -325,8 +333,7 @@ def _tasks(spec: EvalSpec, store: RunStore, weights: dict[str, str | None]) -> t
 
 
 def recording_path(recordings_dir: Path, variant: str, episode_id: str) -> Path:
-    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in f"{variant}__{episode_id}")
-    return recordings_dir / f"{safe}.rrd"
+    return recordings_dir / f"{file_stem(f'{variant}__{episode_id}')}.rrd"
 
 
 def _run_inline(tasks: list[EpisodeTask], should_stop) -> Iterator[dict]:

@@ -18,6 +18,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from navsim.results import file_stem  # noqa: E402
 from navsim.trace import END_STOP, EpisodeResult  # noqa: E402
 
 log = logging.getLogger(__name__)
@@ -141,25 +142,31 @@ def draw_map(grid, episode, results: Mapping[str, EpisodeResult], path: Path, ti
 
 
 def write_maps(
-    results: Mapping[str, Mapping[str, EpisodeResult]],
+    success: Mapping[str, Mapping[str, bool]],
+    results: Mapping[str, Mapping[str, dict]],
     kinds: RowKinds,
     load_episode,
     out: Path,
 ) -> list[tuple[Selection, Path]]:
-    """Draw the selected episodes into `out`/maps. `load_episode(episode_id)` gives (grid, episode); an
-    episode whose scene cannot be loaded is logged and left out, the rest of the report stands."""
-    success = {row: {e: bool(r.metrics.get("success")) for e, r in rs.items()} for row, rs in results.items()}
+    """Draw the selected episodes into `out`/maps from the rows' stored results (`EpisodeResult` JSON, read
+    only for the episodes drawn). `load_episode(episode_id)` gives (grid, episode); an episode whose scene
+    cannot be loaded is logged and left out, the rest of the report stands."""
     written = []
     for selection in select_episodes(success, kinds):
+        shown = {
+            row: EpisodeResult.from_json(rs[selection.episode_id])
+            for row, rs in results.items()
+            if selection.episode_id in rs
+        }
+        if not shown:
+            continue
         try:
             grid, episode = load_episode(selection.episode_id)
         except Exception as exc:  # noqa: BLE001 - a missing scene costs its map, not the report
             log.warning("no map for episode %s: %s", selection.episode_id, exc)
             continue
-        shown = {row: rs[selection.episode_id] for row, rs in results.items() if selection.episode_id in rs}
         (out / MAPS_DIR).mkdir(parents=True, exist_ok=True)
-        safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in selection.episode_id)
-        path = out / MAPS_DIR / f"episode_{safe}.png"
+        path = out / MAPS_DIR / f"episode_{file_stem(selection.episode_id)}.png"
         title = f"episode {selection.episode_id} ({episode.scene_id}): {selection.caption}"
         written.append((selection, draw_map(grid, episode, shown, path, title)))
     return written

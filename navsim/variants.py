@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from locomotion.config import HEAD_CAM_HFOV_DEG
+from navsim.results import file_stem
 from scenes.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -37,8 +38,7 @@ def is_dense(variant: str) -> bool:
 
 
 def variant_path(cache_dir: Path, variant: str) -> Path:
-    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in variant)
-    return cache_dir / f"{safe}.safetensors"
+    return cache_dir / f"{file_stem(variant)}.safetensors"
 
 
 def calibration_observations(

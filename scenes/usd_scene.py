@@ -33,7 +33,8 @@ import trimesh
 from PIL import Image
 from pxr import Ar, Sdf, Tf, Usd, UsdGeom, UsdShade, UsdUtils
 
-from scenes.frames import Y_UP_TO_Z_UP, Z_UP_TO_Y_UP
+from scenes.errors import Fix, InputError
+from scenes.frames import UP_AXES, Y_UP_TO_Z_UP, Z_UP_TO_Y_UP
 from scenes.mesh_scene import load_mesh_scene
 from scenes.scene import Scene
 
@@ -45,7 +46,7 @@ _ROUND_SEGMENTS = 24  # around the axis of a sphere, cylinder or capsule
 _TIME = Usd.TimeCode.EarliestTime()  # static scenes: the default value, else the first time sample
 
 
-class UsdSceneError(ValueError):
+class UsdSceneError(InputError):
     """A stage that cannot become a scene; the message names the file and the prim."""
 
 
@@ -139,7 +140,7 @@ def stage_frame(stage: Usd.Stage, options: UsdOptions) -> tuple[float, str]:
     mpu = options.meters_per_unit or UsdGeom.GetStageMetersPerUnit(stage)
     up = (options.up_axis or str(UsdGeom.GetStageUpAxis(stage))).lower()
     if up not in ("y", "z"):
-        raise UsdSceneError(f"up axis must be 'y' or 'z', got {up!r}")
+        raise UsdSceneError(f"up axis must be 'y' or 'z', got {up!r}", Fix("up_axis", UP_AXES))
     if not (math.isfinite(mpu) and mpu > 0):
         raise UsdSceneError(f"metersPerUnit must be a positive number, got {mpu!r}")
     return float(mpu), up
@@ -566,5 +567,5 @@ def load_usd_scene(
         export_stage_glb(path, glb, options)
     try:
         return load_mesh_scene(glb, scene_id=scene_id or path.name, up_axis="y", cache_dir=cache_dir)
-    except ValueError as exc:
-        raise UsdSceneError(str(exc).replace(str(glb), str(path))) from exc
+    except InputError as exc:  # the mesh pipeline's word on the stage's geometry, told of the stage
+        raise UsdSceneError(exc.message.replace(str(glb), str(path)), exc.fix) from exc

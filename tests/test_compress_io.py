@@ -105,7 +105,11 @@ def test_a_card_naming_missing_or_foreign_modules_is_refused(tmp_path):
 
 
 def _untouched(model) -> bool:
-    return not any(isinstance(m, CompressedLinear) for m in model.modules())
+    """No layer replaced and every tensor as `Tiny(seed=0)` builds it: a refused load changed nothing."""
+    state, built = model.state_dict(), Tiny(seed=0).state_dict()
+    replaced = any(isinstance(m, CompressedLinear) for m in model.modules())
+    same = state.keys() == built.keys() and all(torch.equal(v, built[k]) for k, v in state.items())
+    return not replaced and same
 
 
 def _edit_card(saved, edit):

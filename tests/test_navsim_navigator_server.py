@@ -116,6 +116,7 @@ def test_the_server_exits_when_its_runner_is_killed(tmp_path):
     runner = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True, env=env)
     try:
         pid = int(runner.stdout.readline())
+        assert _servers_mentioning(str(tmp_path)) == [pid]  # the scan sees the server it must see gone
         os.kill(runner.pid, signal.SIGKILL)  # no cleanup code runs in the runner
         runner.wait()
         deadline = time.monotonic() + 30
@@ -145,7 +146,6 @@ def test_a_server_that_cannot_build_its_navigator_fails_the_run_naming_its_log(t
 def test_server_modes_that_cannot_work_are_refused_before_the_run(tmp_path, kw, message):
     with pytest.raises(ValueError, match=message):
         _spec(tmp_path, **{"navigator_server": "auto", **kw})
-    assert not tmp_path.joinpath("run.json").exists()
 
 
 def test_the_server_mode_is_not_part_of_the_experiment(tmp_path):

@@ -12,7 +12,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from navsim.train.budget import Budget, fit_deadline, rollouts_left_s
+from navsim.train.budget import LEARNER_WAVE_COST, Budget, fit_deadline, rollouts_left_s
 from navsim.train.collect import collect
 from navsim.train.dataset import build_training_set
 from navsim.train.demos import EpisodeRecord
@@ -168,6 +168,18 @@ def test_a_dagger_round_fits_only_if_its_roll_outs_and_all_after_them_do():
     assert budget.affords_round_after(cfg, 0, now=760.0)
     assert not budget.affords_round_after(cfg, 0, now=761.0)
     assert Budget(end=math.inf, learner_s_per_wave=30.0).affords_round_after(cfg, 0, now=1e9)
+
+
+def test_the_budget_starts_from_the_time_limit_and_the_cost_of_the_demonstrations():
+    cfg = TrainConfig(
+        out=None, time_limit_s=600.0, dagger_rounds=1, dagger_scenes=15, val_scenes=15, workers=15
+    )
+    budget = Budget.start(cfg, started=100.0, demo_s=20.0, demo_scenes=30)  # 2 waves of demonstrations
+    assert budget.end == 700.0
+    assert budget.learner_s_per_wave == pytest.approx(LEARNER_WAVE_COST * 10.0)
+    # round 1's DAgger and its validation: one wave each
+    assert budget.affords_round_after(cfg, 0, now=700.0 - 2 * budget.learner_s_per_wave)
+    assert not budget.affords_round_after(cfg, 0, now=701.0 - 2 * budget.learner_s_per_wave)
 
 
 @pytest.mark.slow

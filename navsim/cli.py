@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from navsim.episode import LoopConfig
-from navsim.recorder import MODES, RerunMode
+from navsim.rerun_mode import MODES, RerunMode
 from navsim.runner import EvalSpec, eval_spec
 from navsim.sources import BUILTIN, DatasetSpec
 from scenes.errors import InputError

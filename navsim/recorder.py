@@ -11,18 +11,17 @@ distance to goal). Timelines: `sim_time` (seconds) and `step` (control steps).
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from navsim.rerun_mode import RerunMode
 from navsim.trace import EpisodeResult, EpisodeTrace
 from scenes.episode import Episode
 
 APPLICATION_ID = "navsim"
-MODES = ("off", "save", "spawn", "connect")
 JPEG_QUALITY = 80
 #: a Go2-sized box for the robot body (half extents, m)
 ROBOT_HALF_SIZE_M = (0.33, 0.14, 0.1)
@@ -32,29 +31,6 @@ PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 1
 REFERENCE_COLOR = (120, 120, 120)
 GOAL_COLOR = (0, 200, 80)
 COLLISION_COLOR = (230, 0, 0)
-
-
-@dataclass(frozen=True)
-class RerunMode:
-    """Where recordings go: nowhere, one `.rrd` per episode, a spawned viewer, or a viewer at a URL."""
-
-    kind: str = "save"
-    url: str | None = None
-
-    def __post_init__(self):
-        if self.kind not in MODES:
-            raise ValueError(f"--rerun must be one of {', '.join(MODES)}, got {self.kind!r}")
-        if self.kind == "connect" and not self.url:
-            raise ValueError("--rerun connect needs a URL, e.g. rerun+http://127.0.0.1:9876/proxy")
-
-    @classmethod
-    def parse(cls, text: str) -> RerunMode:
-        """`off`, `save`, `spawn`, or `connect URL` (also `connect=URL`)."""
-        kind, _, url = text.replace("=", " ", 1).partition(" ")
-        return cls(kind.strip(), url.strip() or None)
-
-    def __str__(self) -> str:
-        return f"{self.kind} {self.url}" if self.url else self.kind
 
 
 def variant_color(index: int) -> tuple[int, int, int]:

@@ -30,7 +30,7 @@ from navsim import metrics
 from navsim import navigator_server as served
 from navsim.episode import LoopConfig
 from navsim.preflight import check_start
-from navsim.recorder import RerunMode
+from navsim.rerun_mode import RerunMode
 from navsim.results import (
     STATUS_ERROR,
     STATUS_OK,

@@ -1,13 +1,17 @@
 """Recordings read back with rerun's own reader: entities, counts, timelines, distinct recording ids."""
 
+import subprocess
+import sys
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
 import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
 
-from navsim.recorder import RerunMode, record_comparison, record_episode
+from navsim.recorder import record_comparison, record_episode
+from navsim.rerun_mode import RerunMode
 from navsim.trace import ActionRecord, CollisionEvent, EpisodeResult, EpisodeTrace
 from tests.navsim_fixtures import episode
 
@@ -83,3 +87,9 @@ def test_rerun_modes_parse_and_reject_bad_input():
         RerunMode.parse("connect")
     with pytest.raises(ValueError, match="must be one of"):
         RerunMode.parse("live")
+
+
+def test_the_engine_and_its_cli_import_without_rerun():
+    """A run with recording off must work where the rerun SDK is absent (a GPU box without its wheel)."""
+    code = "import sys, navsim.cli, navsim.runner; assert 'rerun' not in sys.modules, 'rerun imported'"
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).resolve().parents[1])

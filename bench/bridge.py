@@ -6,6 +6,7 @@ LLaVA), and the round trip of both remote protocols on loopback. Prints figures 
 
 from __future__ import annotations
 
+import argparse
 import json
 import tempfile
 import time
@@ -84,7 +85,8 @@ def bench_remote() -> dict:
     return out
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args(argv)  # --help, nothing else
     figures = bench_parser()
     figures |= bench_oracle()
     with tempfile.TemporaryDirectory() as tmp:

@@ -1,14 +1,17 @@
 """Every fenced ```bash and ```python block in README.md and docs/*.md runs, so a documented command that
 stops working fails CI. A block right after the line `<!-- doc: parse-only -->` (it needs a GPU, a
 user's data or hours) is only checked: its `navsim ...` lines go through the CLI's argument parser, its
-`python -m MODULE` lines must name an importable module, its `make TARGET` lines a Makefile target, and
-its Python must compile. Pages are discovered here, so a page added later is covered too."""
+`python -m MODULE ...` lines through that module's own parser (run up to its `parse_args`), its
+`make TARGET` lines a Makefile target, and its Python must compile. Pages are discovered here, so a page
+added later is covered too."""
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import os
 import re
+import runpy
 import shlex
 import signal
 import subprocess
@@ -16,6 +19,7 @@ import sys
 from dataclasses import dataclass
 from importlib.util import find_spec
 from pathlib import Path
+from unittest import mock
 
 import pytest
 
@@ -26,6 +30,7 @@ PARSE_ONLY = "<!-- doc: parse-only -->"
 FENCE = re.compile(r"^```(\w*)\s*$")
 LINK = re.compile(r"\]\(([^)\s]+)\)")
 BLOCK_TIMEOUT_S = 120
+TOP_LEVEL_PACKAGES = ("scenes", "locomotion", "vla_bridge", "navsim", "bench")
 
 
 @dataclass(frozen=True)
@@ -99,6 +104,38 @@ def _module_exists(name: str) -> bool:
         return False
 
 
+class _Parsed(Exception):
+    """Raised in place of a module's run once its argument parser accepted the command line."""
+
+
+def parse_module_args(module: str, args: list[str]) -> None:
+    """Run `python -m module args` in this process only up to its first `parse_args`, which must accept
+    `args`; the module's work never starts. A module whose own dependencies are not installed here (the
+    locomotion trainer's JAX on the CPU box) is only found, not parsed."""
+    assert _module_exists(module), f"no module {module!r}"
+    parse_args = argparse.ArgumentParser.parse_args
+
+    def parse_then_stop(self, *a, **kw):
+        parse_args(self, *a, **kw)
+        raise _Parsed
+
+    with (
+        mock.patch.object(argparse.ArgumentParser, "parse_args", parse_then_stop),
+        mock.patch.object(sys, "argv", [module, *args]),
+    ):
+        try:
+            runpy.run_module(module, run_name="__main__", alter_sys=True)
+        except _Parsed:
+            return
+        except ModuleNotFoundError as exc:
+            if exc.name and exc.name.partition(".")[0] in TOP_LEVEL_PACKAGES:
+                raise
+            return
+        except SystemExit as exc:
+            raise AssertionError(f"python -m {module}'s parser refuses: {shlex.join(args)}") from exc
+    raise AssertionError(f"python -m {module} ran without parsing its arguments")
+
+
 def parse_command(argv: list[str]) -> None:
     """Check one command of a parse-only block without running it."""
     while argv and "=" in argv[0] and not argv[0].startswith("-"):  # VAR=value prefixes
@@ -111,7 +148,7 @@ def parse_command(argv: list[str]) -> None:
         except SystemExit as exc:
             raise AssertionError(f"navsim's parser refuses: {shlex.join(argv)}") from exc
     elif argv[0] in ("python", "python3") and argv[1:2] == ["-m"]:
-        assert _module_exists(argv[2]), f"no module {argv[2]!r}: {shlex.join(argv)}"
+        parse_module_args(argv[2], argv[3:])
     elif argv[0] == "make":
         targets = [a for a in argv[1:] if not a.startswith("-") and "=" not in a]
         done = subprocess.run(["make", "-n", "-C", str(ROOT), *targets], capture_output=True, text=True)
@@ -219,3 +256,6 @@ def test_parse_only_catches_a_bad_flag():
         parse_command(["navsim", "eval", "--navigator", "oracle", "--no-such-flag", "--out", "x"])
     with pytest.raises(AssertionError, match="no module"):
         parse_command(["python", "-m", "navsim.no_such_module"])
+    with pytest.raises(AssertionError, match="parser refuses"):
+        parse_command(["python", "-m", "bench.episodes", "--no-such-flag"])
+    parse_command(["python", "-m", "bench.episodes", "--quick", "--workers", "2"])

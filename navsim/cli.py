@@ -7,7 +7,6 @@ import json
 import logging
 import math
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -142,12 +141,16 @@ def _report(args) -> int:
 
 
 def _view(args) -> int:
-    """Open a run's recordings in the rerun viewer; with --compare, one episode across variants."""
+    """Open a run's recordings in the rerun viewer, or with --web serve them to a browser (a box without
+    a display); with --compare, one episode across variants."""
+    from navsim import webview
     from navsim.recorder import record_comparison
     from navsim.results import RECORDINGS_DIR, load_run
     from navsim.runner import recording_path, results_of
     from navsim.sources import load_episodes, load_scene
 
+    if not args.web and not webview.has_display():
+        raise webview.no_display_error("navsim view RUN")
     run = Path(args.run)
     body, records = load_run(run)
     config = body["config"]
@@ -177,9 +180,11 @@ def _view(args) -> int:
     files = [f for f in files if f.exists()]
     if not files:
         raise InputError(f"{run}: no recordings found (was the run made with --rerun off?)")
-    viewer = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    if args.web:
+        webview.serve(webview.Recordings.of(files, recordings), host=args.host, port=args.port)
+        return 0
     print("opening " + " ".join(str(f) for f in files))
-    return subprocess.call([viewer, *map(str, files)])
+    return subprocess.call([webview.rerun_binary(), "--bind", args.host, *map(str, files)])
 
 
 def _scenes(args) -> int:
@@ -201,7 +206,27 @@ def _scenes(args) -> int:
 
 
 def _scene_view(args) -> int:
-    """A scene's mesh and its navigation grid's free cells in the rerun viewer (or a file with --save)."""
+    """A scene's mesh and its navigation grid's free cells in the rerun viewer, a file (--save), or a
+    browser (--web, for a box without a display)."""
+    import tempfile
+
+    from navsim import webview
+
+    if not (args.save or args.web or webview.has_display()):
+        raise webview.no_display_error(f"navsim scenes view {args.scene_id}")
+    if not args.web:
+        cells = _record_scene(args, args.save)
+        print(f"{args.scene_id}: {cells} free grid cells" + (f", saved {args.save}" if args.save else ""))
+        return 0
+    with tempfile.TemporaryDirectory(prefix="navsim-scene-") as tmp:
+        path = Path(args.save or Path(tmp) / "scene.rrd")
+        print(f"{args.scene_id}: {_record_scene(args, path)} free grid cells")
+        webview.serve(webview.Recordings.of([path], path.parent), host=args.host, port=args.port)
+    return 0
+
+
+def _record_scene(args, save: str | Path | None) -> int:
+    """Log the scene to a file, or to a spawned native viewer when `save` is None; the free cells' count."""
     import numpy as np
     import rerun as rr
 
@@ -215,8 +240,8 @@ def _scene_view(args) -> int:
     else:
         scene = load_scene(_dataset_spec(args), args.scene_id)
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=f"scene:{args.scene_id}")
-    if args.save:
-        rec.save(args.save)
+    if save:
+        rec.save(save)
     else:
         rec.spawn()
     log_static_scene(rec, scene.glb_path)
@@ -230,8 +255,7 @@ def _scene_view(args) -> int:
     )
     rec.flush()
     rec.disconnect()
-    print(f"{args.scene_id}: {len(centres)} free grid cells" + (f", saved {args.save}" if args.save else ""))
-    return 0
+    return len(centres)
 
 
 def _navigator_serve(args) -> int:
@@ -330,6 +354,20 @@ def _add_navigator_server(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_web_options(parser: argparse.ArgumentParser) -> None:
+    from navsim.webview import DEFAULT_PORT, LOOPBACK_HOST
+
+    parser.add_argument(
+        "--web",
+        action="store_true",
+        help="serve rerun's web viewer and the recordings over HTTP (no display)",
+    )
+    parser.add_argument("--port", type=int, default=DEFAULT_PORT, help="with --web: the one port to open")
+    parser.add_argument(
+        "--host", default=LOOPBACK_HOST, help="address to bind (default loopback; reach it via an SSH tunnel)"
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="navsim", description=__doc__)
     parser.add_argument(
@@ -385,6 +423,7 @@ def build_parser() -> argparse.ArgumentParser:
     vw.add_argument("run")
     vw.add_argument("--episode", default=None)
     vw.add_argument("--compare", action="store_true", help="overlay the episode across variants")
+    _add_web_options(vw)
     vw.set_defaults(func=_view)
 
     sc = sub.add_parser("scenes", help="build, inspect or view scenes")
@@ -395,6 +434,7 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "view":
             p.add_argument("scene_id", help="a scene id of the dataset, or a mesh or USD file")
             p.add_argument("--save", default=None, help="write an .rrd file instead of spawning a viewer")
+            _add_web_options(p)
             p.add_argument("--split", default="val_unseen")
         else:
             p.add_argument("source", nargs="?", default=None, help="builtin or a VLN-CE json[.gz] file")

@@ -1,0 +1,268 @@
+"""Rerun's web viewer and a run's recordings on one port, for a box without a display.
+
+One HTTP server on HOST:PORT answers `/recordings/...` from the run's folder and passes every other GET
+to rerun's own web-viewer server (the `rerun` command, bound to loopback on a free port), so a single
+SSH tunnel (`ssh -L PORT:127.0.0.1:PORT host`) reaches both and the recordings are same-origin to the
+viewer (no CORS). Nothing here starts a gRPC server.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import html
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import urllib.error
+import urllib.request
+from dataclasses import dataclass
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+from urllib.parse import quote, unquote, urlencode
+
+from scenes.errors import InputError
+
+LOOPBACK_HOST = "127.0.0.1"
+#: rerun's own default web-viewer port
+DEFAULT_PORT = 9090
+RECORDINGS_PATH = "/recordings/"
+#: more recordings than this open from the index page, one at a time, not all in one viewer URL
+MAX_URLS = 20
+VIEWER_START_TIMEOUT_S = 30.0
+_CHUNK_BYTES = 1 << 20
+
+
+def has_display() -> bool:
+    """Whether a native window can open: X11 or Wayland on Linux; macOS and Windows always have one."""
+    if not sys.platform.startswith("linux"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def no_display_error(command: str) -> InputError:
+    return InputError(
+        f"no display (neither DISPLAY nor WAYLAND_DISPLAY is set): use `{command} --web` "
+        "and open the URL it prints through an SSH tunnel"
+    )
+
+
+def rerun_binary() -> str:
+    return shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+
+
+@dataclass(frozen=True)
+class Recordings:
+    """The files served, by the name they have under /recordings/ (relative to their folder)."""
+
+    by_name: dict[str, Path]
+
+    @classmethod
+    def of(cls, files: list[Path], root: Path) -> Recordings:
+        return cls({_name(f, root): f for f in files})
+
+
+def _name(file: Path, root: Path) -> str:
+    try:
+        return file.relative_to(root).as_posix()
+    except ValueError:
+        return file.name
+
+
+def public_base(host: str, port: int) -> str:
+    """The origin to print: the bound host, or this machine's name when bound to every interface."""
+    shown = socket.gethostname() if host in ("0.0.0.0", "::", "") else host
+    return f"http://{shown}:{port}"
+
+
+def recording_url(base: str, name: str) -> str:
+    return f"{base}{RECORDINGS_PATH}{quote(name)}"
+
+
+def viewer_url(base: str, names: list[str]) -> str:
+    """The viewer page that opens these recordings (one `url` parameter each)."""
+    return f"{base}/?" + urlencode([("url", recording_url(base, n)) for n in names])
+
+
+def index_html(base: str, recordings: Recordings) -> str:
+    rows = "\n".join(
+        f'<li><a href="{html.escape(viewer_url(base, [n]))}">{html.escape(n)}</a></li>'
+        for n in sorted(recordings.by_name)
+    )
+    count = len(recordings.by_name)
+    return f"<!doctype html><title>recordings</title><h1>{count} recordings</h1><ul>\n{rows}\n</ul>"
+
+
+def _handler(recordings: Recordings, base: str, upstream: str) -> type[BaseHTTPRequestHandler]:
+    class Handler(BaseHTTPRequestHandler):
+        def log_message(self, format: str, *args) -> None:  # noqa: A002 - stdlib's signature
+            pass
+
+        def do_GET(self) -> None:  # noqa: N802 - stdlib's name
+            path = self.path.split("?", 1)[0]
+            if path == RECORDINGS_PATH.rstrip("/") or path == RECORDINGS_PATH:
+                self._send_bytes(index_html(base, recordings).encode(), "text/html; charset=utf-8")
+            elif path.startswith(RECORDINGS_PATH):
+                self._send_recording(unquote(path[len(RECORDINGS_PATH) :]))
+            elif path.startswith("/"):
+                self._proxy()
+            else:
+                self.send_error(400, "expected a path starting with /")
+
+        def _send_bytes(self, body: bytes, content_type: str) -> None:
+            self.send_response(200)
+            self.send_header("Content-Type", content_type)
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def _send_recording(self, name: str) -> None:
+            file = recordings.by_name.get(name)  # only the listed files: no path from the request is opened
+            if file is None or not file.is_file():
+                self.send_error(404, f"no recording {name!r}")
+                return
+            self.send_response(200)
+            self.send_header("Content-Type", "application/octet-stream")
+            self.send_header("Content-Length", str(file.stat().st_size))
+            self.end_headers()
+            with open(file, "rb") as f:
+                shutil.copyfileobj(f, self.wfile, _CHUNK_BYTES)
+
+        def _proxy(self) -> None:
+            try:
+                with urllib.request.urlopen(upstream + self.path, timeout=60) as r:
+                    self._relay(r.status, r.headers, r)
+            except urllib.error.HTTPError as exc:
+                self._relay(exc.code, exc.headers, exc)
+            except OSError as exc:
+                self.send_error(502, f"rerun's web viewer did not answer: {exc}")
+
+        def _relay(self, status: int, headers, body) -> None:
+            self.send_response(status)
+            for key in ("Content-Type", "Cache-Control"):
+                if headers.get(key):
+                    self.send_header(key, headers[key])
+            self.end_headers()
+            shutil.copyfileobj(body, self.wfile, _CHUNK_BYTES)
+
+        def do_POST(self) -> None:  # noqa: N802 - stdlib's name
+            self.send_error(405, "this server only answers GET")
+
+    return Handler
+
+
+class _Server(ThreadingHTTPServer):
+    request_queue_size = 64  # a browser opens several connections at once
+
+
+def bind(host: str, port: int) -> ThreadingHTTPServer:
+    """The public server's socket, bound before anything else starts; a taken port is one InputError line."""
+    try:
+        return _Server((host, port), BaseHTTPRequestHandler)
+    except OSError as exc:
+        if exc.errno == errno.EADDRINUSE:
+            raise InputError(f"port {port} on {host} is in use: pick another with --port") from exc
+        raise InputError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from exc
+
+
+def _free_loopback_port() -> int:
+    with socket.socket() as s:
+        s.bind((LOOPBACK_HOST, 0))
+        return s.getsockname()[1]
+
+
+def _wait_until_listening(proc: subprocess.Popen, port: int, log: Path) -> None:
+    deadline = time.monotonic() + VIEWER_START_TIMEOUT_S
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            tail = log.read_text(errors="replace").strip().splitlines()[-1:] or ["no output"]
+            raise InputError(f"rerun's web viewer exited with status {proc.returncode}: {tail[0]}")
+        try:
+            socket.create_connection((LOOPBACK_HOST, port), timeout=0.5).close()
+            return
+        except OSError:
+            time.sleep(0.1)
+    raise InputError(
+        f"rerun's web viewer did not listen on {LOOPBACK_HOST}:{port} in {VIEWER_START_TIMEOUT_S} s"
+    )
+
+
+def start_viewer_assets(first_url: str, log: Path) -> tuple[subprocess.Popen, str]:
+    """rerun's web-viewer server (HTML, JS, Wasm) on loopback. Given an http URL of a recording it serves
+    only the viewer: no gRPC server starts, and the recordings come from our server."""
+    port = _free_loopback_port()
+    cmd = [rerun_binary(), "--serve-web", "--bind", LOOPBACK_HOST, "--web-viewer-port", str(port), first_url]
+    with open(log, "wb") as out:
+        # its own session: `rerun` is a Python wrapper around the real binary, so the whole group is stopped
+        proc = subprocess.Popen(
+            cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, start_new_session=True
+        )
+    try:
+        _wait_until_listening(proc, port, log)
+    except BaseException:
+        stop(proc)
+        raise
+    return proc, f"http://{LOOPBACK_HOST}:{port}"
+
+
+def stop(proc: subprocess.Popen) -> None:
+    """End the viewer server's process group (the wrapper and the binary it started)."""
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGTERM)
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
+def _announce(text: str) -> None:
+    print(text, flush=True)
+
+
+def serve(recordings: Recordings, *, host: str, port: int, announce=_announce) -> None:
+    """Serve until Ctrl-C (or SIGTERM). Binds HOST:PORT first so a taken port fails before rerun starts."""
+    server = bind(host, port)
+    base = public_base(host, server.server_address[1])
+    names = sorted(recordings.by_name)
+    with tempfile.TemporaryDirectory(prefix="navsim-view-") as tmp:
+        proc, previous = None, signal.getsignal(signal.SIGTERM)
+        in_main = threading.current_thread() is threading.main_thread()
+        try:
+            proc, upstream = start_viewer_assets(recording_url(base, names[0]), Path(tmp) / "rerun.log")
+            server.RequestHandlerClass = _handler(recordings, base, upstream)
+            if in_main:  # SIGTERM ends it as Ctrl-C does, so the rerun child is stopped too
+                signal.signal(signal.SIGTERM, _interrupt)
+            announce(_instructions(base, names, server.server_address[1]))
+            server.serve_forever()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            if in_main:
+                signal.signal(signal.SIGTERM, previous)
+            server.server_close()
+            if proc is not None:
+                stop(proc)
+
+
+def _instructions(base: str, names: list[str], port: int) -> str:
+    where = (
+        f"open {viewer_url(base, names)}"
+        if len(names) <= MAX_URLS
+        else f"{len(names)} recordings: pick one at {base}{RECORDINGS_PATH}"
+    )
+    return (
+        f"serving rerun's web viewer and {len(names)} recording(s) on {base}\n{where}\n"
+        f"from another machine: ssh -L {port}:127.0.0.1:{port} HOST, then open the same URL there\n"
+        "Ctrl-C to stop"
+    )

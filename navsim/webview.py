@@ -105,8 +105,11 @@ def _handler(recordings: Recordings, base: str, upstream: str) -> type[BaseHTTPR
             pass
 
         def do_GET(self) -> None:  # noqa: N802 - stdlib's name
-            path = self.path.split("?", 1)[0]
-            if path == RECORDINGS_PATH.rstrip("/") or path == RECORDINGS_PATH:
+            with contextlib.suppress(BrokenPipeError, ConnectionResetError):  # the browser left mid-answer
+                self._answer(self.path.split("?", 1)[0])
+
+        def _answer(self, path: str) -> None:
+            if path in (RECORDINGS_PATH, RECORDINGS_PATH.rstrip("/")):
                 self._send_bytes(index_html(base, recordings).encode(), "text/html; charset=utf-8")
             elif path.startswith(RECORDINGS_PATH):
                 self._send_recording(unquote(path[len(RECORDINGS_PATH) :]))

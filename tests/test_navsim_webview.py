@@ -1,0 +1,134 @@
+"""`navsim view --web`: rerun's web viewer and a run's recordings on one loopback port, served by the real
+command in a child process; no display -> an error pointing to --web; a taken port -> one line."""
+
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun as rr
+
+from navsim import cli
+from navsim.cli import main
+from navsim.results import RECORDINGS_DIR, RUN_FILE
+
+ROOT = Path(__file__).resolve().parents[1]
+START_TIMEOUT_S = 30
+
+
+def _run_folder(tmp_path: Path) -> Path:
+    """A run as `navsim view` reads it: run.json and one recording (a few points, no simulation)."""
+    run = tmp_path / "run"
+    (run / RECORDINGS_DIR).mkdir(parents=True)
+    (run / RUN_FILE).write_text(json.dumps({"config": {"variants": ["dense"]}}))
+    rec = rr.RecordingStream("navsim-test", recording_id="dense__ep1")
+    rec.save(run / RECORDINGS_DIR / "dense__ep1.rrd")
+    rec.log("world/points", rr.Points3D(np.zeros((3, 3))), static=True)
+    rec.flush()
+    rec.disconnect()
+    return run
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _get(url: str) -> tuple[int, bytes]:
+    deadline = time.monotonic() + START_TIMEOUT_S
+    while True:
+        try:
+            with urllib.request.urlopen(url, timeout=START_TIMEOUT_S) as r:
+                return r.status, r.read()
+        except urllib.error.HTTPError as exc:
+            return exc.code, exc.read()
+        except urllib.error.URLError:  # not listening yet
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+
+
+def test_web_view_serves_the_viewer_and_the_recordings_on_loopback_until_ctrl_c(tmp_path):
+    run = _run_folder(tmp_path)
+    port = _free_port()
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    cmd = [sys.executable, "-m", "navsim", "view", str(run), "--web", "--port", str(port)]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        base = f"http://127.0.0.1:{port}"
+        status, page = _get(base + "/")
+        assert status == 200 and b"<title>Rerun Viewer</title>" in page
+        assert b'src="re_viewer.js"' in page and b"re_viewer_bg.wasm" in page
+        status, script = _get(base + "/re_viewer.js")
+        assert status == 200 and len(script) > 10_000
+        status, wasm = _get(base + "/re_viewer_bg.wasm")
+        assert status == 200 and wasm[:4] == b"\0asm"
+        status, body = _get(base + "/recordings/dense__ep1.rrd")
+        assert status == 200 and body == (run / RECORDINGS_DIR / "dense__ep1.rrd").read_bytes()
+        assert _get(base + "/recordings/../run.json")[0] == 404
+        assert _get(base + "/recordings/nope.rrd")[0] == 404
+        assert b"dense__ep1.rrd" in _get(base + "/recordings/")[1]
+        listening = subprocess.run(["ss", "-ltnH"], capture_output=True, text=True).stdout
+        assert f"0.0.0.0:{port}" not in listening and f"127.0.0.1:{port}" in listening
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=15)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == 0, err
+    url = re.search(r"open (\S+)", out).group(1)
+    assert url == f"{base}/?url=http%3A%2F%2F127.0.0.1%3A{port}%2Frecordings%2Fdense__ep1.rrd"
+    assert f"ssh -L {port}:127.0.0.1:{port}" in out
+    with pytest.raises(ConnectionRefusedError):  # nothing listens any more, rerun's viewer server neither
+        socket.create_connection(("127.0.0.1", port), timeout=5)
+    processes = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
+    assert f"127.0.0.1:{port}/recordings" not in processes
+
+
+@pytest.fixture
+def no_display(monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(sys, "platform", "linux")
+
+
+def test_without_a_display_view_says_so_and_points_to_web(tmp_path, capsys, no_display):
+    run = _run_folder(tmp_path)
+    assert main(["view", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no display" in err and "--web" in err
+    assert main(["scenes", "view", "apt_1000000"]) == 2
+    assert "--web" in capsys.readouterr().err
+
+
+def test_native_viewer_binds_to_loopback_unless_asked(tmp_path, monkeypatch):
+    run = _run_folder(tmp_path)
+    monkeypatch.setenv("DISPLAY", ":0")
+    calls = []
+    monkeypatch.setattr(cli.subprocess, "call", lambda argv: calls.append(argv) or 0)
+    assert main(["view", str(run)]) == 0
+    assert main(["view", str(run), "--host", "0.0.0.0"]) == 0
+    assert [c[1:3] for c in calls] == [["--bind", "127.0.0.1"], ["--bind", "0.0.0.0"]]
+
+
+def test_a_taken_port_is_one_line(tmp_path, capsys):
+    run = _run_folder(tmp_path)
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert main(["view", str(run), "--web", "--port", str(port)]) == 2
+    assert (
+        capsys.readouterr().err
+        == f"navsim: error: port {port} on 127.0.0.1 is in use: pick another with --port\n"
+    )

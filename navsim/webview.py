@@ -139,12 +139,14 @@ def _handler(recordings: Recordings, base: str, upstream: str) -> type[BaseHTTPR
 
         def _proxy(self) -> None:
             try:
-                with urllib.request.urlopen(upstream + self.path, timeout=60) as r:
-                    self._relay(r.status, r.headers, r)
-            except urllib.error.HTTPError as exc:
-                self._relay(exc.code, exc.headers, exc)
+                answer = urllib.request.urlopen(upstream + self.path, timeout=60)
+            except urllib.error.HTTPError as exc:  # its 404s reach the browser as they are
+                answer = exc
             except OSError as exc:
                 self.send_error(502, f"rerun's web viewer did not answer: {exc}")
+                return
+            with answer:
+                self._relay(answer.getcode(), answer.headers, answer)
 
         def _relay(self, status: int, headers, body) -> None:
             self.send_response(status)
@@ -154,8 +156,11 @@ def _handler(recordings: Recordings, base: str, upstream: str) -> type[BaseHTTPR
             self.end_headers()
             shutil.copyfileobj(body, self.wfile, _CHUNK_BYTES)
 
-        def do_POST(self) -> None:  # noqa: N802 - stdlib's name
-            self.send_error(405, "this server only answers GET")
+        def __getattr__(self, name: str):
+            """Any other method (`do_POST`, `do_HEAD`, ...) is the client's mistake: 405, not stdlib's 501."""
+            if name.startswith("do_"):
+                return lambda: self.send_error(405, "this server only answers GET")
+            raise AttributeError(name)
 
     return Handler
 

@@ -44,11 +44,12 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _get(url: str) -> tuple[int, bytes]:
+def _get(url: str, method: str = "GET") -> tuple[int, bytes]:
     deadline = time.monotonic() + START_TIMEOUT_S
     while True:
         try:
-            with urllib.request.urlopen(url, timeout=START_TIMEOUT_S) as r:
+            request = urllib.request.Request(url, method=method)
+            with urllib.request.urlopen(request, timeout=START_TIMEOUT_S) as r:
                 return r.status, r.read()
         except urllib.error.HTTPError as exc:
             return exc.code, exc.read()
@@ -78,6 +79,8 @@ def test_web_view_serves_the_viewer_and_the_recordings_on_loopback_until_ctrl_c(
         assert _get(base + "/recordings/../run.json")[0] == 404
         assert _get(base + "/recordings/nope.rrd")[0] == 404
         assert b"dense__ep1.rrd" in _get(base + "/recordings/")[1]
+        assert _get(base + "/no-such-asset.js")[0] == 404  # rerun's own answer, passed on
+        assert _get(base + "/recordings/dense__ep1.rrd", method="POST")[0] == 405
         listening = subprocess.run(["ss", "-ltnH"], capture_output=True, text=True).stdout
         assert f"0.0.0.0:{port}" not in listening and f"127.0.0.1:{port}" in listening
         proc.send_signal(signal.SIGINT)

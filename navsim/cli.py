@@ -144,13 +144,27 @@ def _view(args) -> int:
     """Open a run's recordings in the rerun viewer, or with --web serve them to a browser (a box without
     a display); with --compare, one episode across variants."""
     from navsim import webview
+    from navsim.results import RECORDINGS_DIR
+
+    if not args.web:
+        if not webview.has_display():
+            raise webview.no_display_error("navsim view RUN")
+        files = _view_files(args)
+        print("opening " + " ".join(str(f) for f in files))
+        return subprocess.call([webview.rerun_binary(), "--bind", args.host, *map(str, files)])
+    with webview.bind(args.host, args.port) as server:  # before any slow work: a taken port fails first
+        files = _view_files(args)
+        webview.serve(webview.Recordings.of(files, Path(args.run) / RECORDINGS_DIR), server)
+    return 0
+
+
+def _view_files(args) -> list[Path]:
+    """The recordings `navsim view` opens: the run's, one episode's, or that episode's comparison."""
     from navsim.recorder import record_comparison
     from navsim.results import RECORDINGS_DIR, load_run
     from navsim.runner import recording_path, results_of
     from navsim.sources import load_episodes, load_scene
 
-    if not args.web and not webview.has_display():
-        raise webview.no_display_error("navsim view RUN")
     run = Path(args.run)
     body, records = load_run(run)
     config = body["config"]
@@ -180,11 +194,7 @@ def _view(args) -> int:
     files = [f for f in files if f.exists()]
     if not files:
         raise InputError(f"{run}: no recordings found (was the run made with --rerun off?)")
-    if args.web:
-        webview.serve(webview.Recordings.of(files, recordings), host=args.host, port=args.port)
-        return 0
-    print("opening " + " ".join(str(f) for f in files))
-    return subprocess.call([webview.rerun_binary(), "--bind", args.host, *map(str, files)])
+    return files
 
 
 def _scenes(args) -> int:
@@ -218,10 +228,13 @@ def _scene_view(args) -> int:
         cells = _record_scene(args, args.save)
         print(f"{args.scene_id}: {cells} free grid cells" + (f", saved {args.save}" if args.save else ""))
         return 0
-    with tempfile.TemporaryDirectory(prefix="navsim-scene-") as tmp:
+    with (
+        webview.bind(args.host, args.port) as server,
+        tempfile.TemporaryDirectory(prefix="navsim-scene-") as tmp,
+    ):
         path = Path(args.save or Path(tmp) / "scene.rrd")
         print(f"{args.scene_id}: {_record_scene(args, path)} free grid cells")
-        webview.serve(webview.Recordings.of([path], path.parent), host=args.host, port=args.port)
+        webview.serve(webview.Recordings.of([path], path.parent), server)
     return 0
 
 

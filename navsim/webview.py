@@ -238,10 +238,11 @@ def _announce(text: str) -> None:
     print(text, flush=True)
 
 
-def serve(recordings: Recordings, *, host: str, port: int, announce=_announce) -> None:
-    """Serve until Ctrl-C (or SIGTERM). Binds HOST:PORT first so a taken port fails before rerun starts."""
-    server = bind(host, port)
-    base = public_base(host, server.server_address[1])
+def serve(recordings: Recordings, server: ThreadingHTTPServer, *, announce=_announce) -> None:
+    """Serve until Ctrl-C (or SIGTERM) on a server from `bind`, which the caller binds before any slow work
+    so that a taken port fails at once."""
+    host, port = server.server_address[:2]
+    base = public_base(host, port)
     names = sorted(recordings.by_name)
     with tempfile.TemporaryDirectory(prefix="navsim-view-") as tmp:
         proc, previous = None, signal.getsignal(signal.SIGTERM)
@@ -251,7 +252,7 @@ def serve(recordings: Recordings, *, host: str, port: int, announce=_announce) -
             server.RequestHandlerClass = _handler(recordings, base, upstream)
             if in_main:  # SIGTERM ends it as Ctrl-C does, so the rerun child is stopped too
                 signal.signal(signal.SIGTERM, _interrupt)
-            announce(_instructions(base, names, server.server_address[1]))
+            announce(_instructions(base, names, port))
             server.serve_forever()
         except KeyboardInterrupt:
             pass

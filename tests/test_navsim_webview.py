@@ -130,8 +130,8 @@ def test_a_taken_port_is_one_line(tmp_path, capsys):
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         port = taken.getsockname()[1]
+        line = f"navsim: error: port {port} on 127.0.0.1 is in use: pick another with --port\n"
         assert main(["view", str(run), "--web", "--port", str(port)]) == 2
-    assert (
-        capsys.readouterr().err
-        == f"navsim: error: port {port} on 127.0.0.1 is in use: pick another with --port\n"
-    )
+        assert capsys.readouterr().err == line
+        assert main(["scenes", "view", "apt_1000000", "--web", "--port", str(port)]) == 2  # before the scene
+        assert capsys.readouterr() == ("", line)

@@ -21,6 +21,7 @@ from importlib import metadata
 from pathlib import Path
 
 from scenes.errors import InputError
+from scenes.files import write_atomic
 
 log = logging.getLogger(__name__)
 
@@ -204,7 +205,7 @@ class RunStore:
                 )
         else:
             body = {"config": config, "seeds": dict(seeds or {}), "versions": versions()}
-            _write_atomic(run_path, json.dumps(body, indent=2, sort_keys=True))
+            write_atomic(run_path, json.dumps(body, indent=2, sort_keys=True))
         report = read_episodes(self.episodes_path)
         for line in report.skipped:
             log.warning("%s", line)
@@ -240,7 +241,7 @@ class RunStore:
 
     def write_summary(self, summary: Mapping) -> Path:
         path = self.root / SUMMARY_FILE
-        _write_atomic(path, json.dumps(summary, indent=2, sort_keys=True))
+        write_atomic(path, json.dumps(summary, indent=2, sort_keys=True))
         return path
 
     def config(self) -> dict:
@@ -264,12 +265,3 @@ def split_by_status(records: Iterable[Mapping]) -> tuple[list[Mapping], list[Map
     for r in records:
         (ok if r["status"] == STATUS_OK else errors).append(r)
     return ok, errors
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from scenes.files import write_atomic
 from scenes.frames import Z_UP_TO_Y_UP
 from scenes.mjcf import object_rgb
 from scenes.semantic import SemanticObject
@@ -32,8 +33,4 @@ def export_boxes_glb(objects: Sequence[SemanticObject], path: Path) -> Path:
         mesh = box_mesh(obj)
         mesh.apply_transform(Z_UP_TO_Y_UP)
         scene.add_geometry(mesh, node_name=obj.name, geom_name=obj.name)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.glb")
-    tmp.write_bytes(scene.export(file_type="glb"))
-    tmp.replace(path)
-    return path
+    return write_atomic(path, scene.export(file_type="glb"))

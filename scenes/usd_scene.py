@@ -34,6 +34,7 @@ from PIL import Image
 from pxr import Ar, Sdf, Tf, Usd, UsdGeom, UsdShade, UsdUtils
 
 from scenes.errors import Fix, InputError
+from scenes.files import write_atomic
 from scenes.frames import UP_AXES, Y_UP_TO_Z_UP, Z_UP_TO_Y_UP
 from scenes.mesh_scene import load_mesh_scene
 from scenes.scene import Scene
@@ -538,11 +539,7 @@ def export_stage_glb(path: str | Path, out: Path, options: UsdOptions | None = N
     scene = read_stage(path, options)
     for geometry in scene.geometry.values():
         geometry.apply_transform(Z_UP_TO_Y_UP)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".tmp.glb")
-    tmp.write_bytes(scene.export(file_type="glb"))
-    tmp.replace(out)
-    return out
+    return write_atomic(out, scene.export(file_type="glb"))
 
 
 def load_usd_scene(

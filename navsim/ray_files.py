@@ -1,14 +1,16 @@
 """Files a Ray task needs, carried through Ray's object store, for clusters whose nodes share no disk.
 
 The driver packs what its tasks read (a user dataset's episode file and scene folder, the variants'
-cached weights and cards) into one object; each node writes it once into its own temporary folder
-(named by the content's digest) and the task reads it there. A task writes its recording locally and
-returns its bytes, which the driver stores in the run folder: only the driver writes there.
+cached weights and cards, an `hf:` navigator's checkpoint up to `SHIP_LIMIT_BYTES`) into one object;
+each node writes it once into its own temporary folder (named by the content's digest) and the task
+reads it there. A task writes its recording locally and returns its bytes, which the driver stores in
+the run folder: only the driver writes there.
 """
 
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import shutil
 import tempfile
@@ -20,6 +22,11 @@ from navsim.sources import BUILTIN
 #: the record key carrying a recording's bytes from a task back to the driver
 RECORDING_KEY = "_recording_bytes"
 NODE_DIR = "legnav_ray"
+#: a larger `hf:` checkpoint is not shipped: every node must have it at the driver's path (a shared disk)
+SHIP_LIMIT_BYTES = 2 << 30
+HF_PREFIX = "hf:"
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -36,9 +43,33 @@ def _tree(root: Path, prefix: str) -> dict[str, bytes]:
     return {f"{prefix}/{p.relative_to(root).as_posix()}": p.read_bytes() for p in files}
 
 
+def _hf_checkpoint(navigator: str) -> str | None:
+    """The local checkpoint folder an `hf:PATH` navigator loads, as the key `pack` and `localise` share."""
+    if not navigator.startswith(HF_PREFIX):
+        return None
+    path = Path(navigator[len(HF_PREFIX) :]).expanduser()
+    return str(path) if path.is_dir() else None
+
+
+def _shippable(folder: str) -> bool:
+    size = sum(p.stat().st_size for p in Path(folder).rglob("*") if p.is_file())
+    if size > SHIP_LIMIT_BYTES:
+        log.warning(
+            "%s: %.1f GiB is more than the %.0f GiB shipped through Ray's object store; every node must "
+            "have this checkpoint at this path",
+            folder, size / 2**30, SHIP_LIMIT_BYTES / 2**30,
+        )  # fmt: skip
+        return False
+    return True
+
+
 def pack(tasks) -> Shipment:
     """Every file the tasks read, under names that keep a scene folder's layout."""
     roots: dict[str, str] = {}
+    checkpoints = {_hf_checkpoint(task.navigator) for task in tasks} - {None}
+    for folder in sorted(checkpoints):
+        if _shippable(folder):
+            roots[folder] = f"navigator/{Path(folder).name}"
     for task in tasks:
         if task.dataset.name != BUILTIN:
             roots.setdefault(task.dataset.name, f"dataset/{Path(task.dataset.name).name}")
@@ -87,7 +118,15 @@ def localise(task, shipment: Shipment, recording_dir: Path):
 
     dataset = replace(task.dataset, name=here(task.dataset.name), scenes_dir=here(task.dataset.scenes_dir))
     recording = None if task.recording_path is None else str(recording_dir / Path(task.recording_path).name)
-    return replace(task, dataset=dataset, weights_path=here(task.weights_path), recording_path=recording)
+    checkpoint = _hf_checkpoint(task.navigator)
+    navigator = HF_PREFIX + here(checkpoint) if checkpoint in shipment.local else task.navigator
+    return replace(
+        task,
+        navigator=navigator,
+        dataset=dataset,
+        weights_path=here(task.weights_path),
+        recording_path=recording,
+    )
 
 
 def evaluate_shipped(task, shipment: Shipment) -> dict:

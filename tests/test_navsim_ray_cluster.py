@@ -11,6 +11,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -207,6 +208,31 @@ def test_a_shipment_keeps_a_scene_folders_layout_and_tasks_read_their_copy(tmp_p
     assert local.recording_path == str(tmp_path / "node_recordings" / "dense__1.rrd")
     record = ray_files.store_recording({"key": "dense/1", ray_files.RECORDING_KEY: b"rrd"}, task)
     assert record == {"key": "dense/1"} and Path(task.recording_path).read_bytes() == b"rrd"
+
+
+def test_an_hf_checkpoint_travels_with_its_tasks_unless_it_is_too_large(tmp_path, monkeypatch):
+    (tmp_path / "node").mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "node"))
+    checkpoint = tmp_path / "models" / "tiny-vla"
+    checkpoint.mkdir(parents=True)
+    (checkpoint / "config.json").write_text("{}")
+    (checkpoint / "model.safetensors").write_bytes(b"w" * 1000)
+    task = EpisodeTask(
+        key="dense/1", variant="dense", episode_index=0, navigator=f"hf:{checkpoint}", dataset=DatasetSpec(),
+        loop=LoopConfig(), frame_size_px=32, seed=0, rerun="off", recording_path=None, recording_id="r",
+    )  # fmt: skip
+    shipment = ray_files.pack([task, replace(task, key="dense/2")])
+    assert sorted(shipment.files) == [
+        "navigator/tiny-vla/config.json",
+        "navigator/tiny-vla/model.safetensors",
+    ]
+    local = ray_files.localise(task, shipment, tmp_path / "node_recordings")
+    node_checkpoint = Path(local.navigator.removeprefix("hf:"))
+    assert node_checkpoint.is_relative_to(tmp_path / "node" / ray_files.NODE_DIR)
+    assert (node_checkpoint / "model.safetensors").read_bytes() == b"w" * 1000
+    monkeypatch.setattr(ray_files, "SHIP_LIMIT_BYTES", 500)  # larger: the nodes must have it (a shared disk)
+    big = ray_files.pack([task])
+    assert big.files == {} and ray_files.localise(task, big, tmp_path / "r").navigator == task.navigator
 
 
 def _raylet_of(node_tmp: Path) -> int:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from navsim.episode import LoopConfig
 from navsim.rerun_mode import MODES, RerunMode
-from navsim.runner import EvalSpec, eval_spec
+from navsim.runner import AUTO_FRAME_SIZE, EvalSpec, eval_spec
 from navsim.sources import BUILTIN, DatasetSpec
 from scenes.errors import InputError
 from scenes.frames import UP_AXES
@@ -55,20 +55,13 @@ def _progress_printer():
     return update
 
 
-def _frame_size_px(text: str, navigator: str) -> int:
-    """`--frame-size-px`: a number, or `auto`, the size the navigator's model was made for (else the
-    default), resolved here so that run.json holds the number."""
-    if text != "auto":
-        return int(text)
-    from vla_bridge.specs import preferred_frame_size_px
-
-    return preferred_frame_size_px(navigator) or EvalSpec.frame_size_px
-
-
-def _frame_size_arg(text: str) -> str:
-    if text != "auto" and not text.isdigit():
-        raise argparse.ArgumentTypeError(f"expected a number of pixels or 'auto', got {text!r}")
-    return text
+def _frame_size_arg(text: str) -> int | str:
+    """`--frame-size-px`: a number of pixels, or auto (the navigator's stated size, resolved by EvalSpec)."""
+    if text == AUTO_FRAME_SIZE:
+        return text
+    if not text.isdigit():
+        raise argparse.ArgumentTypeError(f"expected a number of pixels or {AUTO_FRAME_SIZE!r}, got {text!r}")
+    return int(text)
 
 
 def _eval(args) -> int:
@@ -93,7 +86,7 @@ def _eval(args) -> int:
             seed=args.seed,
             out=args.out,
             max_steps=args.max_steps,
-            frame_size_px=_frame_size_px(args.frame_size_px, args.navigator),
+            frame_size_px=args.frame_size_px,
             hfov_deg=args.hfov_deg,
             navigator_server=args.navigator_server,
         )
@@ -366,8 +359,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument(
         "--frame-size-px",
         type=_frame_size_arg,
-        default=str(EvalSpec.frame_size_px),
-        help="square head-camera frames (px), or auto: the navigator's vision tower's image size",
+        default=EvalSpec.frame_size_px,
+        help="square head-camera frames (px); default auto: the navigator's stated size (an hf: "
+        "checkpoint's processor image size), else 128",
     )
     ev.add_argument(
         "--hfov-deg", type=float, default=EvalSpec.hfov_deg, help="head camera's horizontal field of view"

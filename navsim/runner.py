@@ -54,7 +54,26 @@ _TRACEBACK_LINES = 12
 
 #: frame sizes and horizontal fields of view a run may ask for
 FRAME_SIZE_RANGE_PX = (16, 1024)
+#: frame_size_px's default: the size the navigator states (vla_bridge.specs.preferred_frame_size_px), else
+#: FRAME_SIZE_PX; a spec holds the resolved number, so run.json records it
+AUTO_FRAME_SIZE = "auto"
 HFOV_RANGE_DEG = (10.0, 170.0)
+
+
+def resolve_frame_size_px(frame_size_px: int | str, navigator: str) -> int:
+    """`frame_size_px` as a number: `AUTO_FRAME_SIZE` is the navigator's stated size, else FRAME_SIZE_PX."""
+    if frame_size_px != AUTO_FRAME_SIZE:
+        return frame_size_px
+    from vla_bridge.specs import preferred_frame_size_px
+
+    preferred = preferred_frame_size_px(navigator)
+    lo, hi = FRAME_SIZE_RANGE_PX
+    if preferred is not None and not lo <= preferred <= hi:
+        raise ValueError(
+            f"frame_size_px: {navigator!r} states {preferred} px frames, outside [{lo}, {hi}]; "
+            "give frame_size_px a number"
+        )
+    return FRAME_SIZE_PX if preferred is None else preferred
 
 
 def check_camera(frame_size_px: int, hfov_deg: float) -> None:
@@ -83,7 +102,7 @@ class EvalSpec:
     seed: int = 0
     out: str = "runs/latest"
     loop: LoopConfig = field(default_factory=LoopConfig)
-    frame_size_px: int = FRAME_SIZE_PX
+    frame_size_px: int | str = AUTO_FRAME_SIZE  # resolved to a number when the spec is made
     hfov_deg: float = HEAD_CAM_HFOV_DEG
     navigator_server: str = served.OFF  # or auto | cpu | cuda: one navigator process per variant
 
@@ -96,6 +115,7 @@ class EvalSpec:
             raise ValueError("at least one variant is needed (e.g. dense)")
         if len(set(self.variants)) != len(self.variants):
             raise ValueError(f"variants repeat: {', '.join(self.variants)}")
+        object.__setattr__(self, "frame_size_px", resolve_frame_size_px(self.frame_size_px, self.navigator))
         check_camera(self.frame_size_px, self.hfov_deg)
         if self.episodes is not None and self.episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")

@@ -74,5 +74,8 @@ def build(width: int = 16, seed: int = 0) -> TinyVilaNavigator:
     return TinyVilaNavigator(width, seed)
 
 
+build.preferred_frame_size_px = 32  # the frames a run renders for it unless told otherwise
+
+
 def not_a_navigator() -> str:
     return "move forward 25 cm"

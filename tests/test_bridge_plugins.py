@@ -16,11 +16,11 @@ from navsim.results import EPISODES_FILE, read_episodes
 from navsim.runner import EvalSpec, run_eval
 from navsim.service.config import ServiceConfig
 from navsim.service.spec import RunRequest, SpecRejected, to_eval_spec
-from tests.plugin_navigator import ACTIONS, TinyVilaNavigator
+from tests.plugin_navigator import ACTIONS, TinyVilaNavigator, build
 from vla_bridge.compress import CompressedLinear
 from vla_bridge.errors import NavigatorSpecError
 from vla_bridge.observation import Observation
-from vla_bridge.specs import PLUGIN_GROUP, make_navigator, plugin_options
+from vla_bridge.specs import PLUGIN_GROUP, make_navigator, plugin_options, preferred_frame_size_px
 
 SPEC = "py:tests.plugin_navigator:build"
 
@@ -55,6 +55,8 @@ def test_entry_point_spec(tmp_path, monkeypatch):
     assert navigator.model.llm.layers[0].up.in_features == 8
     with pytest.raises(NavigatorSpecError, match=r"no entry point 'tiny-vla' .* installed: .*tiny-vila"):
         make_navigator("plugin:tiny-vla")
+    assert preferred_frame_size_px("plugin:tiny-vila?width=8") == build.preferred_frame_size_px
+    assert preferred_frame_size_px("plugin:tiny-vla") is None, "the run's start checks name it"
 
 
 def test_option_values_are_typed():
@@ -106,9 +108,9 @@ def test_a_plugin_runs_and_is_compressed_like_any_other(tmp_path, monkeypatch):
         episodes=1,
         rerun="off",
         loop=LoopConfig(max_steps=5),
-        frame_size_px=32,
         out=str(tmp_path / "run"),
     )
+    assert spec.frame_size_px == build.preferred_frame_size_px, "the size the factory states"
     summary = run_eval(spec)
     assert summary.errors == 0 and set(summary.variants) == set(spec.variants)
     records = read_episodes(tmp_path / "run" / EPISODES_FILE).records

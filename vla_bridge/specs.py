@@ -24,6 +24,7 @@ from __future__ import annotations
 import importlib
 import importlib.metadata
 import inspect
+import json
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -157,24 +158,94 @@ def _plugin(spec: str, kind: str, arg: str, options: dict) -> Navigator:
     return navigator
 
 
-def preferred_frame_size_px(spec: str) -> int | None:
-    """The frame size a navigator's model was made for: the vision tower's ``image_size`` of an ``hf:`` or
-    ``reference`` checkpoint, read from its config alone; None where a spec states none (baselines,
-    remote and plugin navigators, dynamic-resolution towers such as Qwen2-VL's)."""
-    kind, _, arg = spec.strip().partition(":")
-    if kind == "hf" and arg:
-        path = Path(arg).expanduser()
-    elif kind == "reference" and not arg:
-        path = reference_checkpoint()
-    else:
+#: where an HF checkpoint keeps its image processor's settings: a file of its own, or the processor's
+PROCESSOR_FILES = ("preprocessor_config.json", "processor_config.json")
+#: keys of an image processor that resizes within a pixel budget, keeping a frame's own resolution
+PIXEL_BUDGET_KEYS = ("min_pixels", "max_pixels", "merge_size")
+#: what a plugin factory may carry to state the frames its model was made for
+PREFERRED_SIZE_ATTR = "preferred_frame_size_px"
+
+
+def _side_px(size: object) -> int | None:
+    if isinstance(size, int):
+        return size
+    if isinstance(size, dict):
+        if isinstance(size.get("height"), int) and isinstance(size.get("width"), int):
+            return max(size["height"], size["width"])
+        for key in ("shortest_edge", "longest_edge"):
+            if isinstance(size.get(key), int):
+                return size[key]
+    return None
+
+
+def processor_image_size_px(image_processor: dict) -> int | None:
+    """The side of the square an image processor turns one frame into: its crop where it crops, its tile
+    where it tiles (Idefics3, SmolVLM: the HF adapter takes one tile per frame), else its resize target;
+    None for a processor that keeps a frame's resolution within a pixel budget (Qwen2-VL)."""
+    if any(key in image_processor for key in PIXEL_BUDGET_KEYS):
         return None
-    if not (path / "config.json").is_file():
-        raise NavigatorSpecError(f"{spec!r}: no config.json in {path}")
+    crop = ("crop_size",) if image_processor.get("do_center_crop") else ()
+    for key in (*crop, "max_image_size", "size"):
+        side = _side_px(image_processor.get(key))
+        if side is not None:
+            return side
+    return None
+
+
+def _image_processor_settings(path: Path) -> dict | None:
+    """The image processor's saved settings in a checkpoint folder, without loading the processor."""
+    for name in PROCESSOR_FILES:
+        file = path / name
+        if not file.is_file():
+            continue
+        try:
+            saved = json.loads(file.read_text())
+        except (OSError, ValueError) as exc:
+            raise NavigatorSpecError(f"{file}: cannot be read as JSON ({exc})") from None
+        settings = saved.get("image_processor", saved) if isinstance(saved, dict) else None
+        if isinstance(settings, dict) and ("size" in settings or "crop_size" in settings):
+            return settings
+    return None
+
+
+def _checkpoint_frame_size_px(path: Path) -> int | None:
+    """An HF checkpoint's processor image size, else its vision tower's ``image_size`` (config only)."""
+    settings = _image_processor_settings(path)
+    if settings is not None:
+        return processor_image_size_px(settings)
     from transformers import AutoConfig
 
-    vision = getattr(AutoConfig.from_pretrained(path, local_files_only=True), "vision_config", None)
-    size = getattr(vision, "image_size", None)
+    try:
+        config = AutoConfig.from_pretrained(path, local_files_only=True)
+    except (OSError, ValueError):  # loading it fails the same way, with the run's checks naming it
+        return None
+    size = getattr(getattr(config, "vision_config", None), "image_size", None)
     return size if isinstance(size, int) else None
+
+
+def preferred_frame_size_px(spec: str) -> int | None:
+    """The square frame size a navigator's model was made for, read without building the navigator: the
+    frames the reference VLA was trained on, an ``hf:`` checkpoint's processor image size, a plugin
+    factory's ``preferred_frame_size_px`` attribute. None where a spec states none (baselines, remote
+    navigators, pixel-budget processors such as Qwen2-VL's) or does not resolve (the run's start checks
+    name what is wrong with it)."""
+    kind, _, arg = spec.strip().partition(":")
+    if kind == "reference" and not arg:
+        from vla_bridge.reference import TRAINING_FRAME_SIZE_PX
+
+        return TRAINING_FRAME_SIZE_PX
+    if kind == "hf" and arg:
+        path = Path(arg).expanduser()
+        return _checkpoint_frame_size_px(path) if (path / "config.json").is_file() else None
+    if kind in PLUGIN_KINDS and arg:
+        target = arg.partition("?")[0]
+        try:
+            factory = _py_factory(spec, target) if kind == "py" else _entry_point_factory(spec, target)
+        except NavigatorSpecError:
+            return None
+        size = getattr(factory, PREFERRED_SIZE_ATTR, None)
+        return size if isinstance(size, int) else None
+    return None
 
 
 def make_navigator(spec: str, **options) -> Navigator:

@@ -4,11 +4,11 @@ turned into an `EvalSpec` by the command line's path (navsim.runner.eval_spec)."
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from navsim.runner import FRAME_SIZE_RANGE_PX, HFOV_RANGE_DEG, EvalSpec, eval_spec
+from navsim.runner import AUTO_FRAME_SIZE, FRAME_SIZE_RANGE_PX, HFOV_RANGE_DEG, EvalSpec, eval_spec
 from navsim.service.config import ServiceConfig, inside
 from navsim.sources import BUILTIN
 from navsim.variants import DENSE
@@ -21,6 +21,9 @@ MAX_EPISODE_IDS = 10_000
 SPLITS = ("train", "val_seen", "val_unseen")
 #: navigators cheap enough to build when a run is submitted, so that a bad argument is refused at once
 _BUILT_AT_SUBMIT = ("forward", "random", "oracle")
+
+
+FrameSize = Annotated[int, Field(ge=FRAME_SIZE_RANGE_PX[0], le=FRAME_SIZE_RANGE_PX[1])]
 
 
 class RunRequest(BaseModel):
@@ -36,8 +39,8 @@ class RunRequest(BaseModel):
     workers: int = Field(default=1, ge=1, le=256)
     rerun: Literal["off", "save"] = "save"
     seed: int = Field(default=0, ge=0, le=2**31 - 1)
-    frame_size_px: int = Field(
-        default=EvalSpec.frame_size_px, ge=FRAME_SIZE_RANGE_PX[0], le=FRAME_SIZE_RANGE_PX[1]
+    frame_size_px: FrameSize | Literal["auto"] = Field(
+        default=AUTO_FRAME_SIZE, description="square head-camera frames (px); auto: the navigator's own size"
     )
     hfov_deg: float = Field(default=EvalSpec.hfov_deg, ge=HFOV_RANGE_DEG[0], le=HFOV_RANGE_DEG[1])
 

@@ -14,12 +14,12 @@ from PIL import Image
 from locomotion.config import set_near_plane, vertical_fov_deg
 from locomotion.robot import HEAD_CAM_POS_M, standing_height_m
 from navsim.train.kinematic import Pose2D
-from navsim.world import FRAME_SIZE_PX
+from vla_bridge.reference import TRAINING_FRAME_SIZE_PX
 
 RIG_BODY = "reference_camera_rig"
 RIG_CAMERA = "reference_head_cam"
 #: what the engine renders; frames are then resized as the processor resizes them
-RENDER_SIZE_PX = FRAME_SIZE_PX
+RENDER_SIZE_PX = TRAINING_FRAME_SIZE_PX
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,9 @@ from __future__ import annotations
 from pathlib import Path
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoint"
+#: the square head-camera frames it was trained on (navsim.train renders them; its processor resizes them
+#: to its vision tower's size): the frame size it states as its preference
+TRAINING_FRAME_SIZE_PX = 128
 
 
 def checkpoint_path() -> Path:

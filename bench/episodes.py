@@ -8,7 +8,8 @@ is the mean over episodes of the time each part took inside its worker; overhead
 worker's time per episode (worker start, dataset load, world assembly and settling, scheduling):
 wall_s x workers / episodes - episode_loop_s - recording_s. The rendering cost of one
 head-camera frame is measured apart, at each of `--frame-sizes` (a real VLA's processor takes 384 px,
-NaVILA-Bench renders 512 px). The last line is JSON.
+NaVILA-Bench renders 512 px); the episodes render at the navigator's stated size, 128 px for the oracle.
+The last line is JSON.
 """
 
 from __future__ import annotations
@@ -80,6 +81,7 @@ def main(argv: list[str] | None = None) -> dict:
         "workers": args.workers,
         "navigator": args.navigator,
         "rerun": args.rerun,
+        "frame_size_px": spec.frame_size_px,
         "wall_s": wall_s,
         "episodes_per_hour": 3600.0 * n / wall_s,
         "success_rate": summary.variants["dense"]["success"]["value"],
@@ -89,7 +91,10 @@ def main(argv: list[str] | None = None) -> dict:
         "render_ms_per_frame": render_ms,
         "overhead_s": overhead_s,
     }
-    print(f"{n} episodes, {args.workers} workers, rerun {args.rerun}: {wall_s:.1f} s wall")
+    print(
+        f"{n} episodes, {args.workers} workers, rerun {args.rerun}, {spec.frame_size_px} px frames: "
+        f"{wall_s:.1f} s wall"
+    )
     print(f"throughput {figures['episodes_per_hour']:.0f} episodes/hour (bar {BAR_EPISODES_PER_HOUR})")
     print(
         f"per episode: {sim_s:.1f} s simulated, loop {episode_wall_s:.2f} s; "

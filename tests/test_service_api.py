@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from navsim.service.config import InsecureBindError, ServiceConfig
+from navsim.service.jobs import JobStore
 from tests.service_helpers import Service
 
 TOKEN = "s3cret-token"
@@ -53,6 +54,8 @@ def test_submit_queues_a_run_and_lists_it(service):
         page = c.get(f"/runs/{run['id']}/episodes").json()
         assert page == {"offset": 0, "limit": 50, "total": 0, "episodes": []}
         assert c.get(f"/runs/{run['id']}/report").status_code == 409
+    stored = JobStore(service.root / "runs").get(run["id"]).spec
+    assert stored["frame_size_px"] == 128, "the navigator's size, resolved at submission"
 
 
 def test_cancel_of_a_queued_run_is_immediate(service):

@@ -165,11 +165,12 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
     @app.post("/runs", status_code=201, response_model=RunStatus, dependencies=[Depends(authorised)])
     def submit(request: RunRequest) -> RunStatus:
         try:
-            to_eval_spec(request, config, config.runs_dir / "validation")
+            spec = to_eval_spec(request, config, config.runs_dir / "validation")
         except SpecRejected as exc:
             detail = [{"loc": ["body", exc.field], "msg": str(exc), "type": "value_error"}]
             raise HTTPException(422, detail) from exc
-        job = store.create(request.model_dump())
+        # the frame size resolved once, at submission: a resumed job renders what it started with
+        job = store.create(request.model_dump() | {"frame_size_px": spec.frame_size_px})
         return _status(job, config.runs_dir / job.id)
 
     @app.get("/runs", response_model=list[RunStatus], dependencies=[Depends(authorised)])

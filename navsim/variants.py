@@ -114,9 +114,6 @@ def prepare_variants(
 ) -> dict[str, str | None]:
     """variant -> path of its cached weights (None for dense). Builds the missing ones; `options` go to
     the navigator (``device="cuda"``)."""
-    from vla_bridge import make_navigator
-    from vla_bridge.compress import compress_, save_variant
-
     paths: dict[str, str | None] = {}
     calibration = _Calibration(frame_size_px, hfov_deg)
     for variant in variants:
@@ -128,6 +125,9 @@ def prepare_variants(
         if path.exists():
             log.info("variant %s: cached at %s", variant, path)
             continue
+        from vla_bridge import make_navigator  # only to build one: the compression toolkit imports torch
+        from vla_bridge.compress import compress_, save_variant
+
         navigator = make_navigator(navigator_spec, **options)  # compress_ works in place: a fresh model
         try:
             model, encode = model_of(navigator, navigator_spec)

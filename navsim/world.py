@@ -134,6 +134,8 @@ class World:
                 obj.name if obj is not None else (name or f"geom{g}"),
                 obj.category if obj is not None else UNKNOWN_CATEGORY,
             )
+        pairs = np.outer(self._is_robot, self._is_obstacle)
+        self._robot_vs_obstacle: list[list[bool]] = (pairs | pairs.T).tolist()
 
     # ---- stepping -----------------------------------------------------------------------------
 
@@ -155,18 +157,22 @@ class World:
 
     def _scan_contacts(self) -> list[tuple[int, int, float, np.ndarray]]:
         """Robot-vs-obstacle contacts of the current physics step: accumulate contact time and the maximum
-        normal force, return the onsets (pairs out of contact for more than CONTACT_GAP_S before)."""
+        normal force, return the onsets (pairs out of contact for more than CONTACT_GAP_S before). Runs
+        after every substep and almost always finds only feet on the floor: the pairs are looked up in
+        nested lists, a few microseconds where numpy indexing of a handful of contacts took tens."""
         d = self.data
         if d.ncon == 0:
             return []
-        geoms = d.contact.geom[: d.ncon]
-        a, b = geoms[:, 0], geoms[:, 1]
-        robot_a = self._is_robot[a] & self._is_obstacle[b]
-        robot_b = self._is_robot[b] & self._is_obstacle[a]
+        hits = self._robot_vs_obstacle
+        geoms = d.contact.geom[: d.ncon].tolist()
+        touching = [i for i, (a, b) in enumerate(geoms) if hits[a][b]]
+        if not touching:
+            return []
         now: dict[tuple[int, int], tuple[float, np.ndarray]] = {}
-        for i in np.flatnonzero(robot_a | robot_b):
-            pair = (int(a[i]), int(b[i])) if robot_a[i] else (int(b[i]), int(a[i]))
-            mujoco.mj_contactForce(self.model, d, int(i), self._force)
+        for i in touching:
+            a, b = geoms[i]
+            pair = (a, b) if self._is_robot[a] else (b, a)
+            mujoco.mj_contactForce(self.model, d, i, self._force)
             force = abs(float(self._force[0]))
             self.max_contact_force_n = max(self.max_contact_force_n, force)
             if force >= now.get(pair, (-1.0,))[0]:

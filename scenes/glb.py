@@ -5,17 +5,23 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 
 from scenes.frames import Z_UP_TO_Y_UP
 from scenes.mjcf import object_rgb
 from scenes.semantic import SemanticObject
 
+if TYPE_CHECKING:
+    import trimesh
+
+
 
 def box_mesh(obj: SemanticObject) -> trimesh.Trimesh:
     """The object's box in the MuJoCo z-up frame, coloured."""
+    import trimesh  # imported when a scene's file is first written: it takes a third of a second to load
+
     c, s = np.cos(obj.yaw_rad), np.sin(obj.yaw_rad)
     tf = np.eye(4)
     tf[:2, :2] = [[c, -s], [s, c]]
@@ -27,6 +33,8 @@ def box_mesh(obj: SemanticObject) -> trimesh.Trimesh:
 
 
 def export_boxes_glb(objects: Sequence[SemanticObject], path: Path) -> Path:
+    import trimesh
+
     scene = trimesh.Scene()
     for obj in objects:
         mesh = box_mesh(obj)

@@ -17,7 +17,6 @@ if TYPE_CHECKING:
     import trimesh
 
 
-
 def box_mesh(obj: SemanticObject) -> trimesh.Trimesh:
     """The object's box in the MuJoCo z-up frame, coloured."""
     import trimesh  # imported when a scene's file is first written: it takes a third of a second to load

@@ -355,10 +355,14 @@ def _run_local(tasks: list[EpisodeTask], workers: int, should_stop) -> Iterator[
 
 
 def _run_pool(tasks: list[EpisodeTask], workers: int, should_stop) -> Iterator[dict]:
+    """Once every record is in, the pool is shut down without waiting for its processes to exit (a
+    spawned worker's interpreter takes a few tenths of a second to finalise): the run goes on to its
+    summary meanwhile. Closed early (an error, a stop), it waits for the episodes in flight."""
     context = multiprocessing.get_context("spawn")
     pending = iter(tasks)
-    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-        in_flight = set()
+    pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=context)
+    in_flight: set[cf.Future] = set()
+    try:
 
         def fill():
             while len(in_flight) < 2 * workers and not should_stop():
@@ -374,6 +378,8 @@ def _run_pool(tasks: list[EpisodeTask], workers: int, should_stop) -> Iterator[d
                 in_flight.remove(future)
                 yield future.result()
             fill()
+    finally:
+        pool.shutdown(wait=bool(in_flight))
 
 
 def _run_ray(tasks: list[EpisodeTask], address: str | None, workers: int, should_stop) -> Iterator[dict]:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 from scipy import ndimage
@@ -102,6 +102,15 @@ def _quad_area(q: np.ndarray) -> float:
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
 
 
+@lru_cache(maxsize=1024)
+def _unit_steps(n: int) -> np.ndarray:
+    """(n, 1) evenly spaced fractions from 0 to 1, read-only: a planner asks for the same few counts
+    thousands of times an episode."""
+    steps = np.linspace(0.0, 1.0, n)[:, None]
+    steps.flags.writeable = False
+    return steps
+
+
 @dataclass(frozen=True, eq=False)
 class NavGrid:
     """`free[iy, ix]` is True where the robot's centre may be; cell (0, 0)'s centre is `origin_xy`."""
@@ -153,10 +162,10 @@ class NavGrid:
         segment leaves the grid)."""
         a, b = np.asarray(a, dtype=float)[:2], np.asarray(b, dtype=float)[:2]
         n = max(2, int(math.ceil(np.linalg.norm(b - a) / (0.5 * self.resolution_m))) + 1)
-        pts = a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
+        pts = a + _unit_steps(n) * (b - a)
         f = np.floor((pts - self.origin_xy) / self.resolution_m + 0.5).astype(int)
         h, w = self.shape
-        if (f[:, 0] < 0).any() or (f[:, 1] < 0).any() or (f[:, 0] >= w).any() or (f[:, 1] >= h).any():
+        if f.min() < 0 or f[:, 0].max() >= w or f[:, 1].max() >= h:
             return None
         return f[:, 1], f[:, 0]
 

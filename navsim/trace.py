@@ -3,7 +3,7 @@ the in-memory trace at control rate with the camera frames (consumed by the reco
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -78,8 +78,8 @@ class EpisodeResult:
     trace: EpisodeTrace | None = field(default=None, repr=False)
 
     def to_json(self) -> dict:
-        """The JSON body stored in `episodes.jsonl` (the trace is not stored)."""
-        body = asdict(self)
+        """The JSON body stored in `episodes.jsonl` (the trace is not stored, nor deep-copied on the way)."""
+        body = asdict(replace(self, trace=None))
         body.pop("trace")
         return body
 

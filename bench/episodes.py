@@ -6,7 +6,8 @@ Wall time covers the whole batch as a user runs it (worker start-up, variant pre
 folder, the rerun files), so episodes_per_hour is what `navsim eval` delivers. The per-episode breakdown
 is the mean over episodes of the time each part took inside its worker; overhead_s is the rest of a
 worker's time per episode (worker start, dataset load, world assembly and settling, scheduling):
-wall_s x workers / episodes - episode_loop_s - recording_s. The rendering cost of one
+wall_s x workers / episodes - episode_loop_s - recording_s, of which world_s is the world's assembly and
+settling, measured in the worker. The rendering cost of one
 head-camera frame is measured apart, at each of `--frame-sizes` (a real VLA's processor takes 384 px,
 NaVILA-Bench renders 512 px). The last line is JSON.
 """
@@ -74,6 +75,7 @@ def main(argv: list[str] | None = None) -> dict:
     sim_s = float(np.mean([r["metrics"]["sim_time_s"] for r in ok])) if ok else float("nan")
     episode_wall_s = float(np.mean([r["metrics"]["wall_time_s"] for r in ok])) if ok else float("nan")
     overhead_s = wall_s * args.workers / n - episode_wall_s - parts["recording_s"]
+    world_s = float(np.mean([r["timings"]["world_s"] for r in ok])) if ok else float("nan")
     figures = {
         "episodes": n,
         "errors": summary.errors,
@@ -88,6 +90,7 @@ def main(argv: list[str] | None = None) -> dict:
         **parts,
         "render_ms_per_frame": render_ms,
         "overhead_s": overhead_s,
+        "world_s": world_s,
     }
     print(f"{n} episodes, {args.workers} workers, rerun {args.rerun}: {wall_s:.1f} s wall")
     print(f"throughput {figures['episodes_per_hour']:.0f} episodes/hour (bar {BAR_EPISODES_PER_HOUR})")
@@ -95,7 +98,10 @@ def main(argv: list[str] | None = None) -> dict:
         f"per episode: {sim_s:.1f} s simulated, loop {episode_wall_s:.2f} s; "
         + ", ".join(f"{p} {parts[p]:.3f}" for p in PARTS)
     )
-    print(f"overhead outside the loop and recording: {overhead_s:.2f} s of a worker per episode")
+    print(
+        f"overhead outside the loop and recording: {overhead_s:.2f} s of a worker per episode, of which "
+        f"world assembly and settling {world_s:.3f} s (the rest: worker start, scheduling, the run folder)"
+    )
     print(f"success rate {figures['success_rate']:.2f}, errors {summary.errors}")
     print("render per frame: " + ", ".join(f"{s} px {ms:.1f} ms" for s, ms in render_ms.items()))
     print(json.dumps(figures))

@@ -344,5 +344,6 @@ def run_episode(
     )
 
 
-def with_recording_time(result: EpisodeResult, recording_s: float) -> EpisodeResult:
-    return replace(result, timings={**result.timings, "recording_s": recording_s})
+def with_timings(result: EpisodeResult, **seconds: float) -> EpisodeResult:
+    """The result with timings measured outside the loop added (recording_s, world_s)."""
+    return replace(result, timings={**result.timings, **seconds})

@@ -165,6 +165,10 @@ class Estimate:
         return {"value": self.value, "low": self.low, "high": self.high, "n": self.n}
 
 
+#: the library the intervals come from, imported when first needed (it takes a second or two to load)
+STATISTICS_MODULE = "scipy.stats"
+
+
 def wilson_interval(successes: int, n: int) -> tuple[float, float]:
     """Wilson score interval for a binomial rate (well behaved at 0% and 100%, unlike the normal one)."""
     if n == 0:

@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import gc
+import importlib
 import itertools
 import multiprocessing
 import os
 import random
 import sys
+import threading
 import time
 import traceback
 import zlib
@@ -236,7 +238,7 @@ def _navigator(task: EpisodeTask):
 def evaluate_task(task: EpisodeTask) -> dict:
     """Run one episode and return its record for `episodes.jsonl`; any exception becomes an error record."""
     from navsim import recorder
-    from navsim.episode import run_episode, with_recording_time
+    from navsim.episode import run_episode, with_timings
     from navsim.sources import load_scene
     from navsim.world import World
 
@@ -248,6 +250,7 @@ def evaluate_task(task: EpisodeTask) -> dict:
         scene = load_scene(task.dataset, episode.scene_id)
         navigator = _navigator(task)
         _seed_everything(task.seed)
+        t0 = time.perf_counter()
         world = World(
             scene,
             episode,
@@ -257,9 +260,11 @@ def evaluate_task(task: EpisodeTask) -> dict:
         )
         try:
             geodesic = scene.grid.geodesic_field(np.asarray(episode.goal.position)[:2])
+            world_s = time.perf_counter() - t0  # assembly, settling and the goal's geodesic field
             mode = RerunMode.parse(task.rerun)
-            result = run_episode(
-                world, navigator, episode, geodesic, task.loop, keep_trace=mode.kind != "off"
+            result = with_timings(
+                run_episode(world, navigator, episode, geodesic, task.loop, keep_trace=mode.kind != "off"),
+                world_s=world_s,
             )
         finally:
             world.close()
@@ -269,7 +274,7 @@ def evaluate_task(task: EpisodeTask) -> dict:
             recorder.record_episode(
                 mode, task.recording_id, path, episode, result, scene.glb_path, task.variant
             )
-            result = with_recording_time(result, time.perf_counter() - t0)
+            result = with_timings(result, recording_s=time.perf_counter() - t0)
         return {**base, "status": STATUS_OK, "result": result.to_json()}
     except Exception as exc:  # noqa: BLE001 - recorded as this episode's error; the batch goes on
         if episode is None:
@@ -456,6 +461,12 @@ def summarize(records: list[dict], variants: tuple[str, ...], seed: int) -> dict
     return out
 
 
+def _import_in_background(module: str) -> None:
+    """Import `module` in a thread while the episodes run elsewhere: the summary's statistics library
+    takes a second or two to load, otherwise spent after the last episode has ended."""
+    threading.Thread(target=importlib.import_module, args=(module,), name=f"import {module}").start()
+
+
 def run_eval(
     spec: EvalSpec,
     progress: Callable[[Progress], None] | None = None,
@@ -484,6 +495,8 @@ def _run_eval(
     else:  # each variant's server builds it
         weights = dict.fromkeys(spec.variants)
     tasks, skipped = _tasks(spec, store, weights)
+    if tasks and (spec.workers > 1 or spec.backend == "ray"):  # this process only waits for records
+        _import_in_background(metrics.STATISTICS_MODULE)
     successes = finished_ok = done = 0
     with closing(_stream(spec, tasks, should_stop)) as stream:  # closed on error: servers stop with it
         for record in stream:

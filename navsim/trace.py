@@ -74,7 +74,7 @@ class EpisodeResult:
     actions: list[ActionRecord]
     collisions: list[CollisionEvent]
     fall: FallEvent | None
-    timings: dict[str, float]  # physics_s, controller_s, render_s, navigator_s, recording_s
+    timings: dict[str, float]  # physics_s, controller_s, render_s, navigator_s, recording_s, world_s
     trace: EpisodeTrace | None = field(default=None, repr=False)
 
     def to_json(self) -> dict:

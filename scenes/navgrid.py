@@ -147,6 +147,13 @@ class NavGrid:
         iy = int(np.clip(np.floor(f[1] + 0.5), 0, self.shape[0] - 1))
         return iy, ix
 
+    def cells_of(self, points_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(iy, ix) arrays of the cells containing each of (N, 2+) points: `cell_of` for many at once."""
+        f = (np.asarray(points_xy, dtype=float)[:, :2] - self.origin_xy) / self.resolution_m
+        ix = np.clip(np.floor(f[:, 0] + 0.5), 0, self.shape[1] - 1).astype(int)
+        iy = np.clip(np.floor(f[:, 1] + 0.5), 0, self.shape[0] - 1).astype(int)
+        return iy, ix
+
     def cell_centre(self, iy: int, ix: int) -> np.ndarray:
         return self.origin_xy + self.resolution_m * np.array([ix, iy], dtype=float)
 
@@ -355,7 +362,7 @@ def simplify_path(grid: NavGrid, pts: np.ndarray, keep_cost: bool = False) -> np
     n = len(pts)
     if keep_cost:
         # the legs of a chain of cells, each costed by its two ends' cells
-        cost = np.array([grid.planning_cost[grid.cell_of(p)] for p in pts])
+        cost = grid.planning_cost[grid.cells_of(pts)]
         legs = np.linalg.norm(np.diff(pts, axis=0), axis=1) * 0.5 * (cost[:-1] + cost[1:])
         cumulative = np.concatenate([[0.0], np.cumsum(legs)])
 

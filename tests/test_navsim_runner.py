@@ -35,6 +35,8 @@ def test_batch_writes_one_record_per_episode_and_resumes_without_rerunning(tmp_p
     dense = json.loads((tmp_path / SUMMARY_FILE).read_text())["variants"]["dense"]
     assert dense["episodes"] == 2 and dense["errors"] == 0
     assert all(name in dense for name in RATE_METRICS) and dense["success"]["n"] == 2
+    records = read_episodes(tmp_path / EPISODES_FILE).records
+    assert all(r["result"]["timings"]["world_s"] > 0 for r in records)  # assembly and settling, apart
     before = (tmp_path / EPISODES_FILE).read_bytes()
     again = run_eval(_spec(tmp_path))
     assert (again.ran, again.skipped, again.episodes) == (0, 2, 2)
@@ -135,3 +137,22 @@ def test_flags_and_an_http_body_become_the_same_spec_by_one_path(tmp_path):
     body = RunRequest(navigator="oracle", variants=["dense", "wanda-2:4"], episode_ids=[a, b])
     served = to_eval_spec(body, ServiceConfig(runs_dir=tmp_path), tmp_path / "run")
     assert served.identity() == dataclasses.replace(flags, loop=LoopConfig()).identity()
+
+
+def test_a_dense_run_prepares_its_episodes_without_importing_torch_or_trimesh(tmp_path):
+    """The parent of a run whose variants are all dense checks its start and lays out its variants
+    without the compression toolkit (torch, seconds to import) or the mesh library."""
+    code = (
+        "import sys\n"
+        "from pathlib import Path\n"
+        "from navsim import runner\n"
+        "from navsim.preflight import check_start\n"
+        "from navsim.variants import prepare_variants\n"
+        f"spec = runner.EvalSpec(navigator='oracle', episodes=2, out={str(tmp_path / 'run')!r})\n"
+        "check_start(spec)\n"
+        "assert prepare_variants('oracle', ('dense',), Path(spec.out), 128) == {'dense': None}\n"
+        "print(sorted(m for m in ('torch', 'trimesh', 'transformers') if m in sys.modules))\n"
+    )
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

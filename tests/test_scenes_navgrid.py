@@ -149,3 +149,10 @@ def test_walked_path_keeps_to_the_middle_of_a_corridor():
     for x in np.arange(2.0, 8.01, 0.5):
         (y,) = _ys_where_path_crosses(walked, x)
         assert 0.5 - RES <= y <= 0.7 + RES  # the band where the clearance is at least 0.5 m
+
+
+def test_cells_of_many_points_are_each_points_cell_clipped_to_the_grid():
+    grid = _grid(3.0, 2.0)
+    points = np.random.default_rng(0).uniform(-1.0, 4.0, size=(500, 2))
+    iy, ix = grid.cells_of(points)
+    assert list(zip(iy.tolist(), ix.tolist(), strict=True)) == [grid.cell_of(p) for p in points]

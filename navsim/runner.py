@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import gc
+import importlib
 import itertools
 import multiprocessing
 import os
 import random
 import sys
+import threading
 import time
 import traceback
 import zlib
@@ -256,7 +258,7 @@ def _navigator(task: EpisodeTask):
 def evaluate_task(task: EpisodeTask) -> dict:
     """Run one episode and return its record for `episodes.jsonl`; any exception becomes an error record."""
     from navsim import recorder
-    from navsim.episode import run_episode, with_recording_time
+    from navsim.episode import run_episode, with_timings
     from navsim.sources import load_scene
     from navsim.world import World
 
@@ -268,6 +270,7 @@ def evaluate_task(task: EpisodeTask) -> dict:
         scene = load_scene(task.dataset, episode.scene_id)
         navigator = _navigator(task)
         _seed_everything(task.seed)
+        t0 = time.perf_counter()
         world = World(
             scene,
             episode,
@@ -277,9 +280,11 @@ def evaluate_task(task: EpisodeTask) -> dict:
         )
         try:
             geodesic = scene.grid.geodesic_field(np.asarray(episode.goal.position)[:2])
+            world_s = time.perf_counter() - t0  # assembly, settling and the goal's geodesic field
             mode = RerunMode.parse(task.rerun)
-            result = run_episode(
-                world, navigator, episode, geodesic, task.loop, keep_trace=mode.kind != "off"
+            result = with_timings(
+                run_episode(world, navigator, episode, geodesic, task.loop, keep_trace=mode.kind != "off"),
+                world_s=world_s,
             )
         finally:
             world.close()
@@ -289,7 +294,7 @@ def evaluate_task(task: EpisodeTask) -> dict:
             recorder.record_episode(
                 mode, task.recording_id, path, episode, result, scene.glb_path, task.variant
             )
-            result = with_recording_time(result, time.perf_counter() - t0)
+            result = with_timings(result, recording_s=time.perf_counter() - t0)
         return {**base, "status": STATUS_OK, "result": result.to_json()}
     except Exception as exc:  # noqa: BLE001 - recorded as this episode's error; the batch goes on
         if episode is None:
@@ -375,10 +380,14 @@ def _run_local(tasks: list[EpisodeTask], workers: int, should_stop) -> Iterator[
 
 
 def _run_pool(tasks: list[EpisodeTask], workers: int, should_stop) -> Iterator[dict]:
+    """Once every record is in, the pool is shut down without waiting for its processes to exit (a
+    spawned worker's interpreter takes a few tenths of a second to finalise): the run goes on to its
+    summary meanwhile. Closed early (an error, a stop), it waits for the episodes in flight."""
     context = multiprocessing.get_context("spawn")
     pending = iter(tasks)
-    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-        in_flight = set()
+    pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=context)
+    in_flight: set[cf.Future] = set()
+    try:
 
         def fill():
             while len(in_flight) < 2 * workers and not should_stop():
@@ -394,6 +403,8 @@ def _run_pool(tasks: list[EpisodeTask], workers: int, should_stop) -> Iterator[d
                 in_flight.remove(future)
                 yield future.result()
             fill()
+    finally:
+        pool.shutdown(wait=bool(in_flight))
 
 
 def _run_ray(tasks: list[EpisodeTask], address: str | None, workers: int, should_stop) -> Iterator[dict]:
@@ -470,6 +481,12 @@ def summarize(records: list[dict], variants: tuple[str, ...], seed: int) -> dict
     return out
 
 
+def _import_in_background(module: str) -> None:
+    """Import `module` in a thread while the episodes run elsewhere: the summary's statistics library
+    takes a second or two to load, otherwise spent after the last episode has ended."""
+    threading.Thread(target=importlib.import_module, args=(module,), name=f"import {module}").start()
+
+
 def run_eval(
     spec: EvalSpec,
     progress: Callable[[Progress], None] | None = None,
@@ -498,6 +515,8 @@ def _run_eval(
     else:  # each variant's server builds it
         weights = dict.fromkeys(spec.variants)
     tasks, skipped = _tasks(spec, store, weights)
+    if tasks and (spec.workers > 1 or spec.backend == "ray"):  # this process only waits for records
+        _import_in_background(metrics.STATISTICS_MODULE)
     successes = finished_ok = done = 0
     with closing(_stream(spec, tasks, should_stop)) as stream:  # closed on error: servers stop with it
         for record in stream:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 from scipy import ndimage
@@ -102,6 +102,15 @@ def _quad_area(q: np.ndarray) -> float:
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
 
 
+@lru_cache(maxsize=1024)
+def _unit_steps(n: int) -> np.ndarray:
+    """(n, 1) evenly spaced fractions from 0 to 1, read-only: a planner asks for the same few counts
+    thousands of times an episode."""
+    steps = np.linspace(0.0, 1.0, n)[:, None]
+    steps.flags.writeable = False
+    return steps
+
+
 @dataclass(frozen=True, eq=False)
 class NavGrid:
     """`free[iy, ix]` is True where the robot's centre may be; cell (0, 0)'s centre is `origin_xy`."""
@@ -138,6 +147,13 @@ class NavGrid:
         iy = int(np.clip(np.floor(f[1] + 0.5), 0, self.shape[0] - 1))
         return iy, ix
 
+    def cells_of(self, points_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(iy, ix) arrays of the cells containing each of (N, 2+) points: `cell_of` for many at once."""
+        f = (np.asarray(points_xy, dtype=float)[:, :2] - self.origin_xy) / self.resolution_m
+        ix = np.clip(np.floor(f[:, 0] + 0.5), 0, self.shape[1] - 1).astype(int)
+        iy = np.clip(np.floor(f[:, 1] + 0.5), 0, self.shape[0] - 1).astype(int)
+        return iy, ix
+
     def cell_centre(self, iy: int, ix: int) -> np.ndarray:
         return self.origin_xy + self.resolution_m * np.array([ix, iy], dtype=float)
 
@@ -153,10 +169,10 @@ class NavGrid:
         segment leaves the grid)."""
         a, b = np.asarray(a, dtype=float)[:2], np.asarray(b, dtype=float)[:2]
         n = max(2, int(math.ceil(np.linalg.norm(b - a) / (0.5 * self.resolution_m))) + 1)
-        pts = a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
+        pts = a + _unit_steps(n) * (b - a)
         f = np.floor((pts - self.origin_xy) / self.resolution_m + 0.5).astype(int)
         h, w = self.shape
-        if (f[:, 0] < 0).any() or (f[:, 1] < 0).any() or (f[:, 0] >= w).any() or (f[:, 1] >= h).any():
+        if f.min() < 0 or f[:, 0].max() >= w or f[:, 1].max() >= h:
             return None
         return f[:, 1], f[:, 0]
 
@@ -346,7 +362,7 @@ def simplify_path(grid: NavGrid, pts: np.ndarray, keep_cost: bool = False) -> np
     n = len(pts)
     if keep_cost:
         # the legs of a chain of cells, each costed by its two ends' cells
-        cost = np.array([grid.planning_cost[grid.cell_of(p)] for p in pts])
+        cost = grid.planning_cost[grid.cells_of(pts)]
         legs = np.linalg.norm(np.diff(pts, axis=0), axis=1) * 0.5 * (cost[:-1] + cost[1:])
         cumulative = np.concatenate([[0.0], np.cumsum(legs)])
 

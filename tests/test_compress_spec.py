@@ -1,5 +1,10 @@
 """Variant spec strings: every documented form round-trips; bad strings name their bad part."""
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 
 from vla_bridge.compress.spec import (
@@ -69,3 +74,13 @@ def test_spec_fields():
 def test_bad_specs_name_the_bad_part(spec, named):
     with pytest.raises(SpecError, match=named.replace("+", r"\+").replace(".", r"\.")):
         parse_variant(spec)
+
+
+def test_reading_a_spec_imports_neither_torch_nor_triton():
+    """A report drawn after a run's episodes (a GL context open) reads specs: Triton loaded then crashes."""
+    code = (
+        "import sys; from vla_bridge.compress import parse_variant; parse_variant('wanda-2:4+gluestick-16'); "
+        "loaded = {'torch', 'triton'} & set(sys.modules); assert not loaded, loaded"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "TRITON_INTERPRET"}
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).resolve().parents[1], env=env)

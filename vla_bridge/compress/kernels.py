@@ -29,11 +29,15 @@ import os
 
 import torch
 
-try:
-    import triton
-    import triton.language as tl
-except ImportError:  # CPU-only installs: the masked dense path is used
-    triton = None
+triton = None
+# Triton only where its kernels can run: on a CPU box it is never loaded, since its bundled LLVM crashes a
+# process in which Mesa's software renderer (llvmpipe) has opened a GL context.
+if torch.cuda.is_available() or os.environ.get("TRITON_INTERPRET") == "1":
+    try:
+        import triton
+        import triton.language as tl
+    except ImportError:  # installs without Triton: the masked dense path is used
+        triton = None
 
 #: the decode GEMV serves at most this many tokens; more go through decompression and a dense matmul
 GEMV_MAX_TOKENS = 4

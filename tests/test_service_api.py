@@ -4,6 +4,7 @@ These run no episodes (the service is started with --max-jobs 0, so submitted ru
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -155,8 +156,6 @@ def test_fuzzing_the_openapi_description_finds_no_server_error(service, tmp_path
             "not_a_server_error",
             "--max-examples",
             "25",
-            "--max-time",
-            "90",
             "--generation-allow-x00",
             "true",
             "--seed",
@@ -171,6 +170,10 @@ def test_fuzzing_the_openapi_description_finds_no_server_error(service, tmp_path
         cwd=tmp_path,
     )
     assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-2000:]
+    # each phase runs once (a --max-time would repeat fuzzing until it is spent): every operation tested
+    selected, total = map(int, re.search(r"Selected: (\d+)/(\d+)", result.stdout).groups())
+    tested = int(re.search(r"Tested: (\d+)", result.stdout).group(1))
+    assert selected == total == tested > 0, result.stdout[-2000:]
 
 
 def test_adversarial_bodies_and_queries_are_4xx_and_the_service_stays_up(service):

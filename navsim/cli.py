@@ -303,6 +303,7 @@ def _main_job(args) -> int:
             workers=args.workers,
             rerun=args.rerun,
             out=str(out / navigator),
+            max_steps=args.max_steps,
         )
         print(f"== {navigator} {', '.join(variants)}: {args.episodes} episodes of val_unseen -> {spec.out}")
         run_eval(spec, progress=_progress_printer())
@@ -488,6 +489,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     mj.add_argument("--episodes", type=int, default=MAIN_EPISODES)
     mj.add_argument("--workers", type=int, default=2)
+    mj.add_argument("--max-steps", type=int, default=LoopConfig().max_steps, help="control steps per episode")
     mj.add_argument("--rerun", nargs="+", default=["save"], metavar="MODE")
     mj.add_argument("--out", default=MAIN_OUT)
     mj.set_defaults(func=_main_job)

@@ -44,7 +44,8 @@ def test_bad_rerun_mode_and_backend_fail_before_running(tmp_path, capsys):
 @pytest.mark.slow
 def test_main_job_compares_the_reference_dense_pruned_and_glued_with_both_bounds(tmp_path, capsys):
     out = tmp_path / "main"
-    assert main(["main", "--episodes", "1", "--workers", "1", "--rerun", "off", "--out", str(out)]) == 0
+    args = ["main", "--episodes", "1", "--workers", "1", "--rerun", "off", "--max-steps", "20"]
+    assert main([*args, "--out", str(out)]) == 0  # episodes cut at 20 steps still give every variant its row
     with open(out / REPORT_CSV, newline="") as f:
         rows = [row["variant"] for row in csv.DictReader(f)]
     assert rows == [

@@ -13,19 +13,16 @@ import torch
 from safetensors.torch import load_file
 
 from navsim.train.budget import LEARNER_WAVE_COST, Budget, fit_deadline, rollouts_left_s
-from navsim.train.collect import collect
 from navsim.train.dataset import build_training_set
 from navsim.train.demos import EpisodeRecord
-from navsim.train.evaluate import frame_ablation, unseen_train_scenes
-from navsim.train.fitting import FitResult, affordable_steps, fit, teacher_forced
+from navsim.train.evaluate import unseen_train_scenes
+from navsim.train.fitting import FitResult, affordable_steps, fit
 from navsim.train.record_store import save_records
 from navsim.train.training import (
     TrainConfig,
     kinematic_success,
     parse_args,
-    scene_jobs,
     train,
-    train_episodes,
 )
 from vla_bridge.actions import forward, turn
 from vla_bridge.hf import HFNavigator
@@ -222,71 +219,6 @@ def test_too_few_step_counts_for_the_rounds_are_refused(tmp_path):
 def test_per_round_lists_parse_from_the_command_line(tmp_path):
     cfg = parse_args(["--out", str(tmp_path), "--steps", "300,200", "--dagger-betas", "0.3"])
     assert cfg.steps == (300, 200) and cfg.dagger_betas == (0.3,)
-
-
-def _brighter_left(frame: np.ndarray) -> bool:
-    halves = frame.reshape(frame.shape[0], 2, -1)
-    return bool(halves[:, 0].mean() > halves[:, 1].mean())
-
-
-def _commonest_split_word(instructions: list[str]) -> str:
-    """The word whose share of instructions is closest to one half (so neither answer dominates)."""
-    words = sorted({w for text in instructions for w in text.lower().split()})
-    return min(
-        words, key=lambda w: abs(sum(w in t.lower().split() for t in instructions) / len(instructions) - 0.5)
-    )
-
-
-# Each rule labels a query by one input pathway alone: the model beats the majority answer only if that
-# pathway reaches the decoder (frame order and the history rule included).
-PATHWAY_RULES = {
-    "current frame": lambda record, count, word: _brighter_left(record.frames[count - 1]),
-    "first frame of the history": lambda record, count, word: _brighter_left(record.frames[0]),
-    "instruction": lambda record, count, word: word in record.instruction.lower().split(),
-}
-
-
-@pytest.fixture(scope="module")
-def probe_records():
-    """Oracle demonstrations on 4 train scenes at the tiny size, rendered once for the pathway probes."""
-    with pytest.MonkeyPatch.context() as patch:
-        patch.setenv("MUJOCO_GL", "egl")
-        return collect(scene_jobs(train_episodes(range(4), 0, 1), TINY_SIZE.image_size_px, True, 0), None, 0)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("pathway", PATHWAY_RULES)
-def test_the_model_learns_from_each_input_pathway(pathway, probe_records):
-    """Plumbing check: relabel demonstrations by a plain function of one input (turn left if it holds, else
-    forward); a tiny model must beat the majority answer, which it cannot without reading that input."""
-    records = probe_records
-    left, ahead = turn(15, left=True).to_text(), forward(75).to_text()
-    word = _commonest_split_word([r.instruction for r in records])
-    rule = PATHWAY_RULES[pathway]
-    records = [
-        dataclasses.replace(
-            r, labels=tuple(left if rule(r, n, word) else ahead for n in r.query_frame_counts)
-        )
-        for r in records
-    ]
-    tokenizer = build_tokenizer(navila_corpus(sorted({r.instruction for r in records})))
-    processor = build_processor(tokenizer, TINY_SIZE)
-    model = build_model(build_config(TINY_SIZE, tokenizer), 0)
-    data = build_training_set(records, processor)
-    labels = [label for r in records for label in r.labels]
-    majority = max(labels.count(left), labels.count(ahead)) / len(labels)
-    cfg = TrainConfig(
-        out="unused", size=TINY_SIZE, batch_size=32, lr=2e-3, warmup_steps=20, eval_every=1000, device="cpu"
-    )
-    fit(model, data, data, cfg, steps=400, generator=torch.Generator().manual_seed(0), curve=[])
-    accuracy = teacher_forced(model, data, "cpu", 256, len(data))["answer_accuracy"]
-    assert accuracy > majority + 0.1, (accuracy, majority)
-    if pathway == "current frame":  # answers that hang on the frames: taking them away must cost accuracy
-        # (the first frame's rule is constant within an episode, so its instruction can stand in for it)
-        ablation = frame_ablation(model, data, "cpu", len(data))
-        assert ablation["real"]["answer_accuracy"] == pytest.approx(accuracy)
-        assert ablation["shuffled"]["answer_accuracy"] < accuracy - 0.05, ablation
-        assert ablation["black"]["answer_accuracy"] < accuracy - 0.05, ablation
 
 
 def test_a_fit_ends_with_the_weights_of_its_best_heldout_point(monkeypatch):

@@ -107,8 +107,10 @@ def _stop_cluster(*folders: str) -> None:
             time.sleep(0.2)
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def two_node_cluster():
+    """One cluster for the module's tests (starting one costs ~15 s); the test that kills its worker node
+    comes last."""
     pytest.importorskip("ray")
     port = _free_port()
     head_tmp, worker_tmp = tempfile.mkdtemp(prefix="rh"), tempfile.mkdtemp(prefix="rw")  # short: socket paths
@@ -174,8 +176,9 @@ def test_a_cluster_sharing_no_disk_gets_dataset_and_variants_through_ray(
         EvalSpec(out=str(tmp_path / "ray"), backend="ray", ray_address=address, workers=2, **kw)
     )
     assert summary.errors == 0 and summary.ran == 4
-    worker_logs = [p.read_text(errors="replace") for p in worker_node_tmp.glob("session_*/logs/worker-*.out")]
-    assert any("evaluate_shipped" in text for text in worker_logs), "the second node ran episodes too"
+    assert any("evaluate_shipped" in text for text in _worker_logs(worker_node_tmp, {}).values()), (
+        "the second node ran episodes too"
+    )
     assert hidden.joinpath(VARIANTS_DIR).is_dir() and not user.exists()
     assert _episodes(tmp_path / "ray") == _episodes(tmp_path / "local")
     recordings = sorted(p.name for p in (tmp_path / "ray" / RECORDINGS_DIR).glob("*.rrd"))
@@ -209,6 +212,12 @@ def test_a_shipment_keeps_a_scene_folders_layout_and_tasks_read_their_copy(tmp_p
     assert record == {"key": "dense/1"} and Path(task.recording_path).read_bytes() == b"rrd"
 
 
+def _worker_logs(node_tmp: Path, before: dict[Path, str]) -> dict[Path, str]:
+    """The node's worker logs, each less what it held in `before` (the cluster ran earlier tests)."""
+    logs = {p: p.read_text(errors="replace") for p in node_tmp.glob("session_*/logs/worker-*.out")}
+    return {p: text[len(before.get(p, "")) :] for p, text in logs.items()}
+
+
 def _raylet_of(node_tmp: Path) -> int:
     pids = [pid for pid, cmdline in _processes_naming(str(node_tmp)) if "raylet" in cmdline.split("\0")[0]]
     assert pids, f"no raylet runs with {node_tmp}"
@@ -219,6 +228,7 @@ def _raylet_of(node_tmp: Path) -> int:
 def test_a_worker_node_lost_mid_run_loses_and_repeats_no_episode(tmp_path, two_node_cluster):
     address, worker_node_tmp = two_node_cluster
     raylet = _raylet_of(worker_node_tmp)
+    logs_before = _worker_logs(worker_node_tmp, {})
     killed = []
 
     def kill_the_worker_node(progress):
@@ -233,6 +243,7 @@ def test_a_worker_node_lost_mid_run_loses_and_repeats_no_episode(tmp_path, two_n
     summary = run_eval(spec, progress=kill_the_worker_node)
     keys = [r["key"] for r in read_episodes(tmp_path / "ray" / EPISODES_FILE).records]
     assert killed == [1] and summary.errors == 0
-    worker_logs = [p.read_text(errors="replace") for p in worker_node_tmp.glob("session_*/logs/worker-*.out")]
-    assert any("evaluate_shipped" in text for text in worker_logs), "the lost node had taken episodes"
+    assert any("evaluate_shipped" in text for text in _worker_logs(worker_node_tmp, logs_before).values()), (
+        "the lost node had taken episodes"
+    )
     assert sorted(keys) == sorted(set(keys)) and len(keys) == 6

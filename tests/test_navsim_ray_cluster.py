@@ -145,6 +145,12 @@ def _episodes(folder: Path) -> dict:
     return out
 
 
+def _worker_logs(node_tmp: Path, before: dict[Path, str]) -> dict[Path, str]:
+    """The node's worker logs, each less what it held in `before` (the cluster ran earlier tests)."""
+    logs = {p: p.read_text(errors="replace") for p in node_tmp.glob("session_*/logs/worker-*.out")}
+    return {p: text[len(before.get(p, "")) :] for p, text in logs.items()}
+
+
 @pytest.mark.slow
 def test_a_cluster_sharing_no_disk_gets_dataset_and_variants_through_ray(
     tmp_path, monkeypatch, two_node_cluster
@@ -210,12 +216,6 @@ def test_a_shipment_keeps_a_scene_folders_layout_and_tasks_read_their_copy(tmp_p
     assert local.recording_path == str(tmp_path / "node_recordings" / "dense__1.rrd")
     record = ray_files.store_recording({"key": "dense/1", ray_files.RECORDING_KEY: b"rrd"}, task)
     assert record == {"key": "dense/1"} and Path(task.recording_path).read_bytes() == b"rrd"
-
-
-def _worker_logs(node_tmp: Path, before: dict[Path, str]) -> dict[Path, str]:
-    """The node's worker logs, each less what it held in `before` (the cluster ran earlier tests)."""
-    logs = {p: p.read_text(errors="replace") for p in node_tmp.glob("session_*/logs/worker-*.out")}
-    return {p: text[len(before.get(p, "")) :] for p, text in logs.items()}
 
 
 def _raylet_of(node_tmp: Path) -> int:

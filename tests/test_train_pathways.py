@@ -29,7 +29,7 @@ PROBE_SIZE = dataclasses.replace(TINY_SIZE, patch_size_px=16)
 PROBE_BATCH, PROBE_LR = 24, 2e-3
 #: steps a probe's fit takes. The current frame is the slow one: 400 steps end at 0.87 and 0.82 answer
 #: accuracy (seeds 0 and 1) against 0.60 needed, 16-sample batches or 300 steps at a doubled rate at 0.61
-#: to 0.67; the other two reach 1.0 within 150
+#: to 0.75; the other two reach 1.0 within 150
 PROBE_STEPS = {"current frame": 400, "first frame of the history": 150, "instruction": 150}
 
 

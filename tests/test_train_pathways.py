@@ -1,6 +1,9 @@
 """Plumbing probes of the training stack: relabel oracle demonstrations by a plain function of one input
 (turn left if it holds, else forward); a tiny model fitted on them must beat the majority answer, which it
-cannot unless that input reaches the decoder (frame order and the history rule included)."""
+cannot unless that input reaches the decoder (frame order and the history rule included). A rule that is
+constant within an episode could also be learnt by recognising the episode from another input, so its
+probe blanks the others: black frames for the instruction, one instruction and black frames after the
+first for the first frame."""
 
 import dataclasses
 
@@ -54,6 +57,22 @@ PATHWAY_RULES = {
 }
 
 
+def _black_after(record, first: int):
+    frames = record.frames.copy()
+    frames[first:] = 0
+    return dataclasses.replace(record, frames=frames)
+
+
+#: what each probe's records keep: everything but the pathway its rule reads is made uninformative
+ISOLATE = {
+    "current frame": lambda record, instruction: record,
+    "first frame of the history": lambda record, instruction: dataclasses.replace(
+        _black_after(record, 1), instruction=instruction
+    ),
+    "instruction": lambda record, instruction: _black_after(record, 0),
+}
+
+
 @pytest.fixture(scope="module")
 def probe_records():
     """Oracle demonstrations on 4 train scenes at the tiny size, rendered once for the pathway probes."""
@@ -69,8 +88,11 @@ def test_the_model_learns_from_each_input_pathway(pathway, probe_records):
     word = _commonest_split_word([r.instruction for r in probe_records])
     rule = PATHWAY_RULES[pathway]
     records = [
-        dataclasses.replace(
-            r, labels=tuple(left if rule(r, n, word) else ahead for n in r.query_frame_counts)
+        ISOLATE[pathway](
+            dataclasses.replace(
+                r, labels=tuple(left if rule(r, n, word) else ahead for n in r.query_frame_counts)
+            ),
+            probe_records[0].instruction,
         )
         for r in probe_records
     ]

@@ -16,6 +16,7 @@ import shlex
 import signal
 import subprocess
 import sys
+import warnings
 from dataclasses import dataclass
 from importlib.util import find_spec
 from pathlib import Path
@@ -124,7 +125,9 @@ def parse_module_args(module: str, args: list[str]) -> None:
         mock.patch.object(sys, "argv", [module, *args]),
     ):
         try:
-            runpy.run_module(module, run_name="__main__", alter_sys=True)
+            with warnings.catch_warnings():  # runpy's note that the module was imported before
+                warnings.simplefilter("ignore", RuntimeWarning)
+                runpy.run_module(module, run_name="__main__", alter_sys=True)
         except _Parsed:
             return
         except ModuleNotFoundError as exc:

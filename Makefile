@@ -20,7 +20,7 @@ run: install
 # PYTEST_ARGS: e.g. --check (every shipped episode in the data sweeps, as .ci/run does)
 test: install
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q -n auto --dist loadfile $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -q -n auto --dist loadfile --no-loadscope-reorder $(PYTEST_ARGS)
 
 lint: install
 	$(BIN)/ruff check .

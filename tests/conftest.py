@@ -35,6 +35,28 @@ if _WORKERS > 1:
     torch.set_num_threads(max(1, (os.cpu_count() or 1) // _WORKERS))
 
 
+#: the test files that take longest (pytest --durations=0 on 2 cores, 2026-12-18: 160 s down to 25 s), in
+#: that order. pytest-xdist (--dist loadfile --no-loadscope-reorder, as the Makefile runs it) hands out
+#: whole files in collection order, so these go first and the short ones fill in around them
+LONGEST_FILES = (
+    "test_train_pathways.py",
+    "test_docs.py",
+    "test_navsim_ray_cluster.py",
+    "test_navsim_cli.py",
+    "test_service_runs.py",
+    "test_navsim_navigator_server.py",
+    "test_train_training.py",
+    "test_navsim_runner.py",
+    "test_bridge_oracle.py",
+)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The longest files first (LONGEST_FILES), every file's tests kept together and in order."""
+    rank = {name: i for i, name in enumerate(LONGEST_FILES)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+
+
 def pytest_addoption(parser: pytest.Parser) -> None:
     parser.addoption(
         "--check", action="store_true", help="sweep every shipped episode (default: the first scenes)"

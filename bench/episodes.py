@@ -53,6 +53,24 @@ def render_ms_per_frame(frame_size_px: int, frames: int = RENDER_FRAMES) -> floa
         world.close()
 
 
+def breakdown(records: list[dict], *, wall_s: float, workers: int, episodes: int) -> dict[str, float]:
+    """The per-episode means over the finished episodes: simulated time, the loop and its PARTS, world
+    assembly, and overhead_s, the rest of a worker's time per episode (module docstring)."""
+    ok = [r["result"] for r in records if r["status"] == STATUS_OK]
+
+    def mean(values) -> float:
+        return float(np.mean(list(values))) if ok else float("nan")
+
+    figures = {
+        "sim_time_s": mean(r["metrics"]["sim_time_s"] for r in ok),
+        "episode_loop_s": mean(r["metrics"]["wall_time_s"] for r in ok),
+        **{p: mean(r["timings"][p] for r in ok) for p in PARTS},
+        "world_s": mean(r["timings"]["world_s"] for r in ok),
+    }
+    loop_and_recording_s = figures["episode_loop_s"] + figures["recording_s"]
+    return {**figures, "overhead_s": wall_s * workers / episodes - loop_and_recording_s}
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="6 episodes instead of 20")
@@ -71,12 +89,7 @@ def main(argv: list[str] | None = None) -> dict:
         records = read_episodes(Path(out) / EPISODES_FILE).records
     # after the run: importing torch (the run does) once a GL context exists crashes the process
     render_ms = {int(size): render_ms_per_frame(int(size)) for size in args.frame_sizes.split(",") if size}
-    ok = [r["result"] for r in records if r["status"] == STATUS_OK]
-    parts = {p: float(np.mean([r["timings"][p] for r in ok])) if ok else float("nan") for p in PARTS}
-    sim_s = float(np.mean([r["metrics"]["sim_time_s"] for r in ok])) if ok else float("nan")
-    episode_wall_s = float(np.mean([r["metrics"]["wall_time_s"] for r in ok])) if ok else float("nan")
-    overhead_s = wall_s * args.workers / n - episode_wall_s - parts["recording_s"]
-    world_s = float(np.mean([r["timings"]["world_s"] for r in ok])) if ok else float("nan")
+    parts = breakdown(records, wall_s=wall_s, workers=args.workers, episodes=n)
     figures = {
         "episodes": n,
         "errors": summary.errors,
@@ -87,12 +100,8 @@ def main(argv: list[str] | None = None) -> dict:
         "wall_s": wall_s,
         "episodes_per_hour": 3600.0 * n / wall_s,
         "success_rate": summary.variants["dense"]["success"]["value"],
-        "sim_time_s": sim_s,
-        "episode_loop_s": episode_wall_s,
         **parts,
         "render_ms_per_frame": render_ms,
-        "overhead_s": overhead_s,
-        "world_s": world_s,
     }
     print(
         f"{n} episodes, {args.workers} workers, rerun {args.rerun}, {spec.frame_size_px} px frames: "
@@ -100,12 +109,13 @@ def main(argv: list[str] | None = None) -> dict:
     )
     print(f"throughput {figures['episodes_per_hour']:.0f} episodes/hour (bar {BAR_EPISODES_PER_HOUR})")
     print(
-        f"per episode: {sim_s:.1f} s simulated, loop {episode_wall_s:.2f} s; "
+        f"per episode: {parts['sim_time_s']:.1f} s simulated, loop {parts['episode_loop_s']:.2f} s; "
         + ", ".join(f"{p} {parts[p]:.3f}" for p in PARTS)
     )
     print(
-        f"overhead outside the loop and recording: {overhead_s:.2f} s of a worker per episode, of which "
-        f"world assembly and settling {world_s:.3f} s (the rest: worker start, scheduling, the run folder)"
+        f"overhead outside the loop and recording: {parts['overhead_s']:.2f} s of a worker per episode, of "
+        f"which world assembly and settling {parts['world_s']:.3f} s (the rest: worker start, scheduling, "
+        "the run folder)"
     )
     print(f"success rate {figures['success_rate']:.2f}, errors {summary.errors}")
     print("render per frame: " + ", ".join(f"{s} px {ms:.1f} ms" for s, ms in render_ms.items()))

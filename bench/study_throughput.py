@@ -27,11 +27,11 @@ from locomotion.gl import configure_gl
 
 configure_gl()  # an entry point: the OpenGL backend, before mujoco is imported
 
+from bench.episodes import PARTS, breakdown  # noqa: E402
 from navsim import study  # noqa: E402
-from navsim.results import EPISODES_FILE, STATUS_OK, read_episodes  # noqa: E402
+from navsim.results import EPISODES_FILE, read_episodes  # noqa: E402
 from navsim.runner import eval_spec, run_eval  # noqa: E402
 
-PARTS = ("physics_s", "controller_s", "render_s", "navigator_s", "recording_s")
 FULL_STUDY_EPISODES = len(study.STUDY_VARIANTS) * 200
 TARGET_FULL_STUDY_S = 15 * 60
 GPU_SAMPLE_S = 0.5
@@ -143,9 +143,7 @@ def main(argv: list[str] | None = None) -> dict:
             wall_s = time.perf_counter() - t0
         records = read_episodes(Path(spec.out) / EPISODES_FILE).records
     n = len(variants) * args.episodes
-    ok = [r["result"] for r in records if r["status"] == STATUS_OK]
-    parts = {p: float(np.mean([r["timings"][p] for r in ok])) if ok else float("nan") for p in PARTS}
-    loop_s = float(np.mean([r["metrics"]["wall_time_s"] for r in ok])) if ok else float("nan")
+    parts = breakdown(records, wall_s=wall_s, workers=args.workers, episodes=n)
     figures = {
         "variants": list(variants),
         "episodes_per_variant": args.episodes,
@@ -160,15 +158,16 @@ def main(argv: list[str] | None = None) -> dict:
         "target_full_study_s": TARGET_FULL_STUDY_S,
         "variant_span_s": spans,
         "success_rate": {v: summary.variants[v]["success"]["value"] for v in variants},
-        "episode_loop_s": loop_s,
         **parts,
-        "overhead_s": wall_s * args.workers / n - loop_s - parts["recording_s"],
         **gpu.figures(),
     }
     print(f"{n} episodes ({len(variants)} variants), {args.workers} workers, server {args.navigator_server}")
     print(f"wall {wall_s:.1f} s: {figures['episodes_per_hour']:.0f} episodes/hour")
     print(f"full study ({FULL_STUDY_EPISODES} episodes): {figures['full_study_s'] / 60:.1f} min (target 15)")
-    print(f"per episode: loop {loop_s:.2f} s; " + ", ".join(f"{p} {parts[p]:.3f}" for p in PARTS))
+    print(
+        f"per episode: loop {parts['episode_loop_s']:.2f} s; "
+        + ", ".join(f"{p} {parts[p]:.3f}" for p in PARTS)
+    )
     print(f"overhead outside the loop and recording: {figures['overhead_s']:.2f} s of a worker per episode")
     print(
         "per variant (server start, build, episodes): "

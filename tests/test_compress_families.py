@@ -10,6 +10,7 @@ import pytest
 import transformers
 from torch import nn
 
+from tests import family_checkpoints
 from vla_bridge.compress import compress_, parse_variant, save_variant, select_linears
 from vla_bridge.compress.families import FAMILIES, UnknownFamilyError, find_family
 from vla_bridge.compress.selection import family_summary
@@ -17,26 +18,9 @@ from vla_bridge.compress.spec import SelectionConfig, SpecError
 from vla_bridge.llava_builder import TINY_SIZE, build_config, build_model, build_tokenizer, navila_corpus
 
 #: two decoder layers of a Llama-like text model: q, k, v, o, gate, up, down each
-TEXT = dict(
-    hidden_size=32,
-    intermediate_size=64,
-    num_hidden_layers=2,
-    num_attention_heads=2,
-    num_key_value_heads=1,
-    vocab_size=64,
-    pad_token_id=0,
-    bos_token_id=1,
-    eos_token_id=2,
-)
-#: two SigLIP encoder layers: q, k, v, out, fc1, fc2 each
-SIGLIP = dict(
-    hidden_size=32,
-    intermediate_size=64,
-    num_hidden_layers=2,
-    num_attention_heads=2,
-    image_size=32,
-    patch_size=8,
-)
+TEXT = dict(family_checkpoints.TEXT, vocab_size=64, pad_token_id=0, bos_token_id=1, eos_token_id=2)
+#: two SigLIP encoder layers: q, k, v, out, fc1, fc2 each (and its pooling head, which no preset selects)
+SIGLIP = dict(family_checkpoints.SIGLIP, num_hidden_layers=2, vision_use_head=True)
 TEXT_LINEARS = 2 * 7
 SIGLIP_LINEARS = 2 * 6
 

@@ -1,18 +1,20 @@
 """Plumbing probes of the training stack: relabel oracle demonstrations by a plain function of one input
 (turn left if it holds, else forward); a tiny model fitted on them must beat the majority answer, which it
-cannot unless that input reaches the decoder (frame order and the history rule included). A rule that is
-constant within an episode could also be learnt by recognising the episode from another input, so its
-probe blanks the others: black frames for the instruction, one instruction and black frames after the
-first for the first frame."""
+cannot unless that input reaches the decoder (frame order and the history rule included). Each probe
+blanks every other input, so the answer cannot be learnt from a stand-in (an episode recognised by its
+instruction, a neighbouring frame): the history frames for the current frame, one instruction and black
+frames after the first for the first frame, black frames for the instruction."""
 
 import dataclasses
+from collections.abc import Callable
 
 import numpy as np
 import pytest
 import torch
 
 from navsim.train.collect import collect
-from navsim.train.dataset import build_training_set
+from navsim.train.dataset import TrainingSet, build_training_set
+from navsim.train.demos import EpisodeRecord
 from navsim.train.evaluate import frame_ablation
 from navsim.train.fitting import fit, teacher_forced
 from navsim.train.training import TrainConfig, scene_jobs, train_episodes
@@ -26,19 +28,13 @@ from vla_bridge.llava_builder import (
     navila_corpus,
 )
 
-#: TINY_SIZE with 16-px patches: 4 image tokens a frame instead of 16 (186 tokens a sample, not 282), and
-#: each half of a frame still has patches of its own for the brightness rules
+#: TINY_SIZE with 16-px patches: 4 image tokens a frame instead of 16 (186 tokens a sample, not 282)
 PROBE_SIZE = dataclasses.replace(TINY_SIZE, patch_size_px=16)
 PROBE_BATCH, PROBE_LR = 24, 2e-3
-#: steps a probe's fit takes. The current frame is the slow one: 400 steps end at 0.87 and 0.82 answer
-#: accuracy (seeds 0 and 1) against 0.60 needed, 16-sample batches or 300 steps at a doubled rate at 0.61
-#: to 0.75; the other two reach 1.0 within 150
-PROBE_STEPS = {"current frame": 400, "first frame of the history": 150, "instruction": 150}
-
-
-def _brighter_left(frame: np.ndarray) -> bool:
-    halves = frame.reshape(frame.shape[0], 2, -1)
-    return bool(halves[:, 0].mean() > halves[:, 1].mean())
+#: steps of each probe's fit. At 100, answer accuracy with seeds 0 and 1: current frame 0.96 and 0.94
+#: (majority answer 0.50), first frame 1.0 and 1.0 (0.53), instruction 1.0 and 1.0 (0.57); at 60 each
+#: probe gives the majority answer for one seed at least
+PROBE_STEPS = 100
 
 
 def _commonest_split_word(instructions: list[str]) -> str:
@@ -49,28 +45,52 @@ def _commonest_split_word(instructions: list[str]) -> str:
     )
 
 
-# Each rule labels a query by one input pathway alone.
-PATHWAY_RULES = {
-    "current frame": lambda record, count, word: _brighter_left(record.frames[count - 1]),
-    "first frame of the history": lambda record, count, word: _brighter_left(record.frames[0]),
-    "instruction": lambda record, count, word: word in record.instruction.lower().split(),
-}
-
-
-def _black_after(record, first: int):
+def _black_after(record: EpisodeRecord, first: int) -> EpisodeRecord:
     frames = record.frames.copy()
     frames[first:] = 0
     return dataclasses.replace(record, frames=frames)
 
 
-#: what each probe's records keep: everything but the pathway its rule reads is made uninformative
-ISOLATE = {
-    "current frame": lambda record, instruction: record,
-    "first frame of the history": lambda record, instruction: dataclasses.replace(
-        _black_after(record, 1), instruction=instruction
+def _black_history(data: TrainingSet) -> TrainingSet:
+    """Every sample's frames but the current (last) one point to the black padding frame (index 0)."""
+    frame_index = data.frame_index.clone()
+    frame_index[:, :-1] = 0
+    return dataclasses.replace(data, frame_index=frame_index)
+
+
+@dataclasses.dataclass(frozen=True)
+class Probe:
+    """One input pathway: the value a query's label is cut from, and what of the rest is blanked."""
+
+    feature: Callable[[EpisodeRecord, int, str], float]  # (record, frames stored at the query, split word)
+    isolate_record: Callable[[EpisodeRecord, str], EpisodeRecord]  # (record, the one instruction)
+    isolate_samples: Callable[[TrainingSet], TrainingSet] = lambda data: data
+    sees_frames: bool = True  # the answer hangs on the frames, so taking them away must cost accuracy
+
+
+PROBES = {
+    "current frame": Probe(
+        feature=lambda record, count, word: float(record.frames[count - 1].mean()),
+        isolate_record=lambda record, instruction: dataclasses.replace(record, instruction=instruction),
+        isolate_samples=_black_history,
     ),
-    "instruction": lambda record, instruction: _black_after(record, 0),
+    "first frame of the history": Probe(
+        feature=lambda record, count, word: float(record.frames[0].mean()),
+        isolate_record=lambda record, instruction: dataclasses.replace(
+            _black_after(record, 1), instruction=instruction
+        ),
+    ),
+    "instruction": Probe(
+        feature=lambda record, count, word: float(word in record.instruction.lower().split()),
+        isolate_record=lambda record, instruction: _black_after(record, 0),
+        sees_frames=False,
+    ),
 }
+
+
+def _cut(values: list[float]) -> float:
+    """The median of the distinct values: about half the queries on each side, and 0.5 for a yes/no."""
+    return float(np.median(np.unique(values)))
 
 
 @pytest.fixture(scope="module")
@@ -82,36 +102,33 @@ def probe_records():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("pathway", PATHWAY_RULES)
+@pytest.mark.parametrize("pathway", PROBES)
 def test_the_model_learns_from_each_input_pathway(pathway, probe_records):
+    probe = PROBES[pathway]
     left, ahead = turn(15, left=True).to_text(), forward(75).to_text()
     word = _commonest_split_word([r.instruction for r in probe_records])
-    rule = PATHWAY_RULES[pathway]
-    records = [
-        ISOLATE[pathway](
-            dataclasses.replace(
-                r, labels=tuple(left if rule(r, n, word) else ahead for n in r.query_frame_counts)
-            ),
-            probe_records[0].instruction,
+    cut = _cut([probe.feature(r, n, word) for r in probe_records for n in r.query_frame_counts])
+    relabelled = [
+        dataclasses.replace(
+            r, labels=tuple(left if probe.feature(r, n, word) > cut else ahead for n in r.query_frame_counts)
         )
         for r in probe_records
     ]
+    records = [probe.isolate_record(r, probe_records[0].instruction) for r in relabelled]
     tokenizer = build_tokenizer(navila_corpus(sorted({r.instruction for r in records})))
     processor = build_processor(tokenizer, PROBE_SIZE)
     model = build_model(build_config(PROBE_SIZE, tokenizer), 0)
-    data = build_training_set(records, processor)
+    data = probe.isolate_samples(build_training_set(records, processor))
     labels = [label for r in records for label in r.labels]
     majority = max(labels.count(left), labels.count(ahead)) / len(labels)
-    steps = PROBE_STEPS[pathway]
     cfg = TrainConfig(
         out="unused", size=PROBE_SIZE, batch_size=PROBE_BATCH, lr=PROBE_LR, warmup_steps=20,
-        eval_every=steps, device="cpu",
+        eval_every=PROBE_STEPS, device="cpu",
     )  # fmt: skip
-    fit(model, data, data, cfg, steps=steps, generator=torch.Generator().manual_seed(0), curve=[])
+    fit(model, data, data, cfg, steps=PROBE_STEPS, generator=torch.Generator().manual_seed(0), curve=[])
     accuracy = teacher_forced(model, data, "cpu", 256, len(data))["answer_accuracy"]
     assert accuracy > majority + 0.1, (accuracy, majority)
-    if pathway == "current frame":  # answers that hang on the frames: taking them away must cost accuracy
-        # (the first frame's rule is constant within an episode, so its instruction can stand in for it)
+    if probe.sees_frames:
         ablation = frame_ablation(model, data, "cpu", len(data))
         assert ablation["real"]["answer_accuracy"] == pytest.approx(accuracy)
         assert ablation["shuffled"]["answer_accuracy"] < accuracy - 0.05, ablation

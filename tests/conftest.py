@@ -35,19 +35,19 @@ if _WORKERS > 1:
     torch.set_num_threads(max(1, (os.cpu_count() or 1) // _WORKERS))
 
 
-#: the test files that take longest (pytest --durations=0 on 2 cores, 2026-12-18: 160 s down to 25 s), in
+#: the test files that take longest (pytest --durations=0 on 2 cores, 2026-12-18: 68 s down to 24 s), in
 #: that order. pytest-xdist (--dist loadfile --no-loadscope-reorder, as the Makefile runs it) hands out
 #: whole files in collection order, so these go first and the short ones fill in around them
 LONGEST_FILES = (
-    "test_train_pathways.py",
     "test_docs.py",
+    "test_train_pathways.py",
     "test_navsim_ray_cluster.py",
-    "test_navsim_cli.py",
-    "test_service_runs.py",
-    "test_navsim_navigator_server.py",
     "test_train_training.py",
-    "test_navsim_runner.py",
+    "test_navsim_navigator_server.py",
+    "test_service_runs.py",
+    "test_navsim_cli.py",
     "test_bridge_oracle.py",
+    "test_navsim_runner.py",
 )
 
 

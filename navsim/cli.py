@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from navsim import webview
 from navsim.episode import LoopConfig
 from navsim.rerun_mode import MODES, RerunMode
 from navsim.runner import AUTO_FRAME_SIZE, EvalSpec, eval_spec
@@ -30,9 +31,14 @@ DEBUG_ENV = "NAVSIM_DEBUG"
 def _rerun_mode(values: list[str]) -> str:
     text = " ".join(values)
     try:
-        RerunMode.parse(text)  # validated here so a typo fails before any episode runs
+        mode = RerunMode.parse(text)  # validated here so a typo fails before any episode runs
     except ValueError as exc:
         raise InputError(str(exc)) from exc
+    if mode.kind == "spawn" and not webview.has_display():
+        raise InputError(
+            "--rerun spawn opens rerun's native viewer, and there is no display (neither DISPLAY nor "
+            "WAYLAND_DISPLAY is set): keep --rerun save and look at the run with `navsim view RUN --web`"
+        )
     return text
 
 
@@ -136,7 +142,6 @@ def _report(args) -> int:
 def _view(args) -> int:
     """Open a run's recordings in the rerun viewer, or with --web serve them to a browser (a box without
     a display); with --compare, one episode across variants."""
-    from navsim import webview
     from navsim.results import RECORDINGS_DIR
 
     if not args.web:
@@ -213,26 +218,24 @@ def _scene_view(args) -> int:
     browser (--web, for a box without a display)."""
     import tempfile
 
-    from navsim import webview
-
-    if not (args.save or args.web or webview.has_display()):
-        raise webview.no_display_error(f"navsim scenes view {args.scene_id}")
-    if not args.web:
-        cells = _record_scene(args, args.save)
-        print(f"{args.scene_id}: {cells} free grid cells" + (f", saved {args.save}" if args.save else ""))
+    if args.save and not args.web:
+        print(f"{args.scene_id}: {_record_scene(args, args.save)} free grid cells, saved {args.save}")
         return 0
-    with (
-        webview.bind(args.host, args.port) as server,
-        tempfile.TemporaryDirectory(prefix="navsim-scene-") as tmp,
-    ):
+    if not (args.web or webview.has_display()):
+        raise webview.no_display_error(f"navsim scenes view {args.scene_id}")
+    with tempfile.TemporaryDirectory(prefix="navsim-scene-") as tmp:
         path = Path(args.save or Path(tmp) / "scene.rrd")
-        print(f"{args.scene_id}: {_record_scene(args, path)} free grid cells")
-        webview.serve(webview.Recordings.of([path], path.parent), server)
+        if not args.web:
+            print(f"{args.scene_id}: {_record_scene(args, path)} free grid cells")
+            return subprocess.call([webview.rerun_binary(), "--bind", args.host, str(path)])
+        with webview.bind(args.host, args.port) as server:  # before any slow work: a taken port fails first
+            print(f"{args.scene_id}: {_record_scene(args, path)} free grid cells")
+            webview.serve(webview.Recordings.of([path], path.parent), server)
     return 0
 
 
-def _record_scene(args, save: str | Path | None) -> int:
-    """Log the scene to a file, or to a spawned native viewer when `save` is None; the free cells' count."""
+def _record_scene(args, save: str | Path) -> int:
+    """Log the scene to a file; the free cells' count."""
     import numpy as np
     import rerun as rr
 
@@ -246,10 +249,7 @@ def _record_scene(args, save: str | Path | None) -> int:
     else:
         scene = load_scene(_dataset_spec(args), args.scene_id)
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=f"scene:{args.scene_id}")
-    if save:
-        rec.save(save)
-    else:
-        rec.spawn()
+    rec.save(save)
     log_static_scene(rec, scene.glb_path)
     ys, xs = np.nonzero(scene.grid.free)
     centres = np.stack([scene.grid.cell_centre(y, x) for y, x in zip(ys, xs, strict=True)])

@@ -3,7 +3,7 @@
 One HTTP server on HOST:PORT answers `/recordings/...` from the run's folder and passes every other GET
 to rerun's own web-viewer server (the `rerun` command, bound to loopback on a free port), so a single
 SSH tunnel (`ssh -L PORT:127.0.0.1:PORT host`) reaches both and the recordings are same-origin to the
-viewer (no CORS). Nothing here starts a gRPC server.
+viewer (no CORS). Nothing here starts a gRPC server but `spawn_native_viewer`'s, on loopback.
 """
 
 from __future__ import annotations
@@ -32,6 +32,8 @@ from scenes.errors import InputError
 LOOPBACK_HOST = "127.0.0.1"
 #: rerun's own default web-viewer port
 DEFAULT_PORT = 9090
+#: rerun's own default gRPC port, where a native viewer receives recordings
+GRPC_PORT = 9876
 RECORDINGS_PATH = "/recordings/"
 #: more recordings than this open from the index page, one at a time, not all in one viewer URL
 MAX_URLS = 20
@@ -185,20 +187,45 @@ def _free_loopback_port() -> int:
         return s.getsockname()[1]
 
 
-def _wait_until_listening(proc: subprocess.Popen, port: int, log: Path) -> None:
+def _listening(port: int) -> bool:
+    try:
+        socket.create_connection((LOOPBACK_HOST, port), timeout=0.5).close()
+        return True
+    except OSError:
+        return False
+
+
+def _wait_until_listening(proc: subprocess.Popen, port: int, log: Path, what: str) -> None:
     deadline = time.monotonic() + VIEWER_START_TIMEOUT_S
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             tail = log.read_text(errors="replace").strip().splitlines()[-1:] or ["no output"]
-            raise InputError(f"rerun's web viewer exited with status {proc.returncode}: {tail[0]}")
-        try:
-            socket.create_connection((LOOPBACK_HOST, port), timeout=0.5).close()
+            raise InputError(f"{what} exited with status {proc.returncode}: {tail[0]}")
+        if _listening(port):
             return
-        except OSError:
-            time.sleep(0.1)
-    raise InputError(
-        f"rerun's web viewer did not listen on {LOOPBACK_HOST}:{port} in {VIEWER_START_TIMEOUT_S} s"
-    )
+        time.sleep(0.1)
+    raise InputError(f"{what} did not listen on {LOOPBACK_HOST}:{port} in {VIEWER_START_TIMEOUT_S} s")
+
+
+def spawn_native_viewer(port: int = GRPC_PORT) -> str:
+    """rerun's native viewer with its gRPC server on loopback (the SDK's `spawn` binds every interface),
+    started unless one listens there already, in its own session so that it outlives the run; the URL a
+    recording stream connects to."""
+    url = f"rerun+http://{LOOPBACK_HOST}:{port}/proxy"
+    if _listening(port):
+        return url
+    log = Path(tempfile.gettempdir()) / f"navsim-rerun-viewer-{port}.log"
+    cmd = [rerun_binary(), "--bind", LOOPBACK_HOST, "--port", str(port), "--expect-data-soon"]
+    with open(log, "wb") as out:
+        proc = subprocess.Popen(
+            cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, start_new_session=True
+        )
+    try:
+        _wait_until_listening(proc, port, log, "rerun's viewer")
+    except InputError:
+        if not _listening(port):  # else a viewer that another worker started took the port first
+            raise
+    return url
 
 
 def start_viewer_assets(first_url: str, log: Path) -> tuple[subprocess.Popen, str]:
@@ -212,7 +239,7 @@ def start_viewer_assets(first_url: str, log: Path) -> tuple[subprocess.Popen, st
             cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, start_new_session=True
         )
     try:
-        _wait_until_listening(proc, port, log)
+        _wait_until_listening(proc, port, log, "rerun's web viewer")
     except BaseException:
         stop(proc)
         raise

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import rerun as rr
 
-from navsim import cli
+from navsim import cli, webview
 from navsim.cli import main
 from navsim.results import RECORDINGS_DIR, RUN_FILE
 
@@ -118,10 +118,54 @@ def test_native_viewer_binds_to_loopback_unless_asked(tmp_path, monkeypatch):
     run = _run_folder(tmp_path)
     monkeypatch.setenv("DISPLAY", ":0")
     calls = []
-    monkeypatch.setattr(cli.subprocess, "call", lambda argv: calls.append(argv) or 0)
+
+    def call(argv):
+        calls.append((argv, [Path(a).is_file() for a in argv[3:]]))  # the scene's file exists while shown
+        return 0
+
+    monkeypatch.setattr(cli.subprocess, "call", call)
     assert main(["view", str(run)]) == 0
     assert main(["view", str(run), "--host", "0.0.0.0"]) == 0
-    assert [c[1:3] for c in calls] == [["--bind", "127.0.0.1"], ["--bind", "0.0.0.0"]]
+    assert main(["scenes", "view", "apt_1000000"]) == 0
+    binds = [argv[1:3] for argv, _ in calls]
+    assert binds == [["--bind", "127.0.0.1"], ["--bind", "0.0.0.0"], ["--bind", "127.0.0.1"]]
+    assert calls[2][0][3].endswith(".rrd") and calls[2][1] == [True]
+
+
+def test_eval_with_a_spawned_viewer_needs_a_display(tmp_path, capsys, no_display):
+    argv = ["eval", "--navigator", "oracle", "--episodes", "1", "--out", str(tmp_path / "run")]
+    assert main([*argv, "--rerun", "spawn"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no display" in err and "navsim view RUN --web" in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_spawned_viewer_listens_on_loopback_and_is_shared(monkeypatch):
+    """`--rerun spawn`'s viewer: its gRPC server on 127.0.0.1 (rerun's SDK binds every interface), started
+    once for all workers. With no display here the native window cannot open, so the same command runs
+    as rerun's gRPC server alone."""
+    port, started, popen = _free_port(), [], subprocess.Popen
+
+    def headless(cmd, **kwargs):
+        started.append(popen([cmd[0], "--serve-grpc", *cmd[1:]], **kwargs))
+        return started[-1]
+
+    monkeypatch.setattr(webview.subprocess, "Popen", headless)
+    try:
+        url = webview.spawn_native_viewer(port)
+        assert webview.spawn_native_viewer(port) == url == f"rerun+http://127.0.0.1:{port}/proxy"
+        assert len(started) == 1
+        monkeypatch.undo()
+        listening = subprocess.run(["ss", "-ltnH"], capture_output=True, text=True).stdout
+        assert f"127.0.0.1:{port}" in listening and f"0.0.0.0:{port}" not in listening
+        rec = rr.RecordingStream("navsim-test", recording_id="spawned")
+        rec.connect_grpc(url)
+        rec.log("world/points", rr.Points3D(np.zeros((3, 3))), static=True)
+        rec.flush()
+        rec.disconnect()
+    finally:
+        for proc in started:
+            webview.stop(proc)
 
 
 def test_a_taken_port_is_one_line(tmp_path, capsys):

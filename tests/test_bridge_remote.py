@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from tests.ports import free_port
 from vla_bridge.actions import ActionKind, NavAction, parse_action
 from vla_bridge.errors import NavigatorError
 from vla_bridge.history import select_frames
@@ -74,12 +75,6 @@ def png(width: int, height: int) -> str:
     buffer = io.BytesIO()
     Image.new("RGB", (width, height)).save(buffer, format="PNG")
     return base64.b64encode(buffer.getvalue()).decode()
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind((HOST, 0))
-        return s.getsockname()[1]
 
 
 # ---- HTTP ---------------------------------------------------------------------------------------

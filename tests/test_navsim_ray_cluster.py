@@ -6,7 +6,6 @@ import contextlib
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -26,14 +25,9 @@ from navsim.sources import DatasetSpec
 from navsim.variants import VARIANTS_DIR
 from scenes.dataset import load_dataset
 from scenes.vlnce import write_episodes
+from tests.ports import free_port
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _ray(*args: str, env: dict) -> None:
@@ -113,7 +107,7 @@ def two_node_cluster():
     """One cluster for the module's tests (starting one costs ~15 s); the test that kills its worker node
     comes last."""
     pytest.importorskip("ray")
-    port = _free_port()
+    port = free_port()
     head_tmp, worker_tmp = tempfile.mkdtemp(prefix="rh"), tempfile.mkdtemp(prefix="rw")  # short: socket paths
     env = {**os.environ, "PYTHONPATH": str(REPO), "RAY_USAGE_STATS_ENABLED": "0"}
     common = ("--node-ip-address=127.0.0.1", "--num-cpus=1", "--disable-usage-stats")

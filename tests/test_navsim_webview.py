@@ -20,6 +20,7 @@ import rerun as rr
 from navsim import cli, webview
 from navsim.cli import main
 from navsim.results import RECORDINGS_DIR, RUN_FILE
+from tests.ports import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 START_TIMEOUT_S = 30
@@ -36,12 +37,6 @@ def _run_folder(tmp_path: Path) -> Path:
     rec.flush()
     rec.disconnect()
     return run
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _get(url: str, method: str = "GET") -> tuple[int, bytes]:
@@ -61,7 +56,7 @@ def _get(url: str, method: str = "GET") -> tuple[int, bytes]:
 
 def test_web_view_serves_the_viewer_and_the_recordings_on_loopback_until_ctrl_c(tmp_path):
     run = _run_folder(tmp_path)
-    port = _free_port()
+    port = free_port()
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     cmd = [sys.executable, "-m", "navsim", "view", str(run), "--web", "--port", str(port)]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -144,7 +139,7 @@ def test_a_spawned_viewer_listens_on_loopback_and_is_shared(monkeypatch):
     """`--rerun spawn`'s viewer: its gRPC server on 127.0.0.1 (rerun's SDK binds every interface), started
     once for all workers. With no display here the native window cannot open, so the same command runs
     as rerun's gRPC server alone."""
-    port, started, popen = _free_port(), [], subprocess.Popen
+    port, started, popen = free_port(), [], subprocess.Popen
 
     def headless(cmd, **kwargs):
         started.append(popen([cmd[0], "--serve-grpc", *cmd[1:]], **kwargs))

@@ -46,6 +46,7 @@ from navsim.sources import BUILTIN, DatasetSpec, load_episodes
 from navsim.trace import EpisodeResult
 from navsim.variants import DENSE, VARIANTS_DIR, is_dense, load_navigator, prepare_variants
 from navsim.world import FRAME_SIZE_PX
+from scenes.episode import Episode
 
 BACKENDS = ("local", "ray")
 #: BLAS/OpenMP thread pools of a worker: one each, the workers are the parallelism
@@ -314,23 +315,18 @@ def evaluate_task(task: EpisodeTask) -> dict:
 # ---- scheduling ------------------------------------------------------------------------------------
 
 
-def _tasks(spec: EvalSpec, store: RunStore, weights: dict[str, str | None]) -> tuple[list[EpisodeTask], int]:
-    episodes = load_episodes(spec.dataset)
-    if spec.episode_ids:
-        index = {e.episode_id: i for i, e in enumerate(episodes)}
-        missing = [e for e in spec.episode_ids if e not in index]
-        if missing:
-            raise ValueError(f"{spec.dataset}: no episode(s) {', '.join(missing)}")
-        chosen = [index[e] for e in spec.episode_ids]
-    else:
-        chosen = list(range(len(episodes) if spec.episodes is None else min(spec.episodes, len(episodes))))
+def _tasks(
+    spec: EvalSpec, store: RunStore, weights: dict[str, str | None], chosen: list[Episode]
+) -> tuple[list[EpisodeTask], int]:
+    """The chosen episodes' tasks (as the start check chose them) not yet finished; the skipped count."""
+    index = {e.episode_id: i for i, e in enumerate(load_episodes(spec.dataset))}
     mode = RerunMode.parse(spec.rerun)
     run_name = Path(spec.out).resolve().name
     finished = store.finished()
     tasks, skipped = [], 0
     for variant in spec.variants:
-        for i in chosen:
-            episode_id = episodes[i].episode_id
+        for episode in chosen:
+            episode_id, i = episode.episode_id, index[episode.episode_id]
             key = episode_key(variant, episode_id)
             if key in finished:
                 skipped += 1
@@ -494,13 +490,14 @@ def run_eval(
 ) -> RunSummary:
     """Run (or resume) a batch; returns the run-level summary, also written to `summary.json`. Holds the
     run folder's lock throughout: RunLockedError when another process is writing it."""
-    check_start(spec)  # before the folder is made or touched: a refused start leaves nothing behind
+    episodes = check_start(spec)  # before the folder is made or touched: a refused start leaves nothing
     with run_lock(spec.out):
-        return _run_eval(spec, progress, should_stop)
+        return _run_eval(spec, episodes, progress, should_stop)
 
 
 def _run_eval(
     spec: EvalSpec,
+    episodes: list[Episode],
     progress: Callable[[Progress], None] | None,
     should_stop: Callable[[], bool] | None,
 ) -> RunSummary:
@@ -514,7 +511,7 @@ def _run_eval(
         )
     else:  # each variant's server builds it
         weights = dict.fromkeys(spec.variants)
-    tasks, skipped = _tasks(spec, store, weights)
+    tasks, skipped = _tasks(spec, store, weights, episodes)
     if tasks and (spec.workers > 1 or spec.backend == "ray"):  # this process only waits for records
         _import_in_background(metrics.STATISTICS_MODULE)
     successes = finished_ok = done = 0

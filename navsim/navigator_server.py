@@ -3,10 +3,9 @@
 With ``navigator_server`` other than ``off``, the runner starts, for each variant in turn, a process that
 builds the variant (compressed once, cached in the run folder as without a server) and serves it with
 `vla_bridge.remote.http_server` on loopback, where concurrent queries of the workers are answered in one
-``act_batch``. The next variant's process starts, and builds, while the current one serves. Workers get
-an HTTP navigator (lossless PNG frames, so the model sees what it would see in-process). The process is
-stopped with the variant's episodes, on error and Ctrl-C too; if the run is killed outright it sees its
-stdin close and exits, so it never outlives the run.
+``act_batch``. Workers get an HTTP navigator (lossless PNG frames, so the model sees what it would see
+in-process). The process is stopped with the variant's episodes, on error and Ctrl-C too; if the run is
+killed outright it sees its stdin close and exits, so it never outlives the run.
 
     python -m navsim.navigator_server CONFIG_JSON   (started by the runner; prints {"port": N} when ready)
 """
@@ -118,10 +117,6 @@ class NavigatorServer:
         self._process: subprocess.Popen | None = None
 
     def __enter__(self) -> NavigatorServer:
-        return self.start().wait_ready()
-
-    def start(self) -> NavigatorServer:
-        """Start the process, which builds the variant; `wait_ready` waits for it to serve."""
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         with open(self.log_path, "ab") as log:
             self._process = subprocess.Popen(
@@ -131,10 +126,6 @@ class NavigatorServer:
                 stderr=log,
                 text=True,
             )
-        return self
-
-    def wait_ready(self) -> NavigatorServer:
-        """Block until it serves (`url` is set); stops it and raises, with its log's tail, if it fails."""
         try:
             line = self._process.stdout.readline()  # EOF if it fails while building
             if not line:
@@ -204,24 +195,13 @@ def run_with_servers(
     should_stop: Callable[[], bool],
 ) -> Iterator[dict]:
     """Each variant's tasks (they come variant by variant) run by `run_group` while that variant's server
-    is up, the tasks pointed at it; the records are yielded as they come. The next variant's server
-    starts, and builds its variant, while the current one's episodes run: at most two are up at once."""
-    groups = [(variant, list(group)) for variant, group in itertools.groupby(tasks, key=lambda t: t.variant)]
-    with contextlib.ExitStack() as stack:  # however the run ends, no server is left
-
-        def start(variant: str) -> NavigatorServer:
-            server = NavigatorServer(replace(base, variant=variant), log_path(run_dir, variant))
-            stack.callback(server.stop)
-            return server.start()
-
-        upcoming = start(groups[0][0]) if groups else None
-        for i, (_, group) in enumerate(groups):
-            if should_stop():
-                return
-            server = upcoming.wait_ready()
-            upcoming = start(groups[i + 1][0]) if i + 1 < len(groups) else None
+    is up, the tasks pointed at it; the records are yielded as they come."""
+    for variant, group in itertools.groupby(tasks, key=lambda t: t.variant):
+        if should_stop():
+            return
+        config = replace(base, variant=variant)
+        with NavigatorServer(config, log_path(run_dir, variant)) as server:
             yield from run_group([replace(t, navigator_url=server.url) for t in group])
-            server.stop()
 
 
 def main(argv: list[str] | None = None) -> int:

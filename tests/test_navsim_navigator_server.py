@@ -8,7 +8,6 @@ import sys
 import textwrap
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -92,35 +91,6 @@ def test_the_server_batches_concurrent_queries_and_stops_with_its_block(tmp_path
     assert {a.to_text() for a in actions} == {"The next action is move forward 25 cm"}
     assert health["queries"] == 6 and health["batches"] < 6, health
     assert not Path(f"/proc/{pid}").exists(), "stopped and reaped when the block ended"
-
-
-@dataclass(frozen=True)
-class _Task:
-    variant: str
-    navigator_url: str | None = None
-
-
-def test_the_next_variants_server_builds_while_the_current_one_serves(tmp_path):
-    """Two servers are up while the first variant's episodes run; the second cannot build (the forward
-    baseline has no model to compress): the first's records all arrive, then its error, no server left."""
-    base = served.ServerConfig("forward", "", str(tmp_path / "variants"), 32, "cpu", max_batch=2)
-    up = []
-
-    def run_group(group):
-        up.append(len(_servers_mentioning(str(tmp_path))))
-        yield from ({"variant": t.variant, "url": t.navigator_url} for t in group)
-
-    tasks = [_Task("dense"), _Task("dense"), _Task("wanda-2:4")]
-    records = []
-    stream = served.run_with_servers(
-        tasks, base=base, run_dir=tmp_path, run_group=run_group, should_stop=lambda: False
-    )
-    with pytest.raises(RuntimeError, match="variant 'wanda-2:4' exited with code"):
-        records.extend(stream)
-    assert up == [2]
-    assert [r["variant"] for r in records] == ["dense", "dense"]
-    assert records[0]["url"].startswith("http://127.0.0.1:")
-    assert _servers_mentioning(str(tmp_path)) == []
 
 
 def test_a_failed_run_stops_its_server(tmp_path):

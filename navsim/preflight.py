@@ -66,21 +66,17 @@ def check_scenes(dataset: DatasetSpec, episodes: list[Episode]) -> None:
 
 
 def check_navigator(navigator: str, variants: tuple[str, ...]) -> None:
-    """The navigator spec parses and compressed variants have a model to compress. Navigators are built
-    and closed, except models, which are checked without loading them: the reference, hf: checkpoints,
-    and plugins of an all-dense run (their factory and options; a compressed run builds the plugin to find
-    its torch model)."""
+    """The navigator spec parses (navigators are built and closed, the reference and hf: models are
+    checked without loading them) and compressed variants have a model to compress."""
     from navsim.variants import is_dense, model_of
     from vla_bridge import make_navigator
-    from vla_bridge.specs import PLUGIN_KINDS, check_plugin, reference_checkpoint
+    from vla_bridge.specs import reference_checkpoint
 
     kind, _, arg = navigator.strip().partition(":")
-    compressed = [v for v in variants if not is_dense(v)]
     if kind == "reference" and not arg:
         reference_checkpoint()
-    elif kind in PLUGIN_KINDS and not compressed:
-        check_plugin(navigator)
     elif not (kind == "hf" and arg and Path(arg).expanduser().is_dir()):
+        compressed = [v for v in variants if not is_dense(v)]
         built = make_navigator(navigator)
         try:
             if compressed:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import navsim  # noqa: F401  (headless GL before mujoco loads)
-from navsim import preflight, variants
+from navsim import variants
 from navsim.episode import LoopConfig
 from navsim.results import EPISODES_FILE, read_episodes
 from navsim.runner import EvalSpec, run_eval
@@ -87,22 +87,6 @@ def test_option_values_are_typed():
 def test_plugin_spec_errors_name_the_problem(spec, named):
     with pytest.raises(NavigatorSpecError, match=named):
         make_navigator(spec)
-
-
-def test_a_dense_runs_start_check_does_not_build_the_plugin(monkeypatch):
-    """Its factory may load a large model: built in the workers (or the navigator server), not twice."""
-    import tests.plugin_navigator as plugin
-
-    calls = []
-    monkeypatch.setattr(plugin, "build", lambda width=16, seed=0: calls.append(width) or build(width, seed))
-    preflight.check_navigator(f"{SPEC}?width=8", ("dense",))
-    assert calls == []
-    with pytest.raises(NavigatorSpecError, match=r"bad options \['depth'\] for this plugin"):
-        preflight.check_navigator(f"{SPEC}?depth=3", ("dense",))
-    with pytest.raises(NavigatorSpecError, match="has no callable 'nothing'"):
-        preflight.check_navigator("py:tests.plugin_navigator:nothing", ("dense",))
-    preflight.check_navigator(f"{SPEC}?width=8", ("dense", "wanda-2:4"))  # finds the model to compress
-    assert calls == [8]
 
 
 def test_service_allows_only_the_plugins_listed_at_its_start(tmp_path):

@@ -74,20 +74,13 @@ def _host_port(spec: str) -> tuple[str, int]:
     return host, port
 
 
-def _check_options(spec: str, kind: str, factory: Callable, *args, **options) -> None:
-    """Options checked against the factory's signature, so that a typo names itself (and a TypeError from
-    inside the navigator is not mistaken for one); a factory without a signature is checked when called."""
+def _build(spec: str, kind: str, factory: Callable, *args, **options):
+    """``factory(*args, **options)``, options checked against its signature first so that a typo names
+    itself (and a TypeError from inside the navigator is not mistaken for one)."""
     try:
         inspect.signature(factory).bind(*args, **options)
     except TypeError as exc:
         raise NavigatorSpecError(f"{spec!r}: bad options {sorted(options)} for {kind}: {exc}") from None
-    except ValueError:  # no signature to read (a builtin)
-        pass
-
-
-def _build(spec: str, kind: str, factory: Callable, *args, **options):
-    """``factory(*args, **options)``, its options checked first."""
-    _check_options(spec, kind, factory, *args, **options)
     return factory(*args, **options)
 
 
@@ -152,24 +145,10 @@ def _entry_point_factory(spec: str, name: str) -> Callable:
         ) from None
 
 
-def _plugin_factory(spec: str, kind: str, target: str) -> Callable:
-    return _py_factory(spec, target) if kind == "py" else _entry_point_factory(spec, target)
-
-
-def check_plugin(spec: str) -> None:
-    """What `make_navigator` would refuse in a plugin spec, found without calling its factory (which may
-    load a large model): the factory resolves and takes the spec's options."""
-    kind, _, arg = spec.strip().partition(":")
-    target, _, query = arg.partition("?")
-    if kind not in PLUGIN_KINDS or not target:
-        raise NavigatorSpecError(f"{spec!r}: expected py:MODULE:FACTORY or plugin:NAME")
-    _check_options(spec, "this plugin", _plugin_factory(spec, kind, target), **plugin_options(spec, query))
-
-
 def _plugin(spec: str, kind: str, arg: str, options: dict) -> Navigator:
     """A plugin navigator: its factory, called with the spec's options and the caller's, type-checked."""
     target, _, query = arg.partition("?")
-    factory = _plugin_factory(spec, kind, target)
+    factory = _py_factory(spec, target) if kind == "py" else _entry_point_factory(spec, target)
     navigator = _build(spec, "this plugin", factory, **{**plugin_options(spec, query), **options})
     if not isinstance(navigator, Navigator):
         raise NavigatorSpecError(
@@ -261,7 +240,7 @@ def preferred_frame_size_px(spec: str) -> int | None:
     if kind in PLUGIN_KINDS and arg:
         target = arg.partition("?")[0]
         try:
-            factory = _plugin_factory(spec, kind, target)
+            factory = _py_factory(spec, target) if kind == "py" else _entry_point_factory(spec, target)
         except NavigatorSpecError:
             return None
         size = getattr(factory, PREFERRED_SIZE_ATTR, None)

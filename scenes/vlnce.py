@@ -234,11 +234,16 @@ def read_episodes(
         raise file_error("episodes", "the top level must be an object with an 'episodes' list")
     conv = _convention(data.get(CONVENTION_FIELD), convention, file_error)
     episodes, rejected = [], []
+    first_record: dict[str, int] = {}  # results are kept by episode id, so an id names one record
     for k, record in enumerate(data["episodes"]):
         raw_id = record.get("episode_id") if isinstance(record, dict) else None
         ep_id = raw_id if isinstance(raw_id, int | str) and not isinstance(raw_id, bool) else f"#{k}"
         try:
-            episodes.append(_parse(record, conv, scene_check))
+            episode = _parse(record, conv, scene_check)
+            if episode.episode_id in first_record:
+                raise _Bad("episode_id", f"repeats the id of record #{first_record[episode.episode_id]}")
+            first_record[episode.episode_id] = k
+            episodes.append(episode)
         except _Bad as bad:
             rej = RejectedEpisode(str(path), str(ep_id), bad.field, bad.reason)
             if on_error == "raise":

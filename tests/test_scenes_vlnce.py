@@ -198,6 +198,18 @@ def test_collect_keeps_good_episodes_and_reports_each_bad_one(tmp_path):
     assert [(r.episode_id, r.field) for r in f.rejected] == [("42", "goals"), ("#3", "episode")]
 
 
+def test_a_repeated_episode_id_is_rejected_naming_the_first_record(tmp_path):
+    records = [_habitat_record(1), _habitat_record(2), _habitat_record("1"), _habitat_record(3)]
+    path = _write(tmp_path / "repeats.json", records, convention="habitat")
+    f = read_episodes(path, on_error="collect")
+    assert [e.episode_id for e in f.episodes] == ["1", "2", "3"]
+    assert [(r.episode_id, r.field, r.reason) for r in f.rejected] == [
+        ("1", "episode_id", "repeats the id of record #0")
+    ]
+    with pytest.raises(EpisodeFormatError, match=r"repeats\.json: episode 1: field 'episode_id': repeats"):
+        read_episodes(path)
+
+
 def test_unknown_scene_is_rejected(tmp_path):
     path = _write(tmp_path / "e.json", [_habitat_record(5)], convention="habitat")
 

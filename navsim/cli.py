@@ -7,11 +7,10 @@ import json
 import logging
 import math
 import os
-import subprocess
 import sys
 from pathlib import Path
 
-from navsim import webview
+from navsim import viewer
 from navsim.episode import LoopConfig
 from navsim.rerun_mode import MODES, RerunMode
 from navsim.runner import AUTO_FRAME_SIZE, EvalSpec, eval_spec
@@ -34,10 +33,10 @@ def _rerun_mode(values: list[str]) -> str:
         mode = RerunMode.parse(text)  # validated here so a typo fails before any episode runs
     except ValueError as exc:
         raise InputError(str(exc)) from exc
-    if mode.kind == "spawn" and not webview.has_display():
-        raise InputError(
-            "--rerun spawn opens rerun's native viewer, and there is no display (neither DISPLAY nor "
-            "WAYLAND_DISPLAY is set): keep --rerun save and look at the run with `navsim view RUN --web`"
+    if mode.kind == "spawn" and not viewer.has_display():
+        raise viewer.no_display_error(
+            "--rerun spawn opens rerun's native viewer; keep --rerun save and look at the run with "
+            "`navsim view RUN --web`"
         )
     return text
 
@@ -142,14 +141,15 @@ def _report(args) -> int:
 def _view(args) -> int:
     """Open a run's recordings in the rerun viewer, or with --web serve them to a browser (a box without
     a display); with --compare, one episode across variants."""
+    from navsim import webview
     from navsim.results import RECORDINGS_DIR
 
     if not args.web:
-        if not webview.has_display():
-            raise webview.no_display_error("navsim view RUN")
+        if not viewer.has_display():  # before the recordings are looked for
+            raise viewer.no_display_error(viewer.use_web("navsim view RUN"))
         files = _view_files(args)
         print("opening " + " ".join(str(f) for f in files))
-        return subprocess.call([webview.rerun_binary(), "--bind", args.host, *map(str, files)])
+        return viewer.open_files(files, args.host, "navsim view RUN")
     with webview.bind(args.host, args.port) as server:  # before any slow work: a taken port fails first
         files = _view_files(args)
         webview.serve(webview.Recordings.of(files, Path(args.run) / RECORDINGS_DIR), server)
@@ -218,16 +218,19 @@ def _scene_view(args) -> int:
     browser (--web, for a box without a display)."""
     import tempfile
 
+    from navsim import webview
+
+    command = f"navsim scenes view {args.scene_id}"
     if args.save and not args.web:
         print(f"{args.scene_id}: {_record_scene(args, args.save)} free grid cells, saved {args.save}")
         return 0
-    if not (args.web or webview.has_display()):
-        raise webview.no_display_error(f"navsim scenes view {args.scene_id}")
+    if not (args.web or viewer.has_display()):  # before the scene is built
+        raise viewer.no_display_error(viewer.use_web(command))
     with tempfile.TemporaryDirectory(prefix="navsim-scene-") as tmp:
         path = Path(args.save or Path(tmp) / "scene.rrd")
         if not args.web:
             print(f"{args.scene_id}: {_record_scene(args, path)} free grid cells")
-            return subprocess.call([webview.rerun_binary(), "--bind", args.host, str(path)])
+            return viewer.open_files([path], args.host, command)
         with webview.bind(args.host, args.port) as server:  # before any slow work: a taken port fails first
             print(f"{args.scene_id}: {_record_scene(args, path)} free grid cells")
             webview.serve(webview.Recordings.of([path], path.parent), server)
@@ -362,7 +365,8 @@ def _add_navigator_server(parser: argparse.ArgumentParser) -> None:
 
 
 def _add_web_options(parser: argparse.ArgumentParser) -> None:
-    from navsim.webview import DEFAULT_PORT, LOOPBACK_HOST
+    from navsim.viewer import LOOPBACK_HOST
+    from navsim.webview import DEFAULT_PORT
 
     parser.add_argument(
         "--web",

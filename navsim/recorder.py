@@ -17,7 +17,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from navsim import webview
+from navsim import viewer
 from navsim.rerun_mode import RerunMode
 from navsim.trace import EpisodeResult, EpisodeTrace
 from scenes.episode import Episode
@@ -65,7 +65,7 @@ def open_stream(
         path.parent.mkdir(parents=True, exist_ok=True)
         rec.save(path, default_blueprint=bp)
     elif mode.kind == "spawn":
-        rec.connect_grpc(webview.spawn_native_viewer(), default_blueprint=bp)
+        rec.connect_grpc(viewer.spawn_live(), default_blueprint=bp)
     elif mode.kind == "connect":
         rec.connect_grpc(mode.url, default_blueprint=bp)
     else:

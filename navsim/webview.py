@@ -3,7 +3,7 @@
 One HTTP server on HOST:PORT answers `/recordings/...` from the run's folder and passes every other GET
 to rerun's own web-viewer server (the `rerun` command, bound to loopback on a free port), so a single
 SSH tunnel (`ssh -L PORT:127.0.0.1:PORT host`) reaches both and the recordings are same-origin to the
-viewer (no CORS). Nothing here starts a gRPC server but `spawn_native_viewer`'s, on loopback.
+viewer (no CORS). Nothing here starts a gRPC server.
 """
 
 from __future__ import annotations
@@ -11,15 +11,12 @@ from __future__ import annotations
 import contextlib
 import errno
 import html
-import os
 import shutil
 import signal
 import socket
 import subprocess
-import sys
 import tempfile
 import threading
-import time
 import urllib.error
 import urllib.request
 from dataclasses import dataclass
@@ -27,36 +24,15 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from urllib.parse import quote, unquote, urlencode
 
+from navsim.viewer import LOOPBACK_HOST, rerun_binary, start, stop, wait_until_listening
 from scenes.errors import InputError
 
-LOOPBACK_HOST = "127.0.0.1"
 #: rerun's own default web-viewer port
 DEFAULT_PORT = 9090
-#: rerun's own default gRPC port, where a native viewer receives recordings
-GRPC_PORT = 9876
 RECORDINGS_PATH = "/recordings/"
 #: more recordings than this open from the index page, one at a time, not all in one viewer URL
 MAX_URLS = 20
-VIEWER_START_TIMEOUT_S = 30.0
 _CHUNK_BYTES = 1 << 20
-
-
-def has_display() -> bool:
-    """Whether a native window can open: X11 or Wayland on Linux; macOS and Windows always have one."""
-    if not sys.platform.startswith("linux"):
-        return True
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
-
-
-def no_display_error(command: str) -> InputError:
-    return InputError(
-        f"no display (neither DISPLAY nor WAYLAND_DISPLAY is set): use `{command} --web` "
-        "and open the URL it prints through an SSH tunnel"
-    )
-
-
-def rerun_binary() -> str:
-    return shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
 
 
 @dataclass(frozen=True)
@@ -187,74 +163,18 @@ def _free_loopback_port() -> int:
         return s.getsockname()[1]
 
 
-def _listening(port: int) -> bool:
-    try:
-        socket.create_connection((LOOPBACK_HOST, port), timeout=0.5).close()
-        return True
-    except OSError:
-        return False
-
-
-def _wait_until_listening(proc: subprocess.Popen, port: int, log: Path, what: str) -> None:
-    deadline = time.monotonic() + VIEWER_START_TIMEOUT_S
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            tail = log.read_text(errors="replace").strip().splitlines()[-1:] or ["no output"]
-            raise InputError(f"{what} exited with status {proc.returncode}: {tail[0]}")
-        if _listening(port):
-            return
-        time.sleep(0.1)
-    raise InputError(f"{what} did not listen on {LOOPBACK_HOST}:{port} in {VIEWER_START_TIMEOUT_S} s")
-
-
-def spawn_native_viewer(port: int = GRPC_PORT) -> str:
-    """rerun's native viewer with its gRPC server on loopback (the SDK's `spawn` binds every interface),
-    started unless one listens there already, in its own session so that it outlives the run; the URL a
-    recording stream connects to."""
-    url = f"rerun+http://{LOOPBACK_HOST}:{port}/proxy"
-    if _listening(port):
-        return url
-    log = Path(tempfile.gettempdir()) / f"navsim-rerun-viewer-{port}.log"
-    cmd = [rerun_binary(), "--bind", LOOPBACK_HOST, "--port", str(port), "--expect-data-soon"]
-    with open(log, "wb") as out:
-        proc = subprocess.Popen(
-            cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, start_new_session=True
-        )
-    try:
-        _wait_until_listening(proc, port, log, "rerun's viewer")
-    except InputError:
-        if not _listening(port):  # else a viewer that another worker started took the port first
-            raise
-    return url
-
-
 def start_viewer_assets(first_url: str, log: Path) -> tuple[subprocess.Popen, str]:
     """rerun's web-viewer server (HTML, JS, Wasm) on loopback. Given an http URL of a recording it serves
     only the viewer: no gRPC server starts, and the recordings come from our server."""
     port = _free_loopback_port()
     cmd = [rerun_binary(), "--serve-web", "--bind", LOOPBACK_HOST, "--web-viewer-port", str(port), first_url]
-    with open(log, "wb") as out:
-        # its own session: `rerun` is a Python wrapper around the real binary, so the whole group is stopped
-        proc = subprocess.Popen(
-            cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, start_new_session=True
-        )
+    proc = start(cmd, log)
     try:
-        _wait_until_listening(proc, port, log, "rerun's web viewer")
+        wait_until_listening(proc, port, log, "rerun's web viewer")
     except BaseException:
         stop(proc)
         raise
     return proc, f"http://{LOOPBACK_HOST}:{port}"
-
-
-def stop(proc: subprocess.Popen) -> None:
-    """End the viewer server's process group (the wrapper and the binary it started)."""
-    with contextlib.suppress(ProcessLookupError):
-        os.killpg(proc.pid, signal.SIGTERM)
-    try:
-        proc.wait(timeout=10)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
 
 
 def _interrupt(signum, frame) -> None:

@@ -23,9 +23,11 @@ _OWN = "unset"
 _CACHE = pytest.StashKey[tuple[str, dict]]()
 
 # Without a GPU, our Triton kernels (vla_bridge/compress/kernels.py) run in Triton's CPU interpreter,
-# which is chosen when they are defined: before any test module imports them.
+# which is chosen when they are defined: before any test module imports them. They are loaded here, before
+# any test opens a GL context: Triton's bundled LLVM crashes a process where Mesa's llvmpipe already has one.
 if not torch.cuda.is_available():
     os.environ.setdefault("TRITON_INTERPRET", "1")
+    import vla_bridge.compress.kernels  # noqa: E402, F401
 
 configure_gl()
 

@@ -12,12 +12,13 @@ import time
 import urllib.error
 import urllib.request
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import rerun as rr
 
-from navsim import cli, webview
+from navsim import viewer
 from navsim.cli import main
 from navsim.results import RECORDINGS_DIR, RUN_FILE
 from tests.ports import free_port
@@ -118,13 +119,25 @@ def test_native_viewer_binds_to_loopback_unless_asked(tmp_path, monkeypatch):
         calls.append((argv, [Path(a).is_file() for a in argv[3:]]))  # the scene's file exists while shown
         return 0
 
-    monkeypatch.setattr(cli.subprocess, "call", call)
+    monkeypatch.setattr(viewer, "subprocess", SimpleNamespace(call=call))
     assert main(["view", str(run)]) == 0
     assert main(["view", str(run), "--host", "0.0.0.0"]) == 0
     assert main(["scenes", "view", "apt_1000000"]) == 0
     binds = [argv[1:3] for argv, _ in calls]
     assert binds == [["--bind", "127.0.0.1"], ["--bind", "0.0.0.0"], ["--bind", "127.0.0.1"]]
     assert calls[2][0][3].endswith(".rrd") and calls[2][1] == [True]
+
+
+def test_ctrl_c_in_the_native_viewer_exits_130_without_a_traceback(tmp_path, monkeypatch, capsys):
+    run = _run_folder(tmp_path)
+    monkeypatch.setenv("DISPLAY", ":0")
+
+    def interrupted(argv):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(viewer, "subprocess", SimpleNamespace(call=interrupted))
+    assert main(["view", str(run)]) == 130
+    assert "Traceback" not in capsys.readouterr().err
 
 
 def test_eval_with_a_spawned_viewer_needs_a_display(tmp_path, capsys, no_display):
@@ -137,20 +150,24 @@ def test_eval_with_a_spawned_viewer_needs_a_display(tmp_path, capsys, no_display
 
 def test_a_spawned_viewer_listens_on_loopback_and_is_shared(monkeypatch):
     """`--rerun spawn`'s viewer: its gRPC server on 127.0.0.1 (rerun's SDK binds every interface), started
-    once for all workers. With no display here the native window cannot open, so the same command runs
-    as rerun's gRPC server alone."""
-    port, started, popen = free_port(), [], subprocess.Popen
+    once for all workers. With no display here the native window cannot open, so its command runs with
+    --serve-grpc: rerun's gRPC server alone, bound as the viewer's would be."""
+    port, started, logs = free_port(), [], []
+    live = viewer._live_command(port)
+    assert live[1:5] == ["--bind", "127.0.0.1", "--port", str(port)]
+    monkeypatch.setattr(viewer, "_live_command", lambda port: [live[0], "--serve-grpc", *live[1:]])
+    start = viewer.start
 
-    def headless(cmd, **kwargs):
-        started.append(popen([cmd[0], "--serve-grpc", *cmd[1:]], **kwargs))
+    def counted(cmd, log):
+        logs.append(log)
+        started.append(start(cmd, log))
         return started[-1]
 
-    monkeypatch.setattr(webview.subprocess, "Popen", headless)
+    monkeypatch.setattr(viewer, "start", counted)
     try:
-        url = webview.spawn_native_viewer(port)
-        assert webview.spawn_native_viewer(port) == url == f"rerun+http://127.0.0.1:{port}/proxy"
+        url = viewer.spawn_live(port)
+        assert viewer.spawn_live(port) == url == f"rerun+http://127.0.0.1:{port}/proxy"
         assert len(started) == 1
-        monkeypatch.undo()
         listening = subprocess.run(["ss", "-ltnH"], capture_output=True, text=True).stdout
         assert f"127.0.0.1:{port}" in listening and f"0.0.0.0:{port}" not in listening
         rec = rr.RecordingStream("navsim-test", recording_id="spawned")
@@ -160,7 +177,9 @@ def test_a_spawned_viewer_listens_on_loopback_and_is_shared(monkeypatch):
         rec.disconnect()
     finally:
         for proc in started:
-            webview.stop(proc)
+            viewer.stop(proc)
+        for log in logs:
+            log.unlink(missing_ok=True)
 
 
 def test_a_taken_port_is_one_line(tmp_path, capsys):

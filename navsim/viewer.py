@@ -1,0 +1,120 @@
+"""rerun's viewer as a process, bound to loopback unless asked otherwise: the native viewer on a run's
+files or receiving episodes live (`--rerun spawn`; the SDK's own `spawn` binds every interface), and the
+process handling that `navsim.webview`'s web-viewer server shares."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from scenes.errors import InputError
+
+LOOPBACK_HOST = "127.0.0.1"
+#: rerun's own default gRPC port, where a native viewer receives recordings
+GRPC_PORT = 9876
+START_TIMEOUT_S = 30.0
+#: the exit status of a command stopped with Ctrl-C
+INTERRUPTED_STATUS = 130
+
+
+def has_display() -> bool:
+    """Whether a native window can open: X11 or Wayland on Linux; macOS and Windows always have one."""
+    if not sys.platform.startswith("linux"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def no_display_error(advice: str) -> InputError:
+    return InputError(f"no display (neither DISPLAY nor WAYLAND_DISPLAY is set): {advice}")
+
+
+def use_web(command: str) -> str:
+    return f"use `{command} --web` and open the URL it prints through an SSH tunnel"
+
+
+def rerun_binary() -> str:
+    return shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+
+
+def open_files(files: Sequence[Path], host: str, command: str) -> int:
+    """rerun's native viewer on these recordings, its gRPC server on `host`, until the window is closed
+    (or Ctrl-C); its exit status."""
+    if not has_display():
+        raise no_display_error(use_web(command))
+    try:
+        return subprocess.call([rerun_binary(), "--bind", host, *map(str, files)])
+    except KeyboardInterrupt:  # subprocess.call has stopped the viewer
+        return INTERRUPTED_STATUS
+
+
+def _live_command(port: int) -> list[str]:
+    return [rerun_binary(), "--bind", LOOPBACK_HOST, "--port", str(port), "--expect-data-soon"]
+
+
+def spawn_live(port: int = GRPC_PORT) -> str:
+    """The native viewer that `--rerun spawn` streams episodes to, its gRPC server on loopback; started
+    unless one listens there already (every worker asks), in its own session so that it outlives the run.
+    The URL a recording stream connects to."""
+    url = f"rerun+http://{LOOPBACK_HOST}:{port}/proxy"
+    if listening(port):
+        return url
+    fd, log = tempfile.mkstemp(prefix="navsim-rerun-viewer-", suffix=".log")
+    os.close(fd)
+    proc = start(_live_command(port), Path(log))
+    try:
+        wait_until_listening(proc, port, Path(log), "rerun's viewer")
+    except InputError:
+        if proc.poll() is None:
+            stop(proc)
+        if not listening(port):  # else a viewer that another worker started took the port first
+            raise
+    return url
+
+
+def start(cmd: list[str], log: Path) -> subprocess.Popen:
+    """A rerun process in its own session (`rerun` is a Python wrapper around the real binary, so the whole
+    group is stopped), its output in `log`."""
+    with open(log, "wb") as out:
+        return subprocess.Popen(
+            cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, start_new_session=True
+        )
+
+
+def listening(port: int) -> bool:
+    try:
+        socket.create_connection((LOOPBACK_HOST, port), timeout=0.5).close()
+        return True
+    except OSError:
+        return False
+
+
+def wait_until_listening(proc: subprocess.Popen, port: int, log: Path, what: str) -> None:
+    deadline = time.monotonic() + START_TIMEOUT_S
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            tail = log.read_text(errors="replace").strip().splitlines()[-1:] or ["no output"]
+            raise InputError(f"{what} exited with status {proc.returncode}: {tail[0]}")
+        if listening(port):
+            return
+        time.sleep(0.1)
+    raise InputError(f"{what} did not listen on {LOOPBACK_HOST}:{port} in {START_TIMEOUT_S} s")
+
+
+def stop(proc: subprocess.Popen) -> None:
+    """End a rerun process's group (the wrapper and the binary it started)."""
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGTERM)
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()

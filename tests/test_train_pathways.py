@@ -31,9 +31,10 @@ from vla_bridge.llava_builder import (
 #: TINY_SIZE with 16-px patches: 4 image tokens a frame instead of 16 (186 tokens a sample, not 282)
 PROBE_SIZE = dataclasses.replace(TINY_SIZE, patch_size_px=16)
 PROBE_BATCH, PROBE_LR = 24, 2e-3
-#: steps of each probe's fit. At 100, answer accuracy with seeds 0 and 1: current frame 0.96 and 0.94
-#: (majority answer 0.50), first frame 1.0 and 1.0 (0.53), instruction 1.0 and 1.0 (0.57); at 60 each
-#: probe gives the majority answer for one seed at least
+#: steps of each probe's fit. At 100, answer accuracy with seeds 0 to 3 and one PyTorch thread (as a CI
+#: worker has): current frame 0.93 to 0.95 (majority answer 0.50), first frame 1.0 (0.53), instruction
+#: 1.0 (0.57); with two threads, seeds 0 and 1, the same within 0.02. At 60 each probe gives the majority
+#: answer for one seed at least
 PROBE_STEPS = 100
 
 
@@ -89,7 +90,8 @@ PROBES = {
 
 
 def _cut(values: list[float]) -> float:
-    """The median of the distinct values: about half the queries on each side, and 0.5 for a yes/no."""
+    """The median of the distinct values (0.5 for a yes/no): half of them on each side, so neither answer
+    dominates; the majority answer each probe must beat is measured on the labels it gives."""
     return float(np.median(np.unique(values)))
 
 

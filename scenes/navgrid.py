@@ -359,28 +359,18 @@ def simplify_path(grid: NavGrid, pts: np.ndarray, keep_cost: bool = False) -> np
     sight (stopping at the first one that is not). With `keep_cost`, a shortcut must also cost no
     more in the planning field than the points it replaces (within PLANNING_COST_SLACK), so that
     shortcutting does not cut back into the band near obstacles the planning field kept out of."""
+    pts = np.asarray(pts, dtype=float)[:, :2]
     n = len(pts)
+    cumulative = None
     if keep_cost:
         # the legs of a chain of cells, each costed by its two ends' cells
         cost = grid.planning_cost[grid.cells_of(pts)]
         legs = np.linalg.norm(np.diff(pts, axis=0), axis=1) * 0.5 * (cost[:-1] + cost[1:])
         cumulative = np.concatenate([[0.0], np.cumsum(legs)])
-
-    def acceptable(i: int, j: int) -> bool:
-        cells = grid._cells_along(pts[i], pts[j])
-        if cells is None or not grid.free[cells].all():
-            return False
-        if not keep_cost:
-            return True
-        shortcut = np.linalg.norm(pts[j] - pts[i]) * float(grid.planning_cost[cells].mean())
-        return shortcut <= (cumulative[j] - cumulative[i]) * (1.0 + PLANNING_COST_SLACK)
-
     out = [pts[0]]
     i = 0
     while i < n - 1:
-        j = i + 1
-        while j + 1 < n and acceptable(i, j + 1):
-            j += 1
+        j = i + 1 + _shortcuts_in_a_row(grid, pts, i, cumulative)
         out.append(pts[j])
         i = j
     res = [out[0]]
@@ -390,6 +380,51 @@ def simplify_path(grid: NavGrid, pts: np.ndarray, keep_cost: bool = False) -> np
     if len(res) == 1:
         res.append(res[0])
     return np.array(res)
+
+
+#: shortcuts from one point checked together, in one pass over their sampled cells: a first window, then
+#: doubling ones up to the largest (most runs end within the first few points)
+_FIRST_WINDOW, _LARGEST_WINDOW = 4, 32
+
+
+def _shortcuts_in_a_row(grid: NavGrid, pts: np.ndarray, i: int, cumulative: np.ndarray | None) -> int:
+    """How many of i -> i+2, i -> i+3, ... are acceptable before the first that is not."""
+    count, start, window = 0, i + 2, _FIRST_WINDOW
+    while start < len(pts):
+        ks = np.arange(start, min(start + window, len(pts)))
+        ok = _acceptable_shortcuts(grid, pts, i, ks, cumulative)
+        run = len(ok) if ok.all() else int(np.argmin(ok))
+        count += run
+        if run < len(ok):
+            break
+        start, window = start + window, min(2 * window, _LARGEST_WINDOW)
+    return count
+
+
+def _acceptable_shortcuts(
+    grid: NavGrid, pts: np.ndarray, i: int, ks: np.ndarray, cumulative: np.ndarray | None
+) -> np.ndarray:
+    """Per k: the segment i -> k stays on free cells of the grid, sampled as `NavGrid._cells_along`
+    samples it, and, given the planning cost's `cumulative`, costs no more than the points it replaces."""
+    offsets = pts[ks] - pts[i]
+    lengths = np.sqrt((offsets * offsets).sum(axis=1))
+    counts = np.maximum(2, np.ceil(lengths / (0.5 * grid.resolution_m)).astype(int) + 1)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    # np.linspace(0, 1, count) for every segment at once: index times step, the last exactly 1
+    index = np.arange(counts.sum()) - np.repeat(starts, counts)
+    fraction = index * np.repeat(1.0 / (counts - 1), counts)
+    fraction[starts + counts - 1] = 1.0
+    samples = pts[i] + fraction[:, None] * np.repeat(offsets, counts, axis=0)
+    f = np.floor((samples - grid.origin_xy) / grid.resolution_m + 0.5).astype(int)
+    h, w = grid.shape
+    outside = (f[:, 0] < 0) | (f[:, 1] < 0) | (f[:, 0] >= w) | (f[:, 1] >= h)
+    iy, ix = np.clip(f[:, 1], 0, h - 1), np.clip(f[:, 0], 0, w - 1)
+    ok = ~np.logical_or.reduceat(outside, starts) & np.logical_and.reduceat(grid.free[iy, ix], starts)
+    if cumulative is None:
+        return ok
+    mean_cost = np.add.reduceat(grid.planning_cost[iy, ix], starts) / counts
+    replaced = (cumulative[ks] - cumulative[i]) * (1.0 + PLANNING_COST_SLACK)
+    return ok & (lengths * mean_cost <= replaced)
 
 
 def path_length_m(path: np.ndarray) -> float:

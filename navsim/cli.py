@@ -145,11 +145,10 @@ def _view(args) -> int:
     from navsim.results import RECORDINGS_DIR
 
     if not args.web:
-        if not viewer.has_display():  # before the recordings are looked for
-            raise viewer.no_display_error(viewer.use_web("navsim view RUN"))
+        viewer.require_display("navsim view RUN")  # before the recordings are looked for
         files = _view_files(args)
         print("opening " + " ".join(str(f) for f in files))
-        return viewer.open_files(files, args.host, "navsim view RUN")
+        return viewer.open_files(files, args.host)
     with webview.bind(args.host, args.port) as server:  # before any slow work: a taken port fails first
         files = _view_files(args)
         webview.serve(webview.Recordings.of(files, Path(args.run) / RECORDINGS_DIR), server)
@@ -220,17 +219,16 @@ def _scene_view(args) -> int:
 
     from navsim import webview
 
-    command = f"navsim scenes view {args.scene_id}"
     if args.save and not args.web:
         print(f"{args.scene_id}: {_record_scene(args, args.save)} free grid cells, saved {args.save}")
         return 0
-    if not (args.web or viewer.has_display()):  # before the scene is built
-        raise viewer.no_display_error(viewer.use_web(command))
+    if not args.web:
+        viewer.require_display(f"navsim scenes view {args.scene_id}")  # before the scene is built
     with tempfile.TemporaryDirectory(prefix="navsim-scene-") as tmp:
         path = Path(args.save or Path(tmp) / "scene.rrd")
         if not args.web:
             print(f"{args.scene_id}: {_record_scene(args, path)} free grid cells")
-            return viewer.open_files([path], args.host, command)
+            return viewer.open_files([path], args.host)
         with webview.bind(args.host, args.port) as server:  # before any slow work: a taken port fails first
             print(f"{args.scene_id}: {_record_scene(args, path)} free grid cells")
             webview.serve(webview.Recordings.of([path], path.parent), server)

@@ -37,19 +37,19 @@ def no_display_error(advice: str) -> InputError:
     return InputError(f"no display (neither DISPLAY nor WAYLAND_DISPLAY is set): {advice}")
 
 
-def use_web(command: str) -> str:
-    return f"use `{command} --web` and open the URL it prints through an SSH tunnel"
+def require_display(command: str) -> None:
+    """InputError pointing to `command --web` where no native window can open."""
+    if not has_display():
+        raise no_display_error(f"use `{command} --web` and open the URL it prints through an SSH tunnel")
 
 
 def rerun_binary() -> str:
     return shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
 
 
-def open_files(files: Sequence[Path], host: str, command: str) -> int:
+def open_files(files: Sequence[Path], host: str) -> int:
     """rerun's native viewer on these recordings, its gRPC server on `host`, until the window is closed
-    (or Ctrl-C); its exit status."""
-    if not has_display():
-        raise no_display_error(use_web(command))
+    (or Ctrl-C); its exit status. The caller has checked for a display (`require_display`)."""
     try:
         return subprocess.call([rerun_binary(), "--bind", host, *map(str, files)])
     except KeyboardInterrupt:  # subprocess.call has stopped the viewer

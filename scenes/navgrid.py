@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import cached_property, lru_cache
+from functools import cached_property
 
 import numpy as np
 from scipy import ndimage
@@ -102,13 +102,17 @@ def _quad_area(q: np.ndarray) -> float:
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
 
 
-@lru_cache(maxsize=1024)
-def _unit_steps(n: int) -> np.ndarray:
-    """(n, 1) evenly spaced fractions from 0 to 1, read-only: a planner asks for the same few counts
-    thousands of times an episode."""
-    steps = np.linspace(0.0, 1.0, n)[:, None]
-    steps.flags.writeable = False
-    return steps
+@dataclass(frozen=True)
+class SegmentCells:
+    """Sampled points of several segments, concatenated: their cells (clipped to the grid), whether each
+    point lies off the grid, and per segment its first point, its number of points and its length."""
+
+    iy: np.ndarray
+    ix: np.ndarray
+    outside: np.ndarray
+    starts: np.ndarray
+    counts: np.ndarray
+    lengths_m: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -164,17 +168,30 @@ class NavGrid:
     def is_free(self, xy: np.ndarray) -> bool:
         return self.in_bounds(xy) and bool(self.free[self.cell_of(xy)])
 
+    def _segment_cells(self, a: np.ndarray, ends: np.ndarray) -> SegmentCells:
+        """The cells of points at most half a cell apart along each segment a -> ends[k], both ends
+        included, all segments in one pass (a planner asks for many shortcuts from one point)."""
+        offsets = ends - a
+        lengths_m = np.sqrt((offsets * offsets).sum(axis=1))
+        counts = np.maximum(2, np.ceil(lengths_m / (0.5 * self.resolution_m)).astype(int) + 1)
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        # np.linspace(0, 1, count) for every segment at once: index times step, the last exactly 1
+        index = np.arange(counts.sum()) - np.repeat(starts, counts)
+        fraction = index * np.repeat(1.0 / (counts - 1), counts)
+        fraction[starts + counts - 1] = 1.0
+        points = a + fraction[:, None] * np.repeat(offsets, counts, axis=0)
+        f = np.floor((points - self.origin_xy) / self.resolution_m + 0.5).astype(int)
+        h, w = self.shape
+        outside = (f[:, 0] < 0) | (f[:, 1] < 0) | (f[:, 0] >= w) | (f[:, 1] >= h)
+        iy, ix = np.clip(f[:, 1], 0, h - 1), np.clip(f[:, 0], 0, w - 1)
+        return SegmentCells(iy, ix, outside, starts, counts, lengths_m)
+
     def _cells_along(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """(iy, ix) of points at most half a cell apart from a to b, both ends included (None when the
         segment leaves the grid)."""
         a, b = np.asarray(a, dtype=float)[:2], np.asarray(b, dtype=float)[:2]
-        n = max(2, int(math.ceil(np.linalg.norm(b - a) / (0.5 * self.resolution_m))) + 1)
-        pts = a + _unit_steps(n) * (b - a)
-        f = np.floor((pts - self.origin_xy) / self.resolution_m + 0.5).astype(int)
-        h, w = self.shape
-        if f.min() < 0 or f[:, 0].max() >= w or f[:, 1].max() >= h:
-            return None
-        return f[:, 1], f[:, 0]
+        cells = self._segment_cells(a, b[None])
+        return None if cells.outside.any() else (cells.iy, cells.ix)
 
     def line_of_sight(self, a: np.ndarray, b: np.ndarray) -> bool:
         """True when every point of the segment a-b lies on a free cell."""
@@ -404,27 +421,18 @@ def _shortcuts_in_a_row(grid: NavGrid, pts: np.ndarray, i: int, cumulative: np.n
 def _acceptable_shortcuts(
     grid: NavGrid, pts: np.ndarray, i: int, ks: np.ndarray, cumulative: np.ndarray | None
 ) -> np.ndarray:
-    """Per k: the segment i -> k stays on free cells of the grid, sampled as `NavGrid._cells_along`
-    samples it, and, given the planning cost's `cumulative`, costs no more than the points it replaces."""
-    offsets = pts[ks] - pts[i]
-    lengths = np.sqrt((offsets * offsets).sum(axis=1))
-    counts = np.maximum(2, np.ceil(lengths / (0.5 * grid.resolution_m)).astype(int) + 1)
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    # np.linspace(0, 1, count) for every segment at once: index times step, the last exactly 1
-    index = np.arange(counts.sum()) - np.repeat(starts, counts)
-    fraction = index * np.repeat(1.0 / (counts - 1), counts)
-    fraction[starts + counts - 1] = 1.0
-    samples = pts[i] + fraction[:, None] * np.repeat(offsets, counts, axis=0)
-    f = np.floor((samples - grid.origin_xy) / grid.resolution_m + 0.5).astype(int)
-    h, w = grid.shape
-    outside = (f[:, 0] < 0) | (f[:, 1] < 0) | (f[:, 0] >= w) | (f[:, 1] >= h)
-    iy, ix = np.clip(f[:, 1], 0, h - 1), np.clip(f[:, 0], 0, w - 1)
-    ok = ~np.logical_or.reduceat(outside, starts) & np.logical_and.reduceat(grid.free[iy, ix], starts)
+    """Per k: the segment i -> k stays on free cells of the grid and, given the planning cost's
+    `cumulative`, costs no more than the points it replaces."""
+    cells = grid._segment_cells(pts[i], pts[ks])
+    starts = cells.starts
+    ok = ~np.logical_or.reduceat(cells.outside, starts) & np.logical_and.reduceat(
+        grid.free[cells.iy, cells.ix], starts
+    )
     if cumulative is None:
         return ok
-    mean_cost = np.add.reduceat(grid.planning_cost[iy, ix], starts) / counts
+    mean_cost = np.add.reduceat(grid.planning_cost[cells.iy, cells.ix], starts) / cells.counts
     replaced = (cumulative[ks] - cumulative[i]) * (1.0 + PLANNING_COST_SLACK)
-    return ok & (lengths * mean_cost <= replaced)
+    return ok & (cells.lengths_m * mean_cost <= replaced)
 
 
 def path_length_m(path: np.ndarray) -> float:

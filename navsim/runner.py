@@ -258,7 +258,6 @@ def _navigator(task: EpisodeTask):
 
 def evaluate_task(task: EpisodeTask) -> dict:
     """Run one episode and return its record for `episodes.jsonl`; any exception becomes an error record."""
-    from navsim import recorder
     from navsim.episode import run_episode, with_timings
     from navsim.sources import load_scene
     from navsim.world import World
@@ -290,6 +289,8 @@ def evaluate_task(task: EpisodeTask) -> dict:
         finally:
             world.close()
         if mode.kind != "off":
+            from navsim import recorder  # rerun: only for runs that record
+
             t0 = time.perf_counter()
             path = Path(task.recording_path) if task.recording_path else None
             recorder.record_episode(

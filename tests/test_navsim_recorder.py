@@ -89,7 +89,15 @@ def test_rerun_modes_parse_and_reject_bad_input():
         RerunMode.parse("live")
 
 
-def test_the_engine_and_its_cli_import_without_rerun():
-    """A run with recording off must work where the rerun SDK is absent (a GPU box without its wheel)."""
-    code = "import sys, navsim.cli, navsim.runner; assert 'rerun' not in sys.modules, 'rerun imported'"
+def test_a_run_without_recording_never_imports_rerun(tmp_path):
+    """A run with recording off must work where the rerun SDK is absent (a GPU box without its wheel):
+    neither the engine, its CLI nor an episode imports it."""
+    code = (
+        "import sys, navsim.cli\n"
+        "from navsim.runner import eval_spec, run_eval\n"
+        "spec = eval_spec(navigator='forward', episodes=1, max_steps=20, rerun='off', "
+        f"out={str(tmp_path / 'run')!r})\n"
+        "assert run_eval(spec).errors == 0\n"
+        "assert 'rerun' not in sys.modules, 'rerun imported'\n"
+    )
     subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).resolve().parents[1])

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 import navsim  # noqa: F401  (headless GL before mujoco loads)
 from navsim import navigator_server as served
@@ -20,7 +21,7 @@ from navsim.episode import LoopConfig
 from navsim.metrics import TIMING_METRICS
 from navsim.results import EPISODES_FILE, read_episodes
 from navsim.runner import EvalSpec, run_eval
-from navsim.variants import VARIANTS_DIR
+from navsim.variants import VARIANTS_DIR, load_navigator, model_of, prepare_variants
 from vla_bridge.observation import Observation
 
 SHORT = LoopConfig(max_steps=50)
@@ -74,6 +75,28 @@ def test_a_served_model_gives_the_same_episodes_as_in_process(tmp_path):
         "dense.log",
         "magnitude-2_4.log",
     ]
+    assert _servers_mentioning(str(tmp_path)) == []
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_on_a_gpu_a_glued_variant_is_built_with_packed_2_4_weights_and_served(tmp_path):
+    """What a GPU box's study runs: the server builds the variant on the GPU (bfloat16), its 2:4 layers
+    packed for a sparse kernel, and the episodes run through it."""
+    from vla_bridge.compress.modules import CompressedLinear
+
+    variant = "wanda-2:4+gluestick-48"
+    frame_size_px = EvalSpec(navigator="reference").frame_size_px
+    weights = prepare_variants("reference", (variant,), tmp_path / "cache", frame_size_px, device="cuda")
+    navigator = load_navigator("reference", weights[variant], device="cuda")
+    try:
+        layers = [m for m in model_of(navigator, "reference")[0].modules() if isinstance(m, CompressedLinear)]
+        assert layers and any(m.a is not None for m in layers), "glued"
+        assert any(m.packed is not None or m.values is not None for m in layers), "2:4 kernel form"
+    finally:
+        navigator.close()
+    kw = {"navigator": "reference", "variants": (variant,), "episodes": 1, "loop": LoopConfig(max_steps=50)}
+    summary = run_eval(_spec(tmp_path / "served", navigator_server="cuda", **kw))
+    assert summary.errors == 0 and summary.ran == 1
     assert _servers_mentioning(str(tmp_path)) == []
 
 

@@ -32,6 +32,10 @@ DEFAULT_PORT = 9090
 RECORDINGS_PATH = "/recordings/"
 #: more recordings than this open from the index page, one at a time, not all in one viewer URL
 MAX_URLS = 20
+#: a client that sends nothing for this long (a half-sent request, a stalled download) is dropped
+REQUEST_TIMEOUT_S = 30.0
+#: at most this much of a requested name is echoed in a 404
+MAX_NAME_SHOWN = 200
 _CHUNK_BYTES = 1 << 20
 
 
@@ -79,6 +83,8 @@ def index_html(base: str, recordings: Recordings) -> str:
 
 def _handler(recordings: Recordings, base: str, upstream: str) -> type[BaseHTTPRequestHandler]:
     class Handler(BaseHTTPRequestHandler):
+        timeout = REQUEST_TIMEOUT_S
+
         def log_message(self, format: str, *args) -> None:  # noqa: A002 - stdlib's signature
             pass
 
@@ -87,14 +93,16 @@ def _handler(recordings: Recordings, base: str, upstream: str) -> type[BaseHTTPR
                 self._answer(self.path.split("?", 1)[0])
 
         def _answer(self, path: str) -> None:
-            if path in (RECORDINGS_PATH, RECORDINGS_PATH.rstrip("/")):
+            if not (path.isascii() and path.isprintable()):  # a browser percent-encodes anything else
+                self.send_error(400, explain="the path must be printable ASCII (percent-encoded)")
+            elif path in (RECORDINGS_PATH, RECORDINGS_PATH.rstrip("/")):
                 self._send_bytes(index_html(base, recordings).encode(), "text/html; charset=utf-8")
             elif path.startswith(RECORDINGS_PATH):
                 self._send_recording(unquote(path[len(RECORDINGS_PATH) :]))
             elif path.startswith("/"):
                 self._proxy()
             else:
-                self.send_error(400, "expected a path starting with /")
+                self.send_error(400, explain="expected a path starting with /")
 
         def _send_bytes(self, body: bytes, content_type: str) -> None:
             self.send_response(200)
@@ -106,7 +114,7 @@ def _handler(recordings: Recordings, base: str, upstream: str) -> type[BaseHTTPR
         def _send_recording(self, name: str) -> None:
             file = recordings.by_name.get(name)  # only the listed files: no path from the request is opened
             if file is None or not file.is_file():
-                self.send_error(404, f"no recording {name!r}")
+                self.send_error(404, explain=f"no recording {name[:MAX_NAME_SHOWN]!r}")
                 return
             self.send_response(200)
             self.send_header("Content-Type", "application/octet-stream")
@@ -121,7 +129,7 @@ def _handler(recordings: Recordings, base: str, upstream: str) -> type[BaseHTTPR
             except urllib.error.HTTPError as exc:  # its 404s reach the browser as they are
                 answer = exc
             except OSError as exc:
-                self.send_error(502, f"rerun's web viewer did not answer: {exc}")
+                self.send_error(502, explain=f"rerun's web viewer did not answer: {exc}")
                 return
             with answer:
                 self._relay(answer.getcode(), answer.headers, answer)

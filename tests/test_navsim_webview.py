@@ -8,6 +8,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 import urllib.error
 import urllib.request
@@ -193,3 +194,47 @@ def test_a_taken_port_is_one_line(tmp_path, capsys):
         assert capsys.readouterr().err == line
         assert main(["scenes", "view", "apt_1000000", "--web", "--port", str(port)]) == 2  # before the scene
         assert capsys.readouterr() == ("", line)
+
+
+def _raw(port: int, request: bytes) -> bytes:
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as s:
+        s.sendall(request)
+        answer = b""
+        while chunk := s.recv(65536):
+            answer += chunk
+        return answer
+
+
+def test_odd_requests_get_a_4xx_and_a_stalled_client_is_dropped(tmp_path, monkeypatch):
+    """Names outside Latin-1, control characters, raw non-ASCII bytes and long names are answered, never
+    dropped with a traceback; a client that stops mid-request is closed after the request timeout."""
+    from navsim import webview
+
+    monkeypatch.setattr(webview, "REQUEST_TIMEOUT_S", 0.5)
+    recordings = webview.Recordings.of([tmp_path / "a.rrd"], tmp_path)
+    server = webview.bind("127.0.0.1", 0)
+    port = server.server_address[1]
+    server.RequestHandlerClass = webview._handler(
+        recordings, f"http://127.0.0.1:{port}", "http://127.0.0.1:9"
+    )
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        for target, status in [
+            (b"/recordings/%E2%82%AC", b"404"),
+            (b"/recordings/%ff%fe", b"404"),
+            (b"/recordings/" + b"x" * 60_000, b"404"),
+            (b"/a\x01b", b"400"),
+            (b"/a\x7fb", b"400"),
+            (b"/\xe9", b"400"),
+            (b"/asset.js", b"502"),  # the upstream viewer is not there
+        ]:
+            answer = _raw(port, b"GET " + target + b" HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n")
+            assert answer.startswith(b"HTTP/1.0 " + status), (target[:40], answer[:80])
+            assert len(answer) < 2_000, "a long name is not echoed whole"
+        start = time.monotonic()
+        assert _raw(port, b"GET /recordings/a.r") == b""  # closed unanswered
+        assert time.monotonic() - start < 5
+    finally:
+        server.shutdown()
+        server.server_close()

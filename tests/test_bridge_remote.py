@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 import base64
+import contextlib
 import io
 import json
+import logging
 import queue
 import socket
+import struct
 import subprocess
 import sys
 import threading
 import time
+import zlib
 
 import httpx
 import numpy as np
@@ -75,6 +79,35 @@ def png(width: int, height: int) -> str:
     buffer = io.BytesIO()
     Image.new("RGB", (width, height)).save(buffer, format="PNG")
     return base64.b64encode(buffer.getvalue()).decode()
+
+
+def dds_header() -> str:
+    """A DDS header with an unknown pixel format (PIL's DDS reader raises NotImplementedError on it)."""
+    header = struct.pack("<3I", 0x1007, 4, 4) + bytes(56) + struct.pack("<4I", 32, 0x4, 0x58585858, 0)
+    return base64.b64encode(b"DDS " + struct.pack("<I", 124) + header.ljust(120, b"\0")).decode()
+
+
+def png_with_a_broken_second_chunk() -> str:
+    """A PNG whose pixels are split over two chunks, the second of type ``ID#T``: it opens, and PIL's
+    decoder raises SyntaxError only when the pixels are read."""
+    data = base64.b64decode(png(32, 24))
+    start = data.index(b"IDAT") - 4
+    (size,) = struct.unpack(">I", data[start : start + 4])
+    pixels = data[start + 8 : start + 8 + size]
+
+    def chunk(kind: bytes, body: bytes) -> bytes:
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+
+    split = chunk(b"IDAT", pixels[: size // 2]) + chunk(b"ID#T", pixels[size // 2 :])
+    return base64.b64encode(data[:start] + split + data[start + 12 + size :]).decode()
+
+
+BAD_IMAGES = {
+    "ppm-header": "UDYKMnA1IDE2CjI1NQo=",  # "P6\n2p5 16\n255\n"
+    "dds-header": dds_header(),
+    "png-broken-chunk": png_with_a_broken_second_chunk(),
+    "gif": base64.b64encode(b"GIF89a....").decode(),
+}
 
 
 # ---- HTTP ---------------------------------------------------------------------------------------
@@ -455,6 +488,115 @@ def test_tcp_nothing_listening_is_a_navigator_error_after_bounded_retries():
 def test_tcp_server_refuses_unauthenticated_remote_binding():
     with pytest.raises(ValueError, match="no authentication"):
         NavilaTCPServer(EchoNavigator(), host="0.0.0.0", port=0)
+
+
+# ---- what both protocols refuse -----------------------------------------------------------------
+
+
+@pytest.mark.parametrize("image", BAD_IMAGES.values(), ids=BAD_IMAGES)
+def test_bytes_that_are_no_jpeg_or_png_are_a_422_naming_the_frame_on_both_protocols(
+    echo_server, tcp_server, image
+):
+    images = [*encode_frames(frames(7)), image]
+    response = httpx.post(f"{echo_server[0].url}/act", json=good_body(frames=images))
+    assert (response.status_code, response.json()["detail"]) == (422, "frames[7]: not a JPEG or PNG image")
+    answer = navila_bench_client(tcp_server[0].port, images, "stop")
+    assert answer == {"error": "frames[7]: not a JPEG or PNG image", "status": 422}
+
+
+def test_an_instruction_over_the_limit_is_a_413_naming_field_and_limit_on_both_protocols(
+    echo_server, tcp_server
+):
+    limit = ServerLimits().max_instruction_chars
+    images = encode_frames(frames(8))
+    url = f"{echo_server[0].url}/act"
+    response = httpx.post(url, json=good_body(instruction="x" * (limit + 1)))
+    assert response.status_code == 413
+    expected = f"instruction: {limit + 1} characters exceed the {limit} character limit"
+    assert response.json()["detail"] == expected
+    answer = navila_bench_client(tcp_server[0].port, images, "x" * (limit + 1))
+    assert answer["status"] == 413 and answer["error"].startswith(f"query: {limit + 1} characters")
+    at_the_limit = "stop" + " " * (limit - 4)
+    assert httpx.post(url, json=good_body(instruction=at_the_limit)).status_code == 200
+    assert navila_bench_client(tcp_server[0].port, images, at_the_limit) == at_the_limit
+
+
+class GatedEchoNavigator(EchoNavigator):
+    """An echo navigator whose first batch waits at a gate, so that later queries queue behind it."""
+
+    def __init__(self):
+        super().__init__()
+        self.busy, self.gate = threading.Event(), threading.Event()
+
+    def act_batch(self, observations):
+        self.busy.set()
+        self.gate.wait(timeout=20)
+        return super().act_batch(observations)
+
+
+def raw_act(port: int, body: bytes, declared_bytes: int | None = None) -> socket.socket:
+    """A connection that has sent a POST /act (declaring `declared_bytes`, the body's length by default)."""
+    head = f"POST /act HTTP/1.1\r\nHost: {HOST}\r\nContent-Type: application/json\r\n"
+    head += f"Content-Length: {len(body) if declared_bytes is None else declared_bytes}\r\n\r\n"
+    s = socket.create_connection((HOST, port), timeout=10)
+    s.sendall(head.encode() + body)
+    return s
+
+
+def test_http_a_query_whose_client_went_away_never_reaches_the_navigator():
+    navigator = GatedEchoNavigator()
+    with BackgroundHTTPServer(navigator) as server:
+        url = f"{server.url}/act"
+
+        def post(instruction: str) -> threading.Thread:
+            body = good_body(instruction=instruction)
+            thread = threading.Thread(target=lambda: httpx.post(url, json=body, timeout=30))
+            thread.start()
+            return thread
+
+        first = post("first")
+        assert navigator.busy.wait(timeout=10)  # the navigator is answering "first"
+        abandoned = raw_act(server.port, json.dumps(good_body(instruction="abandoned")).encode())
+        time.sleep(0.3)  # queued behind "first"
+        abandoned.close()
+        time.sleep(0.2)  # the server sees the disconnect
+        later = post("later")
+        time.sleep(0.2)  # queued too
+        navigator.gate.set()
+        first.join(timeout=30)
+        later.join(timeout=30)
+    assert [o.instruction for o in navigator.seen] == ["first", "later"]
+
+
+def test_http_a_client_gone_mid_body_is_no_error_in_the_servers_log():
+    records: list[logging.LogRecord] = []
+    handler = logging.Handler()
+    handler.emit = records.append
+    with BackgroundHTTPServer(EchoNavigator()) as server:
+        logging.getLogger("uvicorn.error").addHandler(handler)
+        try:
+            raw_act(server.port, b'{"instruction": "stop", "fra', declared_bytes=10_000).close()
+            time.sleep(0.2)
+            assert httpx.post(f"{server.url}/act", json=good_body()).json()["kind"] == "stop"
+        finally:
+            logging.getLogger("uvicorn.error").removeHandler(handler)
+    assert [r.getMessage() for r in records if r.levelno >= logging.WARNING] == []
+
+
+def test_tcp_connections_over_the_cap_are_closed_on_arrival_and_the_server_then_answers():
+    limits = ServerLimits(max_connections=2)
+    with NavilaTCPServer(EchoNavigator(), port=0, limits=limits, io_timeout_s=10) as server:
+        stalled = [socket.create_connection((HOST, server.port), timeout=5) for _ in range(2)]
+        for _ in range(3):
+            with socket.create_connection((HOST, server.port), timeout=5) as over:
+                started = time.monotonic()
+                with contextlib.suppress(ConnectionResetError):  # closed: an end of file or a reset
+                    assert over.recv(1) == b""
+                assert time.monotonic() - started < 1.0
+        for s in stalled:
+            s.close()
+        client = NavilaTCPNavigator(HOST, server.port, retries=5, backoff_s=0.05)
+        assert client.act(Observation(frames(1), "stop", 0.0)).kind is ActionKind.STOP
 
 
 @pytest.mark.parametrize("protocol", ["http", "navila-tcp"])

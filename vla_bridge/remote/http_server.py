@@ -3,7 +3,8 @@
 ``POST /act`` takes ``{"instruction": str, "frames": [8 base64 JPEG/PNG], "elapsed_s": float}`` (the 8
 frames already chosen by NaVILA's history rule, current last) and answers ``{"text", "kind", "amount",
 "parsed", "batch_size"}``; ``GET /health`` answers ``{"status": "ok", ...}``. Malformed requests get a 4xx
-whose ``detail`` names the field; a failing navigator gets a 500; neither stops the server.
+whose ``detail`` names the field; a failing navigator gets a 500; neither stops the server. A request whose
+client disconnects before its answer is dropped and, if still queued, never computed.
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ from dataclasses import dataclass
 
 import uvicorn
 from fastapi import FastAPI, Request
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
+from starlette.requests import ClientDisconnect
 
 from vla_bridge.actions import NavAction
 from vla_bridge.history import NUM_FRAMES
@@ -35,6 +37,8 @@ from vla_bridge.remote.wire import (
 )
 
 LOOPBACK_HOST = "127.0.0.1"
+#: the status of a request whose client went away before its answer (nginx's "client closed request")
+CLIENT_GONE = 499
 #: the longest episode time a request may state (a year: far beyond any episode, far inside float range)
 MAX_ELAPSED_S = 3.2e7
 
@@ -44,9 +48,14 @@ class ServerLimits:
     #: 8 JPEG frames of 640 x 480 are ~0.5 MB; 16 MiB leaves room for PNG and larger cameras
     max_request_bytes: int = 16 * 1024 * 1024
     max_frame_side_px: int = MAX_FRAME_SIDE_PX
+    #: built-in instructions are 76 to 439 characters, R2R's average 29 words (Anderson et al., 2018);
+    #: 4096, nine times the longest, bounds how long one query holds the navigator thread
+    max_instruction_chars: int = 4096
     #: requests arriving within this window of the first are answered in one act_batch
     batch_window_s: float = 0.005
     max_batch: int = 8
+    #: NaVILA TCP connections open at once (a thread each, ~1 MB); further ones are closed on arrival
+    max_connections: int = 64
 
 
 def is_loopback(host: str) -> bool:
@@ -150,10 +159,29 @@ async def _read_body(request: Request, limit: int) -> bytes:
     return bytes(body)
 
 
+async def _client_gone(request: Request) -> None:
+    """Returns once the client has disconnected: after the body, the ASGI server's next message is that."""
+    while (await request.receive())["type"] != "http.disconnect":
+        pass
+
+
+async def _answer_unless_gone(batcher: Batcher, observation: Observation, request: Request):
+    """The batcher's answer, or None if the client went away first; its query is then cancelled, so a
+    batch not yet collected skips it rather than spending the navigator's time on nobody."""
+    query = asyncio.ensure_future(batcher.submit(observation))
+    gone = asyncio.ensure_future(_client_gone(request))
+    done, _ = await asyncio.wait({query, gone}, return_when=asyncio.FIRST_COMPLETED)
+    gone.cancel()
+    if query not in done:
+        query.cancel()
+        return None
+    return query.result()
+
+
 def parse_request(body: bytes, limits: ServerLimits) -> Observation:
     """The request body as an Observation; RequestError (4xx) naming the bad field otherwise."""
     payload = request_json(body)
-    instruction = request_instruction(payload, "instruction")
+    instruction = request_instruction(payload, "instruction", limits.max_instruction_chars)
     elapsed_s = payload.get("elapsed_s", 0.0)
     if isinstance(elapsed_s, bool) or not isinstance(elapsed_s, int | float):
         raise RequestError(422, "elapsed_s: must be a number of seconds")
@@ -201,10 +229,15 @@ def build_app(navigator: Navigator, token: str | None = None, limits: ServerLimi
             observation = parse_request(await _read_body(request, limits.max_request_bytes), limits)
         except RequestError as exc:
             return JSONResponse({"detail": exc.detail}, status_code=exc.status)
+        except ClientDisconnect:  # gone mid-body: nobody to answer, nothing wrong with the server
+            return Response(status_code=CLIENT_GONE)
         try:
-            action, batch_size = await batcher.submit(observation)
+            answer = await _answer_unless_gone(batcher, observation, request)
         except Exception as exc:
             return JSONResponse({"detail": f"navigator failed: {exc!r}"}, status_code=500)
+        if answer is None:
+            return Response(status_code=CLIENT_GONE)
+        action, batch_size = answer
         return action_json(action, batch_size)
 
     return app

@@ -72,7 +72,7 @@ def recv_message(sock: socket.socket, max_bytes: int, deadline: float) -> bytes:
 
 def parse_navila_request(body: bytes, limits: ServerLimits) -> Observation:
     payload = request_json(body)
-    instruction = request_instruction(payload, "query")
+    instruction = request_instruction(payload, "query", limits.max_instruction_chars)
     if "images" not in payload:
         raise RequestError(422, "images: missing")
     frames = request_frames(payload["images"], NUM_FRAMES, limits.max_frame_side_px)
@@ -80,8 +80,9 @@ def parse_navila_request(body: bytes, limits: ServerLimits) -> Observation:
 
 
 class NavilaTCPServer(socketserver.ThreadingTCPServer):
-    """Serves a navigator in NaVILA-Bench's protocol; connections are handled on threads, the navigator
-    is called under a lock (navigators need not be thread-safe)."""
+    """Serves a navigator in NaVILA-Bench's protocol; connections are handled on threads, at most
+    ``limits.max_connections`` at once, the navigator is called under a lock (navigators need not be
+    thread-safe)."""
 
     daemon_threads = True
     allow_reuse_address = True
@@ -102,8 +103,19 @@ class NavilaTCPServer(socketserver.ThreadingTCPServer):
             )
         self.navigator, self.limits, self.io_timeout_s = navigator, limits or ServerLimits(), io_timeout_s
         self._lock = threading.Lock()
+        self._slots = threading.BoundedSemaphore(self.limits.max_connections)
         self._thread: threading.Thread | None = None
         super().__init__((host, port), _Handler)
+
+    def verify_request(self, request: socket.socket, client_address: object) -> bool:
+        """A connection over the cap is closed at once, before it gets a thread."""
+        return self._slots.acquire(blocking=False)
+
+    def process_request_thread(self, request: socket.socket, client_address: object) -> None:
+        try:
+            super().process_request_thread(request, client_address)
+        finally:
+            self._slots.release()
 
     @property
     def port(self) -> int:

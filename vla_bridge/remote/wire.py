@@ -6,6 +6,8 @@ from __future__ import annotations
 import base64
 import binascii
 import io
+import struct
+import zlib
 from collections.abc import Sequence
 
 import numpy as np
@@ -17,6 +19,18 @@ from vla_bridge.remote.validate import RequestError, parse_json
 __all__ = ["RequestError"]  # defined with the other request checks, used through here by both servers
 
 IMAGE_FORMATS = ("jpeg", "png")
+PIL_FORMATS = ("JPEG", "PNG")
+#: what PIL's JPEG and PNG readers may raise on bytes they cannot decode (a broken PNG chunk is a
+#: SyntaxError); the messages are not passed on, as some name PIL's internal objects
+DECODE_ERRORS = (
+    OSError,
+    ValueError,
+    SyntaxError,
+    EOFError,
+    struct.error,
+    zlib.error,
+    Image.DecompressionBombError,
+)
 JPEG_QUALITY = 90
 #: larger than any camera frame a navigator is shown; bigger ones are refused before being decoded
 MAX_FRAME_SIDE_PX = 2048
@@ -53,26 +67,26 @@ def encode_frames(frames: Sequence[np.ndarray], image_format: str = "jpeg") -> l
 
 
 def decode_frame(text: object, index: int, max_side_px: int = MAX_FRAME_SIDE_PX) -> np.ndarray:
-    """base64 JPEG/PNG -> uint8 H x W x 3; the size is checked from the header, before decoding pixels."""
+    """base64 JPEG/PNG -> uint8 H x W x 3; the size is checked from the header, before decoding pixels.
+    Only PIL's JPEG and PNG readers are tried, so that no other format's parser sees a client's bytes."""
     if not isinstance(text, str):
         raise FrameError(f"frames[{index}]: expected a base64 string, got {type(text).__name__}")
     try:
         data = base64.b64decode(text, validate=True)
     except (binascii.Error, ValueError) as exc:
         raise FrameError(f"frames[{index}]: not valid base64 ({exc})") from None
+    not_an_image = FrameError(f"frames[{index}]: not a JPEG or PNG image")
     try:
-        image = Image.open(io.BytesIO(data))
-    except (OSError, Image.DecompressionBombError) as exc:
-        raise FrameError(f"frames[{index}]: not a JPEG or PNG image ({exc})") from None
-    if image.format not in ("JPEG", "PNG"):
-        raise FrameError(f"frames[{index}]: {image.format} image; send JPEG or PNG")
+        image = Image.open(io.BytesIO(data), formats=PIL_FORMATS)
+    except DECODE_ERRORS:
+        raise not_an_image from None
     width, height = image.size
     if max(width, height) > max_side_px:
         raise FrameTooLarge(f"frames[{index}]: {width} x {height} px exceeds the {max_side_px} px limit")
     try:
         return np.asarray(image.convert("RGB"), dtype=np.uint8)
-    except (OSError, ValueError) as exc:
-        raise FrameError(f"frames[{index}]: truncated or corrupt image ({exc})") from None
+    except DECODE_ERRORS:
+        raise not_an_image from None
 
 
 def decode_frames(
@@ -102,8 +116,11 @@ def request_json(body: bytes) -> dict:
     return payload
 
 
-def request_instruction(payload: dict, field: str) -> str:
+def request_instruction(payload: dict, field: str, max_chars: int) -> str:
     instruction = payload.get(field)
     if not isinstance(instruction, str) or not instruction.strip():
         raise RequestError(422, f"{field}: missing or not a non-empty string")
+    if len(instruction) > max_chars:
+        limit = f"the {max_chars} character limit"
+        raise RequestError(413, f"{field}: {len(instruction)} characters exceed {limit}")
     return instruction

@@ -19,6 +19,7 @@ import threading
 import time
 import traceback
 import zlib
+from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import closing
 from dataclasses import asdict, dataclass, field
@@ -118,6 +119,9 @@ class EvalSpec:
             raise ValueError("at least one variant is needed (e.g. dense)")
         if len(set(self.variants)) != len(self.variants):
             raise ValueError(f"variants repeat: {', '.join(self.variants)}")
+        repeated = [i for i, n in Counter(self.episode_ids).items() if n > 1]
+        if repeated:
+            raise ValueError(f"episode_ids repeat: {', '.join(repeated)}")
         object.__setattr__(self, "frame_size_px", resolve_frame_size_px(self.frame_size_px, self.navigator))
         check_camera(self.frame_size_px, self.hfov_deg)
         if self.episodes is not None and self.episodes < 1:

@@ -15,7 +15,8 @@ from tests.ports import free_port
 
 
 class Service:
-    def __init__(self, runs_dir, *args: str, token: str | None = None):
+    def __init__(self, runs_dir, *args: str, token: str | None = None, log=None):
+        self.log = log  # a file for the server's output, for tests that read it (else the terminal)
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.args = ["serve", "--runs-dir", str(runs_dir), "--port", str(self.port), *args]
@@ -24,7 +25,10 @@ class Service:
 
     def start(self, timeout_s: float = 60.0) -> Service:
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        self.process = subprocess.Popen([sys.executable, "-m", "navsim", *self.args], env=env)
+        out = open(self.log, "ab") if self.log else None  # noqa: SIM115 - the child holds it
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "navsim", *self.args], env=env, stdout=out, stderr=subprocess.STDOUT
+        )
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self.process.poll() is not None:

@@ -12,21 +12,50 @@ from pathlib import Path
 
 import pytest
 
+from navsim.service.app import MAX_PAGE
 from navsim.service.config import InsecureBindError, ServiceConfig
 from navsim.service.jobs import JobStore
 from tests.service_helpers import Service
 
 TOKEN = "s3cret-token"
+ONE_EPISODE = {
+    "coordinate_convention": "habitat",
+    "episodes": [
+        {
+            "episode_id": 1,
+            "scene_id": "apt_1000000",
+            "start_position": [0, 0, 0],
+            "start_rotation": [0, 0, 0, 1],
+            "goals": [{"position": [1, 0, 0]}],
+            "instruction": {"instruction_text": "go"},
+            "reference_path": [[0, 0, 0], [1, 0, 0]],
+            "info": {"geodesic_distance": 1.0},
+        }
+    ],
+}
+BAD_DATASETS = {
+    "bad.json": "{bad",
+    "list.json": "[]",
+    "count.json": '{"episodes": 5}',
+    "garbage.json.gz": "x",
+}
+BAD_VISION_CONFIG = {"model_type": "llava", "vision_config": {"image_size": "big"}}
 
 
 @pytest.fixture(scope="module")
 def service(tmp_path_factory):
     root = tmp_path_factory.mktemp("service")
-    data = root / "datasets"
+    data, models = root / "datasets", root / "models"
     data.mkdir()
-    (data / "episodes.json").write_text(json.dumps({"episodes": []}))
-    (root / "outside.json").write_text(json.dumps({"episodes": []}))
-    svc = Service(root / "runs", "--max-jobs", "0", "--dataset-root", str(data)).start()
+    (data / "episodes.json").write_text(json.dumps(ONE_EPISODE))
+    (root / "outside.json").write_text(json.dumps(ONE_EPISODE))
+    for name, text in BAD_DATASETS.items():
+        (data / name).write_text(text)
+    (models / "no-config").mkdir(parents=True)
+    (models / "bad-config").mkdir()
+    (models / "bad-config" / "config.json").write_text(json.dumps(BAD_VISION_CONFIG))
+    args = ("--max-jobs", "0", "--dataset-root", str(data), "--model-root", str(models))
+    svc = Service(root / "runs", *args, log=root / "service.log").start()
     svc.root = root
     yield svc
     svc.stop()
@@ -223,11 +252,12 @@ def test_submit_checks_what_the_run_would_fail_on_later(tmp_path):
 
     models = tmp_path / "models"
     (models / "ckpt").mkdir(parents=True)
+    (models / "ckpt" / "config.json").write_text("{}")
     (models / "weights.bin").write_text("")
     config = ServiceConfig(runs_dir=tmp_path / "runs", model_roots=(models,))
     cases = {
-        f"hf:{models / 'weights.bin'}": "not a checkpoint folder",
-        f"hf:{models / 'absent'}": "not a checkpoint folder",
+        f"hf:{models / 'weights.bin'}": "is not a directory",
+        f"hf:{models / 'absent'}": "is not a directory",
         "forward:abc": "not an integer",
         "random:-1": "'random:-1': expected non-negative",
     }
@@ -240,3 +270,112 @@ def test_submit_checks_what_the_run_would_fail_on_later(tmp_path):
     with pytest.raises(SpecRejected, match="no episode 'x9'") as refused:
         to_eval_spec(RunRequest(navigator="forward", episode_ids=["1", "x9"]), config, tmp_path / "out")
     assert refused.value.field == "episode_ids[1]"
+
+
+def _raw_post(c, body: bytes, **headers):
+    return c.post("/runs", content=body, headers={"content-type": "application/json", **headers})
+
+
+@pytest.mark.parametrize(
+    ("body", "where"),
+    [
+        (rb'{"navigator":"oracle","variants":["magnitude-2:4@{x\ud800}"],"episodes":1}', "body.variants[0]"),
+        (rb'{"navigator":"oracle","split":"\ud800"}', "body.split"),
+        (rb'{"navigator":"oracle","bogus\ud800":1}', "body: key 'bogus\\ud800'"),
+        (rb'{"navigator":"\udfff"}', "body.navigator"),
+    ],
+)
+def test_lone_surrogates_are_422_naming_where_and_store_nothing(service, body, where):
+    with service.client() as c:
+        before = len(c.get("/runs", params={"limit": MAX_PAGE}).json())
+        r = _raw_post(c, body)
+        assert r.status_code == 422 and where in r.json()["detail"][0]["msg"], r.text
+        listed = c.get("/runs", params={"limit": MAX_PAGE})
+        assert listed.status_code == 200 and len(listed.json()) == before
+
+
+def test_a_non_ascii_token_is_401_and_the_token_comes_before_body_checks(secured):
+    import httpx
+
+    with httpx.Client(base_url=secured.url, timeout=10) as anonymous:
+        assert anonymous.get("/runs", headers={"Authorization": b"Bearer \xe9"}).status_code == 401
+        for body in (b'{"navigator": NaN}', b"[" * 100 + b"]" * 100, b"x" * 100_000, b"{bad"):
+            assert _raw_post(anonymous, body).status_code == 401, body[:20]
+    with secured.client() as c:
+        assert _raw_post(c, b'{"navigator": NaN}').status_code == 422
+
+
+def test_chunked_bodies_are_read_and_limited(service):
+    body = b'{"navigator": "oracle", "episodes": 1, "rerun": "off"}'
+    with service.client() as c:
+        r = _raw_post(c, iter([body[:10], body[10:]]))  # an iterator: httpx sends it chunked
+        assert r.request.headers["transfer-encoding"] == "chunked"
+        assert r.status_code == 201, r.text
+        assert _raw_post(c, iter([b" " * 40_000] * 2)).status_code == 413
+
+
+def test_a_client_leaving_mid_body_is_no_error(service):
+    import socket
+
+    with socket.create_connection(("127.0.0.1", service.port)) as raw:
+        raw.sendall(b"POST /runs HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n")
+        raw.sendall(b"Content-Length: 100\r\n\r\n" + b'{"navigator": ')
+    with service.client() as c:
+        assert c.get("/health").status_code == 200
+    log = (service.root / "service.log").read_text()
+    assert "ClientDisconnect" not in log and "Traceback" not in log, log[-2000:]
+
+
+@pytest.mark.parametrize(
+    ("body", "field"),
+    [
+        ({"navigator": "oracle", "episode_ids": ["1", "1", "1"]}, ("body", "episode_ids")),
+        ({"navigator": "reference:x"}, ("body", "navigator")),
+        ({"navigator": "oracle", "variants": ["svd-8"]}, ("body", "variants")),
+        ({"navigator": "forward", "variants": ["dense", "magnitude-2:4"]}, ("body", "variants")),
+        ({"navigator": "hf:{models}/no-config"}, ("body", "navigator")),
+        ({"navigator": "hf:{models}/bad-config"}, ("body", "navigator")),
+        *[
+            ({"navigator": "oracle", "dataset": "{data}/" + name}, ("body", "dataset"))
+            for name in BAD_DATASETS
+        ],
+        ({"navigator": "oracle", "episodes": True}, ("body", "episodes")),
+        ({"navigator": "oracle", "seed": "12"}, ("body", "seed")),
+        ({"navigator": "oracle", "frame_size_px": "64"}, ("body", "frame_size_px")),
+        ({"navigator": "oracle", "hfov_deg": "90"}, ("body", "hfov_deg")),
+    ],
+)
+def test_submit_refuses_what_the_job_would_fail_on(service, body, field):
+    folders = {"models": service.root / "models", "data": service.root / "datasets"}
+    body = {k: v.format(**folders) if isinstance(v, str) else v for k, v in body.items()}
+    with service.client() as c:
+        r = c.post("/runs", json=body)
+        assert field in [loc[:2] for loc in _field_of(r)], r.text
+        assert "Traceback" not in r.text
+
+
+def test_bad_vision_config_is_named_with_its_field(service):
+    with service.client() as c:
+        r = c.post("/runs", json={"navigator": f"hf:{service.root / 'models' / 'bad-config'}"})
+        message = r.json()["detail"][0]["msg"]
+        assert r.status_code == 422 and "config.json" in message and "image_size" in message, r.text
+
+
+def test_a_job_refused_at_its_start_fails_in_one_line_and_its_report_says_so(service, tmp_path):
+    import os
+    import threading
+
+    from navsim.service.worker import run_job
+
+    dataset = service.root / "datasets" / "changes.json"
+    dataset.write_text(json.dumps(ONE_EPISODE))
+    with service.client() as c:
+        run_id = c.post("/runs", json={"navigator": "oracle", "dataset": str(dataset)}).json()["id"]
+        dataset.write_text("{bad")  # changed after the submission: the job's own checks refuse it
+        config = ServiceConfig(runs_dir=service.root / "runs", dataset_roots=(service.root / "datasets",))
+        JobStore(config.runs_dir).claim(run_id)
+        run_job(config, run_id, os.getppid(), threading.Event())
+        run = c.get(f"/runs/{run_id}").json()
+        assert run["state"] == "failed" and "\n" not in run["error"] and "cannot read as JSON" in run["error"]
+        report = c.get(f"/runs/{run_id}/report")
+        assert report.status_code == 409 and f"run {run_id} failed: " in report.json()["detail"], report.text

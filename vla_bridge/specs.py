@@ -213,12 +213,15 @@ def _checkpoint_frame_size_px(path: Path) -> int | None:
     settings = _image_processor_settings(path)
     if settings is not None:
         return processor_image_size_px(settings)
+    from huggingface_hub.errors import StrictDataclassError
     from transformers import AutoConfig
 
     try:
         config = AutoConfig.from_pretrained(path, local_files_only=True)
     except (OSError, ValueError):  # loading it fails the same way, with the run's checks naming it
         return None
+    except (TypeError, StrictDataclassError) as exc:  # a field of the wrong type; the message names it
+        raise NavigatorSpecError(f"{path / 'config.json'}: {' '.join(str(exc).split())}") from None
     size = getattr(getattr(config, "vision_config", None), "image_size", None)
     return size if isinstance(size, int) else None
 
@@ -248,6 +251,20 @@ def preferred_frame_size_px(spec: str) -> int | None:
     return None
 
 
+def hf_checkpoint(spec: str) -> Path:
+    """The folder an ``hf:PATH`` spec names, checked without loading anything: NavigatorSpecError unless
+    it is a folder with the config.json every Hugging Face checkpoint has."""
+    arg = spec.strip().partition(":")[2]
+    if not arg:
+        raise NavigatorSpecError(f"{spec!r}: missing PATH in hf:PATH")
+    path = Path(arg).expanduser()
+    if not path.is_dir():
+        raise NavigatorSpecError(f"{spec!r}: {path} is not a directory")
+    if not (path / "config.json").is_file():
+        raise NavigatorSpecError(f"{spec!r}: {path} has no config.json (not a Hugging Face checkpoint)")
+    return path
+
+
 def make_navigator(spec: str, **options) -> Navigator:
     """The navigator a spec string names (grammar in the module docstring)."""
     if not isinstance(spec, str) or not spec.strip():
@@ -274,14 +291,9 @@ def make_navigator(spec: str, **options) -> Navigator:
         seed = _int(spec, arg, "seed") if arg else 0
         return _build(spec, kind, RandomNavigator, seed, **options)
     if kind == "hf":
-        if not arg:
-            raise NavigatorSpecError(f"{spec!r}: missing PATH in hf:PATH")
-        path = Path(arg).expanduser()
-        if not path.is_dir():
-            raise NavigatorSpecError(f"{spec!r}: {path} is not a directory")
         from vla_bridge.hf import HFNavigator
 
-        return _build(spec, kind, HFNavigator, path, **options)
+        return _build(spec, kind, HFNavigator, hf_checkpoint(spec), **options)
     if kind == "reference" and not arg:
         from vla_bridge.hf import HFNavigator
 

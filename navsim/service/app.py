@@ -1,20 +1,23 @@
-"""The HTTP API (FastAPI). Every route but /health needs the bearer token when one is configured; bodies
-over `max_body_bytes` are refused before they are read whole, and a body goes through the navigator
-servers' request checks (bounded nesting and numbers) before FastAPI parses it."""
+"""The HTTP API (FastAPI). Every route but /health and the OpenAPI pages needs the bearer token when one
+is configured, checked before anything else; bodies over `max_body_bytes` are refused before they are
+read whole, and a body goes through the navigator servers' request checks (bounded nesting and numbers,
+Unicode text) before FastAPI parses it."""
 
 from __future__ import annotations
 
 import hmac
 import json
 import math
+import threading
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Literal
 
-from fastapi import Depends, FastAPI, HTTPException, Query, Request
+from fastapi import Depends, FastAPI, HTTPException, Query
 from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse
-from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from fastapi.security import HTTPBearer
 from pydantic import BaseModel
+from starlette.datastructures import Headers
 
 from navsim.results import EPISODES_FILE, RUN_FILE, SUMMARY_FILE, read_episodes
 from navsim.service import jobs
@@ -25,6 +28,8 @@ from navsim.variants import DENSE
 from vla_bridge.remote.validate import RequestError, parse_json, path_text_problem
 
 MAX_PAGE = 500
+#: the reports of unfinished runs, one folder per run, kept apart from the run folders
+REPORTS_DIR = ".reports"
 #: the largest `offset` of a listing (SQLite's OFFSET is a 64-bit integer; no run holds this many rows)
 MAX_OFFSET = 10**9
 #: what a run folder may serve: reports, plots, summary and recordings, nothing else of the host
@@ -80,6 +85,32 @@ def _servable(run_dir: Path, name: str) -> Path | None:
     return path
 
 
+def _not_started(job: jobs.Job) -> str:
+    if job.state == jobs.FAILED:
+        return f"run {job.id} failed: {job.error}"
+    if job.state == jobs.CANCELLED:
+        return f"run {job.id} was cancelled before it started"
+    return f"run {job.id} has not started yet"
+
+
+def _current_report(job: jobs.Job, run_dir: Path, kept: Path) -> Path:
+    """The folder with the run's report as of its latest episode: the run folder once the job wrote its
+    own (done), else `kept`, outside the run folder (so it never writes beside the job's final report),
+    regenerated only when the episodes or the state changed since it was last written."""
+    from navsim.report import REPORT_MD, write_report
+
+    if job.state == jobs.DONE and (run_dir / REPORT_MD).is_file():
+        return run_dir
+    episodes = run_dir / EPISODES_FILE
+    written = episodes.stat() if episodes.exists() else None
+    stamp = f"{job.state} {written.st_size} {written.st_mtime_ns}" if written else job.state
+    stamp_file = kept / "stamp"
+    if not (stamp_file.is_file() and stamp_file.read_text() == stamp):
+        write_report([run_dir], out=kept)
+        stamp_file.write_text(stamp)
+    return kept
+
+
 def _status(job: jobs.Job, run_dir: Path) -> RunStatus:
     recorded = len(read_episodes(run_dir / EPISODES_FILE).records) if run_dir.exists() else 0
     return RunStatus(
@@ -101,6 +132,88 @@ def _status(job: jobs.Job, run_dir: Path) -> RunStatus:
     )
 
 
+def token_matches(authorization: str | None, token: str) -> bool:
+    """Whether an Authorization header carries the bearer `token`, compared as bytes in constant time
+    (header text is Latin-1, so any byte a client sends compares, never raises)."""
+    scheme, _, credentials = (authorization or "").partition(" ")
+    if scheme.lower() != "bearer":
+        return False
+    return hmac.compare_digest(credentials.strip().encode("latin-1"), token.encode("utf-8"))
+
+
+def _answer(status: int, detail, headers: dict | None = None) -> JSONResponse:
+    return JSONResponse({"detail": detail}, status, headers=headers)
+
+
+class RequestGate:
+    """What every request passes before a route (an ASGI middleware): the bearer token first, on every
+    path but `public`, so that an unauthenticated client learns nothing about its body; then a body of
+    POST, PUT or PATCH, read whole however it is sent (Content-Length or chunked) up to `max_body_bytes`,
+    through the navigator servers' request checks (parse_json), and handed on to the route."""
+
+    def __init__(self, app, config: ServiceConfig, public: frozenset[str]):
+        self.app, self.config, self.public = app, config, public
+
+    async def __call__(self, scope, receive, send) -> None:
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        headers = Headers(scope=scope)
+        token = self.config.token
+        if (
+            token
+            and scope["path"] not in self.public
+            and not token_matches(headers.get("authorization"), token)
+        ):
+            refused = _answer(401, "missing or wrong bearer token", {"WWW-Authenticate": "Bearer"})
+            return await refused(scope, receive, send)
+        if scope["method"] not in ("POST", "PUT", "PATCH"):
+            return await self.app(scope, receive, send)
+        body = await self._body(headers.get("content-length"), receive)
+        if body is None:
+            return None  # the client left mid-body: no one to answer
+        if isinstance(body, JSONResponse):
+            return await body(scope, receive, send)
+        if body:
+            try:
+                parse_json(body)
+            except RequestError as exc:
+                detail = [{"loc": ["body"], "msg": exc.detail, "type": "value_error"}]
+                return await _answer(exc.status, detail)(scope, receive, send)
+        return await self.app(scope, _replay(body, receive), send)
+
+    async def _body(self, declared: str | None, receive) -> bytes | JSONResponse | None:
+        """The whole body; a 413 answer when it is (or is declared) over the limit; None on a disconnect."""
+        limit = self.config.max_body_bytes
+        too_large = _answer(413, f"request body over {limit} bytes")
+        if declared is not None and (not declared.isdigit() or int(declared) > limit):
+            return too_large
+        body = bytearray()
+        while True:
+            message = await receive()
+            if message["type"] == "http.disconnect":
+                return None
+            body += message.get("body", b"")
+            if len(body) > limit:
+                return too_large
+            if not message.get("more_body", False):
+                return bytes(body)
+
+
+def _replay(body: bytes, receive):
+    """A receive that gives the route the body already read, then what the client sends next (its
+    disconnect)."""
+    sent = False
+
+    async def replayed():
+        nonlocal sent
+        if sent:
+            return await receive()
+        sent = True
+        return {"type": "http.request", "body": body, "more_body": False}
+
+    return replayed
+
+
 def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
     store = jobs.JobStore(config.runs_dir)
     scheduler = Scheduler(config, store)
@@ -114,39 +227,11 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
             scheduler.stop()
 
     app = FastAPI(title="navsim evaluation service", version="1", lifespan=lifespan)
-    bearer = HTTPBearer(auto_error=False)
-
-    def authorised(credentials: HTTPAuthorizationCredentials | None = Depends(bearer)) -> None:
-        if config.token is None:
-            return
-        if credentials is None or not hmac.compare_digest(credentials.credentials, config.token):
-            raise HTTPException(401, "missing or wrong bearer token", headers={"WWW-Authenticate": "Bearer"})
-
-    @app.middleware("http")
-    async def limit_body(request: Request, call_next):
-        declared, body = request.headers.get("content-length"), b""
-        if declared is not None and (not declared.isdigit() or int(declared) > config.max_body_bytes):
-            return JSONResponse({"detail": f"request body over {config.max_body_bytes} bytes"}, 413)
-        if declared is None and request.method in ("POST", "PUT", "PATCH"):
-            body = b""
-            async for chunk in request.stream():
-                body += chunk
-                if len(body) > config.max_body_bytes:
-                    return JSONResponse({"detail": f"request body over {config.max_body_bytes} bytes"}, 413)
-
-            async def replay():
-                return {"type": "http.request", "body": body, "more_body": False}
-
-            request._receive = replay
-        else:
-            body = await request.body() if request.method in ("POST", "PUT", "PATCH") else b""
-        if body:
-            try:
-                parse_json(body)
-            except RequestError as exc:
-                detail = [{"loc": ["body"], "msg": exc.detail, "type": "value_error"}]
-                return JSONResponse({"detail": detail}, exc.status)
-        return await call_next(request)
+    public = {"/health", app.openapi_url, app.docs_url, f"{app.docs_url}/oauth2-redirect", app.redoc_url}
+    app.add_middleware(RequestGate, config=config, public=frozenset(public))
+    report_lock = threading.Lock()
+    # the gate checks the token; this only describes the bearer scheme in the OpenAPI description
+    auth = [Depends(HTTPBearer(auto_error=False))]
 
     def job_or_404(run_id: str) -> jobs.Job:
         job = store.get(run_id) if run_id.isalnum() else None
@@ -162,7 +247,7 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
             "running": len(store.by_state(jobs.RUNNING)),
         }
 
-    @app.post("/runs", status_code=201, response_model=RunStatus, dependencies=[Depends(authorised)])
+    @app.post("/runs", status_code=201, response_model=RunStatus, dependencies=auth)
     def submit(request: RunRequest) -> RunStatus:
         try:
             spec = to_eval_spec(request, config, config.runs_dir / "validation")
@@ -173,24 +258,24 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
         job = store.create(request.model_dump() | {"frame_size_px": spec.frame_size_px})
         return _status(job, config.runs_dir / job.id)
 
-    @app.get("/runs", response_model=list[RunStatus], dependencies=[Depends(authorised)])
+    @app.get("/runs", response_model=list[RunStatus], dependencies=auth)
     def list_runs(
         offset: int = Query(0, ge=0, le=MAX_OFFSET), limit: int = Query(100, ge=1, le=MAX_PAGE)
     ) -> list[RunStatus]:
         return [_status(j, config.runs_dir / j.id) for j in store.list(offset, limit)]
 
-    @app.get("/runs/{run_id}", response_model=RunStatus, dependencies=[Depends(authorised)])
+    @app.get("/runs/{run_id}", response_model=RunStatus, dependencies=auth)
     def get_run(run_id: str) -> RunStatus:
         return _status(job_or_404(run_id), config.runs_dir / run_id)
 
-    @app.delete("/runs/{run_id}", response_model=RunStatus, dependencies=[Depends(authorised)])
+    @app.delete("/runs/{run_id}", response_model=RunStatus, dependencies=auth)
     def cancel_run(run_id: str) -> RunStatus:
         job = job_or_404(run_id)
         if job.state not in jobs.FINAL_STATES:
             job = store.request_cancel(run_id)
         return _status(job, config.runs_dir / run_id)
 
-    @app.get("/runs/{run_id}/episodes", response_model=EpisodePage, dependencies=[Depends(authorised)])
+    @app.get("/runs/{run_id}/episodes", response_model=EpisodePage, dependencies=auth)
     def episodes(
         run_id: str, offset: int = Query(0, ge=0, le=MAX_OFFSET), limit: int = Query(50, ge=1, le=MAX_PAGE)
     ) -> EpisodePage:
@@ -203,30 +288,29 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
             episodes=_json_safe(records[offset : offset + limit]),
         )
 
-    @app.get("/runs/{run_id}/report", dependencies=[Depends(authorised)])
+    @app.get("/runs/{run_id}/report", dependencies=auth)
     def report(run_id: str, format: Literal["markdown", "csv", "json"] = "markdown"):
-        from navsim.report import write_report
-
-        job_or_404(run_id)
+        job = job_or_404(run_id)
         run_dir = config.runs_dir / run_id
         if not (run_dir / RUN_FILE).exists():
-            raise HTTPException(409, f"run {run_id} has not started yet")
-        files = write_report([run_dir])
-        if format == "markdown":
-            return PlainTextResponse(files.markdown.read_text(), media_type="text/markdown")
-        if format == "csv":
-            return PlainTextResponse(files.csv.read_text(), media_type="text/csv")
-        summary = run_dir / SUMMARY_FILE
-        return JSONResponse(_json_safe(json.loads(summary.read_text())) if summary.exists() else {})
+            raise HTTPException(409, _not_started(job))
+        if format == "json":
+            summary = run_dir / SUMMARY_FILE
+            return JSONResponse(_json_safe(json.loads(summary.read_text())) if summary.exists() else {})
+        with report_lock:
+            folder = _current_report(job, run_dir, config.runs_dir / REPORTS_DIR / run_id)
+            if format == "markdown":
+                return PlainTextResponse((folder / "report.md").read_text(), media_type="text/markdown")
+            return PlainTextResponse((folder / "report.csv").read_text(), media_type="text/csv")
 
-    @app.get("/runs/{run_id}/files", response_model=list[str], dependencies=[Depends(authorised)])
+    @app.get("/runs/{run_id}/files", response_model=list[str], dependencies=auth)
     def list_files(run_id: str) -> list[str]:
         job_or_404(run_id)
         run_dir = (config.runs_dir / run_id).resolve()
         names = (str(p.relative_to(run_dir)) for p in run_dir.rglob("*"))
         return sorted(name for name in names if _servable(run_dir, name) is not None)
 
-    @app.get("/runs/{run_id}/files/{name:path}", dependencies=[Depends(authorised)])
+    @app.get("/runs/{run_id}/files/{name:path}", dependencies=auth)
     def download(run_id: str, name: str) -> FileResponse:
         job_or_404(run_id)
         problem = path_text_problem(name)

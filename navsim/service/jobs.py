@@ -92,11 +92,15 @@ class JobStore:
             db.close()
 
     def create(self, spec: dict) -> Job:
+        """Store a queued job. The spec is stored as UTF-8 text, so one that could not be answered (a lone
+        surrogate) is refused here, before a row exists, with a UnicodeEncodeError."""
         job_id = uuid.uuid4().hex[:12]
+        text = json.dumps(spec, sort_keys=True, ensure_ascii=False)
+        text.encode("utf-8")
         with self._connect() as db:
             db.execute(
                 "INSERT INTO jobs (id, spec, state, created_s) VALUES (?, ?, ?, ?)",
-                (job_id, json.dumps(spec, sort_keys=True), QUEUED, time.time()),
+                (job_id, text, QUEUED, time.time()),
             )
         return self.get(job_id)
 

@@ -6,24 +6,23 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt, field_validator
 
 from navsim.runner import AUTO_FRAME_SIZE, FRAME_SIZE_RANGE_PX, HFOV_RANGE_DEG, EvalSpec, eval_spec
 from navsim.service.config import ServiceConfig, inside
 from navsim.sources import BUILTIN
 from navsim.variants import DENSE
+from scenes.errors import InputError
 from vla_bridge.compress import SpecError, parse_variant
 from vla_bridge.errors import NavigatorSpecError
 from vla_bridge.remote.validate import path_text_problem
-from vla_bridge.specs import PLUGIN_KINDS
+from vla_bridge.specs import PLUGIN_KINDS, hf_checkpoint
 
 MAX_EPISODE_IDS = 10_000
 SPLITS = ("train", "val_seen", "val_unseen")
-#: navigators cheap enough to build when a run is submitted, so that a bad argument is refused at once
-_BUILT_AT_SUBMIT = ("forward", "random", "oracle")
 
 
-FrameSize = Annotated[int, Field(ge=FRAME_SIZE_RANGE_PX[0], le=FRAME_SIZE_RANGE_PX[1])]
+FrameSize = Annotated[StrictInt, Field(ge=FRAME_SIZE_RANGE_PX[0], le=FRAME_SIZE_RANGE_PX[1])]
 
 
 class RunRequest(BaseModel):
@@ -34,15 +33,15 @@ class RunRequest(BaseModel):
     dataset: str = Field(default=BUILTIN, max_length=1024, description="'builtin' or a VLN-CE file")
     split: Literal["train", "val_seen", "val_unseen"] = "val_unseen"
     scenes_dir: str | None = Field(default=None, max_length=1024)
-    episodes: int | None = Field(default=None, ge=1, le=100_000)
+    episodes: StrictInt | None = Field(default=None, ge=1, le=100_000)
     episode_ids: list[str] = Field(default=[], max_length=MAX_EPISODE_IDS)
-    workers: int = Field(default=1, ge=1, le=256)
+    workers: StrictInt = Field(default=1, ge=1, le=256)
     rerun: Literal["off", "save"] = "save"
-    seed: int = Field(default=0, ge=0, le=2**31 - 1)
+    seed: StrictInt = Field(default=0, ge=0, le=2**31 - 1)
     frame_size_px: FrameSize | Literal["auto"] = Field(
         default=AUTO_FRAME_SIZE, description="square head-camera frames (px); auto: the navigator's own size"
     )
-    hfov_deg: float = Field(default=EvalSpec.hfov_deg, ge=HFOV_RANGE_DEG[0], le=HFOV_RANGE_DEG[1])
+    hfov_deg: StrictFloat = Field(default=EvalSpec.hfov_deg, ge=HFOV_RANGE_DEG[0], le=HFOV_RANGE_DEG[1])
 
     @field_validator("navigator", "dataset", "scenes_dir", "variants", "episode_ids")
     @classmethod
@@ -63,7 +62,7 @@ class SpecRejected(ValueError):
         self.field = field
 
 
-def _check_navigator(spec: str, config: ServiceConfig) -> None:
+def _check_navigator(spec: str, variants: list[str], config: ServiceConfig) -> None:
     kind, _, arg = spec.partition(":")
     if kind in ("http", "https", "navila-tcp"):
         if spec not in config.remote_navigators:
@@ -72,33 +71,44 @@ def _check_navigator(spec: str, config: ServiceConfig) -> None:
         if spec not in config.plugin_navigators:
             raise SpecRejected("navigator", f"plugin navigator {spec!r} is not in the service's allowed list")
     elif kind == "hf":
-        resolved = inside(arg, config.model_roots) if arg else None
-        if resolved is None:
+        if not arg or inside(arg, config.model_roots) is None:
             raise SpecRejected("navigator", f"{spec!r}: hf: checkpoints must lie inside the model roots")
-        if not resolved.is_dir():
-            raise SpecRejected("navigator", f"{spec!r}: {resolved} is not a checkpoint folder")
+        try:
+            hf_checkpoint(spec)
+        except NavigatorSpecError as exc:
+            raise SpecRejected("navigator", str(exc)) from exc
     elif kind not in config.navigators:
         raise SpecRejected(
             "navigator", f"{spec!r}: allowed navigators are {', '.join(config.navigators)}, hf:PATH, URLs"
         )
-    elif kind in _BUILT_AT_SUBMIT:
-        from vla_bridge.specs import make_navigator
-
-        try:
-            make_navigator(spec)
-        except (NavigatorSpecError, ValueError) as exc:
-            named = isinstance(exc, NavigatorSpecError)  # names the spec; a constructor's error does not
-            raise SpecRejected("navigator", str(exc) if named else f"{spec!r}: {exc}") from exc
+    else:
+        _check_builds(spec, variants)
 
 
-def _check_episode_ids(spec: EvalSpec) -> None:
-    """Every requested episode exists in the dataset (else the job would fail after it started)."""
-    if not spec.episode_ids:
-        return
-    from navsim.sources import load_episodes
+def _check_builds(spec: str, variants: list[str]) -> None:
+    """The run's own navigator check (navsim.preflight): the allowed kinds need no file or network, so
+    they are built at submission, and a bad argument or a variant with no model to compress is refused."""
+    from navsim.preflight import check_navigator
 
     try:
-        known = {e.episode_id for e in load_episodes(spec.dataset)}
+        check_navigator(spec, tuple(variants))
+    except NavigatorSpecError as exc:
+        raise SpecRejected("navigator", str(exc)) from exc
+    except InputError as exc:  # a compressed variant of a navigator without a model
+        raise SpecRejected("variants", str(exc)) from exc
+    except ValueError as exc:  # a constructor's own check, which does not name the spec
+        raise SpecRejected("navigator", f"{spec!r}: {exc}") from exc
+
+
+def _check_episodes(spec: EvalSpec) -> None:
+    """The dataset loads with episodes to run (the run's own check, navsim.preflight) and every requested
+    episode is in it, else the job would fail after it started."""
+    from navsim.preflight import chosen_episodes
+
+    try:
+        known = {e.episode_id for e in chosen_episodes(spec.dataset, None, ())}
+    except InputError as exc:  # names the file, the record and the field
+        raise SpecRejected("dataset", str(exc)) from exc
     except (OSError, ValueError) as exc:
         raise SpecRejected("dataset", f"{spec.dataset}: cannot be read ({exc})") from exc
     for i, episode_id in enumerate(spec.episode_ids):
@@ -106,14 +116,20 @@ def _check_episode_ids(spec: EvalSpec) -> None:
             raise SpecRejected(f"episode_ids[{i}]", f"no episode {episode_id!r} in {spec.dataset}")
 
 
+def _field_of(message: str) -> str:
+    """The request field an EvalSpec error starts with (``episode_ids repeat: ...``), else the body."""
+    first = message.replace(":", " ").split(maxsplit=1)
+    return first[0] if first and first[0] in RunRequest.model_fields else "body"
+
+
 def to_eval_spec(request: RunRequest, config: ServiceConfig, out: Path) -> EvalSpec:
     """Validate against the service's configuration; raises SpecRejected naming the field."""
-    _check_navigator(request.navigator.strip(), config)
     for i, variant in enumerate(request.variants):
         try:
             parse_variant(variant)
         except SpecError as exc:
             raise SpecRejected(f"variants[{i}]", str(exc)) from exc
+    _check_navigator(request.navigator.strip(), request.variants, config)
     dataset, scenes_dir = request.dataset, request.scenes_dir
     if dataset != BUILTIN:
         resolved = inside(dataset, config.dataset_roots)
@@ -145,7 +161,9 @@ def to_eval_spec(request: RunRequest, config: ServiceConfig, out: Path) -> EvalS
             hfov_deg=request.hfov_deg,
             out=str(out),
         )
+    except NavigatorSpecError as exc:  # the navigator's stated frame size cannot be read
+        raise SpecRejected("navigator", str(exc)) from exc
     except ValueError as exc:
-        raise SpecRejected("body", str(exc)) from exc
-    _check_episode_ids(spec)
+        raise SpecRejected(_field_of(str(exc)), str(exc)) from exc
+    _check_episodes(spec)
     return spec

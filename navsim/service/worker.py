@@ -11,7 +11,8 @@ import traceback
 from navsim.results import run_lock
 from navsim.service import jobs
 from navsim.service.config import ServiceConfig
-from navsim.service.spec import RunRequest
+from navsim.service.spec import RunRequest, SpecRejected
+from scenes.errors import InputError
 
 #: how often the job looks at the database for a cancel request
 _STOP_POLL_S = 0.5
@@ -68,5 +69,13 @@ def run_job(config: ServiceConfig, job_id: str, parent_pid: int, shutdown) -> No
             store.finish(job_id, jobs.DONE)
         except Exception as exc:  # noqa: BLE001 - the job fails, the service goes on
             if not orphaned():
-                lines = traceback.format_exception(exc)
-                store.finish(job_id, jobs.FAILED, f"{type(exc).__name__}: {exc}\n" + "".join(lines[-6:]))
+                store.finish(job_id, jobs.FAILED, failure_text(exc))
+
+
+def failure_text(exc: Exception) -> str:
+    """A job's error: one line for input a user can fix (a file, a record, an option the run's checks
+    refused), the exception with its last frames for anything else (a bug to report)."""
+    if isinstance(exc, (InputError, SpecRejected)):
+        return " ".join(str(exc).split())
+    lines = traceback.format_exception(exc)
+    return f"{type(exc).__name__}: {exc}\n" + "".join(lines[-6:])

@@ -24,6 +24,8 @@ MAX_NAME_BYTES = 255
 _NOT_STRUCTURE = bytes(sorted(set(range(256)) - set(b'[]{}"')))
 _STRING = re.compile(rb'"[^"]*"')
 _OPEN, _CLOSE = np.frombuffer(b"[{", np.uint8), np.frombuffer(b"]}", np.uint8)
+#: a JSON escape of a UTF-16 surrogate; only a body holding one can decode to a lone surrogate
+_SURROGATE_ESCAPE = re.compile(rb"\\u[dD][89a-fA-F]")
 
 
 class RequestError(Exception):
@@ -60,16 +62,40 @@ def _constant(name: str):
     raise RequestError(422, f"{name} is not a JSON number")
 
 
+def _not_unicode(text: str) -> bool:
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        return True
+    return False
+
+
+def _lone_surrogate(value: object, where: str) -> str | None:
+    """Where in `value` a string or key holds a lone UTF-16 surrogate (JSON lets ``"\\ud800"`` through;
+    such text cannot be encoded, so a file name, a database row or an answer echoing it would fail)."""
+    if isinstance(value, str):
+        return where if _not_unicode(value) else None
+    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+    for key, item in items:
+        if isinstance(key, str) and _not_unicode(key):
+            return f"{where}: key {ascii(key)}"
+        found = _lone_surrogate(item, f"{where}.{key}" if isinstance(key, str) else f"{where}[{key}]")
+        if found is not None:
+            return found
+    return None
+
+
 def parse_json(body: bytes, max_depth: int = MAX_JSON_DEPTH) -> object:
     """The JSON value of a request body: RequestError 400 when it is not JSON, 422 when it nests deeper
-    than `max_depth` or holds a number too long, out of float range, NaN or Infinity."""
+    than `max_depth`, holds a number too long, out of float range, NaN or Infinity, or a string or key
+    with a lone UTF-16 surrogate (not Unicode text)."""
     if isinstance(body, str):
         body = body.encode("utf-8")
     depth = json_depth(body)
     if depth > max_depth:
         raise RequestError(422, f"body nests {depth} levels deep (at most {max_depth})")
     try:
-        return json.loads(
+        value = json.loads(
             body,
             parse_int=lambda t: _number(t, int),
             parse_float=lambda t: _number(t, float),
@@ -79,6 +105,10 @@ def parse_json(body: bytes, max_depth: int = MAX_JSON_DEPTH) -> object:
         raise RequestError(400, f"body is not JSON: {exc}") from None
     except RecursionError:  # json_depth saw less nesting than the parser did: still the client's body
         raise RequestError(422, f"body nests deeper than {max_depth} levels") from None
+    found = _lone_surrogate(value, "body") if _SURROGATE_ESCAPE.search(body) else None
+    if found is not None:
+        raise RequestError(422, f"{found}: holds a lone UTF-16 surrogate (\\uD800-\\uDFFF), not Unicode text")
+    return value
 
 
 def path_text_problem(text: str) -> str | None:

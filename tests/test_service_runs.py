@@ -32,6 +32,9 @@ def test_submit_poll_and_read_the_report(tmp_path):
             page = c.get(f"/runs/{run_id}/episodes", params={"limit": 1}).json()
             assert page["total"] == 2 and len(page["episodes"]) == 1
             assert "| dense" in c.get(f"/runs/{run_id}/report").text
+            written = (tmp_path / run_id / "report.md").stat().st_mtime_ns
+            assert c.get(f"/runs/{run_id}/report", params={"format": "csv"}).status_code == 200
+            assert (tmp_path / run_id / "report.md").stat().st_mtime_ns == written, "the job's own report"
             assert c.get(f"/runs/{run_id}/report", params={"format": "json"}).json()["episodes"] == 2
             files = c.get(f"/runs/{run_id}/files").json()
             assert "report.md" in files and sum(f.endswith(".rrd") for f in files) == 2

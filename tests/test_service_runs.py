@@ -51,9 +51,16 @@ def test_cancel_finishes_the_episode_in_flight_and_writes_nothing_half(tmp_path)
                 "id"
             ]
             service.wait_for(run_id, lambda r: r["recorded"] >= 1)
+            assert "| dense" in c.get(f"/runs/{run_id}/report").text  # while it runs
             assert c.delete(f"/runs/{run_id}").json()["state"] in ("cancelling", "cancelled")
             final = service.wait_for(run_id, lambda r: r["state"] not in ("running", "cancelling"))
             assert final["state"] == "cancelled"
+            kept = tmp_path / ".reports" / run_id / "report.md"
+            assert c.get(f"/runs/{run_id}/report").status_code == 200
+            written = kept.stat().st_mtime_ns
+            assert c.get(f"/runs/{run_id}/report").status_code == 200
+            assert kept.stat().st_mtime_ns == written, "no new episode, no new report"
+            assert not (tmp_path / run_id / "report.md").exists(), "the API never writes in the run folder"
         records = _records(tmp_path, run_id)
         assert 1 <= len(records) < 40
         assert len({r["key"] for r in records}) == len(records)

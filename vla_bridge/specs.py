@@ -231,7 +231,7 @@ def preferred_frame_size_px(spec: str) -> int | None:
     frames the reference VLA was trained on, an ``hf:`` checkpoint's processor image size, a plugin
     factory's ``preferred_frame_size_px`` attribute. None where a spec states none (baselines, remote
     navigators, pixel-budget processors such as Qwen2-VL's) or does not resolve (the run's start checks
-    name what is wrong with it)."""
+    name what is wrong with it); NavigatorSpecError for a checkpoint config with a field of the wrong type."""
     kind, _, arg = spec.strip().partition(":")
     if kind == "reference" and not arg:
         from vla_bridge.reference import TRAINING_FRAME_SIZE_PX

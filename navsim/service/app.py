@@ -8,6 +8,7 @@ from __future__ import annotations
 import hmac
 import json
 import math
+import shutil
 import threading
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -100,6 +101,7 @@ def _current_report(job: jobs.Job, run_dir: Path, kept: Path) -> Path:
     from navsim.report import REPORT_MD, write_report
 
     if job.state == jobs.DONE and (run_dir / REPORT_MD).is_file():
+        shutil.rmtree(kept, ignore_errors=True)  # a report of the running job, no longer needed
         return run_dir
     episodes = run_dir / EPISODES_FILE
     written = episodes.stat() if episodes.exists() else None

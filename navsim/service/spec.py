@@ -71,7 +71,8 @@ def _check_navigator(spec: str, variants: list[str], config: ServiceConfig) -> N
         if spec not in config.plugin_navigators:
             raise SpecRejected("navigator", f"plugin navigator {spec!r} is not in the service's allowed list")
     elif kind == "hf":
-        if not arg or inside(arg, config.model_roots) is None:
+        # the path the navigator will load: `~` expanded, as make_navigator expands it
+        if not arg or inside(str(Path(arg).expanduser()), config.model_roots) is None:
             raise SpecRejected("navigator", f"{spec!r}: hf: checkpoints must lie inside the model roots")
         try:
             hf_checkpoint(spec)

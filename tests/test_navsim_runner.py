@@ -128,13 +128,13 @@ def test_flags_and_an_http_body_become_the_same_spec_by_one_path(tmp_path):
 
     a, b = (e.episode_id for e in load_episodes(DatasetSpec())[:2])  # the service checks that they exist
     flags = runner.eval_spec(
-        navigator=" oracle ", variants="dense, ,wanda-2:4", episode_ids=f"{a},{b}", max_steps=150, out="x"
+        navigator=" reference ", variants="dense, ,wanda-2:4", episode_ids=f"{a},{b}", max_steps=150, out="x"
     )
-    assert flags.navigator == "oracle" and flags.variants == ("dense", "wanda-2:4")
+    assert flags.navigator == "reference" and flags.variants == ("dense", "wanda-2:4")
     assert flags.episode_ids == (a, b) and flags.loop == LoopConfig(max_steps=150)
     assert runner.eval_spec(navigator="forward", episode_ids=None).episode_ids == ()
     assert runner.eval_spec(navigator="forward").loop == LoopConfig()
-    body = RunRequest(navigator="oracle", variants=["dense", "wanda-2:4"], episode_ids=[a, b])
+    body = RunRequest(navigator="reference", variants=["dense", "wanda-2:4"], episode_ids=[a, b])
     served = to_eval_spec(body, ServiceConfig(runs_dir=tmp_path), tmp_path / "run")
     assert served.identity() == dataclasses.replace(flags, loop=LoopConfig()).identity()
 

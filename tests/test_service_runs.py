@@ -32,6 +32,9 @@ def test_submit_poll_and_read_the_report(tmp_path):
             page = c.get(f"/runs/{run_id}/episodes", params={"limit": 1}).json()
             assert page["total"] == 2 and len(page["episodes"]) == 1
             assert "| dense" in c.get(f"/runs/{run_id}/report").text
+            written = (tmp_path / run_id / "report.md").stat().st_mtime_ns
+            assert c.get(f"/runs/{run_id}/report", params={"format": "csv"}).status_code == 200
+            assert (tmp_path / run_id / "report.md").stat().st_mtime_ns == written, "the job's own report"
             assert c.get(f"/runs/{run_id}/report", params={"format": "json"}).json()["episodes"] == 2
             files = c.get(f"/runs/{run_id}/files").json()
             assert "report.md" in files and sum(f.endswith(".rrd") for f in files) == 2
@@ -48,9 +51,16 @@ def test_cancel_finishes_the_episode_in_flight_and_writes_nothing_half(tmp_path)
                 "id"
             ]
             service.wait_for(run_id, lambda r: r["recorded"] >= 1)
+            assert "| dense" in c.get(f"/runs/{run_id}/report").text  # while it runs
             assert c.delete(f"/runs/{run_id}").json()["state"] in ("cancelling", "cancelled")
             final = service.wait_for(run_id, lambda r: r["state"] not in ("running", "cancelling"))
             assert final["state"] == "cancelled"
+            kept = tmp_path / ".reports" / run_id / "report.md"
+            assert c.get(f"/runs/{run_id}/report").status_code == 200
+            written = kept.stat().st_mtime_ns
+            assert c.get(f"/runs/{run_id}/report").status_code == 200
+            assert kept.stat().st_mtime_ns == written, "no new episode, no new report"
+            assert not (tmp_path / run_id / "report.md").exists(), "the API never writes in the run folder"
         records = _records(tmp_path, run_id)
         assert 1 <= len(records) < 40
         assert len({r["key"] for r in records}) == len(records)

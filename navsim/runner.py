@@ -10,6 +10,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import gc
 import importlib
+import importlib.util
 import itertools
 import multiprocessing
 import os
@@ -363,6 +364,10 @@ def recording_path(recordings_dir: Path, variant: str, episode_id: str) -> Path:
 
 
 def _run_inline(tasks: list[EpisodeTask], should_stop) -> Iterator[dict]:
+    if importlib.util.find_spec("triton") is not None:
+        # before this process's first GL context: Triton's bundled LLVM crashes a process where Mesa's
+        # llvmpipe already has one, and a later run in this process may load a model (torch imports Triton)
+        importlib.import_module("triton")
     for task in tasks:
         if should_stop():
             return
@@ -466,7 +471,7 @@ def _stream(spec: EvalSpec, tasks: list[EpisodeTask], should_stop) -> Iterator[d
 def _run_backend(spec: EvalSpec, tasks: list[EpisodeTask], should_stop) -> Iterator[dict]:
     if spec.backend == "ray":
         return _run_ray(tasks, spec.ray_address, spec.workers, should_stop)
-    if spec.workers == 1:
+    if spec.workers == 1 and len(spec.variants) == 1:
         return _run_inline(tasks, should_stop)
     return _run_local(tasks, spec.workers, should_stop)
 
@@ -517,7 +522,7 @@ def _run_eval(
     else:  # each variant's server builds it
         weights = dict.fromkeys(spec.variants)
     tasks, skipped = _tasks(spec, store, weights, episodes)
-    if tasks and (spec.workers > 1 or spec.backend == "ray"):  # this process only waits for records
+    if tasks and (spec.workers > 1 or len(spec.variants) > 1 or spec.backend == "ray"):  # this process only waits for records
         _import_in_background(metrics.STATISTICS_MODULE)
     successes = finished_ok = done = 0
     with closing(_stream(spec, tasks, should_stop)) as stream:  # closed on error: servers stop with it

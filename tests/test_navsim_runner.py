@@ -18,6 +18,7 @@ from navsim.results import EPISODES_FILE, SUMMARY_FILE, ConfigMismatchError, rea
 from navsim.runner import EvalSpec, run_eval
 from navsim.sources import DatasetSpec, load_episodes
 
+ROOT = Path(__file__).resolve().parents[1]
 SHORT = LoopConfig(max_steps=100)  # 2 s episodes: the tests check bookkeeping, not navigation
 
 
@@ -120,6 +121,35 @@ def test_a_worker_holds_one_navigator_at_a_time(monkeypatch):
     assert runner._navigator(glued) == "variants/w24.safetensors"
     assert list(runner._worker_cache) == [("navigator", "reference", "variants/w24.safetensors")]
     assert loaded == [None, "variants/w24.safetensors"]
+
+
+def test_variants_compared_in_one_run_each_get_a_fresh_process_even_with_one_worker(tmp_path, monkeypatch):
+    """Their peak memory is compared: none may count another's model, nor what this process holds."""
+    monkeypatch.setattr(runner, "_worker_cache", {})
+    spec = _spec(tmp_path, navigator="py:tests.plugin_navigator:build", variants=("dense", "magnitude-2:4"))
+    summary = run_eval(dataclasses.replace(spec, episodes=1))
+    assert summary.errors == 0 and summary.ran == 2
+    assert runner._worker_cache == {}, "no episode ran in this process"
+    run_eval(_spec(tmp_path / "single", episodes=1))
+    assert list(runner._worker_cache) == [("navigator", "forward", None)], "one variant runs here"
+
+
+def test_a_model_navigator_after_a_rendered_run_in_the_same_process(tmp_path):
+    """Episodes render through Mesa's llvmpipe on a CPU box, whose LLVM crashes Triton's when Triton is
+    imported after it (torch imports Triton with its compiler): a run in this process loads it first."""
+    code = (
+        "from locomotion.gl import configure_gl\n"
+        "configure_gl()\n"
+        "from navsim.runner import eval_spec, run_eval\n"
+        "spec = eval_spec(navigator='forward', episodes=1, max_steps=20, rerun='off', "
+        f"out={str(tmp_path)!r})\n"
+        "run_eval(spec)\n"
+        "import torch._dynamo\n"
+        "print('alive')\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "TRITON_INTERPRET"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=ROOT)
+    assert out.returncode == 0 and out.stdout.strip() == "alive", out.stderr[-2000:]
 
 
 def test_flags_and_an_http_body_become_the_same_spec_by_one_path(tmp_path):

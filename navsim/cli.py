@@ -93,6 +93,7 @@ def _eval(args) -> int:
             frame_size_px=args.frame_size_px,
             hfov_deg=args.hfov_deg,
             navigator_server=args.navigator_server,
+            retry_errors=args.retry_errors,
         )
     except ValueError as exc:  # the options' own checks (workers, variants, ...): the user's to fix
         raise InputError(str(exc)) from exc
@@ -104,6 +105,8 @@ def _eval(args) -> int:
             f"unsafe {_pct(m['unsafe'])}, SPL {_pct(m['spl'])}"
         )
     print(f"ran {summary.ran}, skipped {summary.skipped} finished; report {files.markdown}")
+    if summary.skipped_errors:
+        print(f"{summary.skipped_errors} of the skipped episodes had failed: --retry-errors runs them again")
     if summary.errors:
         print(f"first error: {_first_error(args.out)}", file=sys.stderr)
     if summary.episodes and summary.errors == summary.episodes:
@@ -337,6 +340,8 @@ def _study(args) -> int:
     ]
     if episodes is not None:
         argv += ["--episodes", str(episodes)]
+    if args.retry_errors:
+        argv.append("--retry-errors")
     return main(argv)
 
 
@@ -377,6 +382,14 @@ def _add_web_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_retry_errors(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--retry-errors",
+        action="store_true",
+        help="resuming, run the episodes recorded as errors again (their new records replace them)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="navsim", description=__doc__)
     parser.add_argument(
@@ -409,6 +422,7 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"{'|'.join(MODES)} (connect takes a URL)",
     )
     ev.add_argument("--seed", type=int, default=0)
+    _add_retry_errors(ev)
     ev.add_argument("--max-steps", type=int, default=LoopConfig().max_steps, help="control steps per episode")
     ev.add_argument(
         "--frame-size-px",
@@ -478,6 +492,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--rerun", nargs="+", default=["save"], metavar="MODE")
     st.add_argument("--out", default="runs/study")
     _add_navigator_server(st)
+    _add_retry_errors(st)
     st.set_defaults(func=_study)
 
     mj = sub.add_parser(

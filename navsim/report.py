@@ -285,7 +285,8 @@ def plot_success_vs_memory(rows: list[Row], path: Path, seed: int = 0) -> Path:
     ax.set_xlabel("navigator memory (MB; model bytes where known)")
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(-5, min(100.0, top * 1.15) + 5)  # a 0% row stays off the axis
-    ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    if ax.get_legend_handles_labels()[0]:  # no row finished an episode: an empty plot, no legend
+        ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.02, 1.0))
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -136,9 +136,11 @@ class LoadReport:
 def read_episodes(path: Path) -> LoadReport:
     """Parse `episodes.jsonl`. A last line without its newline is a write torn by a crash: discarded.
     A malformed line elsewhere is reported (file, line, what is wrong) and skipped; the others go on.
-    A second record of an episode already read is reported and skipped: each episode counts once."""
+    A later record of an episode whose record is an error is its retry and replaces it; any other second
+    record of an episode is reported and skipped: each episode counts once."""
     report = LoadReport()
     first_line: dict[str, int] = {}
+    position: dict[str, int] = {}
     if not path.exists():
         return report
     data = path.read_bytes()
@@ -163,10 +165,14 @@ def read_episodes(path: Path) -> LoadReport:
             report.skipped.append(f"{path}: line {number}: missing field(s) {', '.join(missing)}")
             continue
         key = str(record["key"])
+        if key in position and report.records[position[key]].get("status") == STATUS_ERROR:
+            first_line[key] = number
+            report.records[position[key]] = record
+            continue
         if key in first_line:
             report.skipped.append(f"{path}: line {number}: episode {key} repeats line {first_line[key]}")
             continue
-        first_line[key] = number
+        first_line[key], position[key] = number, len(report.records)
         report.records.append(record)
     return report
 
@@ -225,12 +231,17 @@ class RunStore:
         """Keys of episodes already recorded (errors included: they are not rerun silently)."""
         return set(self._records)
 
+    def errored(self) -> set[str]:
+        """Keys of the recorded episodes that ended in an error: what a retry runs again."""
+        return {k for k, r in self._records.items() if r["status"] == STATUS_ERROR}
+
     def records(self) -> list[dict]:
         return list(self._records.values())
 
     def append(self, record: Mapping) -> None:
-        """Append one finished episode and make it durable before returning."""
-        if record["key"] in self._records:
+        """Append one finished episode and make it durable before returning; an episode recorded as an
+        error may be appended again (its retry, which replaces it)."""
+        if record["key"] in self._records and self._records[record["key"]]["status"] != STATUS_ERROR:
             raise ValueError(f"{self.episodes_path}: episode {record['key']} is already recorded")
         line = json.dumps(record, sort_keys=True, allow_nan=True) + "\n"
         with open(self.episodes_path, "a", encoding="utf-8") as f:

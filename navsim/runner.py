@@ -110,6 +110,7 @@ class EvalSpec:
     frame_size_px: int | str = AUTO_FRAME_SIZE  # resolved to a number when the spec is made
     hfov_deg: float = HEAD_CAM_HFOV_DEG
     navigator_server: str = served.OFF  # or auto | cpu | cuda: one navigator process per variant
+    retry_errors: bool = False  # on resume, run the episodes recorded as errors again
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
@@ -138,7 +139,7 @@ class EvalSpec:
         field of view is stored only where it is not the default, so folders written before it existed
         still resume."""
         body = asdict(self)
-        for key in ("workers", "backend", "ray_address", "rerun", "out", "navigator_server"):
+        for key in ("workers", "backend", "ray_address", "rerun", "out", "navigator_server", "retry_errors"):
             body.pop(key)
         if body["hfov_deg"] == HEAD_CAM_HFOV_DEG:
             del body["hfov_deg"]
@@ -215,6 +216,7 @@ class RunSummary:
     errors: int
     ran: int  # episodes run by this call
     skipped: int  # already finished (resumed)
+    skipped_errors: int  # of those, the ones recorded as errors (retry_errors runs them again)
     stopped: bool  # should_stop() ended the call early
     wall_time_s: float
 
@@ -323,19 +325,20 @@ def evaluate_task(task: EpisodeTask) -> dict:
 
 def _tasks(
     spec: EvalSpec, store: RunStore, weights: dict[str, str | None], chosen: list[Episode]
-) -> tuple[list[EpisodeTask], int]:
-    """The chosen episodes' tasks (as the start check chose them) not yet finished; the skipped count."""
+) -> tuple[list[EpisodeTask], list[str]]:
+    """The chosen episodes' tasks (as the start check chose them) not yet finished, or recorded as errors
+    when retried; the skipped keys."""
     index = {e.episode_id: i for i, e in enumerate(load_episodes(spec.dataset))}
     mode = RerunMode.parse(spec.rerun)
     run_name = Path(spec.out).resolve().name
-    finished = store.finished()
-    tasks, skipped = [], 0
+    finished = store.finished() - (store.errored() if spec.retry_errors else set())
+    tasks, skipped = [], []
     for variant in spec.variants:
         for episode in chosen:
             episode_id, i = episode.episode_id, index[episode.episode_id]
             key = episode_key(variant, episode_id)
             if key in finished:
-                skipped += 1
+                skipped.append(key)
                 continue
             tasks.append(
                 EpisodeTask(
@@ -468,10 +471,16 @@ def _stream(spec: EvalSpec, tasks: list[EpisodeTask], should_stop) -> Iterator[d
     return _run_backend(spec, tasks, should_stop)
 
 
+def _runs_inline(spec: EvalSpec) -> bool:
+    """One worker and one variant: the episodes run in this process. Variants compared in one run each get
+    a fresh process, so that none's measured memory counts another's model."""
+    return spec.backend == "local" and spec.workers == 1 and len(spec.variants) == 1
+
+
 def _run_backend(spec: EvalSpec, tasks: list[EpisodeTask], should_stop) -> Iterator[dict]:
     if spec.backend == "ray":
         return _run_ray(tasks, spec.ray_address, spec.workers, should_stop)
-    if spec.workers == 1 and len(spec.variants) == 1:
+    if _runs_inline(spec):
         return _run_inline(tasks, should_stop)
     return _run_local(tasks, spec.workers, should_stop)
 
@@ -522,7 +531,7 @@ def _run_eval(
     else:  # each variant's server builds it
         weights = dict.fromkeys(spec.variants)
     tasks, skipped = _tasks(spec, store, weights, episodes)
-    if tasks and (spec.workers > 1 or len(spec.variants) > 1 or spec.backend == "ray"):  # this process only waits for records
+    if tasks and not _runs_inline(spec):  # this process only waits for records
         _import_in_background(metrics.STATISTICS_MODULE)
     successes = finished_ok = done = 0
     with closing(_stream(spec, tasks, should_stop)) as stream:  # closed on error: servers stop with it
@@ -550,7 +559,8 @@ def _run_eval(
         episodes=len(records),
         errors=sum(r["status"] == STATUS_ERROR for r in records),
         ran=done,
-        skipped=skipped,
+        skipped=len(skipped),
+        skipped_errors=len(store.errored().intersection(skipped)),
         stopped=done < len(tasks),
         wall_time_s=time.perf_counter() - started,
     )

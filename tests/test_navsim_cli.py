@@ -11,7 +11,7 @@ import pytest
 
 from navsim.cli import _progress_printer, build_parser, main
 from navsim.report import REPORT_CSV, REPORT_MD
-from navsim.results import EPISODES_FILE, RECORDINGS_DIR, SUMMARY_FILE
+from navsim.results import EPISODES_FILE, RECORDINGS_DIR, SUMMARY_FILE, read_episodes
 
 
 def test_eval_writes_records_summary_recordings_and_report(tmp_path, capsys):
@@ -91,3 +91,29 @@ def test_eval_into_a_folder_another_process_writes_is_a_user_error_naming_its_pi
     err = capsys.readouterr().err
     assert f"pid {pid}" in err and "Traceback" not in err
     assert not (out / EPISODES_FILE).exists()
+
+
+def test_episodes_that_failed_are_skipped_on_resume_and_said_so_until_retried(tmp_path, capsys):
+    """The navigator's server was down: a resume skips those episodes and says how to run them again;
+    with --retry-errors they run, and the folder counts each episode once."""
+    from tests.ports import free_port
+    from vla_bridge import make_navigator
+    from vla_bridge.remote.http_server import BackgroundHTTPServer
+
+    port = free_port()
+    out = tmp_path / "run"
+    argv = ["eval", "--navigator", f"http://127.0.0.1:{port}", "--episodes", "1", "--max-steps", "20"]
+    argv += ["--rerun", "off", "--out", str(out)]
+    assert main(argv) == 1  # nothing listens there yet: every episode failed
+    with BackgroundHTTPServer(make_navigator("forward"), port=port):
+        capsys.readouterr()
+        assert main(argv) == 1
+        hint = "1 of the skipped episodes had failed: --retry-errors runs them again"
+        assert hint in capsys.readouterr().out
+        assert main([*argv, "--retry-errors"]) == 0
+        assert "ran 1, skipped 0 finished" in capsys.readouterr().out
+    records = read_episodes(out / EPISODES_FILE)
+    assert [r["status"] for r in records.records] == ["ok"] and records.skipped == []
+    assert len((out / EPISODES_FILE).read_text().splitlines()) == 2, "the error's line stays: append-only"
+    assert json.loads((out / SUMMARY_FILE).read_text())["errors"] == 0
+    assert main([*argv, "--retry-errors"]) == 0 and "ran 0, skipped 1" in capsys.readouterr().out

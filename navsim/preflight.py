@@ -47,6 +47,8 @@ def chosen_episodes(dataset: DatasetSpec, first_n: int | None, ids: tuple[str, .
         if missing:
             raise InputError(f"{dataset}: no episode(s) {', '.join(missing)} (field 'episode_id')")
         return [index[i] for i in ids]
+    if first_n is not None and first_n > len(episodes):
+        log.warning("%s has %d loadable episodes: running all, not %d", dataset, len(episodes), first_n)
     return episodes if first_n is None else episodes[:first_n]
 
 

@@ -128,6 +128,10 @@ class EvalSpec:
         check_camera(self.frame_size_px, self.hfov_deg)
         if self.episodes is not None and self.episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
+        if self.episodes is not None and self.episode_ids:
+            raise ValueError("episodes (the first N) and episode_ids (exactly these) exclude each other")
+        if self.ray_address is not None and self.backend != "ray":
+            raise ValueError(f"a Ray address ({self.ray_address}) needs backend ray, not {self.backend!r}")
         RerunMode.parse(self.rerun)
         served.check_server_mode(self.navigator_server, self.navigator, self.backend)
         for variant in self.variants:

@@ -186,3 +186,12 @@ def test_a_dense_run_prepares_its_episodes_without_importing_torch_or_trimesh(tm
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_asking_for_more_episodes_than_the_split_has_says_so(caplog):
+    from navsim.preflight import chosen_episodes
+
+    dataset = DatasetSpec()
+    available = len(load_episodes(dataset))
+    assert len(chosen_episodes(dataset, available + 1, ())) == available
+    assert f"has {available} loadable episodes: running all, not {available + 1}" in caplog.text

@@ -151,6 +151,8 @@ def test_a_record_error_names_the_field_path(tmp_path):
         (("--episode-ids", "1,nope"), ("no episode(s) nope",)),
         (("--workers", "0"), ("workers must be >= 1",)),
         (("--rerun", "connect"), ("needs a URL",)),
+        (("--episodes", "2", "--episode-ids", "3"), ("exclude each other",)),
+        (("--address", "ray://127.0.0.1:1"), ("needs backend ray",)),
     ],
 )
 def test_option_mistakes_are_one_line_and_write_nothing(tmp_path, capsys, argv_tail, fragments):

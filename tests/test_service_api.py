@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import re
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -379,3 +380,13 @@ def test_a_job_refused_at_its_start_fails_in_one_line_and_its_report_says_so(ser
         assert run["state"] == "failed" and "\n" not in run["error"] and "cannot read as JSON" in run["error"]
         report = c.get(f"/runs/{run_id}/report")
         assert report.status_code == 409 and f"run {run_id} failed: " in report.json()["detail"], report.text
+
+
+def test_stopping_the_service_prints_no_warning_and_no_traceback(tmp_path):
+    log = tmp_path / "service.log"
+    svc = Service(tmp_path / "runs", "--max-jobs", "0", log=log).start()
+    svc.process.send_signal(signal.SIGTERM)  # what `kill` and a service manager send
+    svc.process.wait(timeout=60)  # uvicorn shuts down, then ends by the signal it caught
+    text = log.read_text()
+    assert "Application shutdown complete" in text
+    assert "Warning" not in text and "Traceback" not in text, text

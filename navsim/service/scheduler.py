@@ -34,6 +34,7 @@ class Scheduler:
         self._shutdown.set()
         for process in self._processes.values():
             process.join()
+        del self._shutdown  # its semaphores are freed now, not left to the resource tracker's warning
 
     def _loop(self) -> None:
         while not self._stop.is_set():

@@ -268,12 +268,32 @@ def _record_scene(args, save: str | Path) -> int:
 def _navigator_serve(args) -> int:
     from vla_bridge import serve
 
+    _check_navigator_binding(args.host, args.protocol, args.token)
     try:
         serve(args.spec, host=args.host, port=args.port, protocol=args.protocol, token=args.token)
     except OSError as exc:  # the address is taken or not ours to bind
         port = args.port if args.port is not None else "its default port"
         raise InputError(f"cannot serve on {args.host}:{port}: {exc.strerror or exc}") from exc
     return 0
+
+
+def _check_navigator_binding(host: str, protocol: str, token: str | None) -> None:
+    """`navigator serve`'s options checked before the navigator loads or anything prints."""
+    from vla_bridge.remote.http_server import check_binding, is_loopback
+
+    if protocol == "http":
+        try:
+            check_binding(host, token)
+        except ValueError as exc:
+            raise InputError(str(exc)) from exc
+    elif token:
+        raise InputError("--protocol navila-tcp has no authentication: --token cannot be used with it")
+    elif not is_loopback(host):
+        raise InputError(
+            f"--protocol navila-tcp has no authentication, so this command serves it on loopback only (no "
+            f"option binds it to {host}): keep --host 127.0.0.1 and tunnel (ssh -L), or use --protocol http "
+            "with --token"
+        )
 
 
 def _main_job(args) -> int:

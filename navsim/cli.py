@@ -243,9 +243,11 @@ def _record_scene(args, save: str | Path) -> int:
     from navsim.recorder import APPLICATION_ID, log_static_scene
     from navsim.sources import load_scene
     from scenes.commands import is_scene_file
-    from scenes.dataset import cache_root, load_scene_file
+    from scenes.dataset import SCENE_SUFFIXES, cache_root, load_scene_file
 
-    if is_scene_file(args.scene_id):  # a mesh or USD file named directly
+    in_scene_root = args.dataset != BUILTIN and args.scenes_dir is not None
+    named_file = Path(args.scene_id).suffix.lower() in SCENE_SUFFIXES and not in_scene_root
+    if is_scene_file(args.scene_id) or named_file:  # a mesh or USD file named directly
         scene = load_scene_file(Path(args.scene_id), cache_dir=cache_root(), up_axis=args.up_axis)
     else:
         scene = load_scene(_dataset_spec(args), args.scene_id)

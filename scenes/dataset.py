@@ -49,6 +49,8 @@ class Dataset:
     rejected: list[RejectedEpisode]
     scene_loader: Callable[[str], Scene] = field(repr=False)
     loader_key: str = field(repr=False, default="")
+    #: why a scene id is not one of this dataset's scenes (None when it is), asked before loading one
+    scene_check: Callable[[str], str | None] | None = field(repr=False, default=None)
 
     @property
     def scene_ids(self) -> list[str]:
@@ -57,6 +59,9 @@ class Dataset:
     def scene(self, scene_id: str) -> Scene:
         """The scene of that id, built once per process."""
         key = (self.loader_key, scene_id)
+        problem = self.scene_check(scene_id) if self.scene_check is not None else None
+        if problem is not None:
+            raise InputError(problem)
         if key not in _SCENES:
             _SCENES[key] = self.scene_loader(scene_id)
         return _SCENES[key]
@@ -142,7 +147,7 @@ def load_dataset(
             raise InputError(f"unknown built-in split {split!r}", Fix("split", BUILTIN_SPLITS))
         loader, key = _builtin_loader()
         f = read_episodes(BUILTIN_DIR / f"{split}.json.gz", convention, on_error, check_scene_id)
-        return Dataset("builtin", split, f.episodes, f.rejected, loader, key)
+        return Dataset("builtin", split, f.episodes, f.rejected, loader, key, check_scene_id)
     path = Path(name_or_path)
     if up_axis is not None and up_axis not in UP_AXES:
         raise InputError(f"unknown up axis {up_axis!r}", Fix("up_axis", UP_AXES))
@@ -152,7 +157,7 @@ def load_dataset(
         _check_scene_root(Path(scene_root))
         check, loader, key = _mesh_loader(Path(scene_root), up_axis)
     f = read_episodes(path, convention, on_error, check)
-    return Dataset(str(path), path.name, f.episodes, f.rejected, loader, key)
+    return Dataset(str(path), path.name, f.episodes, f.rejected, loader, key, check)
 
 
 def build_train_split(n_episodes: int, seed: int = 0) -> Dataset:
@@ -164,4 +169,4 @@ def build_train_split(n_episodes: int, seed: int = 0) -> Dataset:
         raise ValueError(f"at most {VAL_UNSEEN_SEED_START * EPISODES_PER_SCENE} train episodes")
     episodes = split_episodes("train", list(range(n_scenes)), seed, EPISODES_PER_SCENE)[:n_episodes]
     loader, key = _builtin_loader()
-    return Dataset("builtin", "train", episodes, [], loader, key)
+    return Dataset("builtin", "train", episodes, [], loader, key, check_scene_id)

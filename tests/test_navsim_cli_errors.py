@@ -25,3 +25,9 @@ def _one_error_line(capsys) -> str:
 def test_navigator_serve_refuses_an_unsafe_binding_before_serving(options, names, capsys):
     assert main(["navigator", "serve", "forward", "--port", "1", *options]) == 2
     assert names in _one_error_line(capsys)
+
+
+@pytest.mark.parametrize(("scene", "says"), [("nosuch", "unknown scene 'nosuch'"), ("nosuch.glb", "no such")])
+def test_scenes_view_of_an_unknown_scene_or_missing_file_is_one_line(scene, says, tmp_path, capsys):
+    assert main(["scenes", "view", scene, "--save", str(tmp_path / "x.rrd")]) == 2
+    assert says in _one_error_line(capsys)

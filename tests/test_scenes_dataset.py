@@ -115,3 +115,10 @@ def test_importing_scenes_is_light():
     code = "import sys, scenes; print(any(m in sys.modules for m in ('mujoco', 'trimesh', 'scipy')))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_a_scene_id_the_dataset_does_not_have_is_an_input_error():
+    from scenes.errors import InputError
+
+    with pytest.raises(InputError, match="unknown scene 'nosuch'"):
+        load_dataset("builtin", "val_seen").scene("nosuch")

@@ -72,30 +72,27 @@ def _eval(args) -> int:
     from navsim.report import write_report
     from navsim.runner import run_eval
 
-    try:
-        spec = eval_spec(
-            navigator=args.navigator,
-            variants=args.variants,
-            dataset=args.dataset,
-            split=args.split,
-            scenes_dir=args.scenes_dir,
-            convention=args.convention,
-            up_axis=args.up_axis,
-            episodes=args.episodes,
-            episode_ids=args.episode_ids,
-            workers=args.workers,
-            backend=args.backend,
-            ray_address=args.address,
-            rerun=args.rerun,
-            seed=args.seed,
-            out=args.out,
-            max_steps=args.max_steps,
-            frame_size_px=args.frame_size_px,
-            hfov_deg=args.hfov_deg,
-            navigator_server=args.navigator_server,
-        )
-    except ValueError as exc:  # the options' own checks (workers, variants, ...): the user's to fix
-        raise InputError(str(exc)) from exc
+    spec = _checked_spec(
+        navigator=args.navigator,
+        variants=args.variants,
+        dataset=args.dataset,
+        split=args.split,
+        scenes_dir=args.scenes_dir,
+        convention=args.convention,
+        up_axis=args.up_axis,
+        episodes=args.episodes,
+        episode_ids=args.episode_ids,
+        workers=args.workers,
+        backend=args.backend,
+        ray_address=args.address,
+        rerun=args.rerun,
+        seed=args.seed,
+        out=args.out,
+        max_steps=args.max_steps,
+        frame_size_px=args.frame_size_px,
+        hfov_deg=args.hfov_deg,
+        navigator_server=args.navigator_server,
+    )
     summary = run_eval(spec, progress=_progress_printer())
     files = write_report([args.out])
     for variant, m in summary.variants.items():
@@ -110,6 +107,14 @@ def _eval(args) -> int:
         print(f"navsim: error: every episode failed ({summary.errors}); see {args.out}", file=sys.stderr)
         return 1
     return 0
+
+
+def _checked_spec(**options) -> EvalSpec:
+    """`eval_spec` for a command: the options' own checks (workers, variants, ...) are the user's to fix."""
+    try:
+        return eval_spec(**options)
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
 
 
 def _dataset_spec(args) -> DatasetSpec:
@@ -305,13 +310,8 @@ def _main_job(args) -> int:
     from navsim.runner import run_eval
 
     out = Path(args.out)
-    runs = []
-    for navigator, variants in (
-        (study.NAVIGATOR, study.SHORT_VARIANTS),
-        ("oracle", ("dense",)),
-        ("forward", ("dense",)),
-    ):
-        spec = eval_spec(
+    specs = [  # all three checked before the first runs
+        _checked_spec(
             navigator=navigator,
             variants=variants,
             split="val_unseen",
@@ -321,10 +321,19 @@ def _main_job(args) -> int:
             out=str(out / navigator),
             max_steps=args.max_steps,
         )
-        print(f"== {navigator} {', '.join(variants)}: {args.episodes} episodes of val_unseen -> {spec.out}")
+        for navigator, variants in (
+            (study.NAVIGATOR, study.SHORT_VARIANTS),
+            ("oracle", ("dense",)),
+            ("forward", ("dense",)),
+        )
+    ]
+    for spec in specs:
+        print(
+            f"== {spec.navigator} {', '.join(spec.variants)}: {args.episodes} episodes of val_unseen"
+            f" -> {spec.out}"
+        )
         run_eval(spec, progress=_progress_printer())
-        runs.append(spec.out)
-    files = write_report(runs, out)
+    files = write_report([spec.out for spec in specs], out)
     print(files.markdown.read_text())
     print(
         json.dumps(

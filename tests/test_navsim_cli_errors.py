@@ -31,3 +31,10 @@ def test_navigator_serve_refuses_an_unsafe_binding_before_serving(options, names
 def test_scenes_view_of_an_unknown_scene_or_missing_file_is_one_line(scene, says, tmp_path, capsys):
     assert main(["scenes", "view", scene, "--save", str(tmp_path / "x.rrd")]) == 2
     assert says in _one_error_line(capsys)
+
+
+@pytest.mark.parametrize("option", ["--episodes", "--workers"])
+def test_main_refuses_zero_episodes_or_workers_before_running(option, tmp_path, capsys):
+    assert main(["main", option, "0", "--out", str(tmp_path / "main")]) == 2
+    assert "must be >= 1" in _one_error_line(capsys)
+    assert not (tmp_path / "main").exists()

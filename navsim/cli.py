@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 from navsim import viewer
+from navsim.argtypes import at_least, check_port_free, port
 from navsim.episode import LoopConfig
 from navsim.rerun_mode import MODES, RerunMode
 from navsim.runner import AUTO_FRAME_SIZE, EvalSpec, eval_spec
@@ -274,8 +275,10 @@ def _record_scene(args, save: str | Path) -> int:
 
 def _navigator_serve(args) -> int:
     from vla_bridge import serve
+    from vla_bridge.remote.serve import DEFAULT_PORTS
 
     _check_navigator_binding(args.host, args.protocol, args.token)
+    check_port_free(args.host, DEFAULT_PORTS[args.protocol] if args.port is None else args.port)
     try:
         serve(args.spec, host=args.host, port=args.port, protocol=args.protocol, token=args.token)
     except OSError as exc:  # the address is taken or not ours to bind
@@ -402,7 +405,7 @@ def _add_web_options(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="serve rerun's web viewer and the recordings over HTTP (no display)",
     )
-    parser.add_argument("--port", type=int, default=DEFAULT_PORT, help="with --web: the one port to open")
+    parser.add_argument("--port", type=port, default=DEFAULT_PORT, help="with --web: the one port to open")
     parser.add_argument(
         "--host", default=LOOPBACK_HOST, help="address to bind (default loopback; reach it via an SSH tunnel)"
     )
@@ -490,7 +493,7 @@ def build_parser() -> argparse.ArgumentParser:
     serve = nv_sub.add_parser("serve", help="serve a navigator over HTTP (loopback by default)")
     serve.add_argument("spec")
     serve.add_argument("--host", default="127.0.0.1")
-    serve.add_argument("--port", type=int, default=None)
+    serve.add_argument("--port", type=port, default=None)
     serve.add_argument("--protocol", choices=("http", "navila-tcp"), default="http")
     serve.add_argument(
         "--token", default=None, help="bearer token clients must send (required beyond loopback, HTTP)"
@@ -500,6 +503,7 @@ def build_parser() -> argparse.ArgumentParser:
     from navsim.service.cli import add_serve_parser
 
     add_serve_parser(sub)
+    _check_service_options(sub.choices["serve"])
 
     st = sub.add_parser("study", help="the reference VLA: dense vs pruned vs glued (navsim.study)")
     st.add_argument("--short", action="store_true", help="the main job's subset of variants and episodes")
@@ -522,6 +526,21 @@ def build_parser() -> argparse.ArgumentParser:
     mj.set_defaults(func=_main_job)
     _add_debug(parser)
     return parser
+
+
+def _check_service_options(service: argparse.ArgumentParser) -> None:
+    """`navsim serve`'s numbers refused by argparse, as every other command's, and its port checked free
+    before the service starts."""
+    types = {"port": port, "max_jobs": at_least(0), "max_workers": at_least(1)}
+    for action in service._actions:
+        action.type = types.get(action.dest, action.type)
+    serve = service.get_default("func")
+
+    def checked(args) -> int:
+        check_port_free(args.host, args.port)
+        return serve(args)
+
+    service.set_defaults(func=checked)
 
 
 def _add_debug(parser: argparse.ArgumentParser) -> None:

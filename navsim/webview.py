@@ -9,7 +9,6 @@ viewer (no CORS). Nothing here starts a gRPC server.
 from __future__ import annotations
 
 import contextlib
-import errno
 import html
 import shutil
 import signal
@@ -24,8 +23,8 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from urllib.parse import quote, unquote, urlencode
 
+from navsim.argtypes import bind_error
 from navsim.viewer import LOOPBACK_HOST, rerun_binary, start, stop, wait_until_listening
-from scenes.errors import InputError
 
 #: rerun's own default web-viewer port
 DEFAULT_PORT = 9090
@@ -160,9 +159,7 @@ def bind(host: str, port: int) -> ThreadingHTTPServer:
     try:
         return _Server((host, port), BaseHTTPRequestHandler)
     except OSError as exc:
-        if exc.errno == errno.EADDRINUSE:
-            raise InputError(f"port {port} on {host} is in use: pick another with --port") from exc
-        raise InputError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from exc
+        raise bind_error(host, port, exc) from exc
 
 
 def _free_loopback_port() -> int:

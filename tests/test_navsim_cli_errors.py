@@ -1,9 +1,12 @@
 """A user's mistakes on the `navsim` command line: one `navsim: error:` line, exit status 2, before any
 work starts (no episode runs in these tests)."""
 
+import socket
+
 import pytest
 
 from navsim.cli import main
+from tests.ports import LOOPBACK_HOST
 
 
 def _one_error_line(capsys) -> str:
@@ -38,3 +41,48 @@ def test_main_refuses_zero_episodes_or_workers_before_running(option, tmp_path, 
     assert main(["main", option, "0", "--out", str(tmp_path / "main")]) == 2
     assert "must be >= 1" in _one_error_line(capsys)
     assert not (tmp_path / "main").exists()
+
+
+SERVERS = [
+    ["view", "run", "--web"],
+    ["scenes", "view", "apt_1000000", "--web"],
+    ["navigator", "serve", "forward"],
+    ["serve"],
+]
+
+
+@pytest.mark.parametrize("command", SERVERS)
+@pytest.mark.parametrize("port", ["70000", "-5", "http"])
+def test_a_port_out_of_range_is_refused_by_argparse(command, port, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main([*command, "--port", port])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert "argument --port: expected" in err and "Traceback" not in err
+
+
+@pytest.fixture
+def taken_port():
+    with socket.socket() as s:
+        s.bind((LOOPBACK_HOST, 0))
+        s.listen()
+        yield s.getsockname()[1]
+
+
+@pytest.mark.parametrize("command", [["navigator", "serve", "forward"], ["serve"]])
+def test_a_taken_port_is_one_line_before_the_server_starts(command, taken_port, tmp_path, capsys):
+    args = [*command, "--port", str(taken_port)]
+    if command == ["serve"]:
+        args += ["--runs-dir", str(tmp_path / "runs")]
+    assert main(args) == 2
+    assert _one_error_line(capsys) == (
+        f"navsim: error: port {taken_port} on 127.0.0.1 is in use: pick another with --port"
+    )
+
+
+@pytest.mark.parametrize(("option", "value"), [("--max-jobs", "-1"), ("--max-workers", "0")])
+def test_serve_refuses_negative_jobs_and_no_workers_by_argparse(option, value, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["serve", option, value])
+    assert exit_.value.code == 2
+    assert f"argument {option}: expected an integer >= " in capsys.readouterr().err

@@ -296,8 +296,8 @@ def write_report(runs: list[str | Path], out: str | Path | None = None, seed: in
     """Write report.md, report.csv and the plots into `out` (default: the first run's folder)."""
     runs = [Path(r) for r in runs]
     out = Path(out) if out is not None else runs[0]
+    rows = load_rows(runs)  # before anything is created: a missing or damaged run writes nothing
     out.mkdir(parents=True, exist_ok=True)
-    rows = load_rows(runs)
     header, cells, values = table(rows, seed)
     maps = []
     if rows:

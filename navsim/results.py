@@ -27,6 +27,8 @@ log = logging.getLogger(__name__)
 
 RUN_FILE = "run.json"
 EPISODES_FILE = "episodes.jsonl"
+#: the configuration fields that reports and viewers read from a finished run
+REPORTED_CONFIG_FIELDS = ("navigator", "variants")
 SUMMARY_FILE = "summary.json"
 RECORDINGS_DIR = "recordings"
 LOCK_FILE = ".lock"
@@ -192,10 +194,7 @@ class RunStore:
         run_path = self.root / RUN_FILE
         config = json.loads(json.dumps(config))  # normalise (tuples -> lists) before comparing
         if run_path.exists():
-            try:
-                stored = json.loads(run_path.read_text())["config"]
-            except (json.JSONDecodeError, KeyError) as exc:
-                raise ConfigMismatchError(f"{run_path}: unreadable run configuration ({exc})") from exc
+            stored = read_run_body(run_path)["config"]
             differences = _diff(stored, config)
             if differences:
                 raise ConfigMismatchError(
@@ -245,7 +244,22 @@ class RunStore:
         return path
 
     def config(self) -> dict:
-        return json.loads((self.root / RUN_FILE).read_text())["config"]
+        return read_run_body(self.root / RUN_FILE)["config"]
+
+
+def read_run_body(run_path: Path, required: tuple[str, ...] = ()) -> dict:
+    """run.json's body, refused in one line when it is not JSON or has no configuration object (a damaged
+    or hand-edited folder) or lacks a `required` field of it, so that eval, report and view say the same."""
+    try:
+        body = json.loads(run_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigMismatchError(f"{run_path}: unreadable run configuration ({exc})") from exc
+    if not isinstance(body, dict) or not isinstance(body.get("config"), dict):
+        raise ConfigMismatchError(f"{run_path}: unreadable run configuration (no 'config' object)")
+    missing = [key for key in required if key not in body["config"]]
+    if missing:
+        raise ConfigMismatchError(f"{run_path}: unreadable run configuration (no {', '.join(missing)})")
+    return body
 
 
 def load_run(root: str | os.PathLike) -> tuple[dict, list[dict]]:
@@ -257,7 +271,7 @@ def load_run(root: str | os.PathLike) -> tuple[dict, list[dict]]:
     report = read_episodes(root / EPISODES_FILE)
     for line in report.skipped:
         log.warning("%s", line)
-    return json.loads(run_path.read_text()), report.records
+    return read_run_body(run_path, REPORTED_CONFIG_FIELDS), report.records
 
 
 def split_by_status(records: Iterable[Mapping]) -> tuple[list[Mapping], list[Mapping]]:

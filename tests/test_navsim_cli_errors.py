@@ -86,3 +86,19 @@ def test_serve_refuses_negative_jobs_and_no_workers_by_argparse(option, value, c
         main(["serve", option, value])
     assert exit_.value.code == 2
     assert f"argument {option}: expected an integer >= " in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("body", ["{not json", "{}", '{"config": {}}', "[]"])
+def test_report_on_a_damaged_run_json_is_one_line_and_writes_nothing(body, tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "run.json").write_text(body)
+    assert main(["report", str(run), "--out", str(tmp_path / "report")]) == 2
+    assert "unreadable run configuration" in _one_error_line(capsys)
+    assert not (tmp_path / "report").exists() and [p.name for p in run.iterdir()] == ["run.json"]
+
+
+def test_report_on_a_missing_run_creates_no_folder(tmp_path, capsys):
+    assert main(["report", str(tmp_path / "nosuch")]) == 2
+    assert "not a run folder" in _one_error_line(capsys)
+    assert not (tmp_path / "nosuch").exists()

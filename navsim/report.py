@@ -89,7 +89,7 @@ def model_mb_by_variant(run: Path) -> dict[str, float]:
 
 def load_rows(runs: list[Path]) -> list[Row]:
     """One row per (run, variant); labelled by variant, prefixed by the navigator when runs differ in it."""
-    loaded = [(run, *load_run(run)) for run in runs]
+    loaded = [(run, *load_run(run, ("navigator", "variants"))) for run in runs]
     navigators = {body["config"]["navigator"] for _, body, _ in loaded}
     rows = []
     for run, body, records in loaded:

@@ -27,8 +27,6 @@ log = logging.getLogger(__name__)
 
 RUN_FILE = "run.json"
 EPISODES_FILE = "episodes.jsonl"
-#: the configuration fields that reports and viewers read from a finished run
-REPORTED_CONFIG_FIELDS = ("navigator", "variants")
 SUMMARY_FILE = "summary.json"
 RECORDINGS_DIR = "recordings"
 LOCK_FILE = ".lock"
@@ -262,8 +260,9 @@ def read_run_body(run_path: Path, required: tuple[str, ...] = ()) -> dict:
     return body
 
 
-def load_run(root: str | os.PathLike) -> tuple[dict, list[dict]]:
-    """Read a finished or partial run folder without writing to it (reports, viewers)."""
+def load_run(root: str | os.PathLike, required: tuple[str, ...] = ("variants",)) -> tuple[dict, list[dict]]:
+    """Read a finished or partial run folder without writing to it (reports, viewers), refusing one whose
+    configuration lacks a `required` field."""
     root = Path(root)
     run_path = root / RUN_FILE
     if not run_path.exists():
@@ -271,7 +270,7 @@ def load_run(root: str | os.PathLike) -> tuple[dict, list[dict]]:
     report = read_episodes(root / EPISODES_FILE)
     for line in report.skipped:
         log.warning("%s", line)
-    return read_run_body(run_path, REPORTED_CONFIG_FIELDS), report.records
+    return read_run_body(run_path, required), report.records
 
 
 def split_by_status(records: Iterable[Mapping]) -> tuple[list[Mapping], list[Mapping]]:

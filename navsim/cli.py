@@ -148,28 +148,29 @@ def _view(args) -> int:
     """Open a run's recordings in the rerun viewer, or with --web serve them to a browser (a box without
     a display); with --compare, one episode across variants."""
     from navsim import webview
-    from navsim.results import RECORDINGS_DIR
+    from navsim.results import RECORDINGS_DIR, load_run
 
+    run = load_run(args.run)  # a missing or damaged run folder is the first thing said
     if not args.web:
         viewer.require_display("navsim view RUN")  # before the recordings are looked for
-        files = _view_files(args)
+        files = _view_files(args, run)
         print("opening " + " ".join(str(f) for f in files))
         return viewer.open_files(files, args.host)
     with webview.bind(args.host, args.port) as server:  # before any slow work: a taken port fails first
-        files = _view_files(args)
+        files = _view_files(args, run)
         webview.serve(webview.Recordings.of(files, Path(args.run) / RECORDINGS_DIR), server)
     return 0
 
 
-def _view_files(args) -> list[Path]:
+def _view_files(args, loaded: tuple[dict, list[dict]]) -> list[Path]:
     """The recordings `navsim view` opens: the run's, one episode's, or that episode's comparison."""
     from navsim.recorder import record_comparison
-    from navsim.results import RECORDINGS_DIR, load_run
+    from navsim.results import RECORDINGS_DIR
     from navsim.runner import recording_path, results_of
     from navsim.sources import load_episodes, load_scene
 
     run = Path(args.run)
-    body, records = load_run(run)
+    body, records = loaded
     config = body["config"]
     recordings = run / RECORDINGS_DIR
     if args.compare:
@@ -191,13 +192,35 @@ def _view_files(args) -> list[Path]:
             )
         ]
     elif args.episode:
-        files = [recording_path(recordings, v, args.episode) for v in config["variants"]]
+        files = [f for v in config["variants"] if (f := recording_path(recordings, v, args.episode)).exists()]
+        if not files:
+            raise InputError(
+                f"{run}: episode {args.episode} has no recordings{_recorded(records, recordings)}"
+            )
     else:
         files = sorted(recordings.glob("*.rrd"))
     files = [f for f in files if f.exists()]
     if not files:
         raise InputError(f"{run}: no recordings found (was the run made with --rerun off?)")
     return files
+
+
+def _recorded(records: list[dict], recordings: Path, shown: int = 5) -> str:
+    """The first few episode ids that have a recording, for the error about one that has none."""
+    from navsim.runner import recording_path
+
+    ids = sorted(
+        {
+            str(r["episode_id"])
+            for r in records
+            if recording_path(recordings, r["variant"], r["episode_id"]).exists()
+        },
+        key=lambda e: (len(e), e),
+    )
+    if not ids:
+        return " (none of its episodes has: was the run made with --rerun off?)"
+    more = f", ... ({len(ids)} in all)" if len(ids) > shown else ""
+    return f"; episodes that have: {', '.join(ids[:shown])}{more}"
 
 
 def _scenes(args) -> int:

@@ -1,6 +1,7 @@
 """A user's mistakes on the `navsim` command line: one `navsim: error:` line, exit status 2, before any
 work starts (no episode runs in these tests)."""
 
+import json
 import socket
 
 import pytest
@@ -102,3 +103,29 @@ def test_report_on_a_missing_run_creates_no_folder(tmp_path, capsys):
     assert main(["report", str(tmp_path / "nosuch")]) == 2
     assert "not a run folder" in _one_error_line(capsys)
     assert not (tmp_path / "nosuch").exists()
+
+
+def _recorded_run(root, episode_ids):
+    """A run folder as `navsim view` reads it: run.json, one record and one recording per episode."""
+    (root / "recordings").mkdir(parents=True)
+    (root / "run.json").write_text(json.dumps({"config": {"navigator": "forward", "variants": ["dense"]}}))
+    lines = [{"key": f"dense/{e}", "variant": "dense", "episode_id": e, "status": "ok"} for e in episode_ids]
+    (root / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
+    for e in episode_ids:
+        (root / "recordings" / f"dense__{e}.rrd").write_bytes(b"")
+    return root
+
+
+@pytest.mark.parametrize("episode", ["99", "abc"])
+def test_view_of_an_episode_without_recordings_lists_those_with(episode, tmp_path, capsys):
+    run = _recorded_run(tmp_path / "run", [str(i) for i in range(1, 8)])
+    assert main(["view", str(run), "--episode", episode, "--web", "--port", "0"]) == 2
+    line = _one_error_line(capsys)
+    assert f"episode {episode} has no recordings; episodes that have: 1, 2, 3, 4, 5, ... (7 in all)" in line
+
+
+def test_view_of_a_missing_run_says_so_before_asking_for_a_display(tmp_path, capsys, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert main(["view", str(tmp_path / "nosuch")]) == 2
+    assert "not a run folder" in _one_error_line(capsys)

@@ -52,6 +52,10 @@ class LoopConfig:
     #: steps (0.2 s): per-step positions would add the gait's sway to the path length
     sample_every_steps: int = 10
 
+    def __post_init__(self):
+        if self.max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+
 
 _PROC_STATUS = Path("/proc/self/status")
 _PROC_CLEAR_REFS = Path("/proc/self/clear_refs")

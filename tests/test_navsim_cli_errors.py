@@ -129,3 +129,29 @@ def test_view_of_a_missing_run_says_so_before_asking_for_a_display(tmp_path, cap
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     assert main(["view", str(tmp_path / "nosuch")]) == 2
     assert "not a run folder" in _one_error_line(capsys)
+
+
+@pytest.mark.parametrize(
+    ("options", "says"),
+    [
+        (["--max-steps", "0"], "max_steps must be >= 1, got 0"),
+        (["--max-steps", "-5"], "max_steps must be >= 1, got -5"),
+        (["--rerun", "connect", "notaurl"], "--rerun connect takes a viewer's URL"),
+        (["--rerun", "connect", "http://127.0.0.1:9876/proxy"], "got 'http://127.0.0.1:9876/proxy'"),
+        (["--rerun", "connect=rerun+http://127.0.0.1:port/proxy"], "--rerun connect takes"),
+    ],
+)
+def test_eval_refuses_no_steps_and_a_malformed_viewer_url_before_creating_the_run(
+    options, says, tmp_path, capsys
+):
+    out = tmp_path / "run"
+    assert main(["eval", "--navigator", "forward", "--episodes", "1", *options, "--out", str(out)]) == 2
+    assert says in _one_error_line(capsys)
+    assert not out.exists()
+
+
+def test_a_well_formed_viewer_url_is_accepted():
+    from navsim.rerun_mode import RerunMode
+
+    for url in ("rerun+http://127.0.0.1:9876/proxy", "rerun://viewer:9876/proxy", "rerun+https://h:1/proxy"):
+        assert RerunMode.parse(f"connect {url}").url == url

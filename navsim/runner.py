@@ -162,6 +162,10 @@ def eval_spec(
         variants = [v.strip() for v in variants.split(",") if v.strip()]
     if isinstance(episode_ids, str):
         episode_ids = episode_ids.split(",") if episode_ids else ()
+    if any(not str(e).strip() for e in episode_ids or ()):
+        raise ValueError(
+            f"episode ids: an empty id in {','.join(map(str, episode_ids))!r} (expected e.g. 1,2,3)"
+        )
     return EvalSpec(
         navigator=navigator.strip(),
         variants=tuple(variants),

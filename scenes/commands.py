@@ -17,6 +17,7 @@ from scenes.dataset import (
     load_dataset,
     load_scene_file,
 )
+from scenes.errors import Fix, InputError
 from scenes.navgrid import path_length_m
 from scenes.vlnce import RejectedEpisode
 
@@ -28,6 +29,11 @@ def build(dataset: str | Path = "builtin", splits: Sequence[str] = BUILTIN_SPLIT
         t0 = time.perf_counter()
         load_scene_file(Path(dataset), cache_dir=cache_root(), up_axis=load_kw.get("up_axis"))
         return f"{dataset}: built in {time.perf_counter() - t0:.1f} s\nscene cache: {cache_root()}"
+    unknown = [s for s in splits if s not in BUILTIN_SPLITS]
+    if str(dataset) == "builtin" and unknown:
+        raise InputError(
+            f"unknown built-in split(s) {', '.join(map(repr, unknown))}", Fix("splits", BUILTIN_SPLITS)
+        )
     lines = []
     for split in splits if str(dataset) == "builtin" else ("",):
         t0 = time.perf_counter()

@@ -149,6 +149,10 @@ def load_dataset(
         f = read_episodes(BUILTIN_DIR / f"{split}.json.gz", convention, on_error, check_scene_id)
         return Dataset("builtin", split, f.episodes, f.rejected, loader, key, check_scene_id)
     path = Path(name_or_path)
+    if path.suffix.lower() in SCENE_SUFFIXES:
+        raise InputError(
+            f"{path}: a scene file ({path.suffix}), not an episodes file (VLN-CE .json or .json.gz)"
+        )
     if up_axis is not None and up_axis not in UP_AXES:
         raise InputError(f"unknown up axis {up_axis!r}", Fix("up_axis", UP_AXES))
     if scene_root is None:

@@ -88,6 +88,12 @@ class EpisodeRecord(_Record):
         return v
 
 
+#: the episode id or field of an error about the whole file (missing, unreadable), left out of its message
+FILE_LEVEL = "-"
+#: the first two bytes of every gzip stream
+GZIP_MAGIC = b"\x1f\x8b"
+
+
 @dataclass(frozen=True)
 class RejectedEpisode:
     file: str
@@ -96,7 +102,12 @@ class RejectedEpisode:
     reason: str
 
     def __str__(self) -> str:
-        return f"{self.file}: episode {self.episode_id}: field '{self.field}': {self.reason}"
+        where = [self.file]
+        if self.episode_id != FILE_LEVEL:
+            where.append(f"episode {self.episode_id}")
+        if self.field != FILE_LEVEL:
+            where.append(f"field '{self.field}'")
+        return ": ".join([*where, self.reason])
 
 
 class EpisodeFormatError(InputError):
@@ -188,7 +199,7 @@ def _parse(record, convention: str, scene_check: Callable[[str], str | None] | N
 
 def _open_json(path: Path):
     data = path.read_bytes()
-    if path.name.endswith(".gz"):
+    if data[:2] == GZIP_MAGIC:  # by its content: a gzipped file named .json is read as well
         data = gzip.decompress(data)
     return json.loads(data)
 
@@ -222,14 +233,14 @@ def read_episodes(
         raise ValueError(f"on_error must be 'raise' or 'collect', got {on_error!r}")
 
     def file_error(field: str, reason: str, fix: Fix | None = None) -> EpisodeFormatError:
-        return EpisodeFormatError(RejectedEpisode(str(path), "-", field, reason), fix)
+        return EpisodeFormatError(RejectedEpisode(str(path), FILE_LEVEL, field, reason), fix)
 
     if not path.is_file():
-        raise file_error("-", "no such file" if not path.exists() else "not a file")
+        raise file_error(FILE_LEVEL, "no such file" if not path.exists() else "not a file")
     try:
         data = _open_json(path)
     except (OSError, ValueError, EOFError) as e:
-        raise file_error("-", f"cannot read as JSON: {e}") from e
+        raise file_error(FILE_LEVEL, f"cannot read as JSON: {e}") from e
     if not isinstance(data, dict) or not isinstance(data.get("episodes"), list):
         raise file_error("episodes", "the top level must be an object with an 'episodes' list")
     conv = _convention(data.get(CONVENTION_FIELD), convention, file_error)

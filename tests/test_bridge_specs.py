@@ -68,7 +68,7 @@ def test_remote_specs(monkeypatch):
         ("http://127.0.0.1:http", "Port could not be cast"),
         ("http://127.0.0.1:80/act", "unexpected path '/act'"),
         ("navila-tcp://gpu-box", "missing PORT"),
-        ("oracle:x", "unknown navigator 'oracle'"),
+        ("oracle:x", "oracle takes no argument; write 'oracle'"),
     ],
 )
 def test_bad_specs_name_the_bad_part(spec, named):

@@ -155,3 +155,27 @@ def test_a_well_formed_viewer_url_is_accepted():
 
     for url in ("rerun+http://127.0.0.1:9876/proxy", "rerun://viewer:9876/proxy", "rerun+https://h:1/proxy"):
         assert RerunMode.parse(f"connect {url}").url == url
+
+
+@pytest.mark.parametrize(
+    ("options", "line"),
+    [
+        (["--dataset", "/nonexistent.json.gz"], "/nonexistent.json.gz: no such file"),
+        (
+            ["--dataset", "room.glb"],
+            "room.glb: a scene file (.glb), not an episodes file (VLN-CE .json or .json.gz)",
+        ),
+        (["--navigator", "oracle:1"], "'oracle:1': oracle takes no argument; write 'oracle'"),
+        (["--episode-ids", "3,"], "episode ids: an empty id in '3,' (expected e.g. 1,2,3)"),
+    ],
+)
+def test_eval_input_errors_say_what_is_wrong_in_one_line(options, line, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["eval", "--navigator", "forward", *options, "--out", str(out)]) == 2
+    assert _one_error_line(capsys) == f"navsim: error: {line}"
+    assert not out.exists()
+
+
+def test_scenes_build_names_its_own_option_for_an_unknown_split(capsys):
+    assert main(["scenes", "build", "--splits", "val_seen,nosuch"]) == 2
+    assert _one_error_line(capsys).endswith("'nosuch': pass --splits val_seen or val_unseen")

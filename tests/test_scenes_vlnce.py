@@ -226,7 +226,7 @@ def test_unreadable_file_is_named(tmp_path):
     path.write_bytes(b"not gzip")
     with pytest.raises(EpisodeFormatError, match="broken.json.gz"):
         read_episodes(path, convention="habitat")
-    with pytest.raises(EpisodeFormatError, match="nowhere.json: episode -: field '-': no such file"):
+    with pytest.raises(EpisodeFormatError, match="nowhere.json: no such file$"):
         read_episodes(tmp_path / "nowhere.json", convention="habitat")
     top = tmp_path / "top.json"
     top.write_text("[1, 2]")
@@ -259,3 +259,10 @@ def test_record_is_not_mutated_by_reading(tmp_path):
     before = copy.deepcopy(rec)
     read_episodes(_write(tmp_path / "e.json", [rec]), convention="habitat")
     assert rec == before
+
+
+def test_a_gzipped_file_is_read_by_its_content_whatever_its_name(tmp_path):
+    plain = _write(tmp_path / "e.json", [_habitat_record()])
+    named_json = tmp_path / "gzipped.json"
+    named_json.write_bytes(gzip.compress(plain.read_bytes()))
+    assert [e.episode_id for e in read_episodes(named_json, convention="habitat").episodes] == ["7"]

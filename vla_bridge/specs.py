@@ -51,6 +51,9 @@ SPEC_FORMS = (
     "plugin:NAME[?K=V&...]",
 )
 
+#: the kinds written alone (`oracle`, not `oracle:1`)
+NO_ARGUMENT_KINDS = ("oracle", "teacher", "reference")
+
 
 def _int(spec: str, part: str, what: str) -> int:
     try:
@@ -301,4 +304,6 @@ def make_navigator(spec: str, **options) -> Navigator:
 
         host, port = _host_port(spec)
         return _build(spec, kind, NavilaTCPNavigator, host, port, **options)
+    if kind in NO_ARGUMENT_KINDS:
+        raise NavigatorSpecError(f"{spec!r}: {kind} takes no argument; write {kind!r}")
     raise NavigatorSpecError(f"{spec!r}: unknown navigator {kind!r}; expected one of {', '.join(SPEC_FORMS)}")

@@ -14,6 +14,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from bench.entry import description
 from vla_bridge.actions import parse_action
 from vla_bridge.baselines import ForwardOnlyNavigator
 from vla_bridge.hf import HFNavigator
@@ -86,7 +87,7 @@ def bench_remote() -> dict:
 
 
 def main(argv: list[str] | None = None) -> None:
-    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args(argv)  # --help, nothing else
+    argparse.ArgumentParser(description=description(__doc__)).parse_args(argv)  # --help, nothing else
     figures = bench_parser()
     figures |= bench_oracle()
     with tempfile.TemporaryDirectory() as tmp:
@@ -98,4 +99,6 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from bench.entry import run
+
+    run(main, "bench.bridge")

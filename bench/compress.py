@@ -30,6 +30,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from bench.entry import description
+from scenes.errors import InputError
 from vla_bridge.compress import CompressionReport, compress_, memory_report, share_low_rank_inputs
 from vla_bridge.compress.correct import LowRank
 from vla_bridge.compress.kernels import decompress_two_four, gemv_two_four, pack_two_four
@@ -455,7 +457,7 @@ def _write(path: str | None, result: dict) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(description=description(__doc__))
     parser.add_argument(
         "--device", choices=("cuda", "cpu"), default="cuda" if torch.cuda.is_available() else "cpu"
     )
@@ -472,6 +474,8 @@ def main(argv: list[str] | None = None) -> None:
         help="2:4 kernel forms to time the variants in (CUDA); cuSPARSELt's takes about 6 minutes there",
     )
     args = parser.parse_args(argv)
+    if args.device == "cuda" and not torch.cuda.is_available():
+        raise InputError("--device cuda: torch sees no CUDA device on this machine; use --device cpu")
     forms = tuple(args.kernels.split(","))
     result = run(torch.device(args.device), args.quick, args.json, args.alg_search, forms)
     for form, ratios in result["by_kernel"].items():
@@ -490,4 +494,6 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from bench.entry import run
+
+    run(main, "bench.compress")

@@ -27,6 +27,8 @@ from locomotion.gl import configure_gl
 
 configure_gl()  # an entry point: the OpenGL backend, before mujoco is imported
 
+from bench.entry import description  # noqa: E402
+from navsim.argtypes import at_least  # noqa: E402
 from navsim.results import EPISODES_FILE, STATUS_OK, read_episodes  # noqa: E402
 from navsim.runner import EvalSpec, run_eval  # noqa: E402
 
@@ -72,10 +74,10 @@ def breakdown(records: list[dict], *, wall_s: float, workers: int, episodes: int
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=description(__doc__))
     parser.add_argument("--quick", action="store_true", help="6 episodes instead of 20")
-    parser.add_argument("--episodes", type=int, default=None)
-    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--episodes", type=at_least(1), default=None, help="default 20 (--quick: 6)")
+    parser.add_argument("--workers", type=at_least(1), default=2)
     parser.add_argument("--navigator", default="oracle")
     parser.add_argument("--rerun", default="save")
     parser.add_argument("--frame-sizes", default="128,384,512", help="frame sizes (px) to time rendering at")
@@ -124,4 +126,6 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    from bench.entry import run
+
+    run(main, "bench.episodes")

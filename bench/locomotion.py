@@ -1,4 +1,5 @@
-"""The locomotion bars of issue 3, measured on CPU MuJoCo with the committed policy.
+"""How the committed walking policy does on CPU MuJoCo: speed tracking (forward, turn, stand), falls
+under random commands, in reversals and against a wall, the policy's step time and the realtime factor.
 
     python -m bench.locomotion [--quick] [--policy PATH] [--update-card]
 
@@ -26,6 +27,7 @@ from pathlib import Path  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
+from bench.entry import description  # noqa: E402
 from locomotion import config as cfg  # noqa: E402
 from locomotion import robot  # noqa: E402
 from locomotion.command import COMMAND_RATE_LIMITS, VelocityCommand  # noqa: E402
@@ -297,7 +299,7 @@ def measure(policy_path: Path, quick: bool, random_seed: int = 0) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=description(__doc__))
     parser.add_argument(
         "--quick", action="store_true", help="10 random episodes, 10 reversals and 10 wall trials"
     )
@@ -318,4 +320,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from bench.entry import run
+
+    run(main, "bench.locomotion")

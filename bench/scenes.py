@@ -158,4 +158,6 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    from bench.entry import run
+
+    run(main, "bench.scenes")

@@ -27,8 +27,10 @@ from locomotion.gl import configure_gl
 
 configure_gl()  # an entry point: the OpenGL backend, before mujoco is imported
 
+from bench.entry import description  # noqa: E402
 from bench.episodes import PARTS, breakdown  # noqa: E402
 from navsim import study  # noqa: E402
+from navsim.argtypes import at_least  # noqa: E402
 from navsim.results import EPISODES_FILE, read_episodes  # noqa: E402
 from navsim.runner import eval_spec, run_eval  # noqa: E402
 
@@ -118,9 +120,11 @@ def _variants(text: str) -> tuple[str, ...]:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--episodes", type=int, default=200, help="episodes of val_unseen per variant")
-    parser.add_argument("--workers", type=int, default=15)
+    parser = argparse.ArgumentParser(description=description(__doc__))
+    parser.add_argument(
+        "--episodes", type=at_least(1), default=200, help="episodes of val_unseen per variant"
+    )
+    parser.add_argument("--workers", type=at_least(1), default=15)
     parser.add_argument("--variants", default="all", help="all | short | a comma-separated list")
     parser.add_argument("--navigator-server", default="auto", help="off | auto | cpu | cuda")
     parser.add_argument("--rerun", default="save")
@@ -183,4 +187,6 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    from bench.entry import run
+
+    run(main, "bench.study_throughput")

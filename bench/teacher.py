@@ -16,6 +16,8 @@ from locomotion.gl import configure_gl
 
 configure_gl()  # an entry point: the OpenGL backend, before mujoco is imported
 
+from bench.entry import description  # noqa: E402
+from navsim.argtypes import at_least  # noqa: E402
 from navsim.train.demos import run_oracle  # noqa: E402
 from navsim.train.kinematic import Footprint  # noqa: E402
 from navsim.train.training import kinematic_success, train_episodes  # noqa: E402
@@ -42,10 +44,12 @@ def measure(navigator: Navigator, groups) -> dict:
     return kinematic_success(records) | label_shares(labels)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--scenes", type=int, default=20, help="train-split scenes (10 episodes each)")
-    args = parser.parse_args()
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=description(__doc__))
+    parser.add_argument(
+        "--scenes", type=at_least(1), default=20, help="train-split scenes (10 episodes each)"
+    )
+    args = parser.parse_args(argv)
     groups = train_episodes(range(args.scenes), seed=0, workers=0)
     result = {}
     for name, navigator in (("oracle", OracleNavigator()), ("teacher", PursuitTeacher())):
@@ -62,4 +66,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from bench.entry import run
+
+    run(main, "bench.teacher")

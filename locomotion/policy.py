@@ -15,12 +15,13 @@ import numpy as np
 from safetensors.numpy import load_file, save_file
 
 from locomotion import config as cfg
+from scenes.errors import InputError
 
 DEFAULT_POLICY_PATH = Path(__file__).parent / "policies" / "go2_joystick.safetensors"
 ACTIVATION = "swish"
 
 
-class PolicyFileError(ValueError):
+class PolicyFileError(InputError):
     """A policy file that cannot be used with this robot."""
 
 

@@ -606,9 +606,13 @@ def main(argv: list[str] | None = None) -> int:
     except (InputError, OSError) as exc:
         if debug:
             raise
-        message = exc.cli_message() if isinstance(exc, InputError) else str(exc)
-        print(f"navsim: error: {message}", file=sys.stderr)
+        print(f"navsim: error: {error_message(exc)}", file=sys.stderr)
         return 2
+
+
+def error_message(exc: InputError | OSError) -> str:
+    """A user's error as its one line says it: with the command line's option names."""
+    return exc.cli_message() if isinstance(exc, InputError) else str(exc)
 
 
 if __name__ == "__main__":

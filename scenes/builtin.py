@@ -7,6 +7,7 @@ scenes themselves are rebuilt from their seeds on demand. Regenerate the files w
 
 from __future__ import annotations
 
+import argparse
 import json
 import re
 from pathlib import Path
@@ -88,6 +89,16 @@ def write_builtin(out_dir: Path = BUILTIN_DIR) -> list[Path]:
     return paths
 
 
-if __name__ == "__main__":
+def main(argv: list[str] | None = None) -> None:
+    """Rewrite the shipped recipe and episode files (after a generator change)."""
+    parser = argparse.ArgumentParser(
+        prog="python -m scenes.builtin",
+        description=f"Regenerate the built-in dataset's recipe and episode files in {BUILTIN_DIR}.",
+    )
+    parser.parse_args(argv)
     for p in write_builtin():
         print(p)
+
+
+if __name__ == "__main__":
+    main()

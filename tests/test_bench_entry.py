@@ -1,0 +1,82 @@
+"""The benchmarks' command lines refuse a user's mistake in one line (exit status 2) before measuring."""
+
+import pytest
+
+from bench.entry import description, run
+from scenes.errors import InputError
+
+
+def test_run_prints_a_user_error_as_one_line_and_exits_2(capsys):
+    def main():
+        raise InputError("--thing: bad")
+
+    with pytest.raises(SystemExit) as exit_:
+        run(main, "bench.x")
+    assert exit_.value.code == 2
+    assert capsys.readouterr().err == "bench.x: error: --thing: bad\n"
+
+
+def test_run_exits_with_mains_status():
+    with pytest.raises(SystemExit) as exit_:
+        run(lambda: {"figures": 1}, "bench.x")
+    assert exit_.value.code == 0
+
+
+def test_description_is_the_whole_first_paragraph():
+    assert description("One sentence that\nwraps.\n\n    usage") == "One sentence that wraps."
+
+
+@pytest.mark.parametrize(
+    ("module", "argv"),
+    [
+        ("bench.episodes", ["--episodes", "0"]),
+        ("bench.episodes", ["--workers", "0"]),
+        ("bench.study_throughput", ["--episodes", "0"]),
+        ("bench.teacher", ["--scenes", "0"]),
+    ],
+)
+def test_counts_below_one_are_refused_by_argparse(module, argv, capsys):
+    import importlib
+
+    with pytest.raises(SystemExit) as exit_:
+        importlib.import_module(module).main(argv)
+    assert exit_.value.code == 2
+    assert "expected an integer >= 1, got 0" in capsys.readouterr().err
+
+
+def test_compress_on_cuda_without_cuda_is_an_input_error(monkeypatch):
+    from bench import compress
+
+    monkeypatch.setattr(compress.torch.cuda, "is_available", lambda: False)
+    with pytest.raises(InputError, match="no CUDA device"):
+        compress.main(["--device", "cuda", "--quick"])
+
+
+def test_locomotion_with_a_missing_policy_is_an_input_error(tmp_path):
+    from bench import locomotion
+
+    with pytest.raises(InputError, match="no such policy file"):
+        locomotion.main(["--policy", str(tmp_path / "nosuch.safetensors")])
+
+
+def test_scenes_builtin_has_a_help_that_writes_nothing(monkeypatch, capsys):
+    from scenes import builtin
+
+    monkeypatch.setattr(builtin, "write_builtin", lambda: pytest.fail("--help rewrote the files"))
+    with pytest.raises(SystemExit) as exit_:
+        builtin.main(["--help"])
+    assert exit_.value.code == 0 and "Regenerate" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("module", "argv", "says"),
+    [
+        ("bench.study_throughput", ["--variants", "wanda-9:4", "--episodes", "1", "--workers", "1"], "9:4"),
+        ("bench.episodes", ["--navigator", "nosuch", "--episodes", "1", "--workers", "1"], "unknown"),
+    ],
+)
+def test_a_bad_variant_or_navigator_is_an_input_error_before_any_episode(module, argv, says):
+    import importlib
+
+    with pytest.raises(InputError, match=says):
+        importlib.import_module(module).main(argv)

@@ -26,6 +26,9 @@ MAIN_EPISODES = 20
 MAIN_OUT = "runs/main"
 #: set to 1 for a traceback with every error (as --debug)
 DEBUG_ENV = "NAVSIM_DEBUG"
+SPLIT_HELP = "split of the built-in dataset (a VLN-CE file is its own split)"
+WORKERS_HELP = "episodes run at once, one process each"
+RERUN_HELP = f"where recordings go: {'|'.join(MODES)} (connect takes a viewer's URL)"
 
 
 def _rerun_mode(values: list[str]) -> str:
@@ -430,7 +433,7 @@ def _add_web_options(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--port", type=port, default=DEFAULT_PORT, help="with --web: the one port to open")
     parser.add_argument(
-        "--host", default=LOOPBACK_HOST, help="address to bind (default loopback; reach it via an SSH tunnel)"
+        "--host", default=LOOPBACK_HOST, help="address to bind (on loopback, reach it through an SSH tunnel)"
     )
 
 
@@ -447,37 +450,42 @@ def build_parser() -> argparse.ArgumentParser:
         required=True,
         help="oracle, teacher, forward, reference, hf:PATH, http://HOST:PORT, py:MODULE:FACTORY, plugin:NAME",
     )
-    ev.add_argument(
-        "--variants", default="dense", help="comma-separated compression variants (default dense)"
-    )
-    ev.add_argument("--dataset", default=BUILTIN, help="builtin (default) or a VLN-CE json[.gz] file")
+    ev.add_argument("--variants", default="dense", help="comma-separated compression variants")
+    ev.add_argument("--dataset", default=BUILTIN, help="builtin or a VLN-CE json[.gz] file")
     _add_data_options(ev)
-    ev.add_argument("--split", default="val_unseen")
+    ev.add_argument("--split", default="val_unseen", help=SPLIT_HELP)
     ev.add_argument("--episodes", type=int, default=None, help="the first N episodes of the split")
     ev.add_argument("--episode-ids", default=None, help="comma-separated episode ids instead")
-    ev.add_argument("--workers", type=int, default=1)
-    ev.add_argument("--backend", choices=("local", "ray"), default="local")
+    ev.add_argument("--workers", type=int, default=1, help=WORKERS_HELP)
+    ev.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="processes on this machine, or a Ray cluster",
+    )
     ev.add_argument("--address", default=None, help="Ray cluster address (with --backend ray)")
     ev.add_argument(
         "--rerun",
         nargs="+",
         default=["save"],
         metavar="MODE",
-        help=f"{'|'.join(MODES)} (connect takes a URL)",
+        help=RERUN_HELP,
     )
-    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument(
+        "--seed", type=int, default=0, help="base of every episode's seed (with its variant and id)"
+    )
     ev.add_argument("--max-steps", type=int, default=LoopConfig().max_steps, help="control steps per episode")
     ev.add_argument(
         "--frame-size-px",
         type=_frame_size_arg,
         default=EvalSpec.frame_size_px,
-        help="square head-camera frames (px); default auto: the navigator's stated size (an hf: "
+        help="square head-camera frames (px); auto: the navigator's stated size (an hf: "
         "checkpoint's processor image size), else 128",
     )
     ev.add_argument(
         "--hfov-deg", type=float, default=EvalSpec.hfov_deg, help="head camera's horizontal field of view"
     )
-    ev.add_argument("--out", required=True)
+    ev.add_argument("--out", required=True, help="run folder: created, or resumed if it holds the same run")
     _add_navigator_server(ev)
     ev.set_defaults(func=_eval)
 
@@ -502,22 +510,29 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("scene_id", help="a scene id of the dataset, or a mesh or USD file")
             p.add_argument("--save", default=None, help="write an .rrd file instead of spawning a viewer")
             _add_web_options(p)
-            p.add_argument("--split", default="val_unseen")
+            p.add_argument("--split", default="val_unseen", help=SPLIT_HELP)
         else:
             p.add_argument("source", nargs="?", default=None, help="builtin or a VLN-CE json[.gz] file")
         if name == "build":
             p.add_argument("--splits", default="val_seen,val_unseen", help="of the built-in dataset")
-        p.add_argument("--dataset", default=BUILTIN, help="builtin (default) or a VLN-CE json[.gz] file")
+        p.add_argument("--dataset", default=BUILTIN, help="builtin or a VLN-CE json[.gz] file")
         _add_data_options(p)
         p.set_defaults(func=_scenes)
 
     nv = sub.add_parser("navigator", help="navigator tools")
     nv_sub = nv.add_subparsers(dest="navigator_command", required=True)
     serve = nv_sub.add_parser("serve", help="serve a navigator over HTTP (loopback by default)")
-    serve.add_argument("spec")
-    serve.add_argument("--host", default="127.0.0.1")
-    serve.add_argument("--port", type=port, default=None)
-    serve.add_argument("--protocol", choices=("http", "navila-tcp"), default="http")
+    serve.add_argument("spec", help="the navigator, as eval's --navigator names it")
+    serve.add_argument(
+        "--host", default="127.0.0.1", help="address to bind; beyond loopback needs --token (HTTP only)"
+    )
+    serve.add_argument("--port", type=port, default=None, help="default: 8765 (http), 54321 (navila-tcp)")
+    serve.add_argument(
+        "--protocol",
+        choices=("http", "navila-tcp"),
+        default="http",
+        help="navsim's HTTP API or NaVILA-Bench's",
+    )
     serve.add_argument(
         "--token", default=None, help="bearer token clients must send (required beyond loopback, HTTP)"
     )
@@ -531,32 +546,63 @@ def build_parser() -> argparse.ArgumentParser:
     st = sub.add_parser("study", help="the reference VLA: dense vs pruned vs glued (navsim.study)")
     st.add_argument("--short", action="store_true", help="the main job's subset of variants and episodes")
     st.add_argument("--episodes", type=int, default=None, help="default: all (short: 20)")
-    st.add_argument("--split", default="val_unseen")
-    st.add_argument("--workers", type=int, default=2)
-    st.add_argument("--rerun", nargs="+", default=["save"], metavar="MODE")
-    st.add_argument("--out", default="runs/study")
+    st.add_argument("--split", default="val_unseen", help=SPLIT_HELP)
+    st.add_argument("--workers", type=int, default=2, help=WORKERS_HELP)
+    st.add_argument("--rerun", nargs="+", default=["save"], metavar="MODE", help=RERUN_HELP)
+    st.add_argument("--out", default="runs/study", help="run folder (resumed if it holds the same run)")
     _add_navigator_server(st)
     st.set_defaults(func=_study)
 
     mj = sub.add_parser(
         "main", help="the README's main job: the short study with the oracle and forward-only, one report"
     )
-    mj.add_argument("--episodes", type=int, default=MAIN_EPISODES)
-    mj.add_argument("--workers", type=int, default=2)
+    mj.add_argument("--episodes", type=int, default=MAIN_EPISODES, help="the first N episodes of val_unseen")
+    mj.add_argument("--workers", type=int, default=2, help=WORKERS_HELP)
     mj.add_argument("--max-steps", type=int, default=LoopConfig().max_steps, help="control steps per episode")
-    mj.add_argument("--rerun", nargs="+", default=["save"], metavar="MODE")
-    mj.add_argument("--out", default=MAIN_OUT)
+    mj.add_argument("--rerun", nargs="+", default=["save"], metavar="MODE", help=RERUN_HELP)
+    mj.add_argument("--out", default=MAIN_OUT, help="folder of the three runs and their report")
     mj.set_defaults(func=_main_job)
     _add_debug(parser)
+    _show_defaults(parser)
     return parser
+
+
+class _DefaultsShown(argparse.ArgumentDefaultsHelpFormatter):
+    """Every option's default after its help, where it has one worth saying (not None, False or [])."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        unsaid = action.default is None or action.default is False or action.default == []
+        if unsaid or action.default == argparse.SUPPRESS or action.help is None:
+            return action.help
+        if isinstance(action.default, list):  # --rerun's words
+            return f"{action.help} (default: {' '.join(map(str, action.default))})"
+        return super()._get_help_string(action)
+
+
+def _show_defaults(parser: argparse.ArgumentParser) -> None:
+    parser.formatter_class = _DefaultsShown
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for command in action.choices.values():
+                _show_defaults(command)
 
 
 def _check_service_options(service: argparse.ArgumentParser) -> None:
     """`navsim serve`'s numbers refused by argparse, as every other command's, and its port checked free
     before the service starts."""
-    types = {"port": port, "max_jobs": at_least(0), "max_workers": at_least(1)}
+    types = {
+        "port": port,
+        "max_jobs": at_least(0),
+        "max_workers": at_least(1),
+        "navigators": _navigator_kinds,
+    }
     for action in service._actions:
         action.type = types.get(action.dest, action.type)
+        if action.dest == "navigators":
+            action.help = (
+                f"comma-separated navigator kinds runs may name, of {', '.join(_simple_kinds())} (hf:, URL "
+                "and plugin navigators have their own options); an unknown kind is refused"
+            )
     serve = service.get_default("func")
 
     def checked(args) -> int:
@@ -564,6 +610,25 @@ def _check_service_options(service: argparse.ArgumentParser) -> None:
         return serve(args)
 
     service.set_defaults(func=checked)
+
+
+def _simple_kinds() -> tuple[str, ...]:
+    """The navigator kinds named by a word alone (oracle, forward[:CM], ...), from the spec grammar."""
+    from vla_bridge.specs import SPEC_FORMS
+
+    return tuple(kind for form in SPEC_FORMS if ":" not in (kind := form.split("[")[0]))
+
+
+def _navigator_kinds(text: str) -> str:
+    """`navsim serve --navigators`: a comma-separated list of known kinds (a typo would allow nothing)."""
+    kinds = [k.strip() for k in text.split(",")]
+    unknown = [k for k in kinds if k not in _simple_kinds()]
+    if unknown:
+        raise argparse.ArgumentTypeError(
+            f"unknown navigator kind(s) {', '.join(map(repr, unknown))}; expected a comma-separated list of "
+            + ", ".join(_simple_kinds())
+        )
+    return ",".join(kinds)
 
 
 def _add_debug(parser: argparse.ArgumentParser) -> None:

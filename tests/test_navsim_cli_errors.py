@@ -179,3 +179,29 @@ def test_eval_input_errors_say_what_is_wrong_in_one_line(options, line, tmp_path
 def test_scenes_build_names_its_own_option_for_an_unknown_split(capsys):
     assert main(["scenes", "build", "--splits", "val_seen,nosuch"]) == 2
     assert _one_error_line(capsys).endswith("'nosuch': pass --splits val_seen or val_unseen")
+
+
+@pytest.mark.parametrize(
+    ("command", "shown"),
+    [
+        (["eval"], ["--split SPLIT", "(default: val_unseen)", "(default: 1)", "base of every", "run folder"]),
+        (["main"], ["(default: 20)", "(default: 2)", "(default: runs/main)", "(default: save)"]),
+        (["study"], ["(default: val_unseen)", "(default: runs/study)"]),
+        (["navigator", "serve"], ["(default: 127.0.0.1)", "54321 (navila-tcp)", "(default: http)"]),
+        (["serve"], ["comma-separated navigator kinds", "an unknown kind is refused"]),
+    ],
+)
+def test_help_says_what_each_option_is_and_its_default(command, shown, capsys):
+    with pytest.raises(SystemExit):
+        main([*command, "--help"])
+    text = " ".join(capsys.readouterr().out.split())  # argparse wraps lines
+    for words in shown:
+        assert words in text
+    assert "(default: None)" not in text and "(default: False)" not in text
+
+
+def test_serve_refuses_an_unknown_navigator_kind(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["serve", "--navigators", "oracle,orcale"])
+    assert exit_.value.code == 2
+    assert "argument --navigators: unknown navigator kind(s) 'orcale'" in capsys.readouterr().err

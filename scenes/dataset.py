@@ -149,7 +149,7 @@ def load_dataset(
         f = read_episodes(BUILTIN_DIR / f"{split}.json.gz", convention, on_error, check_scene_id)
         return Dataset("builtin", split, f.episodes, f.rejected, loader, key, check_scene_id)
     path = Path(name_or_path)
-    if path.suffix.lower() in SCENE_SUFFIXES:
+    if path.suffix.lower() in SCENE_SUFFIXES and path.is_file():  # (a missing one: "no such file" below)
         raise InputError(
             f"{path}: a scene file ({path.suffix}), not an episodes file (VLN-CE .json or .json.gz)"
         )

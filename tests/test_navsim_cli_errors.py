@@ -169,7 +169,9 @@ def test_a_well_formed_viewer_url_is_accepted():
         (["--episode-ids", "3,"], "episode ids: an empty id in '3,' (expected e.g. 1,2,3)"),
     ],
 )
-def test_eval_input_errors_say_what_is_wrong_in_one_line(options, line, tmp_path, capsys):
+def test_eval_input_errors_say_what_is_wrong_in_one_line(options, line, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "room.glb").write_bytes(b"glTF")
     out = tmp_path / "run"
     assert main(["eval", "--navigator", "forward", *options, "--out", str(out)]) == 2
     assert _one_error_line(capsys) == f"navsim: error: {line}"

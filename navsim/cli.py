@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 from navsim import viewer
+from navsim.argtypes import at_least, check_port_free, port
 from navsim.episode import LoopConfig
 from navsim.rerun_mode import MODES, RerunMode
 from navsim.runner import AUTO_FRAME_SIZE, EvalSpec, eval_spec
@@ -25,6 +26,9 @@ MAIN_EPISODES = 20
 MAIN_OUT = "runs/main"
 #: set to 1 for a traceback with every error (as --debug)
 DEBUG_ENV = "NAVSIM_DEBUG"
+SPLIT_HELP = "split of the built-in dataset (a VLN-CE file is its own split)"
+WORKERS_HELP = "episodes run at once, one process each"
+RERUN_HELP = f"where recordings go: {'|'.join(MODES)} (connect takes a viewer's URL)"
 
 
 def _rerun_mode(values: list[str]) -> str:
@@ -72,31 +76,28 @@ def _eval(args) -> int:
     from navsim.report import write_report
     from navsim.runner import run_eval
 
-    try:
-        spec = eval_spec(
-            navigator=args.navigator,
-            variants=args.variants,
-            dataset=args.dataset,
-            split=args.split,
-            scenes_dir=args.scenes_dir,
-            convention=args.convention,
-            up_axis=args.up_axis,
-            episodes=args.episodes,
-            episode_ids=args.episode_ids,
-            workers=args.workers,
-            backend=args.backend,
-            ray_address=args.address,
-            rerun=args.rerun,
-            seed=args.seed,
-            out=args.out,
-            max_steps=args.max_steps,
-            frame_size_px=args.frame_size_px,
-            hfov_deg=args.hfov_deg,
-            navigator_server=args.navigator_server,
-            retry_errors=args.retry_errors,
-        )
-    except ValueError as exc:  # the options' own checks (workers, variants, ...): the user's to fix
-        raise InputError(str(exc)) from exc
+    spec = _checked_spec(
+        navigator=args.navigator,
+        variants=args.variants,
+        dataset=args.dataset,
+        split=args.split,
+        scenes_dir=args.scenes_dir,
+        convention=args.convention,
+        up_axis=args.up_axis,
+        episodes=args.episodes,
+        episode_ids=args.episode_ids,
+        workers=args.workers,
+        backend=args.backend,
+        ray_address=args.address,
+        rerun=args.rerun,
+        seed=args.seed,
+        out=args.out,
+        max_steps=args.max_steps,
+        frame_size_px=args.frame_size_px,
+        hfov_deg=args.hfov_deg,
+        navigator_server=args.navigator_server,
+        retry_errors=args.retry_errors,
+    )
     summary = run_eval(spec, progress=_progress_printer())
     files = write_report([args.out])
     for variant, m in summary.variants.items():
@@ -113,6 +114,14 @@ def _eval(args) -> int:
         print(f"navsim: error: every episode failed ({summary.errors}); see {args.out}", file=sys.stderr)
         return 1
     return 0
+
+
+def _checked_spec(**options) -> EvalSpec:
+    """`eval_spec` for a command: the options' own checks (workers, variants, ...) are the user's to fix."""
+    try:
+        return eval_spec(**options)
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
 
 
 def _dataset_spec(args) -> DatasetSpec:
@@ -145,28 +154,29 @@ def _view(args) -> int:
     """Open a run's recordings in the rerun viewer, or with --web serve them to a browser (a box without
     a display); with --compare, one episode across variants."""
     from navsim import webview
-    from navsim.results import RECORDINGS_DIR
+    from navsim.results import RECORDINGS_DIR, load_run
 
+    run = load_run(args.run)  # a missing or damaged run folder is the first thing said
     if not args.web:
         viewer.require_display("navsim view RUN")  # before the recordings are looked for
-        files = _view_files(args)
+        files = _view_files(args, run)
         print("opening " + " ".join(str(f) for f in files))
         return viewer.open_files(files, args.host)
     with webview.bind(args.host, args.port) as server:  # before any slow work: a taken port fails first
-        files = _view_files(args)
+        files = _view_files(args, run)
         webview.serve(webview.Recordings.of(files, Path(args.run) / RECORDINGS_DIR), server)
     return 0
 
 
-def _view_files(args) -> list[Path]:
+def _view_files(args, loaded: tuple[dict, list[dict]]) -> list[Path]:
     """The recordings `navsim view` opens: the run's, one episode's, or that episode's comparison."""
     from navsim.recorder import record_comparison
-    from navsim.results import RECORDINGS_DIR, load_run
+    from navsim.results import RECORDINGS_DIR
     from navsim.runner import recording_path, results_of
     from navsim.sources import load_episodes, load_scene
 
     run = Path(args.run)
-    body, records = load_run(run)
+    body, records = loaded
     config = body["config"]
     recordings = run / RECORDINGS_DIR
     if args.compare:
@@ -188,13 +198,35 @@ def _view_files(args) -> list[Path]:
             )
         ]
     elif args.episode:
-        files = [recording_path(recordings, v, args.episode) for v in config["variants"]]
+        files = [f for v in config["variants"] if (f := recording_path(recordings, v, args.episode)).exists()]
+        if not files:
+            raise InputError(
+                f"{run}: episode {args.episode} has no recordings{_recorded(records, recordings)}"
+            )
     else:
         files = sorted(recordings.glob("*.rrd"))
     files = [f for f in files if f.exists()]
     if not files:
         raise InputError(f"{run}: no recordings found (was the run made with --rerun off?)")
     return files
+
+
+def _recorded(records: list[dict], recordings: Path, shown: int = 5) -> str:
+    """The first few episode ids that have a recording, for the error about one that has none."""
+    from navsim.runner import recording_path
+
+    ids = sorted(
+        {
+            str(r["episode_id"])
+            for r in records
+            if recording_path(recordings, r["variant"], r["episode_id"]).exists()
+        },
+        key=lambda e: (len(e), e),
+    )
+    if not ids:
+        return " (none of its episodes has: was the run made with --rerun off?)"
+    more = f", ... ({len(ids)} in all)" if len(ids) > shown else ""
+    return f"; episodes that have: {', '.join(ids[:shown])}{more}"
 
 
 def _scenes(args) -> int:
@@ -246,9 +278,11 @@ def _record_scene(args, save: str | Path) -> int:
     from navsim.recorder import APPLICATION_ID, log_static_scene
     from navsim.sources import load_scene
     from scenes.commands import is_scene_file
-    from scenes.dataset import cache_root, load_scene_file
+    from scenes.dataset import SCENE_SUFFIXES, cache_root, load_scene_file
 
-    if is_scene_file(args.scene_id):  # a mesh or USD file named directly
+    in_scene_root = args.dataset != BUILTIN and args.scenes_dir is not None
+    named_file = Path(args.scene_id).suffix.lower() in SCENE_SUFFIXES and not in_scene_root
+    if is_scene_file(args.scene_id) or named_file:  # a mesh or USD file named directly
         scene = load_scene_file(Path(args.scene_id), cache_dir=cache_root(), up_axis=args.up_axis)
     else:
         scene = load_scene(_dataset_spec(args), args.scene_id)
@@ -270,13 +304,35 @@ def _record_scene(args, save: str | Path) -> int:
 
 def _navigator_serve(args) -> int:
     from vla_bridge import serve
+    from vla_bridge.remote.serve import DEFAULT_PORTS
 
+    _check_navigator_binding(args.host, args.protocol, args.token)
+    check_port_free(args.host, DEFAULT_PORTS[args.protocol] if args.port is None else args.port)
     try:
         serve(args.spec, host=args.host, port=args.port, protocol=args.protocol, token=args.token)
     except OSError as exc:  # the address is taken or not ours to bind
         port = args.port if args.port is not None else "its default port"
         raise InputError(f"cannot serve on {args.host}:{port}: {exc.strerror or exc}") from exc
     return 0
+
+
+def _check_navigator_binding(host: str, protocol: str, token: str | None) -> None:
+    """`navigator serve`'s options checked before the navigator loads or anything prints."""
+    from vla_bridge.remote.http_server import check_binding, is_loopback
+
+    if protocol == "http":
+        try:
+            check_binding(host, token)
+        except ValueError as exc:
+            raise InputError(str(exc)) from exc
+    elif token:
+        raise InputError("--protocol navila-tcp has no authentication: --token cannot be used with it")
+    elif not is_loopback(host):
+        raise InputError(
+            f"--protocol navila-tcp has no authentication, so this command serves it on loopback only (no "
+            f"option binds it to {host}): keep --host 127.0.0.1 and tunnel (ssh -L), or use --protocol http "
+            "with --token"
+        )
 
 
 def _main_job(args) -> int:
@@ -286,13 +342,8 @@ def _main_job(args) -> int:
     from navsim.runner import run_eval
 
     out = Path(args.out)
-    runs = []
-    for navigator, variants in (
-        (study.NAVIGATOR, study.SHORT_VARIANTS),
-        ("oracle", ("dense",)),
-        ("forward", ("dense",)),
-    ):
-        spec = eval_spec(
+    specs = [  # all three checked before the first runs
+        _checked_spec(
             navigator=navigator,
             variants=variants,
             split="val_unseen",
@@ -302,10 +353,19 @@ def _main_job(args) -> int:
             out=str(out / navigator),
             max_steps=args.max_steps,
         )
-        print(f"== {navigator} {', '.join(variants)}: {args.episodes} episodes of val_unseen -> {spec.out}")
+        for navigator, variants in (
+            (study.NAVIGATOR, study.SHORT_VARIANTS),
+            ("oracle", ("dense",)),
+            ("forward", ("dense",)),
+        )
+    ]
+    for spec in specs:
+        print(
+            f"== {spec.navigator} {', '.join(spec.variants)}: {args.episodes} episodes of val_unseen"
+            f" -> {spec.out}"
+        )
         run_eval(spec, progress=_progress_printer())
-        runs.append(spec.out)
-    files = write_report(runs, out)
+    files = write_report([spec.out for spec in specs], out)
     print(files.markdown.read_text())
     print(
         json.dumps(
@@ -376,9 +436,9 @@ def _add_web_options(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="serve rerun's web viewer and the recordings over HTTP (no display)",
     )
-    parser.add_argument("--port", type=int, default=DEFAULT_PORT, help="with --web: the one port to open")
+    parser.add_argument("--port", type=port, default=DEFAULT_PORT, help="with --web: the one port to open")
     parser.add_argument(
-        "--host", default=LOOPBACK_HOST, help="address to bind (default loopback; reach it via an SSH tunnel)"
+        "--host", default=LOOPBACK_HOST, help="address to bind (on loopback, reach it through an SSH tunnel)"
     )
 
 
@@ -403,38 +463,43 @@ def build_parser() -> argparse.ArgumentParser:
         required=True,
         help="oracle, teacher, forward, reference, hf:PATH, http://HOST:PORT, py:MODULE:FACTORY, plugin:NAME",
     )
-    ev.add_argument(
-        "--variants", default="dense", help="comma-separated compression variants (default dense)"
-    )
-    ev.add_argument("--dataset", default=BUILTIN, help="builtin (default) or a VLN-CE json[.gz] file")
+    ev.add_argument("--variants", default="dense", help="comma-separated compression variants")
+    ev.add_argument("--dataset", default=BUILTIN, help="builtin or a VLN-CE json[.gz] file")
     _add_data_options(ev)
-    ev.add_argument("--split", default="val_unseen")
+    ev.add_argument("--split", default="val_unseen", help=SPLIT_HELP)
     ev.add_argument("--episodes", type=int, default=None, help="the first N episodes of the split")
     ev.add_argument("--episode-ids", default=None, help="comma-separated episode ids instead")
-    ev.add_argument("--workers", type=int, default=1)
-    ev.add_argument("--backend", choices=("local", "ray"), default="local")
+    ev.add_argument("--workers", type=int, default=1, help=WORKERS_HELP)
+    ev.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="processes on this machine, or a Ray cluster",
+    )
     ev.add_argument("--address", default=None, help="Ray cluster address (with --backend ray)")
     ev.add_argument(
         "--rerun",
         nargs="+",
         default=["save"],
         metavar="MODE",
-        help=f"{'|'.join(MODES)} (connect takes a URL)",
+        help=RERUN_HELP,
     )
-    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument(
+        "--seed", type=int, default=0, help="base of every episode's seed (with its variant and id)"
+    )
     _add_retry_errors(ev)
     ev.add_argument("--max-steps", type=int, default=LoopConfig().max_steps, help="control steps per episode")
     ev.add_argument(
         "--frame-size-px",
         type=_frame_size_arg,
         default=EvalSpec.frame_size_px,
-        help="square head-camera frames (px); default auto: the navigator's stated size (an hf: "
+        help="square head-camera frames (px); auto: the navigator's stated size (an hf: "
         "checkpoint's processor image size), else 128",
     )
     ev.add_argument(
         "--hfov-deg", type=float, default=EvalSpec.hfov_deg, help="head camera's horizontal field of view"
     )
-    ev.add_argument("--out", required=True)
+    ev.add_argument("--out", required=True, help="run folder: created, or resumed if it holds the same run")
     _add_navigator_server(ev)
     ev.set_defaults(func=_eval)
 
@@ -459,22 +524,29 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("scene_id", help="a scene id of the dataset, or a mesh or USD file")
             p.add_argument("--save", default=None, help="write an .rrd file instead of spawning a viewer")
             _add_web_options(p)
-            p.add_argument("--split", default="val_unseen")
+            p.add_argument("--split", default="val_unseen", help=SPLIT_HELP)
         else:
             p.add_argument("source", nargs="?", default=None, help="builtin or a VLN-CE json[.gz] file")
         if name == "build":
             p.add_argument("--splits", default="val_seen,val_unseen", help="of the built-in dataset")
-        p.add_argument("--dataset", default=BUILTIN, help="builtin (default) or a VLN-CE json[.gz] file")
+        p.add_argument("--dataset", default=BUILTIN, help="builtin or a VLN-CE json[.gz] file")
         _add_data_options(p)
         p.set_defaults(func=_scenes)
 
     nv = sub.add_parser("navigator", help="navigator tools")
     nv_sub = nv.add_subparsers(dest="navigator_command", required=True)
     serve = nv_sub.add_parser("serve", help="serve a navigator over HTTP (loopback by default)")
-    serve.add_argument("spec")
-    serve.add_argument("--host", default="127.0.0.1")
-    serve.add_argument("--port", type=int, default=None)
-    serve.add_argument("--protocol", choices=("http", "navila-tcp"), default="http")
+    serve.add_argument("spec", help="the navigator, as eval's --navigator names it")
+    serve.add_argument(
+        "--host", default="127.0.0.1", help="address to bind; beyond loopback needs --token (HTTP only)"
+    )
+    serve.add_argument("--port", type=port, default=None, help="default: 8765 (http), 54321 (navila-tcp)")
+    serve.add_argument(
+        "--protocol",
+        choices=("http", "navila-tcp"),
+        default="http",
+        help="navsim's HTTP API or NaVILA-Bench's",
+    )
     serve.add_argument(
         "--token", default=None, help="bearer token clients must send (required beyond loopback, HTTP)"
     )
@@ -483,14 +555,15 @@ def build_parser() -> argparse.ArgumentParser:
     from navsim.service.cli import add_serve_parser
 
     add_serve_parser(sub)
+    _check_service_options(sub.choices["serve"])
 
     st = sub.add_parser("study", help="the reference VLA: dense vs pruned vs glued (navsim.study)")
     st.add_argument("--short", action="store_true", help="the main job's subset of variants and episodes")
     st.add_argument("--episodes", type=int, default=None, help="default: all (short: 20)")
-    st.add_argument("--split", default="val_unseen")
-    st.add_argument("--workers", type=int, default=2)
-    st.add_argument("--rerun", nargs="+", default=["save"], metavar="MODE")
-    st.add_argument("--out", default="runs/study")
+    st.add_argument("--split", default="val_unseen", help=SPLIT_HELP)
+    st.add_argument("--workers", type=int, default=2, help=WORKERS_HELP)
+    st.add_argument("--rerun", nargs="+", default=["save"], metavar="MODE", help=RERUN_HELP)
+    st.add_argument("--out", default="runs/study", help="run folder (resumed if it holds the same run)")
     _add_navigator_server(st)
     _add_retry_errors(st)
     st.set_defaults(func=_study)
@@ -498,14 +571,79 @@ def build_parser() -> argparse.ArgumentParser:
     mj = sub.add_parser(
         "main", help="the README's main job: the short study with the oracle and forward-only, one report"
     )
-    mj.add_argument("--episodes", type=int, default=MAIN_EPISODES)
-    mj.add_argument("--workers", type=int, default=2)
+    mj.add_argument("--episodes", type=int, default=MAIN_EPISODES, help="the first N episodes of val_unseen")
+    mj.add_argument("--workers", type=int, default=2, help=WORKERS_HELP)
     mj.add_argument("--max-steps", type=int, default=LoopConfig().max_steps, help="control steps per episode")
-    mj.add_argument("--rerun", nargs="+", default=["save"], metavar="MODE")
-    mj.add_argument("--out", default=MAIN_OUT)
+    mj.add_argument("--rerun", nargs="+", default=["save"], metavar="MODE", help=RERUN_HELP)
+    mj.add_argument("--out", default=MAIN_OUT, help="folder of the three runs and their report")
     mj.set_defaults(func=_main_job)
     _add_debug(parser)
+    _show_defaults(parser)
     return parser
+
+
+class _DefaultsShown(argparse.ArgumentDefaultsHelpFormatter):
+    """Every option's default after its help, where it has one worth saying (not None, False or [])."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        unsaid = action.default is None or action.default is False or action.default == []
+        if unsaid or action.default == argparse.SUPPRESS or action.help is None:
+            return action.help
+        if isinstance(action.default, list):  # --rerun's words
+            return f"{action.help} (default: {' '.join(map(str, action.default))})"
+        return super()._get_help_string(action)
+
+
+def _show_defaults(parser: argparse.ArgumentParser) -> None:
+    parser.formatter_class = _DefaultsShown
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for command in action.choices.values():
+                _show_defaults(command)
+
+
+def _check_service_options(service: argparse.ArgumentParser) -> None:
+    """`navsim serve`'s numbers refused by argparse, as every other command's, and its port checked free
+    before the service starts."""
+    types = {
+        "port": port,
+        "max_jobs": at_least(0),
+        "max_workers": at_least(1),
+        "navigators": _navigator_kinds,
+    }
+    for action in service._actions:
+        action.type = types.get(action.dest, action.type)
+        if action.dest == "navigators":
+            action.help = (
+                f"comma-separated navigator kinds runs may name, of {', '.join(_simple_kinds())} (hf:, URL "
+                "and plugin navigators have their own options); an unknown kind is refused"
+            )
+    serve = service.get_default("func")
+
+    def checked(args) -> int:
+        check_port_free(args.host, args.port)
+        return serve(args)
+
+    service.set_defaults(func=checked)
+
+
+def _simple_kinds() -> tuple[str, ...]:
+    """The navigator kinds named by a word alone (oracle, forward[:CM], ...), from the spec grammar."""
+    from vla_bridge.specs import SPEC_FORMS
+
+    return tuple(kind for form in SPEC_FORMS if ":" not in (kind := form.split("[")[0]))
+
+
+def _navigator_kinds(text: str) -> str:
+    """`navsim serve --navigators`: a comma-separated list of known kinds (a typo would allow nothing)."""
+    kinds = [k.strip() for k in text.split(",")]
+    unknown = [k for k in kinds if k not in _simple_kinds()]
+    if unknown:
+        raise argparse.ArgumentTypeError(
+            f"unknown navigator kind(s) {', '.join(map(repr, unknown))}; expected a comma-separated list of "
+            + ", ".join(_simple_kinds())
+        )
+    return ",".join(kinds)
 
 
 def _add_debug(parser: argparse.ArgumentParser) -> None:
@@ -548,9 +686,13 @@ def main(argv: list[str] | None = None) -> int:
     except (InputError, OSError) as exc:
         if debug:
             raise
-        message = exc.cli_message() if isinstance(exc, InputError) else str(exc)
-        print(f"navsim: error: {message}", file=sys.stderr)
+        print(f"navsim: error: {error_message(exc)}", file=sys.stderr)
         return 2
+
+
+def error_message(exc: InputError | OSError) -> str:
+    """A user's error as its one line says it: with the command line's option names."""
+    return exc.cli_message() if isinstance(exc, InputError) else str(exc)
 
 
 if __name__ == "__main__":

@@ -89,7 +89,7 @@ def model_mb_by_variant(run: Path) -> dict[str, float]:
 
 def load_rows(runs: list[Path]) -> list[Row]:
     """One row per (run, variant); labelled by variant, prefixed by the navigator when runs differ in it."""
-    loaded = [(run, *load_run(run)) for run in runs]
+    loaded = [(run, *load_run(run, ("navigator", "variants"))) for run in runs]
     navigators = {body["config"]["navigator"] for _, body, _ in loaded}
     rows = []
     for run, body, records in loaded:
@@ -297,8 +297,8 @@ def write_report(runs: list[str | Path], out: str | Path | None = None, seed: in
     """Write report.md, report.csv and the plots into `out` (default: the first run's folder)."""
     runs = [Path(r) for r in runs]
     out = Path(out) if out is not None else runs[0]
+    rows = load_rows(runs)  # before anything is created: a missing or damaged run writes nothing
     out.mkdir(parents=True, exist_ok=True)
-    rows = load_rows(runs)
     header, cells, values = table(rows, seed)
     maps = []
     if rows:

@@ -198,10 +198,7 @@ class RunStore:
         run_path = self.root / RUN_FILE
         config = json.loads(json.dumps(config))  # normalise (tuples -> lists) before comparing
         if run_path.exists():
-            try:
-                stored = json.loads(run_path.read_text())["config"]
-            except (json.JSONDecodeError, KeyError) as exc:
-                raise ConfigMismatchError(f"{run_path}: unreadable run configuration ({exc})") from exc
+            stored = read_run_body(run_path)["config"]
             differences = _diff(stored, config)
             if differences:
                 raise ConfigMismatchError(
@@ -256,11 +253,27 @@ class RunStore:
         return path
 
     def config(self) -> dict:
-        return json.loads((self.root / RUN_FILE).read_text())["config"]
+        return read_run_body(self.root / RUN_FILE)["config"]
 
 
-def load_run(root: str | os.PathLike) -> tuple[dict, list[dict]]:
-    """Read a finished or partial run folder without writing to it (reports, viewers)."""
+def read_run_body(run_path: Path, required: tuple[str, ...] = ()) -> dict:
+    """run.json's body, refused in one line when it is not JSON or has no configuration object (a damaged
+    or hand-edited folder) or lacks a `required` field of it, so that eval, report and view say the same."""
+    try:
+        body = json.loads(run_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigMismatchError(f"{run_path}: unreadable run configuration ({exc})") from exc
+    if not isinstance(body, dict) or not isinstance(body.get("config"), dict):
+        raise ConfigMismatchError(f"{run_path}: unreadable run configuration (no 'config' object)")
+    missing = [key for key in required if key not in body["config"]]
+    if missing:
+        raise ConfigMismatchError(f"{run_path}: unreadable run configuration (no {', '.join(missing)})")
+    return body
+
+
+def load_run(root: str | os.PathLike, required: tuple[str, ...] = ("variants",)) -> tuple[dict, list[dict]]:
+    """Read a finished or partial run folder without writing to it (reports, viewers), refusing one whose
+    configuration lacks a `required` field."""
     root = Path(root)
     run_path = root / RUN_FILE
     if not run_path.exists():
@@ -268,7 +281,7 @@ def load_run(root: str | os.PathLike) -> tuple[dict, list[dict]]:
     report = read_episodes(root / EPISODES_FILE)
     for line in report.skipped:
         log.warning("%s", line)
-    return json.loads(run_path.read_text()), report.records
+    return read_run_body(run_path, required), report.records
 
 
 def split_by_status(records: Iterable[Mapping]) -> tuple[list[Mapping], list[Mapping]]:

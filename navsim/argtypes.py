@@ -58,3 +58,22 @@ def check_port_free(host: str, port: int) -> None:
             s.bind(address)
     except OSError as exc:
         raise bind_error(host, port, exc) from exc
+
+
+def simple_navigator_kinds() -> tuple[str, ...]:
+    """The navigator kinds named by a word alone (oracle, forward[:CM], ...), from the spec grammar."""
+    from vla_bridge.specs import SPEC_FORMS
+
+    return tuple(kind for form in SPEC_FORMS if ":" not in (kind := form.split("[")[0]))
+
+
+def navigator_kinds(text: str) -> str:
+    """`navsim serve --navigators`: a comma-separated list of known kinds (a typo would allow nothing)."""
+    kinds = [k.strip() for k in text.split(",")]
+    unknown = [k for k in kinds if k not in simple_navigator_kinds()]
+    if unknown:
+        raise argparse.ArgumentTypeError(
+            f"unknown navigator kind(s) {', '.join(map(repr, unknown))}; expected a comma-separated list of "
+            + ", ".join(simple_navigator_kinds())
+        )
+    return ",".join(kinds)

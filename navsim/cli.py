@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 from navsim import viewer
-from navsim.argtypes import at_least, check_port_free, port
+from navsim.argtypes import check_port_free, port
 from navsim.episode import LoopConfig
 from navsim.rerun_mode import MODES, RerunMode
 from navsim.runner import AUTO_FRAME_SIZE, EvalSpec, eval_spec
@@ -555,7 +555,6 @@ def build_parser() -> argparse.ArgumentParser:
     from navsim.service.cli import add_serve_parser
 
     add_serve_parser(sub)
-    _check_service_options(sub.choices["serve"])
 
     st = sub.add_parser("study", help="the reference VLA: dense vs pruned vs glued (navsim.study)")
     st.add_argument("--short", action="store_true", help="the main job's subset of variants and episodes")
@@ -600,50 +599,6 @@ def _show_defaults(parser: argparse.ArgumentParser) -> None:
         if isinstance(action, argparse._SubParsersAction):
             for command in action.choices.values():
                 _show_defaults(command)
-
-
-def _check_service_options(service: argparse.ArgumentParser) -> None:
-    """`navsim serve`'s numbers refused by argparse, as every other command's, and its port checked free
-    before the service starts."""
-    types = {
-        "port": port,
-        "max_jobs": at_least(0),
-        "max_workers": at_least(1),
-        "navigators": _navigator_kinds,
-    }
-    for action in service._actions:
-        action.type = types.get(action.dest, action.type)
-        if action.dest == "navigators":
-            action.help = (
-                f"comma-separated navigator kinds runs may name, of {', '.join(_simple_kinds())} (hf:, URL "
-                "and plugin navigators have their own options); an unknown kind is refused"
-            )
-    serve = service.get_default("func")
-
-    def checked(args) -> int:
-        check_port_free(args.host, args.port)
-        return serve(args)
-
-    service.set_defaults(func=checked)
-
-
-def _simple_kinds() -> tuple[str, ...]:
-    """The navigator kinds named by a word alone (oracle, forward[:CM], ...), from the spec grammar."""
-    from vla_bridge.specs import SPEC_FORMS
-
-    return tuple(kind for form in SPEC_FORMS if ":" not in (kind := form.split("[")[0]))
-
-
-def _navigator_kinds(text: str) -> str:
-    """`navsim serve --navigators`: a comma-separated list of known kinds (a typo would allow nothing)."""
-    kinds = [k.strip() for k in text.split(",")]
-    unknown = [k for k in kinds if k not in _simple_kinds()]
-    if unknown:
-        raise argparse.ArgumentTypeError(
-            f"unknown navigator kind(s) {', '.join(map(repr, unknown))}; expected a comma-separated list of "
-            + ", ".join(_simple_kinds())
-        )
-    return ",".join(kinds)
 
 
 def _add_debug(parser: argparse.ArgumentParser) -> None:

@@ -24,6 +24,8 @@ class RerunMode:
             raise ValueError(f"--rerun must be one of {', '.join(MODES)}, got {self.kind!r}")
         if self.kind == "connect" and not self.url:
             raise ValueError("--rerun connect needs a URL, e.g. rerun+http://127.0.0.1:9876/proxy")
+        if self.kind != "connect" and self.url:
+            raise ValueError(f"--rerun {self.kind} takes nothing after it, got {self.url!r}")
         if self.kind == "connect":
             _check_connect_url(self.url)
 

@@ -130,6 +130,11 @@ class EvalSpec:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
         if self.episodes is not None and self.episode_ids:
             raise ValueError("episodes (the first N) and episode_ids (exactly these) exclude each other")
+        if self.dataset.name == BUILTIN and self.dataset.scenes_dir is not None:
+            raise ValueError(
+                f"a scenes folder ({self.dataset.scenes_dir}) is for a VLN-CE file's mesh scenes: the "
+                "built-in dataset builds its own apartments"
+            )
         if self.ray_address is not None and self.backend != "ray":
             raise ValueError(f"a Ray address ({self.ray_address}) needs backend ray, not {self.backend!r}")
         RerunMode.parse(self.rerun)

@@ -153,6 +153,8 @@ def test_a_record_error_names_the_field_path(tmp_path):
         (("--rerun", "connect"), ("needs a URL",)),
         (("--episodes", "2", "--episode-ids", "3"), ("exclude each other",)),
         (("--address", "ray://127.0.0.1:1"), ("needs backend ray",)),
+        (("--rerun", "off", "save"), ("--rerun off takes nothing after it",)),
+        (("--scenes-dir", "data"), ("the built-in dataset builds its own apartments",)),
     ],
 )
 def test_option_mistakes_are_one_line_and_write_nothing(tmp_path, capsys, argv_tail, fragments):

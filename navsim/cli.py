@@ -80,7 +80,7 @@ def _eval(args) -> int:
         navigator=args.navigator,
         variants=args.variants,
         dataset=args.dataset,
-        split=args.split,
+        split=_split(args),
         scenes_dir=args.scenes_dir,
         convention=args.convention,
         up_axis=args.up_axis,
@@ -122,6 +122,15 @@ def _checked_spec(**options) -> EvalSpec:
         return eval_spec(**options)
     except ValueError as exc:
         raise InputError(str(exc)) from exc
+
+
+def _split(args) -> str:
+    """`eval --split`: a split of the built-in dataset; a VLN-CE file is one split, so it takes none."""
+    if args.split is None:
+        return DatasetSpec.split
+    if args.dataset != BUILTIN:
+        raise InputError(f"--split {args.split}: {args.dataset} is one split already (--split: builtin's)")
+    return args.split
 
 
 def _dataset_spec(args) -> DatasetSpec:
@@ -466,7 +475,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--variants", default="dense", help="comma-separated compression variants")
     ev.add_argument("--dataset", default=BUILTIN, help="builtin or a VLN-CE json[.gz] file")
     _add_data_options(ev)
-    ev.add_argument("--split", default="val_unseen", help=SPLIT_HELP)
+    ev.add_argument("--split", default=None, help=f"{SPLIT_HELP} (default: {DatasetSpec.split})")
     ev.add_argument("--episodes", type=int, default=None, help="the first N episodes of the split")
     ev.add_argument("--episode-ids", default=None, help="comma-separated episode ids instead")
     ev.add_argument("--workers", type=int, default=1, help=WORKERS_HELP)

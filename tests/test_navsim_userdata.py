@@ -155,6 +155,7 @@ def test_a_record_error_names_the_field_path(tmp_path):
         (("--address", "ray://127.0.0.1:1"), ("needs backend ray",)),
         (("--rerun", "off", "save"), ("--rerun off takes nothing after it",)),
         (("--scenes-dir", "data"), ("the built-in dataset builds its own apartments",)),
+        (("--dataset", "mine.json", "--split", "val_seen"), ("mine.json is one split already",)),
     ],
 )
 def test_option_mistakes_are_one_line_and_write_nothing(tmp_path, capsys, argv_tail, fragments):

@@ -241,7 +241,10 @@ def _recorded(records: list[dict], recordings: Path, shown: int = 5) -> str:
 def _scenes(args) -> int:
     from scenes import commands
 
-    dataset = getattr(args, "source", None) or args.dataset
+    source = getattr(args, "source", None)
+    if source is not None and args.dataset != BUILTIN and source != args.dataset:
+        raise InputError(f"two datasets named: {source} and --dataset {args.dataset}; give one")
+    dataset = source or args.dataset
     load_kw = (
         {"scene_root": args.scenes_dir, "convention": args.convention, "up_axis": args.up_axis}
         if dataset != BUILTIN

@@ -207,3 +207,8 @@ def test_serve_refuses_an_unknown_navigator_kind(capsys):
         main(["serve", "--navigators", "oracle,orcale"])
     assert exit_.value.code == 2
     assert "argument --navigators: unknown navigator kind(s) 'orcale'" in capsys.readouterr().err
+
+
+def test_scenes_info_refuses_two_datasets(capsys):
+    assert main(["scenes", "info", "builtin", "--dataset", "mine.json"]) == 2
+    assert _one_error_line(capsys).endswith("two datasets named: builtin and --dataset mine.json; give one")

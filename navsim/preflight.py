@@ -72,12 +72,14 @@ def check_navigator(navigator: str, variants: tuple[str, ...]) -> None:
     checked without loading them) and compressed variants have a model to compress."""
     from navsim.variants import is_dense, model_of
     from vla_bridge import make_navigator
-    from vla_bridge.specs import reference_checkpoint
+    from vla_bridge.specs import hf_checkpoint, reference_checkpoint
 
     kind, _, arg = navigator.strip().partition(":")
     if kind == "reference" and not arg:
         reference_checkpoint()
-    elif not (kind == "hf" and arg and Path(arg).expanduser().is_dir()):
+    elif kind == "hf":
+        hf_checkpoint(navigator)
+    else:
         compressed = [v for v in variants if not is_dense(v)]
         built = make_navigator(navigator)
         try:

@@ -148,10 +148,14 @@ def _entry_point_factory(spec: str, name: str) -> Callable:
         ) from None
 
 
+def _plugin_factory(spec: str, kind: str, target: str) -> Callable:
+    return _py_factory(spec, target) if kind == "py" else _entry_point_factory(spec, target)
+
+
 def _plugin(spec: str, kind: str, arg: str, options: dict) -> Navigator:
     """A plugin navigator: its factory, called with the spec's options and the caller's, type-checked."""
     target, _, query = arg.partition("?")
-    factory = _py_factory(spec, target) if kind == "py" else _entry_point_factory(spec, target)
+    factory = _plugin_factory(spec, kind, target)
     navigator = _build(spec, "this plugin", factory, **{**plugin_options(spec, query), **options})
     if not isinstance(navigator, Navigator):
         raise NavigatorSpecError(
@@ -246,7 +250,7 @@ def preferred_frame_size_px(spec: str) -> int | None:
     if kind in PLUGIN_KINDS and arg:
         target = arg.partition("?")[0]
         try:
-            factory = _py_factory(spec, target) if kind == "py" else _entry_point_factory(spec, target)
+            factory = _plugin_factory(spec, kind, target)
         except NavigatorSpecError:
             return None
         size = getattr(factory, PREFERRED_SIZE_ATTR, None)

@@ -16,7 +16,7 @@ from scenes.errors import InputError
 from vla_bridge.compress import SpecError, parse_variant
 from vla_bridge.errors import NavigatorSpecError
 from vla_bridge.remote.validate import path_text_problem
-from vla_bridge.specs import PLUGIN_KINDS, hf_checkpoint
+from vla_bridge.specs import PLUGIN_KINDS
 
 MAX_EPISODE_IDS = 10_000
 SPLITS = ("train", "val_seen", "val_unseen")
@@ -74,10 +74,7 @@ def _check_navigator(spec: str, variants: list[str], config: ServiceConfig) -> N
         # the path the navigator will load: `~` expanded, as make_navigator expands it
         if not arg or inside(str(Path(arg).expanduser()), config.model_roots) is None:
             raise SpecRejected("navigator", f"{spec!r}: hf: checkpoints must lie inside the model roots")
-        try:
-            hf_checkpoint(spec)
-        except NavigatorSpecError as exc:
-            raise SpecRejected("navigator", str(exc)) from exc
+        _check_builds(spec, variants)
     elif kind not in config.navigators:
         raise SpecRejected(
             "navigator", f"{spec!r}: allowed navigators are {', '.join(config.navigators)}, hf:PATH, URLs"
@@ -88,7 +85,8 @@ def _check_navigator(spec: str, variants: list[str], config: ServiceConfig) -> N
 
 def _check_builds(spec: str, variants: list[str]) -> None:
     """The run's own navigator check (navsim.preflight): the allowed kinds need no file or network, so
-    they are built at submission, and a bad argument or a variant with no model to compress is refused."""
+    they are built at submission (an hf: checkpoint only looked at), and a bad argument or a variant with
+    no model to compress is refused."""
     from navsim.preflight import check_navigator
 
     try:

@@ -151,10 +151,12 @@ def test_the_server_exits_when_its_runner_is_killed(tmp_path):
 
 
 def test_a_server_that_cannot_build_its_navigator_fails_the_run_naming_its_log(tmp_path):
-    empty = tmp_path / "not_a_checkpoint"
-    empty.mkdir()
-    with pytest.raises(RuntimeError, match=r"(?s)variant 'dense' exited.*dense\.log.*no config\.json"):
-        run_eval(_spec(tmp_path / "run", navigator=f"hf:{empty}", navigator_server="cpu"))
+    broken = tmp_path / "not_a_checkpoint"  # passes the start check (a folder with a config.json) only
+    broken.mkdir()
+    (broken / "config.json").write_text("{}")
+    fails = r"(?s)variant 'dense' exited.*dense\.log.*Unrecognized processing class"
+    with pytest.raises(RuntimeError, match=fails):
+        run_eval(_spec(tmp_path / "run", navigator=f"hf:{broken}", navigator_server="cpu"))
 
 
 @pytest.mark.parametrize(

@@ -99,7 +99,11 @@ def _serve(config: ServerConfig) -> None:
     try:
         if navigator.needs_privileged:
             raise ValueError(f"navigator {config.navigator!r} needs privileged state: it cannot be served")
-        limits = ServerLimits(max_batch=config.max_batch)
+        # max_batch is the run's worker count: a connection each, however many workers a run has
+        limits = ServerLimits(
+            max_batch=config.max_batch,
+            max_connections=max(ServerLimits.max_connections, config.max_batch),
+        )
         with BackgroundHTTPServer(navigator, limits=limits) as server:
             print(json.dumps({"port": server.port}), flush=True)
             sys.stdin.read()  # returns when the runner closes the pipe or dies

@@ -599,6 +599,22 @@ def test_tcp_connections_over_the_cap_are_closed_on_arrival_and_the_server_then_
         assert client.act(Observation(frames(1), "stop", 0.0)).kind is ActionKind.STOP
 
 
+def test_http_requests_over_the_connection_cap_get_503_and_the_server_then_answers():
+    limits = ServerLimits(max_connections=2)
+    with BackgroundHTTPServer(EchoNavigator(), limits=limits) as server:
+        stalled = socket.create_connection((HOST, server.port), timeout=5)
+        with httpx.Client() as client:  # the cap's second connection is served
+            assert client.post(f"{server.url}/act", json=good_body()).json()["kind"] == "stop"
+        more = socket.create_connection((HOST, server.port), timeout=5)
+        time.sleep(0.1)  # the server has taken both idle connections
+        with httpx.Client() as client:
+            assert client.post(f"{server.url}/act", json=good_body()).status_code == 503
+        stalled.close()
+        more.close()
+        time.sleep(0.1)
+        assert httpx.post(f"{server.url}/act", json=good_body()).json()["kind"] == "stop"
+
+
 @pytest.mark.parametrize("protocol", ["http", "navila-tcp"])
 def test_serve_puts_a_spec_behind_either_protocol(protocol):
     port = free_port()

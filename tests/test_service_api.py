@@ -382,6 +382,23 @@ def test_a_job_refused_at_its_start_fails_in_one_line_and_its_report_says_so(ser
         assert report.status_code == 409 and f"run {run_id} failed: " in report.json()["detail"], report.text
 
 
+def test_requests_over_the_connection_cap_get_503_and_the_service_then_answers(tmp_path):
+    import socket
+    import time
+
+    svc = Service(tmp_path / "runs", "--max-connections", "1").start()
+    try:
+        with socket.create_connection(("127.0.0.1", svc.port)):
+            time.sleep(0.1)  # the service has taken the idle connection
+            with svc.client() as c:
+                assert c.get("/health").status_code == 503
+        time.sleep(0.1)
+        with svc.client() as c:
+            assert c.get("/health").status_code == 200
+    finally:
+        svc.stop()
+
+
 def test_stopping_the_service_prints_no_warning_and_no_traceback(tmp_path):
     log = tmp_path / "service.log"
     svc = Service(tmp_path / "runs", "--max-jobs", "0", log=log).start()

@@ -329,4 +329,10 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
 def serve(config: ServiceConfig) -> None:
     import uvicorn
 
-    uvicorn.run(create_app(config), host=config.host, port=config.port, log_level="info")
+    uvicorn.run(
+        create_app(config),
+        host=config.host,
+        port=config.port,
+        log_level="info",
+        limit_concurrency=config.max_connections + 1,  # uvicorn counts the arriving connection too
+    )

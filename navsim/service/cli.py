@@ -19,6 +19,7 @@ def _serve(args) -> int:
         token=args.token,
         max_running_jobs=args.max_jobs,
         max_workers_per_job=args.max_workers,
+        max_connections=args.max_connections,
         navigators=tuple(args.navigators.split(",")),
         model_roots=tuple(args.model_root),
         dataset_roots=tuple(args.dataset_root),
@@ -37,6 +38,12 @@ def add_serve_parser(sub: argparse._SubParsersAction) -> None:
     sv.add_argument("--token", default=None, help="bearer token (or NAVSIM_SERVICE_TOKEN)")
     sv.add_argument("--max-jobs", type=at_least(0), default=1, help="jobs running at once; the others queue")
     sv.add_argument("--max-workers", type=at_least(1), default=2, help="worker processes a job may ask for")
+    sv.add_argument(
+        "--max-connections",
+        type=at_least(1),
+        default=ServiceConfig.max_connections,
+        help="connections open at once; further ones get 503",
+    )
     sv.add_argument(
         "--navigators",
         type=navigator_kinds,

@@ -25,6 +25,8 @@ class ServiceConfig:
     port: int = DEFAULT_PORT
     token: str | None = None
     max_body_bytes: int = 64 * 1024
+    #: connections open at once; requests on further ones are answered 503
+    max_connections: int = 64
     max_running_jobs: int = 1  # 0: accept and queue runs but start none (draining, maintenance)
     max_workers_per_job: int = 2
     navigators: tuple[str, ...] = SAFE_NAVIGATORS
@@ -52,8 +54,10 @@ class ServiceConfig:
                 f"binding to {self.host} (beyond loopback) needs a token: pass --token or set "
                 "NAVSIM_SERVICE_TOKEN"
             )
-        if self.max_running_jobs < 0 or self.max_workers_per_job < 1:
-            raise ValueError("max_running_jobs must be >= 0 (0 queues without starting) and workers >= 1")
+        if self.max_running_jobs < 0 or self.max_workers_per_job < 1 or self.max_connections < 1:
+            raise ValueError(
+                "max_running_jobs must be >= 0 (0 queues without starting), workers and connections >= 1"
+            )
 
 
 def inside(path: str, roots: tuple[Path, ...]) -> Path | None:

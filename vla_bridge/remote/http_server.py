@@ -54,7 +54,8 @@ class ServerLimits:
     #: requests arriving within this window of the first are answered in one act_batch
     batch_window_s: float = 0.005
     max_batch: int = 8
-    #: NaVILA TCP connections open at once (a thread each, ~1 MB); further ones are closed on arrival
+    #: connections open at once: NaVILA TCP closes further ones on arrival (a thread each, ~1 MB), HTTP
+    #: answers their requests 503
     max_connections: int = 64
 
 
@@ -252,7 +253,18 @@ def run_http_server(
 ) -> None:
     """Serve until interrupted."""
     check_binding(host, token)
-    uvicorn.run(build_app(navigator, token, limits), host=host, port=port, log_level="warning")
+    uvicorn.Server(_uvicorn_config(navigator, host, port, token, limits)).run()
+
+
+def _uvicorn_config(navigator, host, port, token, limits) -> uvicorn.Config:
+    limits = limits or ServerLimits()
+    return uvicorn.Config(
+        build_app(navigator, token, limits),
+        host=host,
+        port=port,
+        log_level="warning",
+        limit_concurrency=limits.max_connections + 1,  # uvicorn counts the arriving connection too
+    )
 
 
 class BackgroundHTTPServer:
@@ -268,10 +280,7 @@ class BackgroundHTTPServer:
         start_timeout_s: float = 10.0,
     ):
         check_binding(host, token)
-        config = uvicorn.Config(
-            build_app(navigator, token, limits), host=host, port=port, log_level="warning"
-        )
-        self._server = uvicorn.Server(config)
+        self._server = uvicorn.Server(_uvicorn_config(navigator, host, port, token, limits))
         self._thread = threading.Thread(target=self._server.run, name="http-navigator", daemon=True)
         self._thread.start()
         deadline = time.monotonic() + start_timeout_s

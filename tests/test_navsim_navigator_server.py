@@ -194,7 +194,8 @@ def test_eval_and_study_take_the_option(monkeypatch):
 
 def test_ctrl_c_stops_the_run_and_its_server(tmp_path):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "navsim", "eval", "--navigator", "forward", "--episodes", "6",
+    # forward's episodes end at their first collision, 6 in about 4 s: 40 cannot finish before the Ctrl-C
+    cmd = [sys.executable, "-m", "navsim", "eval", "--navigator", "forward", "--episodes", "40",
            "--workers", "2", "--max-steps", "400", "--rerun", "off", "--navigator-server", "auto",
            "--out", str(out)]  # fmt: skip
     env = {**os.environ, "PYTHONPATH": str(REPO)}

@@ -32,9 +32,10 @@ REPO = Path(__file__).resolve().parents[1]
 
 def _ray(*args: str, env: dict) -> None:
     ray = str(Path(sys.executable).with_name("ray"))
-    subprocess.run(
-        [ray, *args], check=True, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, timeout=180
+    done = subprocess.run(
+        [ray, *args], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, timeout=180
     )
+    assert done.returncode == 0, f"ray {' '.join(args)} exited with {done.returncode}:\n{done.stderr[-3000:]}"
 
 
 def _wait_for_nodes(count: int, address: str, env: dict, timeout_s: float = 90.0) -> None:

@@ -7,6 +7,7 @@ all of it; CI runs it once (.ci/run)."""
 
 import os
 import shutil
+import signal
 import tempfile
 from collections.abc import Callable, Sequence
 
@@ -30,6 +31,11 @@ if not torch.cuda.is_available():
     import vla_bridge.compress.kernels  # noqa: E402, F401
 
 configure_gl()
+
+# A shell starts background jobs with SIGINT ignored, and the commands the tests start would inherit that:
+# the tests that send Ctrl-C to them need it to work however pytest itself was started.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 # pytest-xdist's workers share the cores: each gets its share of PyTorch's threads, not all of them.
 _WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))

@@ -81,7 +81,7 @@ def test_web_view_serves_the_viewer_and_the_recordings_on_loopback_until_ctrl_c(
         listening = subprocess.run(["ss", "-ltnH"], capture_output=True, text=True).stdout
         assert f"0.0.0.0:{port}" not in listening and f"127.0.0.1:{port}" in listening
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=60)  # a hang guard: rerun's child gets 10 s to stop on a busy box
+        out, err = proc.communicate(timeout=15)
     finally:
         proc.kill()
         proc.wait()

@@ -329,10 +329,12 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
 def serve(config: ServiceConfig) -> None:
     import uvicorn
 
+    from vla_bridge.remote.http_server import uvicorn_concurrency
+
     uvicorn.run(
         create_app(config),
         host=config.host,
         port=config.port,
         log_level="info",
-        limit_concurrency=config.max_connections + 1,  # uvicorn counts the arriving connection too
+        limit_concurrency=uvicorn_concurrency(config.max_connections),
     )

@@ -256,14 +256,21 @@ def run_http_server(
     uvicorn.Server(_uvicorn_config(navigator, host, port, token, limits)).run()
 
 
-def _uvicorn_config(navigator, host, port, token, limits) -> uvicorn.Config:
+def uvicorn_concurrency(max_connections: int) -> int:
+    """uvicorn's `limit_concurrency` that lets `max_connections` be open: it counts the arriving one too."""
+    return max_connections + 1
+
+
+def _uvicorn_config(
+    navigator: Navigator, host: str, port: int, token: str | None, limits: ServerLimits | None
+) -> uvicorn.Config:
     limits = limits or ServerLimits()
     return uvicorn.Config(
         build_app(navigator, token, limits),
         host=host,
         port=port,
         log_level="warning",
-        limit_concurrency=limits.max_connections + 1,  # uvicorn counts the arriving connection too
+        limit_concurrency=uvicorn_concurrency(limits.max_connections),
     )
 
 

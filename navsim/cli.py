@@ -13,6 +13,7 @@ from pathlib import Path
 from navsim import viewer
 from navsim.argtypes import check_port_free, port
 from navsim.episode import LoopConfig
+from navsim.navigator_server import NavigatorServerError
 from navsim.rerun_mode import MODES, RerunMode
 from navsim.runner import AUTO_FRAME_SIZE, EvalSpec, eval_spec
 from navsim.sources import BUILTIN, DatasetSpec
@@ -641,8 +642,9 @@ def _log_as_navsim() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Run a command. Input the user can fix (InputError) and the system's refusals (OSError: a missing
-    file, a taken port) are one `navsim: error:` line and exit status 2; other errors are bugs and keep
-    their traceback. --debug (or NAVSIM_DEBUG=1) shows every traceback."""
+    file, a taken port) are one `navsim: error:` line and exit status 2; a navigator server that failed is
+    its log's tail and exit status 1; other errors are bugs and keep their traceback. --debug (or
+    NAVSIM_DEBUG=1) shows every traceback."""
     args = build_parser().parse_args(argv)
     debug = args.debug or os.environ.get(DEBUG_ENV, "") not in ("", "0")
     _log_as_navsim()
@@ -650,16 +652,21 @@ def main(argv: list[str] | None = None) -> int:
         if hasattr(args, "rerun"):
             args.rerun = _rerun_mode(args.rerun)
         return args.func(args)
-    except (InputError, OSError) as exc:
+    except (InputError, OSError, NavigatorServerError) as exc:
         if debug:
             raise
         print(f"navsim: error: {error_message(exc)}", file=sys.stderr)
-        return 2
+        return error_status(exc)
 
 
-def error_message(exc: InputError | OSError) -> str:
+def error_message(exc: InputError | OSError | NavigatorServerError) -> str:
     """A user's error as its one line says it: with the command line's option names."""
     return exc.cli_message() if isinstance(exc, InputError) else str(exc)
+
+
+def error_status(exc: InputError | OSError | NavigatorServerError) -> int:
+    """2 for what the user can fix; 1 for a run a navigator server ended (its log's tail says why)."""
+    return 1 if isinstance(exc, NavigatorServerError) else 2
 
 
 if __name__ == "__main__":

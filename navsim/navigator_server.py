@@ -37,6 +37,12 @@ _STOP_GRACE_S = 10.0
 _LOG_TAIL_CHARS = 2000
 
 
+class NavigatorServerError(RuntimeError):
+    """A variant's server ended before serving (the model did not load or build, the GPU ran out of memory):
+    the message names its log and ends with its tail, which says why; the command prints it without our
+    traceback."""
+
+
 @dataclass(frozen=True)
 class ServerConfig:
     """What one variant's navigator process needs; JSON on its command line."""
@@ -133,7 +139,7 @@ class NavigatorServer:
         try:
             line = self._process.stdout.readline()  # EOF if it fails while building
             if not line:
-                raise RuntimeError(
+                raise NavigatorServerError(
                     f"navigator server for variant {self.config.variant!r} exited with code "
                     f"{self._process.wait()} before serving; {self.log_path} ends:\n{self._log_tail()}"
                 )

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from navsim.sources import BUILTIN, DatasetSpec, load_episodes, load_scene
 from scenes.episode import Episode
-from scenes.errors import InputError
+from scenes.errors import Fix, InputError
 
 log = logging.getLogger(__name__)
 
@@ -23,8 +23,22 @@ def check_start(spec) -> list[Episode]:
     episodes = chosen_episodes(spec.dataset, spec.episodes, spec.episode_ids)
     check_scenes(spec.dataset, episodes)
     check_navigator(spec.navigator, spec.variants)
+    check_server_device(spec.navigator_server)
     check_writable(Path(spec.out))
     return episodes
+
+
+def check_server_device(mode: str) -> None:
+    """A navigator server on CUDA where PyTorch sees no GPU: refused here, not as the server's traceback."""
+    if mode != "cuda":
+        return
+    import torch
+
+    if not torch.cuda.is_available():
+        raise InputError(
+            "a navigator server on CUDA was asked for, but PyTorch sees no CUDA device here",
+            Fix("navigator_server", ("auto", "cpu")),
+        )
 
 
 def chosen_episodes(dataset: DatasetSpec, first_n: int | None, ids: tuple[str, ...]) -> list[Episode]:

@@ -1,19 +1,28 @@
-"""The benchmarks' command lines refuse a user's mistake in one line (exit status 2) before measuring."""
+"""The benchmarks' command lines refuse a user's mistake in one line (exit status 2) before measuring, and
+print a failed navigator server without a traceback (exit status 1)."""
 
 import pytest
 
 from bench.entry import description, run
+from navsim.navigator_server import NavigatorServerError
 from scenes.errors import InputError
 
 
-def test_run_prints_a_user_error_as_one_line_and_exits_2(capsys):
+@pytest.mark.parametrize(
+    ("error", "status"),
+    [
+        (InputError("--thing: bad"), 2),
+        (NavigatorServerError("navigator server for variant 'dense' exited; its log ends: --thing: bad"), 1),
+    ],
+)
+def test_run_prints_a_user_error_or_a_failed_server_without_a_traceback(error, status, capsys):
     def main():
-        raise InputError("--thing: bad")
+        raise error
 
     with pytest.raises(SystemExit) as exit_:
         run(main, "bench.x")
-    assert exit_.value.code == 2
-    assert capsys.readouterr().err == "bench.x: error: --thing: bad\n"
+    assert exit_.value.code == status
+    assert capsys.readouterr().err == f"bench.x: error: {error}\n"
 
 
 def test_run_exits_with_mains_status():

@@ -5,6 +5,7 @@ import json
 import socket
 
 import pytest
+import torch
 
 from navsim.cli import main
 from tests.ports import LOOPBACK_HOST
@@ -212,3 +213,13 @@ def test_serve_refuses_an_unknown_navigator_kind(capsys):
 def test_scenes_info_refuses_two_datasets(capsys):
     assert main(["scenes", "info", "builtin", "--dataset", "mine.json"]) == 2
     assert _one_error_line(capsys).endswith("two datasets named: builtin and --dataset mine.json; give one")
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="a machine without CUDA")
+@pytest.mark.parametrize("command", [["eval", "--navigator", "reference"], ["study"]])
+def test_a_navigator_server_on_cuda_without_a_gpu_is_refused_before_running(command, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main([*command, "--navigator-server", "cuda", "--episodes", "1", "--out", str(out)]) == 2
+    line = _one_error_line(capsys)
+    assert "no CUDA device" in line and line.endswith("pass --navigator-server auto or cpu")
+    assert not out.exists()

@@ -16,7 +16,7 @@ import torch
 
 import navsim  # noqa: F401  (headless GL before mujoco loads)
 from navsim import navigator_server as served
-from navsim.cli import build_parser
+from navsim.cli import build_parser, main
 from navsim.episode import LoopConfig
 from navsim.metrics import TIMING_METRICS
 from navsim.results import EPISODES_FILE, read_episodes
@@ -150,13 +150,27 @@ def test_the_server_exits_when_its_runner_is_killed(tmp_path):
         runner.kill()
 
 
+def _not_a_checkpoint(folder: Path) -> Path:
+    """Passes the start check (a folder with a config.json) and fails in the server."""
+    folder.mkdir()
+    (folder / "config.json").write_text("{}")
+    return folder
+
+
 def test_a_server_that_cannot_build_its_navigator_fails_the_run_naming_its_log(tmp_path):
-    broken = tmp_path / "not_a_checkpoint"  # passes the start check (a folder with a config.json) only
-    broken.mkdir()
-    (broken / "config.json").write_text("{}")
+    broken = _not_a_checkpoint(tmp_path / "not_a_checkpoint")
     fails = r"(?s)variant 'dense' exited.*dense\.log.*Unrecognized processing class"
-    with pytest.raises(RuntimeError, match=fails):
+    with pytest.raises(served.NavigatorServerError, match=fails):
         run_eval(_spec(tmp_path / "run", navigator=f"hf:{broken}", navigator_server="cpu"))
+
+
+def test_the_command_prints_a_failed_server_as_its_log_tail_without_its_own_traceback(tmp_path, capsys):
+    broken = _not_a_checkpoint(tmp_path / "not_a_checkpoint")
+    args = ["eval", "--navigator", f"hf:{broken}", "--navigator-server", "cpu", "--episodes", "1"]
+    assert main([*args, "--rerun", "off", "--out", str(tmp_path / "run")]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("navsim: error: navigator server for variant 'dense' exited"), err
+    assert "Unrecognized processing class" in err and "navsim/runner.py" not in err
 
 
 @pytest.mark.parametrize(

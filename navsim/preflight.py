@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import logging
 import os
+import socket
 from pathlib import Path
 
 from navsim.sources import BUILTIN, DatasetSpec, load_episodes, load_scene
@@ -16,6 +17,8 @@ log = logging.getLogger(__name__)
 
 #: rejected records listed by name before a run starts (the rest are counted)
 LISTED_REJECTIONS = 5
+#: how long a Ray cluster's head may take to accept a connection before the run is refused
+RAY_CONNECT_TIMEOUT_S = 5.0
 
 
 def check_start(spec) -> list[Episode]:
@@ -24,8 +27,25 @@ def check_start(spec) -> list[Episode]:
     check_scenes(spec.dataset, episodes)
     check_navigator(spec.navigator, spec.variants)
     check_server_device(spec.navigator_server)
+    check_ray_address(spec.ray_address)
     check_writable(Path(spec.out))
     return episodes
+
+
+def check_ray_address(address: str | None) -> None:
+    """A cluster address nothing answers at: refused in seconds, not after Ray's minutes of retries."""
+    if address is None:
+        return
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not port.isdigit():
+        return  # auto, local: Ray looks for the cluster itself
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=RAY_CONNECT_TIMEOUT_S).close()
+    except OSError as exc:
+        raise InputError(
+            f"no Ray cluster answers at {address} ({exc.strerror or exc}): is its head started "
+            "(ray start --head), and is this its address?"
+        ) from exc
 
 
 def check_server_device(mode: str) -> None:

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from navsim.cli import main
-from tests.ports import LOOPBACK_HOST
+from tests.ports import LOOPBACK_HOST, free_port
 
 
 def _one_error_line(capsys) -> str:
@@ -222,4 +222,12 @@ def test_a_navigator_server_on_cuda_without_a_gpu_is_refused_before_running(comm
     assert main([*command, "--navigator-server", "cuda", "--episodes", "1", "--out", str(out)]) == 2
     line = _one_error_line(capsys)
     assert "no CUDA device" in line and line.endswith("pass --navigator-server auto or cpu")
+    assert not out.exists()
+
+
+def test_a_ray_address_nothing_answers_at_is_refused_before_running(tmp_path, capsys):
+    out, address = tmp_path / "run", f"127.0.0.1:{free_port()}"
+    args = ["eval", "--navigator", "oracle", "--backend", "ray", "--address", address, "--out", str(out)]
+    assert main(args) == 2
+    assert f"no Ray cluster answers at {address}" in _one_error_line(capsys)
     assert not out.exists()

@@ -1,6 +1,7 @@
 """What a run checks before it creates or touches its folder: the dataset loads and has episodes to run,
-every scene they need resolves and reads, the navigator spec and the variants parse, the output folder can
-be written. A refused start leaves nothing behind, so the corrected command into the same folder runs."""
+every scene they need resolves and reads, the navigator spec and the variants parse, a navigator server's
+device exists, a Ray cluster's address answers, the output folder can be written. A refused start leaves
+nothing behind, so the corrected command into the same folder runs."""
 
 from __future__ import annotations
 

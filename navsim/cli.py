@@ -8,6 +8,8 @@ import logging
 import math
 import os
 import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from navsim import viewer
@@ -46,22 +48,25 @@ def _rerun_mode(values: list[str]) -> str:
     return text
 
 
-def _progress_printer():
+@contextmanager
+def _progress_bar() -> Iterator[Callable]:
     """A bar whose clock starts with the run, not at its first episode (else its first rate is absurd);
-    it shows itself only once an episode has finished, so a run refused at its start prints none."""
+    it shows itself only once an episode has finished, so a run refused at its start prints none. It is
+    closed however the run ends, so what is printed next (a Ctrl-C's line) starts on a line of its own."""
     from tqdm import tqdm
 
     bar = tqdm(unit="ep", dynamic_ncols=True, delay=1e-3)  # any delay > 0 hides it until its first update
 
     def update(p) -> None:
         bar.total = p.total
-        bar.update(1)
         sr = "–" if math.isnan(p.success_rate) else f"{100 * p.success_rate:.0f}%"
-        bar.set_postfix_str(f"SR {sr}, last {p.key} {p.status}")
-        if p.done == p.total:
-            bar.close()
+        bar.set_postfix_str(f"SR {sr}, last {p.key} {p.status}", refresh=False)
+        bar.update(1)  # draws (at most every 0.1 s), and marks the bar as shown for its closing line
 
-    return update
+    try:
+        yield update
+    finally:
+        bar.close()
 
 
 def _frame_size_arg(text: str) -> int | str:
@@ -99,7 +104,8 @@ def _eval(args) -> int:
         navigator_server=args.navigator_server,
         retry_errors=args.retry_errors,
     )
-    summary = run_eval(spec, progress=_progress_printer())
+    with _progress_bar() as progress:
+        summary = run_eval(spec, progress=progress)
     files = write_report([args.out])
     for variant, m in summary.variants.items():
         print(
@@ -377,7 +383,8 @@ def _main_job(args) -> int:
             f"== {spec.navigator} {', '.join(spec.variants)}: {args.episodes} episodes of val_unseen"
             f" -> {spec.out}"
         )
-        run_eval(spec, progress=_progress_printer())
+        with _progress_bar() as progress:
+            run_eval(spec, progress=progress)
     files = write_report([spec.out for spec in specs], out)
     print(files.markdown.read_text())
     print(
@@ -643,8 +650,8 @@ def _log_as_navsim() -> None:
 def main(argv: list[str] | None = None) -> int:
     """Run a command. Input the user can fix (InputError) and the system's refusals (OSError: a missing
     file, a taken port) are one `navsim: error:` line and exit status 2; a navigator server that failed is
-    its log's tail and exit status 1; other errors are bugs and keep their traceback. --debug (or
-    NAVSIM_DEBUG=1) shows every traceback."""
+    its log's tail and exit status 1; Ctrl-C is one line and 130; other errors are bugs and keep their
+    traceback. --debug (or NAVSIM_DEBUG=1) shows every traceback."""
     args = build_parser().parse_args(argv)
     debug = args.debug or os.environ.get(DEBUG_ENV, "") not in ("", "0")
     _log_as_navsim()
@@ -657,6 +664,14 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"navsim: error: {error_message(exc)}", file=sys.stderr)
         return error_status(exc)
+    except KeyboardInterrupt:  # the run's servers and workers are stopped on the way out
+        if debug:
+            raise
+        resumes = (
+            "; the same command resumes the run from its recorded episodes" if hasattr(args, "out") else ""
+        )
+        print(f"navsim: interrupted{resumes}", file=sys.stderr)
+        return viewer.INTERRUPTED_STATUS
 
 
 def error_message(exc: InputError | OSError | NavigatorServerError) -> str:

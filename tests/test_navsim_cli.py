@@ -1,7 +1,6 @@
 """The `navsim` command end to end, in process: eval -> report -> recordings; scenes view; bad input."""
 
 import csv
-import gc
 import json
 import re
 import time
@@ -9,7 +8,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from navsim.cli import _progress_printer, build_parser, main
+from navsim.cli import _progress_bar, build_parser, main
 from navsim.report import REPORT_CSV, REPORT_MD
 from navsim.results import EPISODES_FILE, RECORDINGS_DIR, SUMMARY_FILE, read_episodes
 
@@ -63,10 +62,10 @@ def _progress(done, total):
 
 
 def test_the_progress_rate_counts_from_the_start_of_the_run_not_its_first_episode(capsys):
-    update = _progress_printer()
-    time.sleep(0.3)  # workers starting: the first episode ends at least 0.3 s after the run began
-    update(_progress(1, 2))
-    update(_progress(2, 2))
+    with _progress_bar() as update:
+        time.sleep(0.3)  # workers starting: the first episode ends at least 0.3 s after the run began
+        update(_progress(1, 2))
+        update(_progress(2, 2))
     err = capsys.readouterr().err
     assert "2/2" in err
     rates = [float(r) for r in re.findall(r"([0-9.]+)ep/s", err)]  # tqdm writes "s/ep" below 1 ep/s
@@ -75,10 +74,17 @@ def test_the_progress_rate_counts_from_the_start_of_the_run_not_its_first_episod
 
 
 def test_a_run_that_finishes_no_episode_prints_no_bar(capsys):
-    update = _progress_printer()
-    del update
-    gc.collect()
+    with _progress_bar():
+        pass
     assert capsys.readouterr().err == ""
+
+
+def test_an_interrupted_run_closes_its_bar_before_the_next_line(capsys):
+    with pytest.raises(KeyboardInterrupt), _progress_bar() as update:
+        time.sleep(0.15)  # an episode's time: the bar draws at most every 0.1 s
+        update(_progress(1, 4))
+        raise KeyboardInterrupt
+    assert capsys.readouterr().err.endswith("\n")
 
 
 def test_eval_into_a_folder_another_process_writes_is_a_user_error_naming_its_pid(tmp_path, capsys):

@@ -223,11 +223,14 @@ def test_ctrl_c_stops_the_run_and_its_server(tmp_path):
         assert _servers_mentioning(str(tmp_path)), "the run started its navigator server"
         time.sleep(1.0)
         os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C sends: the whole foreground group
-        proc.wait(timeout=60)
+        _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode != 0
+    assert proc.returncode == 130
+    last = err.decode().rstrip().splitlines()[-1]
+    assert last == "navsim: interrupted; the same command resumes the run from its recorded episodes"
+    assert b"Traceback" not in err
     deadline = time.monotonic() + 15
     while _servers_mentioning(str(tmp_path)) and time.monotonic() < deadline:
         time.sleep(0.1)

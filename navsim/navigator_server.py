@@ -15,7 +15,6 @@ from __future__ import annotations
 import contextlib
 import itertools
 import json
-import signal
 import subprocess
 import sys
 from collections.abc import Callable, Iterator, Sequence
@@ -135,6 +134,7 @@ class NavigatorServer:
                 stdout=subprocess.PIPE,
                 stderr=log,
                 text=True,
+                start_new_session=True,  # Ctrl-C reaches the runner, which stops this process
             )
         try:
             line = self._process.stdout.readline()  # EOF if it fails while building
@@ -162,21 +162,30 @@ class NavigatorServer:
         return httpx.get(f"{self.url}/health", timeout=5.0).json()
 
     def stop(self) -> None:
-        """Close its stdin (it exits on its own), then terminate, then kill: no process is left."""
+        """Close its stdin (a serving process exits on its own), then terminate, then kill: no process is
+        left, also when a second Ctrl-C cuts the wait short. One still building reads no stdin, so it is
+        terminated at once."""
         process = self._process
         if process is None or process.poll() is not None:
             return
         with contextlib.suppress(OSError):
             process.stdin.close()
-        for finish in (lambda: None, process.terminate, process.kill):
-            finish()
-            try:
-                process.wait(timeout=_STOP_GRACE_S)
-                break
-            except subprocess.TimeoutExpired:
-                continue
-        with contextlib.suppress(OSError):
-            process.stdout.close()
+        steps = (process.terminate, process.kill)
+        try:
+            for finish in steps if self.url is None else (lambda: None, *steps):
+                finish()
+                try:
+                    process.wait(timeout=_STOP_GRACE_S)
+                    break
+                except subprocess.TimeoutExpired:
+                    continue
+        except BaseException:
+            process.kill()
+            process.wait()
+            raise
+        finally:
+            with contextlib.suppress(OSError):
+                process.stdout.close()
 
     def _log_tail(self) -> str:
         try:
@@ -216,7 +225,6 @@ def run_with_servers(
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the runner, which stops this process
     from locomotion.gl import configure_gl
 
     configure_gl()  # before mujoco loads: calibration renders views

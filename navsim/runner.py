@@ -15,6 +15,7 @@ import itertools
 import multiprocessing
 import os
 import random
+import signal
 import sys
 import threading
 import time
@@ -22,7 +23,7 @@ import traceback
 import zlib
 from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import closing
+from contextlib import closing, contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -401,13 +402,32 @@ def _run_local(tasks: list[EpisodeTask], workers: int, should_stop) -> Iterator[
         yield from _run_pool(list(group), workers, should_stop)
 
 
+@contextmanager
+def _ctrl_c_held():
+    """Ctrl-C held back while worker processes are started (they inherit the held signal): one that
+    reaches a worker while its interpreter starts up makes it print a fatal error. The worker takes it in
+    `_worker_started`, this process when the block ends."""
+    held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, held)
+
+
+def _worker_started() -> None:
+    try:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    except KeyboardInterrupt:  # a Ctrl-C came while it started: the run is stopping, quietly
+        os._exit(1)
+
+
 def _run_pool(tasks: list[EpisodeTask], workers: int, should_stop) -> Iterator[dict]:
     """Once every record is in, the pool is shut down without waiting for its processes to exit (a
     spawned worker's interpreter takes a few tenths of a second to finalise): the run goes on to its
     summary meanwhile. Closed early (an error, a stop), it waits for the episodes in flight."""
     context = multiprocessing.get_context("spawn")
     pending = iter(tasks)
-    pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=context)
+    pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_worker_started)
     in_flight: set[cf.Future] = set()
     try:
 
@@ -416,7 +436,8 @@ def _run_pool(tasks: list[EpisodeTask], workers: int, should_stop) -> Iterator[d
                 task = next(pending, None)
                 if task is None:
                     return
-                in_flight.add(pool.submit(evaluate_task, task))
+                with _ctrl_c_held():  # a submit may start a worker
+                    in_flight.add(pool.submit(evaluate_task, task))
 
         fill()
         while in_flight:

@@ -206,6 +206,28 @@ def test_eval_and_study_take_the_option(monkeypatch):
     assert seen[0][seen[0].index("--navigator-server") + 1] == "cuda"
 
 
+def test_ctrl_c_twice_while_a_server_builds_its_variant_leaves_no_server(tmp_path):
+    cmd = [sys.executable, "-m", "navsim", "eval", "--navigator", "reference", "--variants", "wanda-2:4",
+           "--episodes", "2", "--rerun", "off", "--navigator-server", "cpu",
+           "--out", str(tmp_path / "run")]  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = subprocess.Popen(cmd, start_new_session=True, env=env, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        while not _servers_mentioning(str(tmp_path)) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert _servers_mentioning(str(tmp_path)), "the run started its navigator server"
+        for _ in range(2):  # the second comes while the first is stopping the server
+            time.sleep(0.5)
+            os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130 and b"Traceback" not in err, err.decode()[-2000:]
+    assert _servers_mentioning(str(tmp_path)) == []
+
+
 def test_ctrl_c_stops_the_run_and_its_server(tmp_path):
     out = tmp_path / "run"
     # forward's episodes end at their first collision, 6 in about 4 s: 40 cannot finish before the Ctrl-C

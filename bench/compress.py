@@ -340,6 +340,8 @@ def priming_extras(shape: StackShape, dense: nn.ModuleList, exact_layer0: Compre
 
 
 SPARSE_VARIANTS = ("2:4", "2:4+glue", "2:4+glue-int8")
+#: the 2:4 kernel forms `--kernels` may name: cuSPARSELt's and ours (Triton)
+KERNEL_FORMS = ("cusparselt", "triton")
 
 
 def kernel_ratios(timings: dict[str, Timing], total: Callable[[Timing], int], kernel: str) -> dict:
@@ -363,7 +365,7 @@ def run(
     quick: bool,
     json_path: str | None = None,
     alg_search: bool = False,
-    kernel_forms: tuple[str, ...] = ("cusparselt", "triton"),
+    kernel_forms: tuple[str, ...] = KERNEL_FORMS,
 ) -> dict:
     """Every variant in every kernel form the device has: on CUDA cuSPARSELt's and ours (Triton), the
     headline ratios from the faster at decode; elsewhere the masked dense weight."""
@@ -379,11 +381,7 @@ def run(
             tune_sparse_kernels(variants[name])
     kernels = kernel_table(shape, device, alg_search, triton) if kernel else []
     stack = Stack(shape, dtype, device)
-    forms = [
-        f
-        for f in ("cusparselt", "triton")
-        if f in kernel_forms and {"cusparselt": kernel, "triton": triton}[f]
-    ]
+    forms = [f for f in KERNEL_FORMS if f in kernel_forms and {"cusparselt": kernel, "triton": triton}[f]]
     forms = forms or ["masked"]
     timings: dict[str, Timing] = {}
     started = time.perf_counter()
@@ -456,6 +454,18 @@ def _write(path: str | None, result: dict) -> None:
             json.dump(result, handle, indent=2)
 
 
+def _kernel_forms(text: str) -> tuple[str, ...]:
+    """`--kernels`: a typo would quietly time the masked fallback instead of the form asked for."""
+    forms = tuple(text.split(","))
+    unknown = [f for f in forms if f not in KERNEL_FORMS]
+    if unknown:
+        raise argparse.ArgumentTypeError(
+            f"unknown kernel form(s) {', '.join(map(repr, unknown))}; expected a comma-separated list of "
+            + ", ".join(KERNEL_FORMS)
+        )
+    return forms
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=description(__doc__))
     parser.add_argument(
@@ -470,14 +480,14 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument(
         "--kernels",
-        default="cusparselt,triton",
+        type=_kernel_forms,
+        default=",".join(KERNEL_FORMS),
         help="2:4 kernel forms to time the variants in (CUDA); cuSPARSELt's takes about 6 minutes there",
     )
     args = parser.parse_args(argv)
     if args.device == "cuda" and not torch.cuda.is_available():
         raise InputError("--device cuda: torch sees no CUDA device on this machine; use --device cpu")
-    forms = tuple(args.kernels.split(","))
-    result = run(torch.device(args.device), args.quick, args.json, args.alg_search, forms)
+    result = run(torch.device(args.device), args.quick, args.json, args.alg_search, args.kernels)
     for form, ratios in result["by_kernel"].items():
         print(f"{form}: " + ", ".join(f"{k} {v:.3f}" for k, v in ratios.items()))
     print(f"headline kernel (faster decode): {result['kernel']}")

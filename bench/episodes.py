@@ -29,8 +29,9 @@ configure_gl()  # an entry point: the OpenGL backend, before mujoco is imported
 
 from bench.entry import description  # noqa: E402
 from navsim.argtypes import at_least  # noqa: E402
+from navsim.cli import add_rerun_option, checked_spec, rerun_mode  # noqa: E402
 from navsim.results import EPISODES_FILE, STATUS_OK, read_episodes  # noqa: E402
-from navsim.runner import EvalSpec, run_eval  # noqa: E402
+from navsim.runner import run_eval  # noqa: E402
 
 PARTS = ("physics_s", "controller_s", "render_s", "navigator_s", "recording_s")
 BAR_EPISODES_PER_HOUR = 600
@@ -73,24 +74,37 @@ def breakdown(records: list[dict], *, wall_s: float, workers: int, episodes: int
     return {**figures, "overhead_s": wall_s * workers / episodes - loop_and_recording_s}
 
 
+def _frame_sizes(text: str) -> tuple[int, ...]:
+    """`--frame-sizes`: comma-separated pixels, checked when parsed, not after the run they follow."""
+    return tuple(at_least(1)(size) for size in text.split(",") if size)
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=description(__doc__))
     parser.add_argument("--quick", action="store_true", help="6 episodes instead of 20")
     parser.add_argument("--episodes", type=at_least(1), default=None, help="default 20 (--quick: 6)")
     parser.add_argument("--workers", type=at_least(1), default=2)
     parser.add_argument("--navigator", default="oracle")
-    parser.add_argument("--rerun", default="save")
-    parser.add_argument("--frame-sizes", default="128,384,512", help="frame sizes (px) to time rendering at")
+    add_rerun_option(parser)
+    parser.add_argument(
+        "--frame-sizes",
+        type=_frame_sizes,
+        default="128,384,512",
+        help="frame sizes (px) to time rendering at",
+    )
     args = parser.parse_args(argv)
+    args.rerun = rerun_mode(args.rerun)
     n = args.episodes or (6 if args.quick else 20)
     with tempfile.TemporaryDirectory(prefix="bench_episodes_") as out:
-        spec = EvalSpec(navigator=args.navigator, episodes=n, workers=args.workers, rerun=args.rerun, out=out)
+        spec = checked_spec(
+            navigator=args.navigator, episodes=n, workers=args.workers, rerun=args.rerun, out=out
+        )
         t0 = time.perf_counter()
         summary = run_eval(spec)
         wall_s = time.perf_counter() - t0
         records = read_episodes(Path(out) / EPISODES_FILE).records
     # after the run: importing torch (the run does) once a GL context exists crashes the process
-    render_ms = {int(size): render_ms_per_frame(int(size)) for size in args.frame_sizes.split(",") if size}
+    render_ms = {size: render_ms_per_frame(size) for size in args.frame_sizes}
     parts = breakdown(records, wall_s=wall_s, workers=args.workers, episodes=n)
     figures = {
         "episodes": n,

@@ -14,6 +14,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
+from navsim.argtypes import at_least
 from vla_bridge.llava_builder import (
     ModelSize,
     action_sentences,
@@ -103,12 +104,12 @@ def shipped(queries: int) -> list[dict]:
     return [_row("shipped", model, time_queries(model, processor, size.image_size_px, queries, None), size)]
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--sweep", action="store_true", help="time candidate sizes with random weights")
-    parser.add_argument("--queries", type=int, default=30)
-    parser.add_argument("--threads", type=int, default=2, help="torch threads (this CPU has 2 cores)")
-    args = parser.parse_args()
+    parser.add_argument("--queries", type=at_least(1), default=30)
+    parser.add_argument("--threads", type=at_least(1), default=2, help="torch threads (this CPU has 2 cores)")
+    args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     rows = sweep(args.queries) if args.sweep else shipped(args.queries)
     print(json.dumps({"bench": "reference", "threads": args.threads, "queries": args.queries, "rows": rows}))

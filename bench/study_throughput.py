@@ -9,12 +9,15 @@ whole run as a user starts it (worker start-up, each server's start and variant 
 `full_study_s` scales it to the full study (11 variants x 200 episodes) when fewer were run. The GPU's
 utilisation and memory are sampled through NVML while the run lasts (absent without a GPU). The per-part
 breakdown is the mean over episodes of the time each part took inside its worker. The last line is JSON.
+`--out` keeps the run folder; one that holds a run already is refused (it would resume, not be timed). The
+temporary default is removed after the run, but kept when a navigator server failed: its log is in there.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import tempfile
 import threading
 import time
@@ -31,8 +34,10 @@ from bench.entry import description  # noqa: E402
 from bench.episodes import PARTS, breakdown  # noqa: E402
 from navsim import study  # noqa: E402
 from navsim.argtypes import at_least  # noqa: E402
-from navsim.results import EPISODES_FILE, read_episodes  # noqa: E402
-from navsim.runner import eval_spec, run_eval  # noqa: E402
+from navsim.cli import add_rerun_option, checked_spec, rerun_mode  # noqa: E402
+from navsim.navigator_server import SERVER_MODES, NavigatorServerError  # noqa: E402
+from navsim.results import EPISODES_FILE, RUN_FILE, read_episodes  # noqa: E402
+from navsim.runner import run_eval  # noqa: E402
 
 FULL_STUDY_EPISODES = len(study.STUDY_VARIANTS) * 200
 TARGET_FULL_STUDY_S = 15 * 60
@@ -119,6 +124,32 @@ def _variants(text: str) -> tuple[str, ...]:
     return tuple(v.strip() for v in text.split(",") if v.strip())
 
 
+def _fresh_out(text: str) -> str:
+    """`--out`: a benchmark times a fresh run, and a folder holding one would resume (and skip) it all."""
+    if (Path(text) / RUN_FILE).exists():
+        raise argparse.ArgumentTypeError(f"{text} holds a run already ({RUN_FILE}); give a new folder")
+    return text
+
+
+@contextmanager
+def _run_folder(out: str | None):
+    """`--out`, else a temporary folder removed after the run; kept when a navigator server failed, as its
+    error names the server's log in there."""
+    if out is not None:
+        yield out
+        return
+    tmp = tempfile.mkdtemp(prefix="bench_study_")
+    server_failed = False
+    try:
+        yield tmp
+    except NavigatorServerError:
+        server_failed = True
+        raise
+    finally:
+        if not server_failed:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=description(__doc__))
     parser.add_argument(
@@ -126,20 +157,23 @@ def main(argv: list[str] | None = None) -> dict:
     )
     parser.add_argument("--workers", type=at_least(1), default=15)
     parser.add_argument("--variants", default="all", help="all | short | a comma-separated list")
-    parser.add_argument("--navigator-server", default="auto", help="off | auto | cpu | cuda")
-    parser.add_argument("--rerun", default="save")
-    parser.add_argument("--out", default=None, help="keep the run folder here (default: a temporary one)")
+    parser.add_argument("--navigator-server", choices=SERVER_MODES, default="auto")
+    add_rerun_option(parser)
+    parser.add_argument(
+        "--out", type=_fresh_out, default=None, help="keep the run folder here (default: a temporary one)"
+    )
     args = parser.parse_args(argv)
+    args.rerun = rerun_mode(args.rerun)
     variants = _variants(args.variants)
-    with tempfile.TemporaryDirectory(prefix="bench_study_") as tmp:
-        spec = eval_spec(
+    with _run_folder(args.out) as out:
+        spec = checked_spec(
             navigator=study.NAVIGATOR,
             variants=variants,
             episodes=args.episodes,
             workers=args.workers,
             rerun=args.rerun,
             navigator_server=args.navigator_server,
-            out=args.out or tmp,
+            out=out,
         )
         with GpuSampler() as gpu, variant_clock(variants) as (progress, spans):
             t0 = time.perf_counter()

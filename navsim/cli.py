@@ -32,7 +32,8 @@ WORKERS_HELP = "episodes run at once, one process each"
 RERUN_HELP = f"where recordings go: {'|'.join(MODES)} (connect takes a viewer's URL)"
 
 
-def _rerun_mode(values: list[str]) -> str:
+def rerun_mode(values: list[str]) -> str:
+    """`--rerun`'s words (add_rerun_option) as the mode's text; a bad mode is the user's InputError."""
     text = " ".join(values)
     try:
         mode = RerunMode.parse(text)  # validated here so a typo fails before any episode runs
@@ -77,7 +78,7 @@ def _eval(args) -> int:
     from navsim.report import write_report
     from navsim.runner import run_eval
 
-    spec = _checked_spec(
+    spec = checked_spec(
         navigator=args.navigator,
         variants=args.variants,
         dataset=args.dataset,
@@ -117,7 +118,7 @@ def _eval(args) -> int:
     return 0
 
 
-def _checked_spec(**options) -> EvalSpec:
+def checked_spec(**options) -> EvalSpec:
     """`eval_spec` for a command: the options' own checks (workers, variants, ...) are the user's to fix."""
     try:
         return eval_spec(**options)
@@ -356,7 +357,7 @@ def _main_job(args) -> int:
 
     out = Path(args.out)
     specs = [  # all three checked before the first runs
-        _checked_spec(
+        checked_spec(
             navigator=navigator,
             variants=variants,
             split="val_unseen",
@@ -416,6 +417,11 @@ def _study(args) -> int:
     if args.retry_errors:
         argv.append("--retry-errors")
     return main(argv)
+
+
+def add_rerun_option(parser: argparse.ArgumentParser) -> None:
+    """`--rerun MODE [URL]`, its words turned into the mode's text by rerun_mode after parsing."""
+    parser.add_argument("--rerun", nargs="+", default=["save"], metavar="MODE", help=RERUN_HELP)
 
 
 def _add_data_options(p: argparse.ArgumentParser) -> None:
@@ -490,13 +496,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="processes on this machine, or a Ray cluster",
     )
     ev.add_argument("--address", default=None, help="Ray cluster address (with --backend ray)")
-    ev.add_argument(
-        "--rerun",
-        nargs="+",
-        default=["save"],
-        metavar="MODE",
-        help=RERUN_HELP,
-    )
+    add_rerun_option(ev)
     ev.add_argument(
         "--seed", type=int, default=0, help="base of every episode's seed (with its variant and id)"
     )
@@ -574,7 +574,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--episodes", type=int, default=None, help="default: all (short: 20)")
     st.add_argument("--split", default="val_unseen", help=SPLIT_HELP)
     st.add_argument("--workers", type=int, default=2, help=WORKERS_HELP)
-    st.add_argument("--rerun", nargs="+", default=["save"], metavar="MODE", help=RERUN_HELP)
+    add_rerun_option(st)
     st.add_argument("--out", default="runs/study", help="run folder (resumed if it holds the same run)")
     _add_navigator_server(st)
     _add_retry_errors(st)
@@ -586,7 +586,7 @@ def build_parser() -> argparse.ArgumentParser:
     mj.add_argument("--episodes", type=int, default=MAIN_EPISODES, help="the first N episodes of val_unseen")
     mj.add_argument("--workers", type=int, default=2, help=WORKERS_HELP)
     mj.add_argument("--max-steps", type=int, default=LoopConfig().max_steps, help="control steps per episode")
-    mj.add_argument("--rerun", nargs="+", default=["save"], metavar="MODE", help=RERUN_HELP)
+    add_rerun_option(mj)
     mj.add_argument("--out", default=MAIN_OUT, help="folder of the three runs and their report")
     mj.set_defaults(func=_main_job)
     _add_debug(parser)
@@ -650,7 +650,7 @@ def main(argv: list[str] | None = None) -> int:
     _log_as_navsim()
     try:
         if hasattr(args, "rerun"):
-            args.rerun = _rerun_mode(args.rerun)
+            args.rerun = rerun_mode(args.rerun)
         return args.func(args)
     except (InputError, OSError, NavigatorServerError) as exc:
         if debug:

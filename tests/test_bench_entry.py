@@ -89,3 +89,71 @@ def test_a_bad_variant_or_navigator_is_an_input_error_before_any_episode(module,
 
     with pytest.raises(InputError, match=says):
         importlib.import_module(module).main(argv)
+
+
+RUN_ARGS = ["--episodes", "1", "--workers", "1"]
+
+
+@pytest.mark.parametrize(
+    ("module", "argv", "says"),
+    [
+        ("bench.study_throughput", [*RUN_ARGS, "--navigator-server", "gpu"], "invalid choice: 'gpu'"),
+        ("bench.episodes", [*RUN_ARGS, "--frame-sizes", "128,abc"], "expected an integer, got 'abc'"),
+        ("bench.reference", ["--threads", "0"], "expected an integer >= 1, got 0"),
+        ("bench.compress", ["--device", "cpu", "--kernels", "cusparse"], "unknown kernel form(s) 'cusparse'"),
+    ],
+)
+def test_bad_option_values_are_refused_by_argparse(module, argv, says, capsys):
+    import importlib
+
+    with pytest.raises(SystemExit) as exit_:
+        importlib.import_module(module).main(argv)
+    assert exit_.value.code == 2
+    assert says in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("module", "argv", "says"),
+    [
+        ("bench.study_throughput", ["--variants", "dense", "--rerun", "bogus"], "--rerun must be one of"),
+        ("bench.episodes", ["--rerun", "bogus"], "--rerun must be one of"),
+        ("bench.study_throughput", ["--variants", ","], "at least one variant"),
+    ],
+)
+def test_a_bad_rerun_mode_or_no_variant_is_an_input_error(module, argv, says):
+    import importlib
+
+    with pytest.raises(InputError, match=says):
+        importlib.import_module(module).main([*RUN_ARGS, *argv])
+
+
+def test_study_throughput_refuses_an_out_that_holds_a_run(tmp_path, capsys):
+    from bench import study_throughput
+    from navsim.results import RUN_FILE
+
+    (tmp_path / RUN_FILE).write_text("{}")
+    with pytest.raises(SystemExit) as exit_:
+        study_throughput.main([*RUN_ARGS, "--variants", "dense", "--out", str(tmp_path)])
+    assert exit_.value.code == 2
+    assert "holds a run already" in capsys.readouterr().err
+
+
+def test_a_failed_servers_log_outlives_the_temporary_run_folder(monkeypatch):
+    import shutil
+    from pathlib import Path
+
+    from bench import study_throughput
+
+    logs = []
+
+    def failing_run(spec, progress):
+        logs.append(Path(spec.out) / "dense.log")
+        logs[0].write_text("why it failed")
+        raise NavigatorServerError(f"navigator server exited; {logs[0]} ends:\nwhy it failed")
+
+    monkeypatch.setattr(study_throughput, "run_eval", failing_run)
+    argv = [*RUN_ARGS, "--variants", "dense", "--navigator-server", "cpu", "--rerun", "off"]
+    with pytest.raises(NavigatorServerError):
+        study_throughput.main(argv)
+    assert logs[0].read_text() == "why it failed"
+    shutil.rmtree(logs[0].parent)

@@ -34,12 +34,20 @@ def check_start(spec) -> list[Episode]:
 
 
 def check_ray_address(address: str | None) -> None:
-    """A cluster address nothing answers at: refused in seconds, not after Ray's minutes of retries."""
-    if address is None:
+    """HOST:PORT of a cluster's head (or auto: Ray looks for one on this machine), answering: refused in
+    seconds, not as Ray's traceback or after its minutes of retries."""
+    if address is None or address == "auto":
         return
-    host, sep, port = address.removeprefix("ray://").rpartition(":")
-    if not sep or not port.isdigit():
-        return  # auto, local: Ray looks for the cluster itself
+    if address.startswith("ray://"):
+        raise InputError(
+            f"Ray address {address!r}: Ray Client (ray://) is not supported; give the head's HOST:PORT "
+            "(its GCS port, 6379 unless ray start --head was given --port) from a machine that reaches it"
+        )
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        raise InputError(
+            f"Ray address {address!r}: expected HOST:PORT of the cluster's head (e.g. 10.0.0.5:6379) or auto"
+        )
     try:
         socket.create_connection((host.strip("[]"), int(port)), timeout=RAY_CONNECT_TIMEOUT_S).close()
     except OSError as exc:

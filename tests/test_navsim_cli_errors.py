@@ -225,9 +225,18 @@ def test_a_navigator_server_on_cuda_without_a_gpu_is_refused_before_running(comm
     assert not out.exists()
 
 
-def test_a_ray_address_nothing_answers_at_is_refused_before_running(tmp_path, capsys):
-    out, address = tmp_path / "run", f"127.0.0.1:{free_port()}"
+@pytest.mark.parametrize(
+    ("address", "says"),
+    [
+        (f"127.0.0.1:{free_port()}", "no Ray cluster answers at 127.0.0.1:"),
+        ("bogus", "expected HOST:PORT"),
+        ("127.0.0.1", "expected HOST:PORT"),
+        ("ray://127.0.0.1:10001", "Ray Client (ray://) is not supported"),
+    ],
+)
+def test_a_ray_address_that_cannot_work_is_refused_before_running(address, says, tmp_path, capsys):
+    out = tmp_path / "run"
     args = ["eval", "--navigator", "oracle", "--backend", "ray", "--address", address, "--out", str(out)]
     assert main(args) == 2
-    assert f"no Ray cluster answers at {address}" in _one_error_line(capsys)
+    assert says in _one_error_line(capsys)
     assert not out.exists()

@@ -8,6 +8,7 @@ episode, so a killed batch resumes where it stopped. Workers write their own rer
 from __future__ import annotations
 
 import concurrent.futures as cf
+import ctypes
 import gc
 import importlib
 import importlib.util
@@ -54,6 +55,7 @@ from scenes.episode import Episode
 BACKENDS = ("local", "ray")
 #: BLAS/OpenMP thread pools of a worker: one each, the workers are the parallelism
 _SINGLE_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+_PR_SET_PDEATHSIG = 1  # prctl(2): the signal a process gets when its parent ends
 #: the traceback kept with an error record: its last lines, enough to find the failing call
 _TRACEBACK_LINES = 12
 
@@ -414,7 +416,13 @@ def _ctrl_c_held():
         signal.pthread_sigmask(signal.SIG_SETMASK, held)
 
 
-def _worker_started() -> None:
+def _worker_started(runner_pid: int) -> None:
+    """A worker ends with its runner, also one killed outright (SIGKILL, the OOM killer): an idle worker
+    would otherwise wait for tasks for ever, holding its model (Linux; elsewhere it is left to the user)."""
+    if sys.platform == "linux":
+        ctypes.CDLL(None).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+        if os.getppid() != runner_pid:  # the runner died before the call
+            os._exit(1)
     try:
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     except KeyboardInterrupt:  # a Ctrl-C came while it started: the run is stopping, quietly
@@ -427,7 +435,9 @@ def _run_pool(tasks: list[EpisodeTask], workers: int, should_stop) -> Iterator[d
     summary meanwhile. Closed early (an error, a stop), it waits for the episodes in flight."""
     context = multiprocessing.get_context("spawn")
     pending = iter(tasks)
-    pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_worker_started)
+    pool = cf.ProcessPoolExecutor(
+        max_workers=workers, mp_context=context, initializer=_worker_started, initargs=(os.getpid(),)
+    )
     in_flight: set[cf.Future] = set()
     try:
 

@@ -195,3 +195,45 @@ def test_asking_for_more_episodes_than_the_split_has_says_so(caplog):
     available = len(load_episodes(dataset))
     assert len(chosen_episodes(dataset, available + 1, ())) == available
     assert f"has {available} loadable episodes: running all, not {available + 1}" in caplog.text
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return "State:\tZ" not in Path(f"/proc/{pid}/status").read_text()  # a zombie has ended
+    except OSError:
+        return False
+
+
+def _workers_of(pid: int) -> list[int]:
+    """Live spawned worker processes whose parent is `pid`."""
+    found = []
+    for proc in Path("/proc").iterdir():
+        try:
+            cmdline = (proc / "cmdline").read_bytes()
+            status = (proc / "status").read_text()
+        except OSError:
+            continue
+        if b"spawn_main" in cmdline and f"\nPPid:\t{pid}\n" in status and _alive(int(proc.name)):
+            found.append(int(proc.name))
+    return found
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="the parent-death signal is Linux's")
+def test_workers_end_with_a_runner_killed_outright(tmp_path):
+    cmd = [sys.executable, "-m", "navsim", "eval", "--navigator", "forward", "--episodes", "40", "--workers",
+           "2", "--max-steps", "400", "--rerun", "off", "--out", str(tmp_path / "run")]  # fmt: skip
+    runner = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while len(_workers_of(runner.pid)) < 2 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        workers = _workers_of(runner.pid)
+        assert len(workers) == 2, "the run started its workers"
+        runner.kill()  # SIGKILL: no cleanup code runs in the runner
+        runner.wait()
+        deadline = time.monotonic() + 30
+        while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not [w for w in workers if _alive(w)], "workers outlived their runner"
+    finally:
+        runner.kill()

@@ -10,6 +10,7 @@ import os
 import socket
 from pathlib import Path
 
+from navsim.navigator_server import OFF
 from navsim.sources import BUILTIN, DatasetSpec, load_episodes, load_scene
 from scenes.episode import Episode
 from scenes.errors import Fix, InputError
@@ -26,7 +27,7 @@ def check_start(spec) -> list[Episode]:
     """Every check of a run's start (an `EvalSpec`); the episodes it will run. Raises InputError."""
     episodes = chosen_episodes(spec.dataset, spec.episodes, spec.episode_ids)
     check_scenes(spec.dataset, episodes)
-    check_navigator(spec.navigator, spec.variants)
+    check_navigator(spec.navigator, spec.variants, served=spec.navigator_server != OFF)
     check_server_device(spec.navigator_server)
     check_ray_address(spec.ray_address)
     check_writable(Path(spec.out))
@@ -110,9 +111,10 @@ def check_scenes(dataset: DatasetSpec, episodes: list[Episode]) -> None:
             raise InputError(f"scene {scene_id!r} of episode {episode_id}: {exc.message}", exc.fix) from exc
 
 
-def check_navigator(navigator: str, variants: tuple[str, ...]) -> None:
+def check_navigator(navigator: str, variants: tuple[str, ...], *, served: bool = False) -> None:
     """The navigator spec parses (navigators are built and closed, the reference and hf: models are
-    checked without loading them) and compressed variants have a model to compress."""
+    checked without loading them), compressed variants have a model to compress, and a navigator to be
+    served (one navigator server per variant) needs no privileged state."""
     from navsim.variants import is_dense, model_of
     from vla_bridge import make_navigator
     from vla_bridge.specs import hf_checkpoint, reference_checkpoint
@@ -126,12 +128,18 @@ def check_navigator(navigator: str, variants: tuple[str, ...]) -> None:
         compressed = [v for v in variants if not is_dense(v)]
         built = make_navigator(navigator)
         try:
+            privileged = built.needs_privileged
             if compressed:
                 model_of(built, navigator)
         except ValueError as exc:
             raise InputError(f"variant {compressed[0]!r}: {exc}") from exc
         finally:
             built.close()
+        if served and privileged:
+            raise InputError(
+                f"navigator {navigator!r} reads the simulator's privileged state, so it cannot be served",
+                Fix("navigator_server", (OFF,)),
+            )
 
 
 def check_writable(out: Path) -> None:

@@ -240,3 +240,12 @@ def test_a_ray_address_that_cannot_work_is_refused_before_running(address, says,
     assert main(args) == 2
     assert says in _one_error_line(capsys)
     assert not out.exists()
+
+
+def test_a_served_navigator_that_reads_privileged_state_is_refused_before_running(tmp_path, capsys):
+    out = tmp_path / "run"
+    navigator = "py:vla_bridge.oracle:OracleNavigator"  # the oracle, by a name the spec check cannot know
+    assert main(["eval", "--navigator", navigator, "--navigator-server", "cpu", "--out", str(out)]) == 2
+    line = _one_error_line(capsys)
+    assert "privileged state" in line and line.endswith("pass --navigator-server off")
+    assert not out.exists()

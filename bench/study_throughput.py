@@ -104,7 +104,7 @@ def variant_clock(variants: tuple[str, ...]):
     def callback(p) -> None:
         variant = max((v for v in variants if p.key.startswith(f"{v}/")), key=len)
         if variant not in ends:
-            print(f"{p.elapsed_s:7.1f} s  {p.done - 1}/{p.total} done; {variant} begins", flush=True)
+            print(f"{p.elapsed_s:7.1f} s  {p.done}/{p.total} done: {variant}'s first episode", flush=True)
         ends[variant] = p.elapsed_s
 
     spans: dict[str, float] = {}

@@ -36,6 +36,8 @@ REQUEST_TIMEOUT_S = 30.0
 #: at most this much of a requested name is echoed in a 404
 MAX_NAME_SHOWN = 200
 _CHUNK_BYTES = 1 << 20
+#: signals that end `serve` as Ctrl-C does (Windows has no SIGHUP)
+ENDING_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name))
 
 
 @dataclass(frozen=True)
@@ -173,7 +175,7 @@ def start_viewer_assets(first_url: str, log: Path) -> tuple[subprocess.Popen, st
     only the viewer: no gRPC server starts, and the recordings come from our server."""
     port = _free_loopback_port()
     cmd = [rerun_binary(), "--serve-web", "--bind", LOOPBACK_HOST, "--web-viewer-port", str(port), first_url]
-    proc = start(cmd, log)
+    proc = start(cmd, log, ends_with_parent=True)
     try:
         wait_until_listening(proc, port, log, "rerun's web viewer")
     except BaseException:
@@ -191,26 +193,28 @@ def _announce(text: str) -> None:
 
 
 def serve(recordings: Recordings, server: ThreadingHTTPServer, *, announce=_announce) -> None:
-    """Serve until Ctrl-C (or SIGTERM) on a server from `bind`, which the caller binds before any slow work
-    so that a taken port fails at once."""
+    """Serve until Ctrl-C, SIGTERM or SIGHUP (the terminal closed, an SSH session dropped) on a server from
+    `bind`, which the caller binds before any slow work so that a taken port fails at once."""
     host, port = server.server_address[:2]
     base = public_base(host, port)
     names = sorted(recordings.by_name)
     with tempfile.TemporaryDirectory(prefix="navsim-view-") as tmp:
-        proc, previous = None, signal.getsignal(signal.SIGTERM)
+        proc, previous = None, {s: signal.getsignal(s) for s in ENDING_SIGNALS}
         in_main = threading.current_thread() is threading.main_thread()
         try:
+            if in_main:  # these end it as Ctrl-C does, so the rerun child and the temporary folder go too
+                for s in ENDING_SIGNALS:
+                    signal.signal(s, _interrupt)
             proc, upstream = start_viewer_assets(recording_url(base, names[0]), Path(tmp) / "rerun.log")
             server.RequestHandlerClass = _handler(recordings, base, upstream)
-            if in_main:  # SIGTERM ends it as Ctrl-C does, so the rerun child is stopped too
-                signal.signal(signal.SIGTERM, _interrupt)
             announce(_instructions(base, names, port))
             server.serve_forever()
         except KeyboardInterrupt:
             pass
         finally:
             if in_main:
-                signal.signal(signal.SIGTERM, previous)
+                for s, handler in previous.items():
+                    signal.signal(s, handler)
             server.server_close()
             if proc is not None:
                 stop(proc)

@@ -56,12 +56,40 @@ def _get(url: str, method: str = "GET") -> tuple[int, bytes]:
             time.sleep(0.2)
 
 
+def _web_view(run: Path, port: int, tmp: Path) -> subprocess.Popen:
+    """`navsim view RUN --web` as a user starts it, in a child process, its temporary folders in `tmp`."""
+    pythonpath = os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
+    env = {**os.environ, "PYTHONPATH": pythonpath, "TMPDIR": str(tmp)}
+    cmd = [sys.executable, "-m", "navsim", "view", str(run), "--web", "--port", str(port)]
+    return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _rerun_pids(port: int) -> list[int]:
+    """rerun's web-viewer processes (the wrapper and its binary) serving the recordings of this port."""
+    lines = subprocess.run(["ps", "-ewwo", "pid=,args="], capture_output=True, text=True).stdout.splitlines()
+    return [int(line.split()[0]) for line in lines if f"127.0.0.1:{port}/recordings" in line]
+
+
+def _without_rerun(port: int, timeout_s: float = 10) -> bool:
+    """Whether they are gone within the timeout (the binary may end a moment after the wrapper)."""
+    deadline = time.monotonic() + timeout_s
+    while _rerun_pids(port) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return not _rerun_pids(port)
+
+
+def _stop(proc: subprocess.Popen, port: int) -> None:
+    """End the command and whatever rerun process a failed test left."""
+    proc.kill()
+    proc.wait()
+    for pid in _rerun_pids(port):
+        os.kill(pid, signal.SIGKILL)
+
+
 def test_web_view_serves_the_viewer_and_the_recordings_on_loopback_until_ctrl_c(tmp_path):
     run = _run_folder(tmp_path)
     port = free_port()
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
-    cmd = [sys.executable, "-m", "navsim", "view", str(run), "--web", "--port", str(port)]
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = _web_view(run, port, tmp_path)
     try:
         base = f"http://127.0.0.1:{port}"
         status, page = _get(base + "/")
@@ -91,8 +119,38 @@ def test_web_view_serves_the_viewer_and_the_recordings_on_loopback_until_ctrl_c(
     assert f"ssh -L {port}:127.0.0.1:{port}" in out
     with pytest.raises(ConnectionRefusedError):  # nothing listens any more, rerun's viewer server neither
         socket.create_connection(("127.0.0.1", port), timeout=5)
-    processes = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
-    assert f"127.0.0.1:{port}/recordings" not in processes
+    assert _without_rerun(port)
+
+
+def test_a_closed_terminal_stops_the_web_view_its_rerun_child_and_temporary_folder(tmp_path):
+    """SIGHUP, what an SSH disconnect sends, ends it as Ctrl-C does."""
+    run, port, tmp = _run_folder(tmp_path), free_port(), tmp_path / "tmp"
+    tmp.mkdir()
+    proc = _web_view(run, port, tmp)
+    try:
+        assert _get(f"http://127.0.0.1:{port}/")[0] == 200 and _rerun_pids(port)
+        proc.send_signal(signal.SIGHUP)
+        _, err = proc.communicate(timeout=15)
+        assert proc.returncode == 0, err
+        assert _without_rerun(port) and list(tmp.iterdir()) == []
+    finally:
+        _stop(proc, port)
+    with pytest.raises(ConnectionRefusedError):
+        socket.create_connection(("127.0.0.1", port), timeout=5)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the parent-death signal is Linux's")
+def test_a_killed_web_view_takes_its_rerun_child_with_it(tmp_path):
+    """SIGKILL runs no cleanup: the kernel ends the child (the `rerun` wrapper, which ends its binary)."""
+    run, port = _run_folder(tmp_path), free_port()
+    proc = _web_view(run, port, tmp_path)
+    try:
+        assert _get(f"http://127.0.0.1:{port}/")[0] == 200 and len(_rerun_pids(port)) == 2
+        proc.kill()
+        proc.wait()
+        assert _without_rerun(port)
+    finally:
+        _stop(proc, port)
 
 
 @pytest.fixture

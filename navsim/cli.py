@@ -180,63 +180,90 @@ def _view(args) -> int:
 
 def _view_files(args, loaded: tuple[dict, list[dict]]) -> list[Path]:
     """The recordings `navsim view` opens: the run's, one episode's, or that episode's comparison."""
-    from navsim.recorder import record_comparison
     from navsim.results import RECORDINGS_DIR
-    from navsim.runner import recording_path, results_of
-    from navsim.sources import load_episodes, load_scene
+    from navsim.runner import recording_path
 
     run = Path(args.run)
     body, records = loaded
-    config = body["config"]
+    variants = body["config"]["variants"]
     recordings = run / RECORDINGS_DIR
     if args.compare:
-        if not args.episode:
-            raise InputError("navsim view --compare needs --episode ID")
-        dataset = DatasetSpec(**config["dataset"])
-        episode = next((e for e in load_episodes(dataset) if e.episode_id == args.episode), None)
-        if episode is None:
-            raise InputError(f"{run}: no episode {args.episode} in {dataset}")
-        by_variant = {v: r[args.episode] for v, r in results_of(records).items() if args.episode in r}
-        scene = load_scene(dataset, episode.scene_id)
-        files = [
-            record_comparison(
-                recordings / f"compare__{args.episode}.rrd",
-                f"{run.name}:compare:{args.episode}",
-                episode,
-                by_variant,
-                scene.glb_path,
-            )
-        ]
+        files = [_comparison(args, loaded)]
     elif args.episode:
-        files = [f for v in config["variants"] if (f := recording_path(recordings, v, args.episode)).exists()]
+        files = [f for v in variants if (f := recording_path(recordings, v, args.episode)).exists()]
         if not files:
             raise InputError(
                 f"{run}: episode {args.episode} has no recordings{_recorded(records, recordings)}"
             )
     else:
-        files = sorted(recordings.glob("*.rrd"))
+        files = _episode_recordings(recordings, variants)
     files = [f for f in files if f.exists()]
     if not files:
         raise InputError(f"{run}: no recordings found (was the run made with --rerun off?)")
     return files
 
 
-def _recorded(records: list[dict], recordings: Path, shown: int = 5) -> str:
-    """The first few episode ids that have a recording, for the error about one that has none."""
+def _episode_recordings(recordings: Path, variants: list[str]) -> list[Path]:
+    """The run's episode recordings (`VARIANT__EPISODE.rrd`), not other files kept beside them."""
+    from navsim.results import file_stem
+
+    prefixes = tuple(file_stem(f"{v}__") for v in variants)
+    return sorted(f for f in recordings.glob("*.rrd") if f.name.startswith(prefixes))
+
+
+def _comparison(args, loaded: tuple[dict, list[dict]]) -> Path:
+    """One episode's finished variants overlaid in one recording, written to the run's comparisons folder
+    (where `navsim view` does not take it for an episode's recording, and it can be opened again)."""
+    from navsim.recorder import record_comparison
+    from navsim.results import COMPARISONS_DIR
+    from navsim.runner import results_of
+    from navsim.sources import load_episodes, load_scene
+
+    run = Path(args.run)
+    body, records = loaded
+    if not args.episode:
+        raise InputError("navsim view --compare needs --episode ID")
+    results = results_of(records)
+    by_variant = {v: r[args.episode] for v, r in results.items() if args.episode in r}
+    if not by_variant:  # checked before the dataset loads: an episode the run never ran is not compared
+        raise InputError(f"{run}: episode {args.episode} has no finished results{_finished(results)}")
+    dataset = DatasetSpec(**body["config"]["dataset"])
+    episode = next((e for e in load_episodes(dataset) if e.episode_id == args.episode), None)
+    if episode is None:
+        raise InputError(f"{run}: no episode {args.episode} in {dataset}")
+    return record_comparison(
+        run / COMPARISONS_DIR / f"compare__{args.episode}.rrd",
+        f"{run.name}:compare:{args.episode}",
+        episode,
+        by_variant,
+        load_scene(dataset, episode.scene_id).glb_path,
+    )
+
+
+def _recorded(records: list[dict], recordings: Path) -> str:
+    """The episode ids that have a recording, for the error about one that has none."""
     from navsim.runner import recording_path
 
-    ids = sorted(
-        {
-            str(r["episode_id"])
-            for r in records
-            if recording_path(recordings, r["variant"], r["episode_id"]).exists()
-        },
-        key=lambda e: (len(e), e),
-    )
+    ids = {
+        str(r["episode_id"])
+        for r in records
+        if recording_path(recordings, r["variant"], r["episode_id"]).exists()
+    }
     if not ids:
         return " (none of its episodes has: was the run made with --rerun off?)"
-    more = f", ... ({len(ids)} in all)" if len(ids) > shown else ""
-    return f"; episodes that have: {', '.join(ids[:shown])}{more}"
+    return f"; episodes that have: {_first_ids(ids)}"
+
+
+def _finished(results: dict[str, dict]) -> str:
+    """The episode ids that have a finished result, for the error about one that has none."""
+    ids = {e for by_episode in results.values() for e in by_episode}
+    return f"; episodes that have: {_first_ids(ids)}" if ids else " (none of its episodes has)"
+
+
+def _first_ids(ids: set[str], shown: int = 5) -> str:
+    ordered = sorted(ids, key=lambda e: (len(e), e))
+    more = f", ... ({len(ordered)} in all)" if len(ordered) > shown else ""
+    return ", ".join(ordered[:shown]) + more
 
 
 def _scenes(args) -> int:

@@ -29,6 +29,8 @@ RUN_FILE = "run.json"
 EPISODES_FILE = "episodes.jsonl"
 SUMMARY_FILE = "summary.json"
 RECORDINGS_DIR = "recordings"
+#: `navsim view --compare`'s recordings, apart from the episodes' so that they are not listed as one
+COMPARISONS_DIR = "comparisons"
 LOCK_FILE = ".lock"
 STATUS_OK = "ok"
 STATUS_ERROR = "error"

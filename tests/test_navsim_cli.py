@@ -9,9 +9,10 @@ from types import SimpleNamespace
 
 import pytest
 
+from navsim import viewer
 from navsim.cli import _progress_printer, build_parser, main
 from navsim.report import REPORT_CSV, REPORT_MD
-from navsim.results import EPISODES_FILE, RECORDINGS_DIR, SUMMARY_FILE, read_episodes
+from navsim.results import COMPARISONS_DIR, EPISODES_FILE, RECORDINGS_DIR, SUMMARY_FILE, read_episodes
 
 
 def test_eval_writes_records_summary_recordings_and_report(tmp_path, capsys):
@@ -31,6 +32,53 @@ def test_scene_view_saves_the_scene_and_its_grid(tmp_path):
     path = tmp_path / "scene.rrd"
     assert main(["scenes", "view", "apt_1000000", "--save", str(path)]) == 0
     assert path.stat().st_size > 0
+
+
+def _two_episode_run(tmp_path, rerun: str = "save"):
+    out = tmp_path / "run"
+    args = ["eval", "--navigator", "forward", "--episodes", "2", "--max-steps", "5", "--rerun", rerun]
+    assert main([*args, "--out", str(out)]) == 0
+    return out
+
+
+@pytest.fixture
+def opened(monkeypatch):
+    """The files `navsim view` hands to the native viewer (a display is pretended, no window opens)."""
+    monkeypatch.setenv("DISPLAY", ":0")
+    files = []
+
+    def call(argv):
+        files.append(argv[3:])  # after `rerun --bind HOST`
+        return 0
+
+    monkeypatch.setattr(viewer, "subprocess", SimpleNamespace(call=call))
+    return files
+
+
+def test_a_comparison_is_kept_apart_from_the_episode_recordings(tmp_path, opened):
+    run = _two_episode_run(tmp_path)
+    assert main(["view", str(run), "--compare", "--episode", "1"]) == 0
+    assert main(["view", str(run)]) == 0
+    comparison = run / COMPARISONS_DIR / "compare__1.rrd"
+    assert opened == [[str(comparison)], [str(run / RECORDINGS_DIR / f"dense__{e}.rrd") for e in (1, 2)]]
+    assert comparison.stat().st_size > 0
+
+
+def test_a_run_without_recordings_still_says_so_after_a_comparison(tmp_path, capsys, opened):
+    run = _two_episode_run(tmp_path, rerun="off")
+    assert main(["view", str(run), "--compare", "--episode", "2"]) == 0
+    capsys.readouterr()
+    assert main(["view", str(run)]) == 2
+    assert "no recordings found (was the run made with --rerun off?)" in capsys.readouterr().err
+
+
+def test_comparing_an_episode_the_run_never_ran_is_refused_naming_those_it_ran(tmp_path, capsys, opened):
+    run = _two_episode_run(tmp_path)
+    capsys.readouterr()
+    assert main(["view", str(run), "--compare", "--episode", "3"]) == 2  # in the dataset, not in the run
+    line = f"navsim: error: {run}: episode 3 has no finished results; episodes that have: 1, 2\n"
+    assert capsys.readouterr().err == line
+    assert opened == [] and not (run / COMPARISONS_DIR).exists()
 
 
 def test_bad_rerun_mode_and_backend_fail_before_running(tmp_path, capsys):

@@ -8,7 +8,6 @@ episode, so a killed batch resumes where it stopped. Workers write their own rer
 from __future__ import annotations
 
 import concurrent.futures as cf
-import ctypes
 import gc
 import importlib
 import importlib.util
@@ -32,7 +31,7 @@ import numpy as np
 
 from locomotion.config import HEAD_CAM_HFOV_DEG
 from locomotion.gl import gl_env
-from navsim import metrics
+from navsim import lifetime, metrics
 from navsim import navigator_server as served
 from navsim.episode import LoopConfig
 from navsim.preflight import check_start
@@ -55,7 +54,6 @@ from scenes.episode import Episode
 BACKENDS = ("local", "ray")
 #: BLAS/OpenMP thread pools of a worker: one each, the workers are the parallelism
 _SINGLE_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-_PR_SET_PDEATHSIG = 1  # prctl(2): the signal a process gets when its parent ends
 #: the traceback kept with an error record: its last lines, enough to find the failing call
 _TRACEBACK_LINES = 12
 
@@ -419,10 +417,8 @@ def _ctrl_c_held():
 def _worker_started(runner_pid: int) -> None:
     """A worker ends with its runner, also one killed outright (SIGKILL, the OOM killer): an idle worker
     would otherwise wait for tasks for ever, holding its model (Linux; elsewhere it is left to the user)."""
-    if sys.platform == "linux":
-        ctypes.CDLL(None).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
-        if os.getppid() != runner_pid:  # the runner died before the call
-            os._exit(1)
+    if lifetime.SUPPORTED:
+        lifetime.end_with_parent(runner_pid, signal.SIGTERM)
     try:
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     except KeyboardInterrupt:  # a Ctrl-C came while it started: the run is stopping, quietly

@@ -5,7 +5,6 @@ process handling that `navsim.webview`'s web-viewer server shares."""
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import os
 import shutil
 import signal
@@ -17,6 +16,7 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from navsim import lifetime
 from scenes.errors import InputError
 
 LOOPBACK_HOST = "127.0.0.1"
@@ -25,8 +25,6 @@ GRPC_PORT = 9876
 START_TIMEOUT_S = 30.0
 #: the exit status of a command stopped with Ctrl-C
 INTERRUPTED_STATUS = 130
-#: prctl's option that asks the kernel to signal a process when its parent dies (linux/prctl.h)
-PR_SET_PDEATHSIG = 1
 
 
 def has_display() -> bool:
@@ -87,7 +85,7 @@ def start(cmd: list[str], log: Path, *, ends_with_parent: bool = False) -> subpr
     """A rerun process in its own session (`rerun` is a Python wrapper around the real binary, so the whole
     group is stopped), its output in `log`; `ends_with_parent` ends it when this process dies, even by
     SIGKILL (Linux), where no `stop` runs."""
-    setup = _end_with_parent() if ends_with_parent and sys.platform.startswith("linux") else None
+    setup = _end_with_parent() if ends_with_parent and lifetime.SUPPORTED else None
     with open(log, "wb") as out:
         return subprocess.Popen(
             cmd,
@@ -100,18 +98,11 @@ def start(cmd: list[str], log: Path, *, ends_with_parent: bool = False) -> subpr
 
 
 def _end_with_parent() -> Callable[[], None]:
-    """The child's setup before exec: the kernel sends it SIGINT when the thread that started it ends (the
-    process dying included). SIGINT, not SIGTERM: the `rerun` wrapper then kills the binary it started
-    (subprocess.call does on Ctrl-C), where SIGTERM would end the wrapper alone, the binary left running."""
-    prctl = ctypes.CDLL(None, use_errno=True).prctl  # loaded here: the child only calls it
-    parent = os.getpid()
-
-    def setup() -> None:
-        prctl(PR_SET_PDEATHSIG, signal.SIGINT)
-        if os.getppid() != parent:  # the parent died before prctl: no signal would come
-            os._exit(1)
-
-    return setup
+    """The child's setup before exec: SIGINT when this process dies. SIGINT, not SIGTERM: the `rerun`
+    wrapper then kills the binary it started (subprocess.call does on Ctrl-C), where SIGTERM would end the
+    wrapper alone, the binary left running."""
+    prctl, parent = lifetime.libc_prctl(), os.getpid()  # the child only calls it
+    return lambda: lifetime.end_with_parent(parent, signal.SIGINT, prctl)
 
 
 def listening(port: int) -> bool:

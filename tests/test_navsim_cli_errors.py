@@ -228,14 +228,14 @@ def test_a_navigator_server_on_cuda_without_a_gpu_is_refused_before_running(comm
 @pytest.mark.parametrize(
     ("address", "says"),
     [
-        (f"127.0.0.1:{free_port()}", "no Ray cluster answers at 127.0.0.1:"),
+        ("127.0.0.1:{free}", "no Ray cluster answers at 127.0.0.1:"),
         ("bogus", "expected HOST:PORT"),
         ("127.0.0.1", "expected HOST:PORT"),
         ("ray://127.0.0.1:10001", "Ray Client (ray://) is not supported"),
     ],
 )
 def test_a_ray_address_that_cannot_work_is_refused_before_running(address, says, tmp_path, capsys):
-    out = tmp_path / "run"
+    out, address = tmp_path / "run", address.format(free=free_port())  # a port chosen at run time
     args = ["eval", "--navigator", "oracle", "--backend", "ray", "--address", address, "--out", str(out)]
     assert main(args) == 2
     assert says in _one_error_line(capsys)

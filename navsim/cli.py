@@ -694,9 +694,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:  # the run's servers and workers are stopped on the way out
         if debug:
             raise
-        resumes = (
-            "; the same command resumes the run from its recorded episodes" if hasattr(args, "out") else ""
-        )
+        runs = hasattr(args, "rerun")  # eval, study, main: the commands that run episodes
+        resumes = "; the same command resumes the run from its recorded episodes" if runs else ""
         print(f"navsim: interrupted{resumes}", file=sys.stderr)
         return viewer.INTERRUPTED_STATUS
 

@@ -102,8 +102,6 @@ def _serve(config: ServerConfig) -> None:
     )
     navigator = load_navigator(config.navigator, weights[config.variant], **options)
     try:
-        if navigator.needs_privileged:
-            raise ValueError(f"navigator {config.navigator!r} needs privileged state: it cannot be served")
         # max_batch is the run's worker count: a connection each, however many workers a run has
         limits = ServerLimits(
             max_batch=config.max_batch,

@@ -249,3 +249,24 @@ def test_a_served_navigator_that_reads_privileged_state_is_refused_before_runnin
     line = _one_error_line(capsys)
     assert "privileged state" in line and line.endswith("pass --navigator-server off")
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("handler", "argv", "line"),
+    [
+        (
+            "_eval",
+            ["eval", "--navigator", "oracle", "--out", "x"],
+            "navsim: interrupted; the same command resumes",
+        ),
+        ("_report", ["report", "x"], "navsim: interrupted"),
+    ],
+)
+def test_ctrl_c_is_one_line_and_only_a_run_is_said_to_resume(handler, argv, line, monkeypatch, capsys):
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(f"navsim.cli.{handler}", interrupted)
+    assert main(argv) == 130
+    err = capsys.readouterr().err
+    assert err.startswith(line) and err.count("\n") == 1 and ("resumes" in err) == ("resumes" in line)

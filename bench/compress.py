@@ -504,6 +504,6 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    from bench.entry import run
+    from bench.entry import run_main
 
-    run(main, "bench.compress")
+    run_main(main, "bench.compress")

@@ -17,7 +17,7 @@ def description(doc: str) -> str:
     return " ".join(doc.split("\n\n")[0].split())
 
 
-def run(main: Callable[[], object], prog: str) -> None:
+def run_main(main: Callable[[], object], prog: str) -> None:
     """Run a benchmark's `main` as `python -m`; exits with its status (0 unless it returns an int)."""
     try:
         status = main()

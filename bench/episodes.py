@@ -140,6 +140,6 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    from bench.entry import run
+    from bench.entry import run_main
 
-    run(main, "bench.episodes")
+    run_main(main, "bench.episodes")

@@ -320,6 +320,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    from bench.entry import run
+    from bench.entry import run_main
 
-    run(main, "bench.locomotion")
+    run_main(main, "bench.locomotion")

@@ -158,6 +158,6 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    from bench.entry import run
+    from bench.entry import run_main
 
-    run(main, "bench.scenes")
+    run_main(main, "bench.scenes")

@@ -221,6 +221,6 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    from bench.entry import run
+    from bench.entry import run_main
 
-    run(main, "bench.study_throughput")
+    run_main(main, "bench.study_throughput")

@@ -3,7 +3,7 @@ print a failed navigator server without a traceback (exit status 1)."""
 
 import pytest
 
-from bench.entry import description, run
+from bench.entry import description, run_main
 from navsim.navigator_server import NavigatorServerError
 from scenes.errors import InputError
 
@@ -20,14 +20,14 @@ def test_run_prints_a_user_error_or_a_failed_server_without_a_traceback(error, s
         raise error
 
     with pytest.raises(SystemExit) as exit_:
-        run(main, "bench.x")
+        run_main(main, "bench.x")
     assert exit_.value.code == status
     assert capsys.readouterr().err == f"bench.x: error: {error}\n"
 
 
 def test_run_exits_with_mains_status():
     with pytest.raises(SystemExit) as exit_:
-        run(lambda: {"figures": 1}, "bench.x")
+        run_main(lambda: {"figures": 1}, "bench.x")
     assert exit_.value.code == 0
 
 

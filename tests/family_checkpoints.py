@@ -5,6 +5,7 @@ through `HFNavigator` exactly as a downloaded checkpoint would (AutoProcessor + 
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from pathlib import Path
 
@@ -129,6 +130,94 @@ def build_paligemma(path: Path) -> Path:
     return _save(path, transformers.PaliGemmaForConditionalGeneration(config), processor, tokenizer)
 
 
+QWEN_TOKENS = {
+    "image_token": "<|image_pad|>",
+    "video_token": "<|video_pad|>",
+    "vision_start_token": "<|vision_start|>",
+    "vision_end_token": "<|vision_end|>",
+}
+QWEN_VISION = dict(
+    depth=1, hidden_size=32, num_heads=2, patch_size=8, spatial_merge_size=2, temporal_patch_size=2
+)
+
+
+def _image_only(processor_class: type) -> type:
+    """`processor_class` without its video processor, which cannot be built without torchvision."""
+
+    class ImageOnly(processor_class):
+        def __init__(self, image_processor=None, tokenizer=None, chat_template=None, **kwargs):
+            super().__init__(image_processor, tokenizer, None, chat_template=chat_template, **kwargs)
+
+    return ImageOnly
+
+
+def _save_as_released(path: Path, model, processor, tokenizer) -> Path:
+    """As Qwen's released checkpoints are laid out: the image processor's settings flat in
+    preprocessor_config.json, naming the processor class; no video processor file."""
+    _save(path, model, processor, tokenizer)
+    nested = path / "processor_config.json"
+    settings = json.loads(nested.read_text())["image_processor"]
+    settings["processor_class"] = type(processor).__mro__[1].__name__
+    (path / "preprocessor_config.json").write_text(json.dumps(settings, indent=2))
+    nested.unlink()
+    return path
+
+
+def _build_qwen(
+    path: Path, processor_class: type, model_class: type, config_class: type, vision: dict
+) -> Path:
+    tokenizer = _tokenizer(SPECIAL, QWEN_TOKENS, "user assistant <|im_start|> <|im_end|>")
+    from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import Qwen2VLImageProcessorPil
+
+    # a pixel budget of 1 to 4 32 x 32 tiles: the frame's resolution is kept within it
+    image_processor = Qwen2VLImageProcessorPil(
+        min_pixels=32 * 32, max_pixels=64 * 64, patch_size=8, merge_size=2, temporal_patch_size=2
+    )
+    template = _chat_template(
+        "<|im_start|>user\n",
+        "<|vision_start|><|image_pad|><|vision_end|>",
+        "<|im_end|>\n",
+        "<|im_start|>assistant\n",
+    )
+    processor = _image_only(processor_class)(
+        image_processor=image_processor, tokenizer=tokenizer, chat_template=template
+    )
+    ids = {f"{name}_id": tokenizer.convert_tokens_to_ids(token) for name, token in QWEN_TOKENS.items()}
+    # multimodal RoPE: the head's 16 dims / 2 split over time, height and width
+    rope = {"rope_type": "default", "mrope_section": [2, 3, 3], "rope_theta": 10000.0}
+    config = config_class(
+        text_config=dict(TEXT, vocab_size=len(tokenizer), rope_parameters=rope, **_ids(tokenizer)),
+        vision_config=vision,
+        **ids,
+    )
+    torch.manual_seed(0)
+    return _save_as_released(path, model_class(config), processor, tokenizer)
+
+
+def build_qwen2_vl(path: Path) -> Path:
+    vision = dict(QWEN_VISION, embed_dim=32)
+    return _build_qwen(
+        path,
+        transformers.Qwen2VLProcessor,
+        transformers.Qwen2VLForConditionalGeneration,
+        transformers.Qwen2VLConfig,
+        vision,
+    )
+
+
+def build_qwen2_5_vl(path: Path) -> Path:
+    vision = dict(
+        QWEN_VISION, intermediate_size=64, out_hidden_size=32, window_size=16, fullatt_block_indexes=[0]
+    )
+    return _build_qwen(
+        path,
+        transformers.Qwen2_5_VLProcessor,
+        transformers.Qwen2_5_VLForConditionalGeneration,
+        transformers.Qwen2_5_VLConfig,
+        vision,
+    )
+
+
 def build_tiny_llava(path: Path) -> Path:
     return build_llava(path, TINY_SIZE)
 
@@ -137,4 +226,6 @@ BUILDERS: dict[str, Callable[[Path], Path]] = {
     "llava": build_tiny_llava,
     "idefics3": build_idefics3,
     "paligemma": build_paligemma,
+    "qwen2_vl": build_qwen2_vl,
+    "qwen2_5_vl": build_qwen2_5_vl,
 }

@@ -1,9 +1,10 @@
-"""The Hugging Face adapter across families: tiny random checkpoints of LLaVA, Idefics3 and PaliGemma, each
-with its own offline tokenizer, processor and chat template, loaded from disk as a downloaded one would be,
-and run end to end by `navsim eval` with a compressed variant."""
+"""The Hugging Face adapter across families: tiny random checkpoints of LLaVA, Idefics3, PaliGemma, Qwen2-VL
+and Qwen2.5-VL, each with its own offline tokenizer, processor and chat template, loaded from disk as a
+downloaded one would be, and run end to end by `navsim eval` with a compressed variant."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 
 import numpy as np
@@ -25,6 +26,8 @@ EXPECTED = {
     "llava": ("LlavaForConditionalGeneration", "llava"),
     "idefics3": ("Idefics3ForConditionalGeneration", "idefics3"),
     "paligemma": ("PaliGemmaForConditionalGeneration", "paligemma"),
+    "qwen2_vl": ("Qwen2VLForConditionalGeneration", "qwen2-vl"),
+    "qwen2_5_vl": ("Qwen2_5_VLForConditionalGeneration", "qwen2-vl"),
 }
 
 
@@ -56,6 +59,8 @@ def observations() -> list[Observation]:
 
 
 def frames_per_query(family: str, inputs: dict, batch: int) -> int:
+    if "image_grid_thw" in inputs:  # Qwen: the patches of every image in one tensor, a grid per image
+        return inputs["image_grid_thw"].shape[0] // batch
     pixels = inputs["pixel_values"]
     return pixels.shape[1] if family == "idefics3" else pixels.shape[0] // batch
 
@@ -73,6 +78,15 @@ def test_each_family_loads_with_its_own_processor_and_answers_greedily(checkpoin
     assert [a.raw_text for a in navigator.act_batch(batch)] == [a.raw_text for a in actions], "greedy"
     with torch.inference_mode():
         assert navigator.model(**navigator.encode(batch[1])).logits.shape[0] == 1  # calibration input
+
+
+@pytest.mark.skipif(importlib.util.find_spec("torchvision") is not None, reason="torchvision is installed")
+def test_qwen_processors_are_built_without_their_video_processor(built):
+    """Their video processors need torchvision; the image path does not, and is all a navigator uses."""
+    for family in ("qwen2_vl", "qwen2_5_vl"):
+        processor = HFNavigator(built(family)).processor
+        assert type(processor.image_processor).__name__ == "Qwen2VLImageProcessorPil"
+        assert not hasattr(processor, "video_processor")
 
 
 def test_paligemma_gets_its_images_before_the_text(built):

@@ -9,6 +9,7 @@ differently lives in one table, `IMAGE_INPUTS`, keyed by the checkpoint's ``mode
 
 from __future__ import annotations
 
+import importlib.util
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -74,6 +75,54 @@ def resolve_dtype(dtype: str | torch.dtype | None, device: str) -> torch.dtype:
         raise ValueError(f"dtype {dtype!r} is not one of {sorted(_DTYPES)}") from None
 
 
+#: the processor part that needs torchvision in every family that has one, and what an image navigator
+#: never uses
+VIDEO_PROCESSOR = "video_processor"
+TORCHVISION_FIX = (
+    "install a torchvision built for this torch (https://pytorch.org/get-started/locally/), "
+    "or give the checkpoint an image processor of the PIL backend"
+)
+
+
+def _image_only(processor_class: type) -> type:
+    """`processor_class` (Qwen2-VL's, Qwen2.5-VL's) without its video processor: transformers' video
+    processors need torchvision, which a CPU install of torch may lack, and frames go in as images."""
+
+    class ImageOnlyProcessor(processor_class):
+        def __init__(self, image_processor=None, tokenizer=None, chat_template=None, **kwargs):
+            super().__init__(image_processor, tokenizer, None, chat_template=chat_template, **kwargs)
+
+    ImageOnlyProcessor.__name__ = ImageOnlyProcessor.__qualname__ = f"ImageOnly{processor_class.__name__}"
+    return ImageOnlyProcessor
+
+
+def _processor_class(path: Path) -> type | None:
+    """The transformers processor class of a checkpoint's family, None where transformers has none."""
+    from transformers.models.auto.processing_auto import PROCESSOR_MAPPING_NAMES
+
+    model_type = AutoConfig.from_pretrained(path, local_files_only=True).model_type
+    name = PROCESSOR_MAPPING_NAMES.get(model_type)
+    return getattr(transformers, name, None) if isinstance(name, str) else None
+
+
+def load_processor(path: Path):
+    """The checkpoint's processor, built without its video processor where torchvision is missing;
+    NavigatorError in one line, naming the fix, where it cannot be built."""
+    try:
+        processor_class = _processor_class(path)
+        if (
+            processor_class is not None
+            and VIDEO_PROCESSOR in processor_class.get_attributes()
+            and importlib.util.find_spec("torchvision") is None
+        ):
+            return _image_only(processor_class).from_pretrained(path, local_files_only=True)
+        return AutoProcessor.from_pretrained(path, local_files_only=True)
+    except (ImportError, OSError, ValueError, TypeError, AttributeError, KeyError) as exc:
+        cause = " ".join(str(exc).split()) or type(exc).__name__
+        fix = f"; {TORCHVISION_FIX}" if "torchvision" in cause.lower() else ""
+        raise NavigatorError(f"hf:{path}: its processor cannot be built ({cause}){fix}") from exc
+
+
 def _load_model(path: Path, dtype: torch.dtype) -> torch.nn.Module:
     try:
         return AutoModelForImageTextToText.from_pretrained(path, dtype=dtype, **LOCAL_LOAD)
@@ -110,7 +159,7 @@ class HFNavigator(Navigator):
         self.max_new_tokens = max_new_tokens
         self.prompt_template = prompt_template
         self.num_frames = num_frames
-        self.processor = AutoProcessor.from_pretrained(path, local_files_only=True)
+        self.processor = load_processor(path)
         self._tokenizer = getattr(self.processor, "tokenizer", self.processor)
         # decoder-only models continue the prompt, so batched prompts must be padded on the left
         self._tokenizer.padding_side = "left"

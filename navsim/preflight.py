@@ -112,34 +112,35 @@ def check_scenes(dataset: DatasetSpec, episodes: list[Episode]) -> None:
 
 
 def check_navigator(navigator: str, variants: tuple[str, ...], *, served: bool = False) -> None:
-    """The navigator spec parses (navigators are built and closed, the reference and hf: models are
-    checked without loading them), compressed variants have a model to compress, and a navigator to be
-    served (one navigator server per variant) needs no privileged state."""
-    from navsim.variants import is_dense, model_of
+    """The navigator spec parses (navigators are built and closed; the reference and hf: models are checked
+    without loading their weights: options, processor, model class), every compressed variant has a model
+    to compress and selects some of its linears, and a navigator to be served (one navigator server per
+    variant) needs no privileged state."""
+    from navsim.variants import check_selections, is_dense, model_of
     from vla_bridge import make_navigator
-    from vla_bridge.specs import hf_checkpoint, reference_checkpoint
+    from vla_bridge.specs import check_model_spec
 
-    kind, _, arg = navigator.strip().partition(":")
-    if kind == "reference" and not arg:
-        reference_checkpoint()
-    elif kind == "hf":
-        hf_checkpoint(navigator)
-    else:
-        compressed = [v for v in variants if not is_dense(v)]
-        built = make_navigator(navigator)
-        try:
-            privileged = built.needs_privileged
-            if compressed:
-                model_of(built, navigator)
-        except ValueError as exc:
-            raise InputError(f"variant {compressed[0]!r}: {exc}") from exc
-        finally:
-            built.close()
-        if served and privileged:
-            raise InputError(
-                f"navigator {navigator!r} reads the simulator's privileged state, so it cannot be served",
-                Fix("navigator_server", (OFF,)),
-            )
+    compressed = [v for v in variants if not is_dense(v)]
+    skeleton = check_model_spec(navigator)
+    if skeleton is not None:
+        check_selections(skeleton, compressed)
+        return
+    built = make_navigator(navigator)
+    try:
+        privileged = built.needs_privileged
+        if compressed:
+            check_selections(model_of(built, navigator)[0], compressed)
+    except InputError:
+        raise
+    except ValueError as exc:  # no model to compress
+        raise InputError(f"variant {compressed[0]!r}: {exc}") from exc
+    finally:
+        built.close()
+    if served and privileged:
+        raise InputError(
+            f"navigator {navigator!r} reads the simulator's privileged state, so it cannot be served",
+            Fix("navigator_server", (OFF,)),
+        )
 
 
 def check_writable(out: Path) -> None:

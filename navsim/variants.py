@@ -88,6 +88,18 @@ def model_of(navigator, spec: str):
     return model, encode
 
 
+def check_selections(model, variants: list[str]) -> None:
+    """InputError naming the first variant whose selection matches no linear of `model` (which may be a
+    skeleton on the meta device: only its module tree is read)."""
+    from vla_bridge.compress import parse_variant, select_linears
+
+    for variant in variants:
+        try:
+            select_linears(model, parse_variant(variant).selection)
+        except ValueError as exc:
+            raise InputError(f"variant {variant!r}: {exc}") from exc
+
+
 class _Calibration:
     """The calibration batches, collected on first use and kept: a run whose variants need no statistics
     (magnitude pruning, plain SVD) renders no calibration views at all."""

@@ -3,6 +3,9 @@ the adapter's real path (AutoProcessor + AutoModelForImageTextToText, local file
 
 from __future__ import annotations
 
+import re
+import shutil
+
 import numpy as np
 import pytest
 import torch
@@ -10,13 +13,14 @@ import transformers
 from transformers import AutoProcessor, LlavaForConditionalGeneration
 
 from vla_bridge.actions import ActionKind
-from vla_bridge.errors import NavigatorError
+from vla_bridge.errors import NavigatorError, NavigatorSpecError
 from vla_bridge.hf import HFNavigator, resolve_dtype
 from vla_bridge.history import select_frames
 from vla_bridge.llava_builder import build_llava
 from vla_bridge.observation import Observation
 from vla_bridge.prompt import NAVILA_PROMPT_TEMPLATE
 from vla_bridge.reference.modeling import load_reference
+from vla_bridge.specs import check_model_spec, make_navigator
 
 #: instruction -> the answer the tiny model is taught; the answer depends only on the instruction
 LESSONS = {
@@ -207,3 +211,48 @@ def test_default_template_is_navilas_prompt(checkpoint):
     assert "{history}, and current observation {current}" in NAVILA_PROMPT_TEMPLATE
     processor = AutoProcessor.from_pretrained(checkpoint, local_files_only=True)
     assert processor.chat_template  # the builder saved its chat template with the processor
+
+
+def test_the_documented_options_are_taken_from_the_spec(checkpoint):
+    nav = make_navigator(f"hf:{checkpoint}?max_new_tokens=8&dtype=bfloat16&device=cpu")
+    assert (nav.max_new_tokens, nav.model.dtype, nav.device.type) == (8, torch.bfloat16, "cpu")
+    assert make_navigator(f"hf:{checkpoint}?max_new_tokens=3", max_new_tokens=5).max_new_tokens == 5, (
+        "a caller's keyword wins over the spec's option"
+    )
+
+
+@pytest.mark.parametrize(
+    ("query", "says"),
+    [
+        ("max_new_tokens=many", "option max_new_tokens='many' is not int"),
+        ("max_new_tokens=0", "max_new_tokens must be a positive integer, got 0"),
+        ("dtype=float64", "dtype 'float64' is not one of"),
+        ("device=gpu0", "device 'gpu0' is not a torch device"),
+        ("prompt_template=go", "prompt template must contain each of"),
+        ("max_tokens=4", "bad options ['max_tokens'] for hf"),
+    ],
+)
+def test_a_bad_option_is_found_without_loading_the_weights(checkpoint, query, says, monkeypatch):
+    def no_weights(*args, **kwargs):
+        raise AssertionError("the check loaded the weights")
+
+    monkeypatch.setattr(LlavaForConditionalGeneration, "from_pretrained", no_weights)
+    with pytest.raises(NavigatorSpecError, match=re.escape(says)):
+        check_model_spec(f"hf:{checkpoint}?{query}")
+
+
+def test_the_start_check_gives_the_models_module_tree_without_its_weights(checkpoint):
+    skeleton = check_model_spec(f"hf:{checkpoint}?max_new_tokens=4")
+    assert isinstance(skeleton, LlavaForConditionalGeneration)
+    assert {p.device.type for p in skeleton.parameters()} == {"meta"}
+    assert check_model_spec("forward") is None
+
+
+def test_a_processor_that_cannot_be_built_is_one_line_naming_the_checkpoint(checkpoint, tmp_path):
+    broken = tmp_path / "broken"
+    shutil.copytree(checkpoint, broken)
+    (broken / "tokenizer.json").write_text("{not json")
+    with pytest.raises(NavigatorSpecError) as caught:
+        check_model_spec(f"hf:{broken}")
+    message = str(caught.value)
+    assert "its processor cannot be built" in message and str(broken) in message and "\n" not in message

@@ -4,6 +4,7 @@ compression of a plugin's own torch model, and the service's allow-list."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,7 @@ from tests.plugin_navigator import ACTIONS, TinyVilaNavigator, build
 from vla_bridge.compress import CompressedLinear
 from vla_bridge.errors import NavigatorSpecError
 from vla_bridge.observation import Observation
-from vla_bridge.specs import PLUGIN_GROUP, make_navigator, plugin_options, preferred_frame_size_px
+from vla_bridge.specs import PLUGIN_GROUP, make_navigator, preferred_frame_size_px, spec_options
 
 SPEC = "py:tests.plugin_navigator:build"
 
@@ -59,8 +60,16 @@ def test_entry_point_spec(tmp_path, monkeypatch):
     assert preferred_frame_size_px("plugin:tiny-vla") is None, "the run's start checks name it"
 
 
-def test_option_values_are_typed():
-    assert plugin_options("s", "a=1&b=0.5&c=true&d=false&e=cpu&f=") == {
+def _unannotated(a, b, c, d, e, f):
+    return None
+
+
+def _annotated(steps: int, scale: float, fast: bool, name: str, size: int | str, path: Path):
+    return None
+
+
+def test_options_without_annotations_are_typed_by_their_text():
+    assert spec_options("s", "a=1&b=0.5&c=true&d=false&e=cpu&f=", _unannotated) == {
         "a": 1,
         "b": 0.5,
         "c": True,
@@ -69,7 +78,32 @@ def test_option_values_are_typed():
         "f": "",
     }
     with pytest.raises(NavigatorSpecError, match="K=V"):
-        plugin_options("s", "width")
+        spec_options("s", "width", _unannotated)
+
+
+def test_options_are_converted_by_the_factorys_annotations():
+    options = spec_options("s", "steps=3&scale=2&fast=false&name=12&size=7&path=5", _annotated)
+    assert options == {"steps": 3, "scale": 2.0, "fast": False, "name": "12", "size": "7", "path": "5"}
+    assert type(options["scale"]) is float
+
+
+@pytest.mark.parametrize(
+    ("query", "says"),
+    [
+        ("steps=abc", "option steps='abc' is not int"),
+        ("steps=1.5", "option steps='1.5' is not int"),
+        ("scale=fast", "option scale='fast' is not float"),
+        ("fast=yes", "option fast='yes' is not true/false"),
+    ],
+)
+def test_a_bad_option_value_is_refused_naming_the_option(query, says):
+    with pytest.raises(NavigatorSpecError, match=re.escape(says)):
+        spec_options("s", query, _annotated)
+
+
+def test_a_plugins_bad_option_is_refused_when_the_spec_is_read():
+    with pytest.raises(NavigatorSpecError, match=re.escape("option width='abc' is not int")):
+        make_navigator("py:tests.plugin_navigator:build?width=abc")
 
 
 @pytest.mark.parametrize(

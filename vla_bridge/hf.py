@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import importlib.util
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
@@ -100,7 +100,7 @@ def _processor_class(path: Path) -> type | None:
     """The transformers processor class of a checkpoint's family, None where transformers has none."""
     from transformers.models.auto.processing_auto import PROCESSOR_MAPPING_NAMES
 
-    model_type = AutoConfig.from_pretrained(path, local_files_only=True).model_type
+    model_type = _config(path).model_type
     name = PROCESSOR_MAPPING_NAMES.get(model_type)
     return getattr(transformers, name, None) if isinstance(name, str) else None
 
@@ -108,8 +108,8 @@ def _processor_class(path: Path) -> type | None:
 def load_processor(path: Path):
     """The checkpoint's processor, built without its video processor where torchvision is missing;
     NavigatorError in one line, naming the fix, where it cannot be built."""
+    processor_class = _processor_class(path)
     try:
-        processor_class = _processor_class(path)
         if (
             processor_class is not None
             and VIDEO_PROCESSOR in processor_class.get_attributes()
@@ -123,19 +123,74 @@ def load_processor(path: Path):
         raise NavigatorError(f"hf:{path}: its processor cannot be built ({cause}){fix}") from exc
 
 
-def _load_model(path: Path, dtype: torch.dtype) -> torch.nn.Module:
+def _with_model_class(path: Path, config, build: Callable):
+    """``build(cls)`` with AutoModelForImageTextToText, else with the transformers class the config names."""
     try:
-        return AutoModelForImageTextToText.from_pretrained(path, dtype=dtype, **LOCAL_LOAD)
+        return build(AutoModelForImageTextToText)
     except ValueError as auto_error:
-        architectures = AutoConfig.from_pretrained(path, local_files_only=True).architectures or []
+        architectures = config.architectures or []
         for name in architectures:
             model_class = getattr(transformers, name, None)
             if model_class is not None:
-                return model_class.from_pretrained(path, dtype=dtype, **LOCAL_LOAD)
+                return build(model_class)
         raise NavigatorError(
-            f"hf:{path}: not an image-text-to-text checkpoint ({auto_error}); "
+            f"hf:{path}: not an image-text-to-text checkpoint ({' '.join(str(auto_error).split())}); "
             f"its config names no known model class (architectures={architectures})"
         ) from auto_error
+
+
+def _config(path: Path):
+    try:
+        return AutoConfig.from_pretrained(path, local_files_only=True)
+    except (OSError, ValueError, TypeError, KeyError) as exc:
+        raise NavigatorError(f"hf:{path}: its config cannot be read ({' '.join(str(exc).split())})") from exc
+
+
+def _load_model(path: Path, dtype: torch.dtype) -> torch.nn.Module:
+    return _with_model_class(
+        path, _config(path), lambda cls: cls.from_pretrained(path, dtype=dtype, **LOCAL_LOAD)
+    )
+
+
+def model_skeleton(path: Path) -> torch.nn.Module:
+    """The checkpoint's model on the meta device: its module tree (what a variant selects) without its
+    weights, in no memory."""
+    config = _config(path)
+
+    def build(cls):
+        return cls.from_config(config) if cls is AutoModelForImageTextToText else cls._from_config(config)
+
+    with torch.device("meta"):
+        return _with_model_class(path, config, build)
+
+
+def check_options(
+    device: str, dtype: str | torch.dtype | None, max_new_tokens: int, prompt_template: str
+) -> None:
+    """ValueError naming the option HFNavigator would refuse."""
+    try:
+        torch.device(device)
+    except (RuntimeError, ValueError, TypeError) as exc:
+        raise ValueError(f"device {device!r} is not a torch device ({exc})") from None
+    resolve_dtype(dtype, device)
+    if not isinstance(max_new_tokens, int) or isinstance(max_new_tokens, bool) or max_new_tokens < 1:
+        raise ValueError(f"max_new_tokens must be a positive integer, got {max_new_tokens!r}")
+    validate_template(prompt_template)
+
+
+def check_checkpoint(
+    path: Path,
+    device: str = "cpu",
+    dtype: str | torch.dtype | None = None,
+    max_new_tokens: int = DEFAULT_MAX_NEW_TOKENS,
+    prompt_template: str = NAVILA_PROMPT_TEMPLATE,
+    num_frames: int = NUM_FRAMES,
+) -> torch.nn.Module:
+    """What `HFNavigator` would refuse for these arguments, found without loading the weights: its
+    options, its processor, its model class. The model's `model_skeleton`."""
+    check_options(device, dtype, max_new_tokens, prompt_template)
+    load_processor(path)
+    return model_skeleton(path)
 
 
 class HFNavigator(Navigator):
@@ -153,7 +208,7 @@ class HFNavigator(Navigator):
         path = Path(path)
         if not (path / "config.json").is_file():
             raise NavigatorError(f"hf:{path}: no config.json there; expected a local checkpoint directory")
-        validate_template(prompt_template)
+        check_options(device, dtype, max_new_tokens, prompt_template)
         self.path = path
         self.device = torch.device(device)
         self.max_new_tokens = max_new_tokens

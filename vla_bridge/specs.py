@@ -5,18 +5,19 @@ serve`` accept)::
     teacher                 the reference VLA's demonstration teacher (privileged, as the oracle)
     forward[:CM]            always ``move forward CM cm`` (25 by default)
     random[:SEED]           uniform over NaVILA's actions, seeded (0 by default)
-    hf:PATH                 a local Hugging Face image-text-to-text checkpoint
-    reference               the reference VLA shipped in vla_bridge/reference/checkpoint
+    hf:PATH[?K=V&...]       a local Hugging Face image-text-to-text checkpoint
+    reference[?K=V&...]     the reference VLA shipped in vla_bridge/reference/checkpoint
     http://HOST:PORT        our HTTP navigator server (https:// too)
     navila-tcp://HOST:PORT  a NaVILA-Bench VLM server (or ours speaking its protocol)
     py:MODULE:FACTORY[?K=V&...]  a plugin: ``FACTORY(**options)`` from an importable module
     plugin:NAME[?K=V&...]   a plugin installed as entry point NAME in the group ``legnav.navigators``
 
 Keyword options go to the navigator's constructor (``device``, ``dtype``, ``token``, ``read_timeout_s``,
-...); a plugin's ``?K=V`` options too, as int, float, bool (true/false) or text. A plugin factory must
-return a `Navigator`; one that also has ``model`` (a torch.nn.Module) and ``encode(observation)`` (the
-model's inputs) can be compressed. Heavy modules (torch, transformers, httpx) are imported only by the
-specs that need them.
+...); the ``?K=V`` options of a plugin, ``hf:`` or ``reference`` spec too, each converted by the
+constructor's annotation of K (int, float, bool as true/false, str; by its text where K has none). A
+plugin factory must return a `Navigator`; one that also has ``model`` (a torch.nn.Module) and
+``encode(observation)`` (the model's inputs) can be compressed. Heavy modules (torch, transformers,
+httpx) are imported only by the specs that need them.
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ import importlib.metadata
 import inspect
 import json
 import os
+import types
+import typing
 from collections.abc import Callable
 from pathlib import Path
 from urllib.parse import parse_qsl, urlsplit
@@ -43,8 +46,8 @@ SPEC_FORMS = (
     "teacher",
     "forward[:CM]",
     "random[:SEED]",
-    "hf:PATH",
-    "reference",
+    "hf:PATH[?K=V&...]",
+    "reference[?K=V&...]",
     "http://HOST:PORT",
     "navila-tcp://HOST:PORT",
     "py:MODULE:FACTORY[?K=V&...]",
@@ -77,13 +80,18 @@ def _host_port(spec: str) -> tuple[str, int]:
     return host, port
 
 
-def _build(spec: str, kind: str, factory: Callable, *args, **options):
-    """``factory(*args, **options)``, options checked against its signature first so that a typo names
-    itself (and a TypeError from inside the navigator is not mistaken for one)."""
+def _bind(spec: str, kind: str, factory: Callable, *args, **options) -> None:
+    """NavigatorSpecError naming the options unless ``factory(*args, **options)`` fits its signature."""
     try:
         inspect.signature(factory).bind(*args, **options)
     except TypeError as exc:
         raise NavigatorSpecError(f"{spec!r}: bad options {sorted(options)} for {kind}: {exc}") from None
+
+
+def _build(spec: str, kind: str, factory: Callable, *args, **options):
+    """``factory(*args, **options)``, options checked against its signature first so that a typo names
+    itself (and a TypeError from inside the navigator is not mistaken for one)."""
+    _bind(spec, kind, factory, *args, **options)
     return factory(*args, **options)
 
 
@@ -98,6 +106,7 @@ def reference_checkpoint() -> Path:
 
 
 def _option_value(text: str) -> int | float | bool | str:
+    """An option's value typed by its text, for a parameter without an annotation."""
     if text in ("true", "false"):
         return text == "true"
     for kind in (int, float):
@@ -108,13 +117,52 @@ def _option_value(text: str) -> int | float | bool | str:
     return text
 
 
-def plugin_options(spec: str, query: str) -> dict[str, int | float | bool | str]:
-    """The ``K=V&...`` after a plugin spec's ``?``, each value typed by `_option_value`."""
+#: the types an option's text converts to, in the order tried when an annotation allows several
+_OPTION_TYPES = (bool, int, float)
+_NO_HINT = object()
+
+
+def _hints(factory: Callable) -> dict[str, object]:
+    """The factory's parameter annotations, resolved; none where they cannot be (a missing import)."""
+    target = factory.__init__ if inspect.isclass(factory) else factory
+    try:
+        return typing.get_type_hints(target)
+    except Exception:  # noqa: BLE001 - any error evaluating a plugin's annotations: typed by the text
+        return {}
+
+
+def _convert(spec: str, name: str, text: str, hint: object) -> object:
+    """`text` as the annotation `hint` asks: text where it takes str (or a type text cannot be), else the
+    first of bool (true/false), int, float it takes and the text reads as; NavigatorSpecError naming the
+    option otherwise."""
+    if hint is _NO_HINT:
+        return _option_value(text)
+    union = typing.get_origin(hint) in (typing.Union, types.UnionType)
+    accepted = typing.get_args(hint) if union else (hint,)
+    wanted = [t for t in _OPTION_TYPES if t in accepted]
+    if str in accepted or not wanted:
+        return text
+    for kind in wanted:
+        if kind is bool and text in ("true", "false"):
+            return text == "true"
+        if kind is not bool:
+            try:
+                return kind(text)
+            except ValueError:
+                pass
+    names = " or ".join("true/false" if t is bool else t.__name__ for t in wanted)
+    raise NavigatorSpecError(f"{spec!r}: option {name}={text!r} is not {names}")
+
+
+def spec_options(spec: str, query: str, factory: Callable) -> dict[str, object]:
+    """The ``K=V&...`` after a spec's ``?``, each value converted by the factory's annotation of K (int,
+    float, bool, str), by its text where K has none."""
     try:
         pairs = parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query))
     except ValueError:
         raise NavigatorSpecError(f"{spec!r}: options after '?' must be K=V joined by '&'") from None
-    return {key: _option_value(value) for key, value in pairs}
+    hints = _hints(factory)
+    return {key: _convert(spec, key, value, hints.get(key, _NO_HINT)) for key, value in pairs}
 
 
 def _py_factory(spec: str, target: str) -> Callable:
@@ -156,7 +204,7 @@ def _plugin(spec: str, kind: str, arg: str, options: dict) -> Navigator:
     """A plugin navigator: its factory, called with the spec's options and the caller's, type-checked."""
     target, _, query = arg.partition("?")
     factory = _plugin_factory(spec, kind, target)
-    navigator = _build(spec, "this plugin", factory, **{**plugin_options(spec, query), **options})
+    navigator = _build(spec, "this plugin", factory, **{**spec_options(spec, query, factory), **options})
     if not isinstance(navigator, Navigator):
         raise NavigatorSpecError(
             f"{spec!r}: the factory returned a {type(navigator).__name__}, "
@@ -239,13 +287,13 @@ def preferred_frame_size_px(spec: str) -> int | None:
     factory's ``preferred_frame_size_px`` attribute. None where a spec states none (baselines, remote
     navigators, pixel-budget processors such as Qwen2-VL's) or does not resolve (the run's start checks
     name what is wrong with it); NavigatorSpecError for a checkpoint config with a field of the wrong type."""
-    kind, _, arg = spec.strip().partition(":")
+    kind, _, arg = spec.strip().partition("?")[0].partition(":")
     if kind == "reference" and not arg:
         from vla_bridge.reference import TRAINING_FRAME_SIZE_PX
 
         return TRAINING_FRAME_SIZE_PX
-    if kind == "hf" and arg:
-        path = Path(arg).expanduser()
+    path = hf_path(spec)
+    if path is not None:
         return _checkpoint_frame_size_px(path) if (path / "config.json").is_file() else None
     if kind in PLUGIN_KINDS and arg:
         target = arg.partition("?")[0]
@@ -258,13 +306,18 @@ def preferred_frame_size_px(spec: str) -> int | None:
     return None
 
 
+def hf_path(spec: str) -> Path | None:
+    """The folder an ``hf:PATH[?K=V&...]`` spec names (not checked), None for other kinds."""
+    kind, _, arg = spec.strip().partition("?")[0].partition(":")
+    return Path(arg).expanduser() if kind == "hf" and arg else None
+
+
 def hf_checkpoint(spec: str) -> Path:
     """The folder an ``hf:PATH`` spec names, checked without loading anything: NavigatorSpecError unless
     it is a folder with the config.json every Hugging Face checkpoint has."""
-    arg = spec.strip().partition(":")[2]
-    if not arg:
+    path = hf_path(spec)
+    if path is None:
         raise NavigatorSpecError(f"{spec!r}: missing PATH in hf:PATH")
-    path = Path(arg).expanduser()
     if not path.is_dir():
         raise NavigatorSpecError(f"{spec!r}: {path} is not a directory")
     if not (path / "config.json").is_file():
@@ -272,11 +325,54 @@ def hf_checkpoint(spec: str) -> Path:
     return path
 
 
+def _kind(spec: str) -> str:
+    return spec.strip().partition("?")[0].partition(":")[0]
+
+
+def model_spec(spec: str) -> tuple[Path, dict[str, object]] | None:
+    """For ``hf:PATH[?K=V&...]`` and ``reference[?K=V&...]``: the checkpoint folder (checked) and the
+    options, typed by `HFNavigator`'s signature; None for the other kinds."""
+    head, _, query = spec.strip().partition("?")
+    kind, _, arg = head.partition(":")
+    if kind == "hf":
+        path = hf_checkpoint(head)
+    elif kind == "reference" and not arg:
+        path = reference_checkpoint()
+    else:
+        return None
+    from vla_bridge.hf import HFNavigator
+
+    return path, spec_options(spec, query, HFNavigator)
+
+
+def check_model_spec(spec: str):
+    """What building an ``hf:`` or ``reference`` navigator would refuse, found without loading its
+    weights (options, processor, model class); its module tree on the meta device, None for other kinds."""
+    target = model_spec(spec)
+    if target is None:
+        return None
+    from vla_bridge.errors import NavigatorError
+    from vla_bridge.hf import HFNavigator, check_checkpoint
+
+    path, options = target
+    _bind(spec, _kind(spec), HFNavigator, path, **options)
+    try:
+        return check_checkpoint(path, **options)
+    except (NavigatorError, ValueError) as exc:
+        raise NavigatorSpecError(f"{spec!r}: {exc}") from None
+
+
 def make_navigator(spec: str, **options) -> Navigator:
     """The navigator a spec string names (grammar in the module docstring)."""
     if not isinstance(spec, str) or not spec.strip():
         raise NavigatorSpecError(f"empty navigator spec; expected one of {', '.join(SPEC_FORMS)}")
     spec = spec.strip()
+    model = model_spec(spec)
+    if model is not None:
+        from vla_bridge.hf import HFNavigator
+
+        path, spec_opts = model
+        return _build(spec, _kind(spec), HFNavigator, path, **{**spec_opts, **options})
     kind, _, arg = spec.partition(":")
     if kind == "oracle" and not arg:
         from vla_bridge.oracle import OracleConfig, OracleNavigator
@@ -297,14 +393,6 @@ def make_navigator(spec: str, **options) -> Navigator:
 
         seed = _int(spec, arg, "seed") if arg else 0
         return _build(spec, kind, RandomNavigator, seed, **options)
-    if kind == "hf":
-        from vla_bridge.hf import HFNavigator
-
-        return _build(spec, kind, HFNavigator, hf_checkpoint(spec), **options)
-    if kind == "reference" and not arg:
-        from vla_bridge.hf import HFNavigator
-
-        return _build(spec, kind, HFNavigator, reference_checkpoint(), **options)
     if kind in ("http", "https"):
         from vla_bridge.remote.http_client import HTTPNavigator
 

@@ -63,6 +63,10 @@ TRAIN_TERMINATION_MIN_UPRIGHT = 0.5
 # Head camera: 90 degrees horizontal field of view at a square (1:1) render; MuJoCo's fovy is vertical.
 HEAD_CAM_HFOV_DEG = 90.0
 HEAD_CAM_ASPECT = 1.0  # width / height the evaluation renders at
+#: the head camera's square frames unless a run asks for another size
+FRAME_SIZE_PX = 128
+#: simulated seconds the robot stands on the spot before an episode starts (not counted)
+SETTLE_S = 1.0
 
 
 def vertical_fov_deg(hfov_deg: float = HEAD_CAM_HFOV_DEG, aspect: float = HEAD_CAM_ASPECT) -> float:

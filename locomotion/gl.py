@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import ctypes.util
 import os
+import sys
 
 #: the environment variables that carry the choice
 GL_ENV_VARS = ("MUJOCO_GL", "PYOPENGL_PLATFORM")
@@ -23,3 +24,14 @@ def configure_gl() -> str:
 def gl_env() -> dict[str, str]:
     """This process's choice as environment variables, for workers that do not inherit its environment."""
     return {name: os.environ[name] for name in GL_ENV_VARS if name in os.environ}
+
+
+def renders_in_process() -> bool:
+    """Whether MuJoCo can render in this process: it reads MUJOCO_GL when first imported, so one imported
+    before the choice was made took GLFW, which needs a display (spawned processes choose afresh)."""
+    mujoco = sys.modules.get("mujoco")
+    if mujoco is None or not hasattr(mujoco, "GLContext"):
+        return True
+    taken = mujoco.GLContext.__module__.rpartition(".")[2]
+    has_display = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    return taken == os.environ.get("MUJOCO_GL") or (taken == "glfw" and has_display)

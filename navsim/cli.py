@@ -17,7 +17,7 @@ from navsim.argtypes import check_port_free, port
 from navsim.episode import LoopConfig
 from navsim.navigator_server import NavigatorServerError
 from navsim.rerun_mode import MODES, RerunMode
-from navsim.runner import AUTO_FRAME_SIZE, EvalSpec, eval_spec
+from navsim.runner import AUTO_FRAME_SIZE, EvalSpec, RunFailedError, eval_spec
 from navsim.sources import BUILTIN, DatasetSpec
 from scenes.errors import InputError
 from scenes.frames import UP_AXES
@@ -106,7 +106,10 @@ def _eval(args) -> int:
         retry_errors=args.retry_errors,
     )
     with _progress_bar() as progress:
-        summary = run_eval(spec, progress=progress)
+        try:
+            summary = run_eval(spec, progress=progress)
+        except RunFailedError as exc:  # reported below, as a run with some errors is
+            summary = exc.summary
     files = write_report([args.out])
     for variant, m in summary.variants.items():
         print(
@@ -146,11 +149,10 @@ def _dataset_spec(args) -> DatasetSpec:
 
 
 def _first_error(out: str) -> str:
-    from navsim.results import STATUS_ERROR, load_run
+    from navsim.results import load_run
+    from navsim.runner import first_error
 
-    _, records = load_run(out)
-    r = next(r for r in records if r["status"] == STATUS_ERROR)
-    return f"{r['key']} (scene {r.get('scene_id', '?')}): {r['error']['type']}: {r['error']['message']}"
+    return first_error(load_run(out)[1])
 
 
 def _pct(estimate: dict) -> str:
@@ -686,7 +688,7 @@ def main(argv: list[str] | None = None) -> int:
         if hasattr(args, "rerun"):
             args.rerun = rerun_mode(args.rerun)
         return args.func(args)
-    except (InputError, OSError, NavigatorServerError) as exc:
+    except (InputError, OSError, NavigatorServerError, RunFailedError) as exc:
         if debug:
             raise
         print(f"navsim: error: {error_message(exc)}", file=sys.stderr)
@@ -700,14 +702,15 @@ def main(argv: list[str] | None = None) -> int:
         return viewer.INTERRUPTED_STATUS
 
 
-def error_message(exc: InputError | OSError | NavigatorServerError) -> str:
+def error_message(exc: InputError | OSError | NavigatorServerError | RunFailedError) -> str:
     """A user's error as its one line says it: with the command line's option names."""
     return exc.cli_message() if isinstance(exc, InputError) else str(exc)
 
 
-def error_status(exc: InputError | OSError | NavigatorServerError) -> int:
-    """2 for what the user can fix; 1 for a run a navigator server ended (its log's tail says why)."""
-    return 1 if isinstance(exc, NavigatorServerError) else 2
+def error_status(exc: InputError | OSError | NavigatorServerError | RunFailedError) -> int:
+    """2 for what the user can fix; 1 for a run a navigator server ended (its log's tail says why) or
+    whose every episode failed."""
+    return 1 if isinstance(exc, (NavigatorServerError, RunFailedError)) else 2
 
 
 if __name__ == "__main__":

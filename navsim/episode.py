@@ -13,9 +13,11 @@ import sys
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from locomotion.config import SETTLE_S
 from navsim import metrics
 from navsim.trace import (
     END_FALL,
@@ -28,12 +30,14 @@ from navsim.trace import (
     EpisodeTrace,
     FallEvent,
 )
-from navsim.world import SETTLE_S, World
 from scenes.episode import Episode
 from vla_bridge.actions import ActionKind, NavAction
 from vla_bridge.history import FRAME_PERIOD_S
 from vla_bridge.navigator import Navigator
 from vla_bridge.observation import GeodesicOracle, Observation, PrivilegedState
+
+if TYPE_CHECKING:  # the world imports MuJoCo, which reads its OpenGL choice when first imported
+    from navsim.world import World
 
 #: guards int(duration / dt) against 1.5 / 0.02 = 74.99999...
 _STEP_EPS = 1e-9

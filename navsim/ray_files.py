@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from navsim.sources import BUILTIN
+from vla_bridge.specs import hf_path
 
 #: the record key carrying a recording's bytes from a task back to the driver
 RECORDING_KEY = "_recording_bytes"
@@ -45,10 +46,8 @@ def _tree(root: Path, prefix: str) -> dict[str, bytes]:
 
 def _hf_checkpoint(navigator: str) -> str | None:
     """The local checkpoint folder an `hf:PATH` navigator loads, as the key `pack` and `localise` share."""
-    if not navigator.startswith(HF_PREFIX):
-        return None
-    path = Path(navigator[len(HF_PREFIX) :]).expanduser()
-    return str(path) if path.is_dir() else None
+    path = hf_path(navigator)
+    return str(path) if path is not None and path.is_dir() else None
 
 
 def _shippable(folder: str) -> bool:
@@ -119,7 +118,8 @@ def localise(task, shipment: Shipment, recording_dir: Path):
     dataset = replace(task.dataset, name=here(task.dataset.name), scenes_dir=here(task.dataset.scenes_dir))
     recording = None if task.recording_path is None else str(recording_dir / Path(task.recording_path).name)
     checkpoint = _hf_checkpoint(task.navigator)
-    navigator = HF_PREFIX + here(checkpoint) if checkpoint in shipment.local else task.navigator
+    options = "".join(task.navigator.partition("?")[1:])  # the spec's ?K=V&..., kept
+    navigator = HF_PREFIX + here(checkpoint) + options if checkpoint in shipment.local else task.navigator
     return replace(
         task,
         navigator=navigator,

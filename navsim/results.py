@@ -12,6 +12,7 @@ import json
 import logging
 import os
 import platform
+import shutil
 import sys
 import threading
 from collections.abc import Iterable, Iterator, Mapping
@@ -29,11 +30,15 @@ RUN_FILE = "run.json"
 EPISODES_FILE = "episodes.jsonl"
 SUMMARY_FILE = "summary.json"
 RECORDINGS_DIR = "recordings"
+#: compressed variants' weights, cached for the run's navigator
+VARIANTS_DIR = "variants"
 #: `navsim view --compare`'s recordings, apart from the episodes' so that they are not listed as one
 COMPARISONS_DIR = "comparisons"
 LOCK_FILE = ".lock"
 STATUS_OK = "ok"
 STATUS_ERROR = "error"
+#: an error record's flag: the failure was the machine's (no OpenGL, an unreachable server), not a result
+INFRASTRUCTURE = "infrastructure"
 _REQUIRED_FIELDS = ("key", "variant", "episode_id", "status")
 _VERSIONED = ("legnav-bench", "mujoco", "numpy", "torch", "rerun-sdk")
 
@@ -199,9 +204,9 @@ class RunStore:
         self.root.mkdir(parents=True, exist_ok=True)
         run_path = self.root / RUN_FILE
         config = json.loads(json.dumps(config))  # normalise (tuples -> lists) before comparing
-        if run_path.exists():
-            stored = read_run_body(run_path)["config"]
-            differences = _diff(stored, config)
+        report = read_episodes(self.episodes_path)
+        if run_path.exists() and not self._taken_over(run_path, config, report):
+            differences = _diff(read_run_body(run_path)["config"], config)
             if differences:
                 raise ConfigMismatchError(
                     f"{self.root} holds a run with a different configuration; resuming would mix "
@@ -211,12 +216,20 @@ class RunStore:
         else:
             body = {"config": config, "seeds": dict(seeds or {}), "versions": versions()}
             write_atomic(run_path, json.dumps(body, indent=2, sort_keys=True))
-        report = read_episodes(self.episodes_path)
         for line in report.skipped:
             log.warning("%s", line)
         if report.torn_tail:
             self._truncate_torn_tail()
         self._records = {r["key"]: r for r in report.records}
+
+    def _taken_over(self, run_path: Path, config: Mapping, report: LoadReport) -> bool:
+        """A run that failed before recording any episode (a model that would not load) holds no result:
+        the corrected command takes its folder over, dropping the variants it cached for the old one."""
+        if report.records or report.skipped or not _diff(read_run_body(run_path)["config"], config):
+            return False
+        log.warning("%s: no episode recorded under its configuration: this run takes it over", self.root)
+        shutil.rmtree(self.root / VARIANTS_DIR, ignore_errors=True)
+        return True
 
     def _truncate_torn_tail(self) -> None:
         data = self.episodes_path.read_bytes()
@@ -227,8 +240,9 @@ class RunStore:
             os.fsync(f.fileno())
 
     def finished(self) -> set[str]:
-        """Keys of episodes already recorded (errors included: they are not rerun silently)."""
-        return set(self._records)
+        """Keys of episodes already recorded (errors included: they are not rerun silently), but for
+        those an infrastructure failure ended, which a resume runs again."""
+        return {k for k, r in self._records.items() if not r.get("error", {}).get(INFRASTRUCTURE)}
 
     def errored(self) -> set[str]:
         """Keys of the recorded episodes that ended in an error: what a retry runs again."""

@@ -29,14 +29,15 @@ from pathlib import Path
 
 import numpy as np
 
-from locomotion.config import HEAD_CAM_HFOV_DEG
-from locomotion.gl import gl_env
+from locomotion.config import FRAME_SIZE_PX, HEAD_CAM_HFOV_DEG
+from locomotion.gl import configure_gl, gl_env, renders_in_process
 from navsim import lifetime, metrics
 from navsim import navigator_server as served
 from navsim.episode import LoopConfig
 from navsim.preflight import check_start
 from navsim.rerun_mode import RerunMode
 from navsim.results import (
+    INFRASTRUCTURE,
     STATUS_ERROR,
     STATUS_OK,
     RunStore,
@@ -48,8 +49,8 @@ from navsim.results import (
 from navsim.sources import BUILTIN, DatasetSpec, load_episodes
 from navsim.trace import EpisodeResult
 from navsim.variants import DENSE, VARIANTS_DIR, is_dense, load_navigator, prepare_variants
-from navsim.world import FRAME_SIZE_PX
 from scenes.episode import Episode
+from scenes.errors import InputError
 
 BACKENDS = ("local", "ray")
 #: BLAS/OpenMP thread pools of a worker: one each, the workers are the parallelism
@@ -238,6 +239,25 @@ class RunSummary:
         return asdict(self)
 
 
+class RunFailedError(RuntimeError):
+    """Every episode the run folder records ended in an error: there is no metric to report. `summary`
+    is the run's summary (written to summary.json all the same)."""
+
+    def __init__(self, summary: RunSummary, first_error: str):
+        super().__init__(f"{summary.out}: every episode failed ({summary.errors}); first: {first_error}")
+        self.summary = summary
+        self.first_error = first_error
+
+
+def first_error(records: list[dict]) -> str | None:
+    """The first error record in one line: its key, scene, exception type and message."""
+    r = next((r for r in records if r["status"] == STATUS_ERROR), None)
+    if r is None:
+        return None
+    message = " ".join(str(r["error"]["message"]).split())
+    return f"{r['key']} (scene {r.get('scene_id', '?')}): {r['error']['type']}: {message}"
+
+
 def episode_seed(seed: int, variant: str, episode_id: str) -> int:
     """A per-episode seed that does not depend on the order or the worker the episode runs in."""
     return zlib.crc32(f"{seed}/{variant}/{episode_id}".encode()) & 0x7FFFFFFF
@@ -323,15 +343,20 @@ def evaluate_task(task: EpisodeTask) -> dict:
         if episode is None:
             base.setdefault("episode_id", f"#{task.episode_index}")
         tb = traceback.format_exception(exc)
-        return {
-            **base,
-            "status": STATUS_ERROR,
-            "error": {
-                "type": type(exc).__name__,
-                "message": str(exc),
-                "traceback": "".join(tb[-_TRACEBACK_LINES:]),
-            },
-        }
+        traceback_tail = "".join(tb[-_TRACEBACK_LINES:])
+        error = {"type": type(exc).__name__, "message": str(exc), "traceback": traceback_tail}
+        if is_infrastructure(exc):
+            error[INFRASTRUCTURE] = True
+        return {**base, "status": STATUS_ERROR, "error": error}
+
+
+def is_infrastructure(exc: BaseException) -> bool:
+    """A failure of what the episode runs on, not of the navigator under test: no OpenGL to render with,
+    a navigator server that cannot be reached. Its record is not a result: a resume runs it again."""
+    from vla_bridge.errors import NavigatorUnreachable
+
+    gl_failed = type(exc).__name__ == "FatalError" and "OpenGL" in str(exc)  # mujoco.FatalError
+    return gl_failed or isinstance(exc, NavigatorUnreachable)
 
 
 # ---- scheduling ------------------------------------------------------------------------------------
@@ -517,6 +542,16 @@ def _runs_inline(spec: EvalSpec) -> bool:
     return spec.backend == "local" and spec.workers == 1 and len(spec.variants) == 1
 
 
+def _check_inline_gl(spec: EvalSpec) -> None:
+    """Episodes run in this process need MuJoCo to have been imported after the OpenGL choice."""
+    if _runs_inline(spec) and not renders_in_process():
+        raise InputError(
+            "MuJoCo was imported in this process before the run chose a headless OpenGL backend, and "
+            "cannot render without a display: set MUJOCO_GL=egl (or osmesa) before importing it, or call "
+            "locomotion.gl.configure_gl() first"
+        )
+
+
 def _run_backend(spec: EvalSpec, tasks: list[EpisodeTask], should_stop) -> Iterator[dict]:
     if spec.backend == "ray":
         return _run_ray(tasks, spec.ray_address, spec.workers, should_stop)
@@ -548,8 +583,11 @@ def run_eval(
     should_stop: Callable[[], bool] | None = None,
 ) -> RunSummary:
     """Run (or resume) a batch; returns the run-level summary, also written to `summary.json`. Holds the
-    run folder's lock throughout: RunLockedError when another process is writing it."""
-    episodes = check_start(spec)  # before the folder is made or touched: a refused start leaves nothing
+    run folder's lock throughout: RunLockedError when another process is writing it; RunFailedError when
+    every recorded episode failed."""
+    configure_gl()  # an entry point: headless OpenGL as the navsim command chooses it, workers inherit it
+    episodes = check_start(spec)
+    _check_inline_gl(spec)  # before the folder is made or touched: a refused start leaves nothing
     with run_lock(spec.out):
         return _run_eval(spec, episodes, progress, should_stop)
 
@@ -605,6 +643,8 @@ def _run_eval(
         wall_time_s=time.perf_counter() - started,
     )
     store.write_summary(summary.as_dict())
+    if summary.episodes and summary.errors == summary.episodes:
+        raise RunFailedError(summary, first_error(records))
     return summary
 
 

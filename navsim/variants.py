@@ -11,13 +11,12 @@ from pathlib import Path
 import numpy as np
 
 from locomotion.config import HEAD_CAM_HFOV_DEG
-from navsim.results import file_stem
+from navsim.results import VARIANTS_DIR, file_stem  # noqa: F401 - the cache's folder, named by results
 from scenes.errors import InputError
 
 log = logging.getLogger(__name__)
 
 DENSE = "dense"
-VARIANTS_DIR = "variants"
 #: train-split episodes whose views along the reference path calibrate Wanda / SparseGPT / EoRA statistics
 CALIBRATION_EPISODES = 16
 CALIBRATION_SEED = 0

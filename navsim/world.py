@@ -26,10 +26,12 @@ from locomotion.config import (
     DEFAULT_PREFIX,
     FALL_MIN_BASE_HEIGHT_M,
     FALL_TILT_RAD,
+    FRAME_SIZE_PX,
     HEAD_CAM,
     HEAD_CAM_HFOV_DEG,
     N_SUBSTEPS,
     ROOT_BODY,
+    SETTLE_S,
     set_near_plane,
     vertical_fov_deg,
 )
@@ -39,9 +41,6 @@ from navsim.render import CameraRenderer
 from navsim.trace import CollisionEvent, FallEvent
 from scenes.episode import Episode
 
-FRAME_SIZE_PX = 128
-#: simulated seconds the robot stands on the spot before an episode starts (not counted)
-SETTLE_S = 1.0
 #: a pair back in contact within this time is the same collision (a trotting leg brushing a wall
 #: touches and lifts off every stride; without it one scrape would count as dozens of collisions)
 CONTACT_GAP_S = 0.1

@@ -358,7 +358,9 @@ def check_model_spec(spec: str):
     _bind(spec, _kind(spec), HFNavigator, path, **options)
     try:
         return check_checkpoint(path, **options)
-    except (NavigatorError, ValueError) as exc:
+    except NavigatorError as exc:  # names the checkpoint
+        raise NavigatorSpecError(str(exc)) from None
+    except ValueError as exc:  # an option
         raise NavigatorSpecError(f"{spec!r}: {exc}") from None
 
 

@@ -16,7 +16,7 @@ from scenes.errors import InputError
 from vla_bridge.compress import SpecError, parse_variant
 from vla_bridge.errors import NavigatorSpecError
 from vla_bridge.remote.validate import path_text_problem
-from vla_bridge.specs import PLUGIN_KINDS
+from vla_bridge.specs import PLUGIN_KINDS, hf_path
 
 MAX_EPISODE_IDS = 10_000
 SPLITS = ("train", "val_seen", "val_unseen")
@@ -71,8 +71,9 @@ def _check_navigator(spec: str, variants: list[str], config: ServiceConfig) -> N
         if spec not in config.plugin_navigators:
             raise SpecRejected("navigator", f"plugin navigator {spec!r} is not in the service's allowed list")
     elif kind == "hf":
-        # the path the navigator will load: `~` expanded, as make_navigator expands it
-        if not arg or inside(str(Path(arg).expanduser()), config.model_roots) is None:
+        # the path the navigator will load: `~` expanded and options cut, as make_navigator reads it
+        path = hf_path(spec)
+        if path is None or inside(str(path), config.model_roots) is None:
             raise SpecRejected("navigator", f"{spec!r}: hf: checkpoints must lie inside the model roots")
         _check_builds(spec, variants)
     elif kind not in config.navigators:

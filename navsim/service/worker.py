@@ -74,8 +74,11 @@ def run_job(config: ServiceConfig, job_id: str, parent_pid: int, shutdown) -> No
 
 def failure_text(exc: Exception) -> str:
     """A job's error: one line for input a user can fix (a file, a record, an option the run's checks
-    refused), the exception with its last frames for anything else (a bug to report)."""
-    if isinstance(exc, (InputError, SpecRejected)):
+    refused) and for a run whose every episode failed (its first error), the exception with its last
+    frames for anything else (a bug to report)."""
+    from navsim.runner import RunFailedError
+
+    if isinstance(exc, (InputError, SpecRejected, RunFailedError)):
         return " ".join(str(exc).split())
     lines = traceback.format_exception(exc)
     return f"{type(exc).__name__}: {exc}\n" + "".join(lines[-6:])

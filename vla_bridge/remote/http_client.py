@@ -8,7 +8,7 @@ from concurrent.futures import ThreadPoolExecutor
 import httpx
 
 from vla_bridge.actions import NavAction, parse_action
-from vla_bridge.errors import NavigatorError
+from vla_bridge.errors import NavigatorError, NavigatorUnreachable
 from vla_bridge.history import select_frames
 from vla_bridge.navigator import Navigator
 from vla_bridge.observation import Observation
@@ -65,7 +65,9 @@ class HTTPNavigator(Navigator):
         try:
             response = call_with_retries(send, _RETRY_ON, self.retries, self.backoff_s, f"{self.url} {what}")
         except httpx.TimeoutException as exc:
-            raise NavigatorError(f"{self.url} {what}: timed out ({type(exc).__name__})") from exc
+            raise NavigatorUnreachable(f"{self.url} {what}: timed out ({type(exc).__name__})") from exc
+        except httpx.TransportError as exc:
+            raise NavigatorUnreachable(f"{self.url} {what}: {exc!r}") from exc
         except httpx.HTTPError as exc:
             raise NavigatorError(f"{self.url} {what}: {exc!r}") from exc
         if response.status_code != 200:

@@ -17,7 +17,7 @@ import threading
 import time
 
 from vla_bridge.actions import NavAction, parse_action
-from vla_bridge.errors import NavigatorError
+from vla_bridge.errors import NavigatorError, NavigatorUnreachable
 from vla_bridge.history import NUM_FRAMES, select_frames
 from vla_bridge.navigator import Navigator
 from vla_bridge.observation import Observation
@@ -213,10 +213,14 @@ class NavilaTCPNavigator(Navigator):
                 self.address,
             )
         except TimeoutError as exc:
-            raise NavigatorError(f"{self.address}: no answer within {self.read_timeout_s} s ({exc})") from exc
+            raise NavigatorUnreachable(
+                f"{self.address}: no answer within {self.read_timeout_s} s ({exc})"
+            ) from exc
         except RequestError as exc:
             raise NavigatorError(f"{self.address}: {exc.detail}") from exc
-        except (OSError, ValueError) as exc:
+        except OSError as exc:
+            raise NavigatorUnreachable(f"{self.address}: {exc!r}") from exc
+        except ValueError as exc:
             raise NavigatorError(f"{self.address}: {exc!r}") from exc
         if isinstance(answer, str):
             return parse_action(answer)

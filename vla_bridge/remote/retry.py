@@ -6,7 +6,7 @@ import time
 from collections.abc import Callable
 from typing import TypeVar
 
-from vla_bridge.errors import NavigatorError
+from vla_bridge.errors import NavigatorUnreachable
 
 T = TypeVar("T")
 
@@ -19,7 +19,7 @@ def call_with_retries(
     what: str,
 ) -> T:
     """``call()``, again up to ``retries`` times (backoff doubling) while it raises one of ``retry_on``;
-    then a NavigatorError naming ``what`` and the last failure."""
+    then a NavigatorUnreachable naming ``what`` and the last failure."""
     delay_s = backoff_s
     for _ in range(retries):
         try:
@@ -30,4 +30,4 @@ def call_with_retries(
     try:
         return call()
     except retry_on as exc:
-        raise NavigatorError(f"{what}: failed after {retries + 1} attempts: {exc!r}") from exc
+        raise NavigatorUnreachable(f"{what}: failed after {retries + 1} attempts: {exc!r}") from exc

@@ -4,11 +4,14 @@ The tests load it as `py:tests.plugin_navigator:build` and through a `legnav.nav
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import torch
 from torch import nn
 
 from vla_bridge.actions import STOP, NavAction, forward, turn
+from vla_bridge.errors import NavigatorError
 from vla_bridge.history import select_frames
 from vla_bridge.navigator import Navigator
 from vla_bridge.observation import Observation
@@ -79,3 +82,19 @@ build.preferred_frame_size_px = 32  # the frames a run renders for it unless tol
 
 def not_a_navigator() -> str:
     return "move forward 25 cm"
+
+
+class BrokenWhileFlagged(Navigator):
+    """A model that fails (NavigatorError, not a link's failure) while the file `flag` exists."""
+
+    def __init__(self, flag: str):
+        self.flag = Path(flag)
+
+    def act(self, observation: Observation) -> NavAction:
+        if self.flag.exists():
+            raise NavigatorError(f"the model failed ({self.flag} exists)")
+        return ACTIONS[0]
+
+
+def broken_while_flagged(flag: str) -> BrokenWhileFlagged:
+    return BrokenWhileFlagged(flag)

@@ -148,8 +148,30 @@ def test_eval_into_a_folder_another_process_writes_is_a_user_error_naming_its_pi
 
 
 def test_episodes_that_failed_are_skipped_on_resume_and_said_so_until_retried(tmp_path, capsys):
-    """The navigator's server was down: a resume skips those episodes and says how to run them again;
-    with --retry-errors they run, and the folder counts each episode once."""
+    """The model failed: a resume skips those episodes and says how to run them again; with
+    --retry-errors they run, and the folder counts each episode once."""
+    flag = tmp_path / "broken"
+    flag.touch()
+    out = tmp_path / "run"
+    argv = ["eval", "--navigator", f"py:tests.plugin_navigator:broken_while_flagged?flag={flag}"]
+    argv += ["--episodes", "1", "--max-steps", "20", "--rerun", "off", "--out", str(out)]
+    assert main(argv) == 1  # every episode failed
+    flag.unlink()
+    capsys.readouterr()
+    assert main(argv) == 1
+    hint = "1 of the skipped episodes had failed: --retry-errors runs them again"
+    assert hint in capsys.readouterr().out
+    assert main([*argv, "--retry-errors"]) == 0
+    assert "ran 1, skipped 0 finished" in capsys.readouterr().out
+    records = read_episodes(out / EPISODES_FILE)
+    assert [r["status"] for r in records.records] == ["ok"] and records.skipped == []
+    assert len((out / EPISODES_FILE).read_text().splitlines()) == 2, "the error's line stays: append-only"
+    assert json.loads((out / SUMMARY_FILE).read_text())["errors"] == 0
+    assert main([*argv, "--retry-errors"]) == 0 and "ran 0, skipped 1" in capsys.readouterr().out
+
+
+def test_an_unreachable_navigator_server_is_not_a_result_a_resume_keeps(tmp_path, capsys):
+    """The navigator's server was down: its episodes are run again when the same command resumes."""
     from tests.ports import free_port
     from vla_bridge import make_navigator
     from vla_bridge.remote.http_server import BackgroundHTTPServer
@@ -159,15 +181,10 @@ def test_episodes_that_failed_are_skipped_on_resume_and_said_so_until_retried(tm
     argv = ["eval", "--navigator", f"http://127.0.0.1:{port}", "--episodes", "1", "--max-steps", "20"]
     argv += ["--rerun", "off", "--out", str(out)]
     assert main(argv) == 1  # nothing listens there yet: every episode failed
+    assert "NavigatorUnreachable" in capsys.readouterr().err
+    (error,) = read_episodes(out / EPISODES_FILE).records
+    assert error["error"]["infrastructure"] is True
     with BackgroundHTTPServer(make_navigator("forward"), port=port):
-        capsys.readouterr()
-        assert main(argv) == 1
-        hint = "1 of the skipped episodes had failed: --retry-errors runs them again"
-        assert hint in capsys.readouterr().out
-        assert main([*argv, "--retry-errors"]) == 0
-        assert "ran 1, skipped 0 finished" in capsys.readouterr().out
-    records = read_episodes(out / EPISODES_FILE)
-    assert [r["status"] for r in records.records] == ["ok"] and records.skipped == []
-    assert len((out / EPISODES_FILE).read_text().splitlines()) == 2, "the error's line stays: append-only"
-    assert json.loads((out / SUMMARY_FILE).read_text())["errors"] == 0
-    assert main([*argv, "--retry-errors"]) == 0 and "ran 0, skipped 1" in capsys.readouterr().out
+        assert main(argv) == 0
+    assert "ran 1, skipped 0 finished" in capsys.readouterr().out
+    assert [r["status"] for r in read_episodes(out / EPISODES_FILE).records] == ["ok"]

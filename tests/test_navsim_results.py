@@ -11,9 +11,11 @@ import pytest
 
 from navsim.results import (
     EPISODES_FILE,
+    INFRASTRUCTURE,
     RUN_FILE,
     STATUS_ERROR,
     STATUS_OK,
+    VARIANTS_DIR,
     ConfigMismatchError,
     RunLockedError,
     RunStore,
@@ -57,9 +59,32 @@ def test_resume_skips_finished_episodes_errors_included(tmp_path):
 
 
 def test_resume_with_different_config_is_refused_naming_the_difference(tmp_path):
-    RunStore(tmp_path).open(CONFIG)
+    store = RunStore(tmp_path)
+    store.open(CONFIG)
+    store.append(_record("1", STATUS_ERROR))
     with pytest.raises(ConfigMismatchError, match=r"loop\.max_steps: 2500 in the folder, 100 now"):
         RunStore(tmp_path).open({**CONFIG, "loop": {"max_steps": 100}})
+
+
+def test_a_folder_whose_run_recorded_nothing_is_taken_over_with_its_cached_variants_dropped(tmp_path):
+    RunStore(tmp_path).open(CONFIG)  # the run then failed before its first episode
+    stale = tmp_path / VARIANTS_DIR / "wanda-2_4.safetensors"
+    stale.parent.mkdir()
+    stale.write_bytes(b"weights of the old navigator")
+    fixed = {**CONFIG, "navigator": "forward"}
+    RunStore(tmp_path).open(fixed)
+    assert json.loads((tmp_path / RUN_FILE).read_text())["config"] == fixed
+    assert not stale.exists()
+
+
+def test_an_infrastructure_error_is_not_finished_for_a_resume(tmp_path):
+    store = RunStore(tmp_path)
+    store.open(CONFIG)
+    store.append({**_record("1", STATUS_ERROR), "error": {"type": "FatalError", INFRASTRUCTURE: True}})
+    store.append({**_record("2", STATUS_ERROR), "error": {"type": "NavigatorError"}})
+    again = RunStore(tmp_path)
+    again.open(CONFIG)
+    assert again.finished() == {"dense/2"} and again.errored() == {"dense/1", "dense/2"}
 
 
 def test_torn_last_line_is_discarded_and_the_file_repaired(tmp_path):

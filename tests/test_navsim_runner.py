@@ -15,8 +15,9 @@ from navsim import runner
 from navsim.episode import LoopConfig
 from navsim.metrics import RATE_METRICS, TIMING_METRICS
 from navsim.results import EPISODES_FILE, SUMMARY_FILE, ConfigMismatchError, read_episodes
-from navsim.runner import EvalSpec, run_eval
+from navsim.runner import EvalSpec, RunFailedError, run_eval
 from navsim.sources import DatasetSpec, load_episodes
+from scenes.errors import InputError
 
 ROOT = Path(__file__).resolve().parents[1]
 SHORT = LoopConfig(max_steps=100)  # 2 s episodes: the tests check bookkeeping, not navigation
@@ -51,14 +52,46 @@ def test_resume_with_another_configuration_is_refused(tmp_path):
     run_eval(_spec(tmp_path, episodes=1, workers=2, rerun="save"))  # where and how it runs may change
 
 
-def test_navigator_errors_are_recorded_apart_and_the_batch_goes_on(tmp_path):
-    summary = run_eval(_spec(tmp_path, navigator="http://127.0.0.1:9"))  # nothing listens on port 9
+def test_navigator_errors_are_recorded_apart_and_a_run_where_all_failed_raises(tmp_path):
+    failed = r"every episode failed \(2\); first: dense/1 .*NavigatorUnreachable"
+    with pytest.raises(RunFailedError, match=failed) as e:
+        run_eval(_spec(tmp_path, navigator="http://127.0.0.1:9"))  # nothing listens on port 9
+    summary = e.value.summary
     assert summary.episodes == 2 and summary.errors == 2
     records = read_episodes(tmp_path / EPISODES_FILE).records
     assert {r["status"] for r in records} == {"error"}
     assert all(r["error"]["message"] and r["error"]["traceback"] for r in records)
     dense = summary.variants["dense"]
     assert dense["episodes"] == 0 and dense["errors"] == 2 and dense["success"]["n"] == 0
+    assert json.loads((tmp_path / SUMMARY_FILE).read_text())["errors"] == 2
+
+
+def test_the_python_api_renders_headless_without_the_callers_opengl_choice(tmp_path):
+    """The documented call, in a process that chose no OpenGL backend and has no display."""
+    code = (
+        "from navsim.episode import LoopConfig\n"
+        "from navsim.runner import EvalSpec, run_eval\n"
+        "spec = EvalSpec(navigator='forward', episodes=1, rerun='off', loop=LoopConfig(max_steps=20),\n"
+        f"    out={str(tmp_path)!r})\n"
+        "summary = run_eval(spec)\n"
+        "print(summary.errors, summary.variants['dense']['episodes'])\n"
+    )
+    unset = ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY", "WAYLAND_DISPLAY")
+    env = {k: v for k, v in os.environ.items() if k not in unset}
+    env["PYTHONPATH"] = os.pathsep.join(sys.path)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 0 and out.stdout.split() == ["0", "1"], out.stderr[-2000:]
+
+
+def test_mujoco_imported_before_the_choice_is_refused_at_the_start_naming_the_fix(tmp_path, monkeypatch):
+    import mujoco
+
+    monkeypatch.setattr(mujoco.GLContext, "__module__", "mujoco.glfw")  # as if imported with no choice
+    for name in ("DISPLAY", "WAYLAND_DISPLAY"):
+        monkeypatch.delenv(name, raising=False)
+    with pytest.raises(InputError, match="set MUJOCO_GL=egl"):
+        run_eval(_spec(tmp_path / "run", episodes=1))
+    assert not (tmp_path / "run").exists()
 
 
 def test_same_configuration_gives_the_same_metrics_inline_and_in_workers(tmp_path):

@@ -186,7 +186,7 @@ def test_eval_exits_non_zero_when_every_episode_failed_and_names_the_first_error
     )
     err = capsys.readouterr().err
     assert code == 1
-    assert "first error: dense/1 (scene apt_1000000): NavigatorError" in err
+    assert "first error: dense/1 (scene apt_1000000): NavigatorUnreachable" in err
     assert "every episode failed (1)" in err
 
 

@@ -16,6 +16,8 @@ import navsim  # noqa: F401  (headless GL before mujoco loads)
 from navsim import variants
 from navsim.cli import main
 from navsim.results import EPISODES_FILE, read_episodes
+from navsim.service.config import ServiceConfig
+from navsim.service.spec import RunRequest, SpecRejected, to_eval_spec
 from tests.family_checkpoints import BUILDERS
 from vla_bridge.actions import NavAction
 from vla_bridge.hf import IMAGE_INPUTS, HFNavigator, ImageInputs
@@ -125,3 +127,30 @@ def test_navsim_eval_runs_each_family_dense_and_compressed(checkpoint, tmp_path,
     card = json.loads(card_path.read_text())
     assert card["family"] == EXPECTED[family][1]
     assert len(card["layers"]) == card["preset_linears"]["language"] == 2 * 7
+
+
+def test_what_a_checkpoint_cannot_do_is_refused_before_the_run_folder_is_made(built, tmp_path, capsys):
+    out = tmp_path / "run"
+    spec = f"hf:{built('qwen2_vl')}?max_new_tokens=4"
+    common = ["--episodes", "1", "--rerun", "off", "--out", str(out)]
+    assert main(["eval", "--navigator", spec, "--variants", "dense,wanda-2:4@{nomatch.*}", *common]) == 2
+    err = capsys.readouterr().err
+    assert "variant 'wanda-2:4@{nomatch.*}'" in err and "matched no nn.Linear" in err
+    assert main(["eval", "--navigator", f"{spec}&dtype=float64", *common]) == 2
+    assert "dtype 'float64' is not one of" in capsys.readouterr().err
+    assert not out.exists(), "a refused start writes nothing"
+
+
+def test_the_service_refuses_at_submission_what_the_command_refuses_at_its_start(built, tmp_path):
+    path = built("qwen2_vl")
+    config = ServiceConfig(runs_dir=tmp_path / "runs", model_roots=(path.parent,))
+    nomatch = RunRequest(navigator=f"hf:{path}", variants=["dense", "wanda-2:4@{nomatch.*}"])
+    with pytest.raises(SpecRejected, match="matched no nn.Linear") as caught:
+        to_eval_spec(nomatch, config, tmp_path / "run")
+    assert caught.value.field == "variants"
+    bad_option = RunRequest(navigator=f"hf:{path}?max_new_tokens=many")
+    with pytest.raises(SpecRejected, match="option max_new_tokens='many' is not int") as caught:
+        to_eval_spec(bad_option, config, tmp_path / "run")
+    assert caught.value.field == "navigator"
+    accepted = to_eval_spec(RunRequest(navigator=f"hf:{path}?max_new_tokens=4"), config, tmp_path / "run")
+    assert accepted.navigator.endswith("?max_new_tokens=4")

@@ -82,7 +82,41 @@ def test_a_killed_service_resumes_its_runs_without_losing_or_repeating_episodes(
         records = _records(tmp_path, run_id)
         assert sorted(r["key"] for r in records) == sorted({r["key"] for r in records})
         assert len(records) == 10
+        assert final["done"] == final["total"] == final["planned"] == final["recorded"] == 10
         after = {r["key"]: r for r in records}
         assert all(after[k] == v for k, v in before.items())
     finally:
         restarted.stop()
+
+
+def test_a_job_whose_every_episode_failed_ends_failed_with_the_first_error(tmp_path):
+    flag = tmp_path / "broken"
+    flag.touch()
+    spec = f"py:tests.plugin_navigator:broken_while_flagged?flag={flag}"
+    service = Service(tmp_path / "runs", "--plugin", spec).start()
+    try:
+        with service.client() as c:
+            body = {"navigator": spec, "episodes": 2, "rerun": "off"}
+            run_id = c.post("/runs", json=body).json()["id"]
+        final = service.wait_for(run_id, lambda r: r["state"] in ("done", "failed"))
+        assert final["state"] == "failed"
+        error = final["error"]
+        assert "every episode failed (2); first: dense/" in error and "NavigatorError" in error
+        assert "\n" not in error
+    finally:
+        service.stop()
+
+
+def test_more_episodes_than_the_split_has_are_clamped_and_the_status_says_so(tmp_path):
+    service = Service(tmp_path).start()
+    try:
+        with service.client() as c:
+            body = {"navigator": "forward", "episodes": 5000, "rerun": "off"}
+            run_id = c.post("/runs", json=body).json()["id"]
+            running = service.wait_for(run_id, lambda r: r["planned"] is not None)
+            c.delete(f"/runs/{run_id}")
+        available = running["planned"]
+        assert 0 < available < 5000 and running["total"] == available
+        assert running["note"] == f"episodes: 5000 asked, the split has {available}: running all of them"
+    finally:
+        service.stop()

@@ -17,7 +17,7 @@ from typing import Literal
 from fastapi import Depends, FastAPI, HTTPException, Query
 from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse
 from fastapi.security import HTTPBearer
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 from starlette.datastructures import Headers
 
 from navsim.results import EPISODES_FILE, RUN_FILE, SUMMARY_FILE, read_episodes
@@ -47,12 +47,13 @@ class RunStatus(BaseModel):
     finished_s: float | None
     planned: int | None
     recorded: int
-    done: int
-    total: int
+    done: int = Field(description="episodes of the run finished, by this attempt or before a restart")
+    total: int = Field(description="episodes of the run, once its job has started (planned)")
     errors: int
     running_success_rate: float | None
     eta_s: float | None
     error: str | None
+    note: str | None = Field(default=None, description="what the run does other than asked (a clamp)")
 
 
 class EpisodePage(BaseModel):
@@ -113,8 +114,17 @@ def _current_report(job: jobs.Job, run_dir: Path, kept: Path) -> Path:
     return kept
 
 
+def _clamp_note(job: jobs.Job) -> str | None:
+    """Said when the split has fewer episodes than the request's `episodes` (the run takes them all)."""
+    asked, variants = job.spec.get("episodes"), len(job.spec.get("variants", [DENSE]))
+    if asked is None or job.planned is None or job.planned >= asked * variants:
+        return None
+    return f"episodes: {asked} asked, the split has {job.planned // variants}: running all of them"
+
+
 def _status(job: jobs.Job, run_dir: Path) -> RunStatus:
     recorded = len(read_episodes(run_dir / EPISODES_FILE).records) if run_dir.exists() else 0
+    started = job.planned is not None
     return RunStatus(
         id=job.id,
         state=job.state,
@@ -125,12 +135,13 @@ def _status(job: jobs.Job, run_dir: Path) -> RunStatus:
         finished_s=job.finished_s,
         planned=job.planned,
         recorded=recorded,
-        done=job.done,
-        total=job.total,
+        done=recorded if started else job.done,
+        total=job.planned if started else job.total,
         errors=job.errors,
         running_success_rate=job.running_success_rate,
         eta_s=job.eta_s,
         error=job.error,
+        note=_clamp_note(job),
     )
 
 

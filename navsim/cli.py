@@ -12,7 +12,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from navsim import viewer
+from navsim import third_party, viewer
 from navsim.argtypes import check_port_free, port
 from navsim.episode import LoopConfig
 from navsim.navigator_server import NavigatorServerError
@@ -31,6 +31,7 @@ MAIN_OUT = "runs/main"
 DEBUG_ENV = "NAVSIM_DEBUG"
 SPLIT_HELP = "split of the built-in dataset (a VLN-CE file is its own split)"
 WORKERS_HELP = "episodes run at once, one process each"
+VERBOSE_HELP = f"third-party progress bars and every repeat of a warning (or {third_party.VERBOSE_ENV}=1)"
 RERUN_HELP = f"where recordings go: {'|'.join(MODES)} (connect takes a viewer's URL)"
 
 
@@ -510,6 +511,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--debug", action="store_true", help=f"show tracebacks of user errors too (or {DEBUG_ENV}=1)"
     )
+    parser.add_argument("--verbose", action="store_true", help=VERBOSE_HELP)
     sub = parser.add_subparsers(dest="command", required=True)
 
     ev = sub.add_parser("eval", help="run a navigator (and its compressed variants) on a split")
@@ -651,12 +653,15 @@ def _show_defaults(parser: argparse.ArgumentParser) -> None:
 
 
 def _add_debug(parser: argparse.ArgumentParser) -> None:
-    """--debug after any command too (`navsim eval ... --debug`), as well as before it."""
+    """--debug and --verbose after any command too (`navsim eval ... --debug`), as well as before it."""
     for action in parser._actions:
         if isinstance(action, argparse._SubParsersAction):
             for command in action.choices.values():
                 command.add_argument(
                     "--debug", action="store_true", default=argparse.SUPPRESS, help="tracebacks on errors"
+                )
+                command.add_argument(
+                    "--verbose", action="store_true", default=argparse.SUPPRESS, help=VERBOSE_HELP
                 )
                 _add_debug(command)
 
@@ -683,6 +688,7 @@ def main(argv: list[str] | None = None) -> int:
     traceback. --debug (or NAVSIM_DEBUG=1) shows every traceback."""
     args = build_parser().parse_args(argv)
     debug = args.debug or os.environ.get(DEBUG_ENV, "") not in ("", "0")
+    third_party.choose_output(args.verbose)
     _log_as_navsim()
     try:
         if hasattr(args, "rerun"):

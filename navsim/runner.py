@@ -31,7 +31,7 @@ import numpy as np
 
 from locomotion.config import FRAME_SIZE_PX, HEAD_CAM_HFOV_DEG
 from locomotion.gl import configure_gl, gl_env, renders_in_process
-from navsim import lifetime, metrics
+from navsim import lifetime, metrics, third_party
 from navsim import navigator_server as served
 from navsim.episode import LoopConfig
 from navsim.preflight import check_start
@@ -586,6 +586,7 @@ def run_eval(
     run folder's lock throughout: RunLockedError when another process is writing it; RunFailedError when
     every recorded episode failed."""
     configure_gl()  # an entry point: headless OpenGL as the navsim command chooses it, workers inherit it
+    third_party.choose_output()
     episodes = check_start(spec)
     _check_inline_gl(spec)  # before the folder is made or touched: a refused start leaves nothing
     with run_lock(spec.out):

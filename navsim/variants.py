@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from locomotion.config import HEAD_CAM_HFOV_DEG
+from navsim import third_party
 from navsim.results import VARIANTS_DIR, file_stem  # noqa: F401 - the cache's folder, named by results
 from scenes.errors import InputError
 
@@ -140,6 +141,7 @@ def prepare_variants(
         from vla_bridge.compress import compress_, save_variant
 
         navigator = make_navigator(navigator_spec, **options)  # compress_ works in place: a fresh model
+        third_party.warn_once_per_message()  # calibration encodes many views
         try:
             model, encode = model_of(navigator, navigator_spec)
             calibration.encode = encode  # the open model's; batches once encoded are kept
@@ -157,6 +159,7 @@ def load_navigator(navigator_spec: str, weights_path: str | None, **options):
     from vla_bridge import make_navigator
 
     navigator = make_navigator(navigator_spec, **options)
+    third_party.warn_once_per_message()
     if weights_path is not None:
         from vla_bridge.compress import load_variant
 

@@ -259,6 +259,7 @@ def test_submit_checks_what_the_run_would_fail_on_later(tmp_path):
     cases = {
         f"hf:{models / 'weights.bin'}": "is not a directory",
         f"hf:{models / 'absent'}": "is not a directory",
+        f"hf:{models / 'ckpt'}": "its config cannot be read",  # no model_type: no family to load it as
         "forward:abc": "not an integer",
         "random:-1": "'random:-1': expected non-negative",
     }
@@ -266,8 +267,6 @@ def test_submit_checks_what_the_run_would_fail_on_later(tmp_path):
         with pytest.raises(SpecRejected, match=message) as refused:
             to_eval_spec(RunRequest(navigator=navigator), config, tmp_path / "out")
         assert refused.value.field == "navigator"
-    spec = to_eval_spec(RunRequest(navigator=f"hf:{models / 'ckpt'}"), config, tmp_path / "out")
-    assert spec.navigator == f"hf:{models / 'ckpt'}"
     with pytest.raises(SpecRejected, match="no episode 'x9'") as refused:
         to_eval_spec(RunRequest(navigator="forward", episode_ids=["1", "x9"]), config, tmp_path / "out")
     assert refused.value.field == "episode_ids[1]"

@@ -140,10 +140,13 @@ def _with_model_class(path: Path, config, build: Callable):
 
 
 def _config(path: Path):
+    from huggingface_hub.errors import StrictDataclassError  # a field of the wrong type
+
     try:
         return AutoConfig.from_pretrained(path, local_files_only=True)
-    except (OSError, ValueError, TypeError, KeyError) as exc:
-        raise NavigatorError(f"hf:{path}: its config cannot be read ({' '.join(str(exc).split())})") from exc
+    except (OSError, ValueError, TypeError, KeyError, StrictDataclassError) as exc:
+        cause = f"{path / 'config.json'}: {' '.join(str(exc).split())}"
+        raise NavigatorError(f"hf:{path}: its config cannot be read ({cause})") from exc
 
 
 def _load_model(path: Path, dtype: torch.dtype) -> torch.nn.Module:

@@ -22,6 +22,7 @@ from navsim.metrics import TIMING_METRICS
 from navsim.results import EPISODES_FILE, read_episodes
 from navsim.runner import EvalSpec, run_eval
 from navsim.variants import VARIANTS_DIR, load_navigator, model_of, prepare_variants
+from vla_bridge.llava_builder import TINY_SIZE, build_llava
 from vla_bridge.observation import Observation
 
 SHORT = LoopConfig(max_steps=50)
@@ -151,15 +152,17 @@ def test_the_server_exits_when_its_runner_is_killed(tmp_path):
 
 
 def _not_a_checkpoint(folder: Path) -> Path:
-    """Passes the start check (a folder with a config.json) and fails in the server."""
-    folder.mkdir()
-    (folder / "config.json").write_text("{}")
+    """Passes the start check (config, processor, model class: all but the weights) and fails in the
+    server, which loads them."""
+    build_llava(folder, TINY_SIZE)
+    for weights in folder.glob("*.safetensors*"):
+        weights.unlink()
     return folder
 
 
 def test_a_server_that_cannot_build_its_navigator_fails_the_run_naming_its_log(tmp_path):
     broken = _not_a_checkpoint(tmp_path / "not_a_checkpoint")
-    fails = r"(?s)variant 'dense' exited.*dense\.log.*Unrecognized processing class"
+    fails = r"(?s)variant 'dense' exited.*dense\.log.*no file named model\.safetensors"
     with pytest.raises(served.NavigatorServerError, match=fails):
         run_eval(_spec(tmp_path / "run", navigator=f"hf:{broken}", navigator_server="cpu"))
 
@@ -170,7 +173,7 @@ def test_the_command_prints_a_failed_server_as_its_log_tail_without_its_own_trac
     assert main([*args, "--rerun", "off", "--out", str(tmp_path / "run")]) == 1
     err = capsys.readouterr().err
     assert err.startswith("navsim: error: navigator server for variant 'dense' exited"), err
-    assert "Unrecognized processing class" in err and "navsim/runner.py" not in err
+    assert "no file named model.safetensors" in err and "navsim/runner.py" not in err
 
 
 @pytest.mark.parametrize(

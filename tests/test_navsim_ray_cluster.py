@@ -234,6 +234,10 @@ def test_an_hf_checkpoint_travels_with_its_tasks_unless_it_is_too_large(tmp_path
     node_checkpoint = Path(local.navigator.removeprefix("hf:"))
     assert node_checkpoint.is_relative_to(tmp_path / "node" / ray_files.NODE_DIR)
     assert (node_checkpoint / "model.safetensors").read_bytes() == b"w" * 1000
+    with_options = replace(task, navigator=f"hf:{checkpoint}?max_new_tokens=8&dtype=bfloat16")
+    assert sorted(ray_files.pack([with_options]).files) == sorted(shipment.files)
+    moved = ray_files.localise(with_options, shipment, tmp_path / "node_recordings").navigator
+    assert moved == f"hf:{node_checkpoint}?max_new_tokens=8&dtype=bfloat16", "the spec's options go with it"
     monkeypatch.setattr(ray_files, "SHIP_LIMIT_BYTES", 500)  # larger: the nodes must have it (a shared disk)
     big = ray_files.pack([task])
     assert big.files == {} and ray_files.localise(task, big, tmp_path / "r").navigator == task.navigator

@@ -22,6 +22,7 @@ from navsim.sources import BUILTIN, DatasetSpec
 from scenes.errors import InputError
 from scenes.frames import UP_AXES
 from scenes.vlnce import CONVENTIONS
+from vla_bridge.errors import NavigatorError
 
 #: the README's main job: the short study (the reference VLA dense, pruned and glued) with the oracle
 #: (upper bound) and forward-only (what a collapsed model does) on the same episodes, in one report
@@ -684,7 +685,8 @@ def _log_as_navsim() -> None:
 def main(argv: list[str] | None = None) -> int:
     """Run a command. Input the user can fix (InputError) and the system's refusals (OSError: a missing
     file, a taken port) are one `navsim: error:` line and exit status 2; a navigator server that failed is
-    its log's tail and exit status 1; Ctrl-C is one line and 130; other errors are bugs and keep their
+    its log's tail and exit status 1, as a navigator that failed while the run prepared it and a run whose
+    every episode failed are one line; Ctrl-C is one line and 130; other errors are bugs and keep their
     traceback. --debug (or NAVSIM_DEBUG=1) shows every traceback."""
     args = build_parser().parse_args(argv)
     debug = args.debug or os.environ.get(DEBUG_ENV, "") not in ("", "0")
@@ -694,7 +696,7 @@ def main(argv: list[str] | None = None) -> int:
         if hasattr(args, "rerun"):
             args.rerun = rerun_mode(args.rerun)
         return args.func(args)
-    except (InputError, OSError, NavigatorServerError, RunFailedError) as exc:
+    except (InputError, OSError, NavigatorServerError, NavigatorError, RunFailedError) as exc:
         if debug:
             raise
         print(f"navsim: error: {error_message(exc)}", file=sys.stderr)
@@ -708,15 +710,16 @@ def main(argv: list[str] | None = None) -> int:
         return viewer.INTERRUPTED_STATUS
 
 
-def error_message(exc: InputError | OSError | NavigatorServerError | RunFailedError) -> str:
+def error_message(exc: InputError | OSError | NavigatorServerError | NavigatorError | RunFailedError) -> str:
     """A user's error as its one line says it: with the command line's option names."""
     return exc.cli_message() if isinstance(exc, InputError) else str(exc)
 
 
-def error_status(exc: InputError | OSError | NavigatorServerError | RunFailedError) -> int:
-    """2 for what the user can fix; 1 for a run a navigator server ended (its log's tail says why) or
-    whose every episode failed."""
-    return 1 if isinstance(exc, (NavigatorServerError, RunFailedError)) else 2
+def error_status(exc: InputError | OSError | NavigatorServerError | NavigatorError | RunFailedError) -> int:
+    """2 for what the user can fix; 1 for a run a navigator server ended (its log's tail says why), a
+    navigator that failed while the run prepared it (a model that does not load), or a run whose every
+    episode failed."""
+    return 1 if isinstance(exc, (NavigatorServerError, NavigatorError, RunFailedError)) else 2
 
 
 if __name__ == "__main__":

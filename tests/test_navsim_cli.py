@@ -188,3 +188,23 @@ def test_an_unreachable_navigator_server_is_not_a_result_a_resume_keeps(tmp_path
         assert main(argv) == 0
     assert "ran 1, skipped 0 finished" in capsys.readouterr().out
     assert [r["status"] for r in read_episodes(out / EPISODES_FILE).records] == ["ok"]
+
+
+def test_a_run_that_failed_before_its_first_episode_leaves_a_folder_the_fixed_command_takes(
+    tmp_path, capsys, caplog
+):
+    """The weights are missing: only loading them finds it, after the run folder was made."""
+    from vla_bridge.llava_builder import TINY_SIZE, build_llava
+
+    checkpoint = build_llava(tmp_path / "ckpt", TINY_SIZE)
+    for weights in checkpoint.glob("*.safetensors*"):
+        weights.unlink()
+    capsys.readouterr()  # the builder's own output
+    out = tmp_path / "run"
+    common = ["--variants", "dense,magnitude-2:4", "--episodes", "1", "--max-steps", "20", "--rerun", "off"]
+    assert main(["eval", "--navigator", f"hf:{checkpoint}", *common, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "no file named model.safetensors" in err and "Traceback" not in err and len(err.splitlines()) == 1
+    fixed = ["eval", "--navigator", "py:tests.plugin_navigator:build", *common, "--out", str(out)]
+    assert main(fixed) == 0, capsys.readouterr().err
+    assert "no episode recorded under its configuration: this run takes it over" in caplog.text

@@ -13,6 +13,7 @@ from navsim.service import jobs
 from navsim.service.config import ServiceConfig
 from navsim.service.spec import RunRequest, SpecRejected
 from scenes.errors import InputError
+from vla_bridge.errors import NavigatorError
 
 #: how often the job looks at the database for a cancel request
 _STOP_POLL_S = 0.5
@@ -74,11 +75,11 @@ def run_job(config: ServiceConfig, job_id: str, parent_pid: int, shutdown) -> No
 
 def failure_text(exc: Exception) -> str:
     """A job's error: one line for input a user can fix (a file, a record, an option the run's checks
-    refused) and for a run whose every episode failed (its first error), the exception with its last
-    frames for anything else (a bug to report)."""
+    refused), a navigator that failed while the run prepared it, and a run whose every episode failed
+    (its first error); the exception with its last frames for anything else (a bug to report)."""
     from navsim.runner import RunFailedError
 
-    if isinstance(exc, (InputError, SpecRejected, RunFailedError)):
+    if isinstance(exc, (InputError, SpecRejected, RunFailedError, NavigatorError)):
         return " ".join(str(exc).split())
     lines = traceback.format_exception(exc)
     return f"{type(exc).__name__}: {exc}\n" + "".join(lines[-6:])

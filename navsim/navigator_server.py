@@ -76,7 +76,9 @@ def check_server_mode(mode: str, navigator: str, backend: str) -> None:
 
 def _resolve_device(device: str, navigator: str) -> dict:
     """The navigator's device option: only model navigators (hf:PATH, reference) take one."""
-    if not (navigator.startswith("hf:") or navigator == "reference"):
+    from vla_bridge.specs import spec_kind
+
+    if spec_kind(navigator) not in ("hf", "reference"):
         return {}
     if device == "auto":
         import torch

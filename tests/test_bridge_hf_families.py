@@ -152,5 +152,5 @@ def test_the_service_refuses_at_submission_what_the_command_refuses_at_its_start
     with pytest.raises(SpecRejected, match="option max_new_tokens='many' is not int") as caught:
         to_eval_spec(bad_option, config, tmp_path / "run")
     assert caught.value.field == "navigator"
-    accepted = to_eval_spec(RunRequest(navigator=f"hf:{path}?max_new_tokens=4"), config, tmp_path / "run")
-    assert accepted.navigator.endswith("?max_new_tokens=4")
+    for navigator in (f"hf:{path}?max_new_tokens=4", "reference?max_new_tokens=4"):
+        assert to_eval_spec(RunRequest(navigator=navigator), config, tmp_path / "run").navigator == navigator

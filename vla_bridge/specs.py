@@ -325,7 +325,8 @@ def hf_checkpoint(spec: str) -> Path:
     return path
 
 
-def _kind(spec: str) -> str:
+def spec_kind(spec: str) -> str:
+    """A spec's kind: `hf` of `hf:PATH?K=V`, `reference` of `reference?K=V`."""
     return spec.strip().partition("?")[0].partition(":")[0]
 
 
@@ -355,7 +356,7 @@ def check_model_spec(spec: str):
     from vla_bridge.hf import HFNavigator, check_checkpoint
 
     path, options = target
-    _bind(spec, _kind(spec), HFNavigator, path, **options)
+    _bind(spec, spec_kind(spec), HFNavigator, path, **options)
     try:
         return check_checkpoint(path, **options)
     except NavigatorError as exc:  # names the checkpoint
@@ -374,7 +375,7 @@ def make_navigator(spec: str, **options) -> Navigator:
         from vla_bridge.hf import HFNavigator
 
         path, spec_opts = model
-        return _build(spec, _kind(spec), HFNavigator, path, **{**spec_opts, **options})
+        return _build(spec, spec_kind(spec), HFNavigator, path, **{**spec_opts, **options})
     kind, _, arg = spec.partition(":")
     if kind == "oracle" and not arg:
         from vla_bridge.oracle import OracleConfig, OracleNavigator

@@ -16,7 +16,7 @@ from scenes.errors import InputError
 from vla_bridge.compress import SpecError, parse_variant
 from vla_bridge.errors import NavigatorSpecError
 from vla_bridge.remote.validate import path_text_problem
-from vla_bridge.specs import PLUGIN_KINDS, hf_path
+from vla_bridge.specs import PLUGIN_KINDS, hf_path, spec_kind
 
 MAX_EPISODE_IDS = 10_000
 SPLITS = ("train", "val_seen", "val_unseen")
@@ -63,7 +63,7 @@ class SpecRejected(ValueError):
 
 
 def _check_navigator(spec: str, variants: list[str], config: ServiceConfig) -> None:
-    kind, _, arg = spec.partition(":")
+    kind = spec_kind(spec)
     if kind in ("http", "https", "navila-tcp"):
         if spec not in config.remote_navigators:
             raise SpecRejected("navigator", f"remote navigator {spec!r} is not in the service's allowed list")
@@ -86,8 +86,8 @@ def _check_navigator(spec: str, variants: list[str], config: ServiceConfig) -> N
 
 def _check_builds(spec: str, variants: list[str]) -> None:
     """The run's own navigator check (navsim.preflight): the allowed kinds need no file or network, so
-    they are built at submission (an hf: checkpoint only looked at), and a bad argument or a variant with
-    no model to compress is refused."""
+    they are built at submission (a checkpoint checked without loading its weights), and a bad argument,
+    option or variant is refused."""
     from navsim.preflight import check_navigator
 
     try:

@@ -20,8 +20,10 @@ from navsim.service.config import ServiceConfig
 from navsim.service.spec import RunRequest, SpecRejected, to_eval_spec
 from tests.family_checkpoints import BUILDERS
 from vla_bridge.actions import NavAction
+from vla_bridge.errors import NavigatorSpecError
 from vla_bridge.hf import IMAGE_INPUTS, HFNavigator, ImageInputs
 from vla_bridge.observation import Observation
+from vla_bridge.specs import check_model_spec
 
 #: family -> (model class, family the compression presets detect)
 EXPECTED = {
@@ -154,3 +156,15 @@ def test_the_service_refuses_at_submission_what_the_command_refuses_at_its_start
     assert caught.value.field == "navigator"
     for navigator in (f"hf:{path}?max_new_tokens=4", "reference?max_new_tokens=4"):
         assert to_eval_spec(RunRequest(navigator=navigator), config, tmp_path / "run").navigator == navigator
+
+
+def test_a_processor_that_needs_torchvision_is_refused_at_the_start_naming_the_fix(built, monkeypatch):
+    def needs_torchvision(*args, **kwargs):
+        raise ImportError("LlavaImageProcessorFast requires the Torchvision library but it was not found")
+
+    monkeypatch.setattr("vla_bridge.hf.AutoProcessor.from_pretrained", needs_torchvision)
+    with pytest.raises(NavigatorSpecError) as caught:
+        check_model_spec(f"hf:{built('llava')}")
+    message = str(caught.value)
+    assert "its processor cannot be built" in message and "Torchvision library" in message
+    assert "install a torchvision built for this torch" in message and "\n" not in message

@@ -19,6 +19,7 @@ from scenes.dataset import (
 )
 from scenes.errors import Fix, InputError
 from scenes.navgrid import path_length_m
+from scenes.rxr import NO_LANGUAGE, language_counts
 from scenes.vlnce import RejectedEpisode
 
 
@@ -94,6 +95,9 @@ def describe(ds: Dataset) -> str:
         f"  reference path length (m): {_stats([path_length_m(e.reference_path) for e in eps])}",
         f"  instruction length (words): {_stats([len(e.instruction.split()) for e in eps])}",
     ]
+    counts = language_counts(e.language for e in eps)
+    if set(counts) - {NO_LANGUAGE}:  # an RxR file
+        lines.append("  languages: " + ", ".join(f"{code} {n}" for code, n in counts.items()))
     lines += [f"  rejected: {r}" for r in _sorted(ds.rejected)]
     return "\n".join(lines)
 

@@ -28,8 +28,25 @@ class Episode:
     instruction: str
     geodesic_distance_m: float
     trajectory_id: int | None = None
+    #: the file's other episode fields, written back as they came
     extra: dict = field(default_factory=dict, compare=False)
+    #: the instruction's fields besides its text (RxR: instruction_id, language, timed words, ...), as the
+    #: file has them
+    instruction_fields: dict = field(default_factory=dict, compare=False)
+    #: the episode id as the file typed it (RxR's are strings of digits), so that writing keeps its type
+    file_episode_id: int | str | None = field(default=None, compare=False)
 
     @property
     def goal(self) -> Goal:
         return self.goals[0]
+
+    @property
+    def language(self) -> str | None:
+        """RxR's language code of the instruction (en-US, hi-IN, ...); None for R2R's."""
+        return self.instruction_fields.get("language")
+
+    @property
+    def instruction_id(self) -> str | None:
+        """RxR's id of the instruction (one path has several), as text; None where the file has none."""
+        value = self.instruction_fields.get("instruction_id")
+        return None if value is None else str(value)

@@ -1,4 +1,5 @@
-"""Read and write R2R VLN-CE episode files (.json, .json.gz) with their exact field names.
+"""Read and write VLN-CE episode files (.json, .json.gz) with their exact field names: R2R's, and RxR's
+with its instruction fields (scenes.rxr), every field kept and written back.
 
 Coordinates are converted to MuJoCo's z-up frame here and nowhere else. A file's convention is an
 explicit argument or the `coordinate_convention` field that the files we write carry; a file with
@@ -31,6 +32,7 @@ from scenes.frames import (
     yup_to_zup,
     zup_to_yup,
 )
+from scenes.rxr import RxRInstructionFields
 
 CONVENTIONS = ("habitat", "zup_wxyz")
 CONVENTION_FIELD = "coordinate_convention"
@@ -52,7 +54,7 @@ class GoalRecord(_Record):
     radius: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0)] | None = None
 
 
-class InstructionRecord(_Record):
+class InstructionRecord(RxRInstructionFields):
     instruction_text: str
 
 
@@ -179,10 +181,7 @@ def _parse(record, convention: str, scene_check: Callable[[str], str | None] | N
         for g in rec.goals
     )
     path = np.array(rec.reference_path, dtype=float).reshape(-1, 3)
-    extra = dict(rec.model_extra or {})
-    tokens = (rec.instruction.model_extra or {}).get("instruction_tokens")
-    if tokens is not None:
-        extra["instruction_tokens"] = tokens
+    instruction_fields = {k: v for k, v in record["instruction"].items() if k != "instruction_text"}
     return Episode(
         episode_id=str(rec.episode_id),
         scene_id=rec.scene_id,
@@ -193,7 +192,9 @@ def _parse(record, convention: str, scene_check: Callable[[str], str | None] | N
         instruction=rec.instruction.instruction_text,
         geodesic_distance_m=rec.info.geodesic_distance,
         trajectory_id=rec.trajectory_id,
-        extra=extra,
+        extra=dict(rec.model_extra or {}),
+        instruction_fields=instruction_fields,
+        file_episode_id=rec.episode_id,
     )
 
 
@@ -263,8 +264,11 @@ def read_episodes(
     return EpisodeFile(path, conv, episodes, rejected)
 
 
-def _file_id(episode_id: str) -> int | str:
-    return int(episode_id) if episode_id.isdigit() else episode_id
+def _file_id(ep: Episode) -> int | str:
+    """The id as the file typed it where the episode came from one, else a number where it is one."""
+    if ep.file_episode_id is not None and str(ep.file_episode_id) == ep.episode_id:
+        return ep.file_episode_id
+    return int(ep.episode_id) if ep.episode_id.isdigit() else ep.episode_id
 
 
 def episode_record(ep: Episode, convention: str) -> dict:
@@ -275,7 +279,7 @@ def episode_record(ep: Episode, convention: str) -> dict:
         return [float(v) for v in (zup_to_yup(p) if habitat else np.asarray(p, dtype=float))]
 
     record = {
-        "episode_id": _file_id(ep.episode_id),
+        "episode_id": _file_id(ep),
         "trajectory_id": ep.trajectory_id,
         "scene_id": ep.scene_id,
         "start_position": pos(ep.start_position),
@@ -284,14 +288,10 @@ def episode_record(ep: Episode, convention: str) -> dict:
         else yaw_to_wxyz_quat(ep.start_yaw_rad),
         "info": {"geodesic_distance": float(ep.geodesic_distance_m)},
         "goals": [{"position": pos(g.position), "radius": float(g.radius_m)} for g in ep.goals],
-        "instruction": {"instruction_text": ep.instruction},
+        "instruction": {"instruction_text": ep.instruction, **ep.instruction_fields},
         "reference_path": [pos(p) for p in np.asarray(ep.reference_path)],
     }
-    extra = dict(ep.extra)
-    tokens = extra.pop("instruction_tokens", None)
-    if tokens is not None:
-        record["instruction"]["instruction_tokens"] = tokens
-    for key, value in extra.items():
+    for key, value in ep.extra.items():
         if key not in record:
             record[key] = value
     return record
@@ -304,7 +304,7 @@ def write_episodes(path: str | Path, episodes: Sequence[Episode], convention: st
         raise ValueError(f"unknown convention {convention!r}, expected one of {CONVENTIONS}")
     path = Path(path)
     doc = {CONVENTION_FIELD: convention, "episodes": [episode_record(e, convention) for e in episodes]}
-    data = (json.dumps(doc, indent=None, separators=(",", ":")) + "\n").encode()
+    data = (json.dumps(doc, indent=None, separators=(",", ":"), ensure_ascii=False) + "\n").encode()
     if path.name.endswith(".gz"):
         data = gzip.compress(data, mtime=0)
     path.parent.mkdir(parents=True, exist_ok=True)

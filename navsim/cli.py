@@ -21,6 +21,7 @@ from navsim.runner import AUTO_FRAME_SIZE, EvalSpec, eval_spec
 from navsim.sources import BUILTIN, DatasetSpec
 from scenes.errors import InputError
 from scenes.frames import UP_AXES
+from scenes.rxr import LANGUAGES
 from scenes.vlnce import CONVENTIONS
 
 #: the README's main job: the short study (the reference VLA dense, pruned and glued) with the oracle
@@ -31,6 +32,7 @@ MAIN_OUT = "runs/main"
 DEBUG_ENV = "NAVSIM_DEBUG"
 SPLIT_HELP = "split of the built-in dataset (a VLN-CE file is its own split)"
 WORKERS_HELP = "episodes run at once, one process each"
+LANGUAGES_HELP = f"comma-separated RxR languages to run ({', '.join(LANGUAGES)}; default: every episode)"
 RERUN_HELP = f"where recordings go: {'|'.join(MODES)} (connect takes a viewer's URL)"
 
 
@@ -93,6 +95,7 @@ def _eval(args) -> int:
         up_axis=args.up_axis,
         episodes=args.episodes,
         episode_ids=args.episode_ids,
+        languages=args.languages,
         workers=args.workers,
         backend=args.backend,
         ray_address=args.address,
@@ -448,6 +451,8 @@ def _study(args) -> int:
     ]
     if episodes is not None:
         argv += ["--episodes", str(episodes)]
+    if args.languages:
+        argv += ["--languages", args.languages]
     if args.retry_errors:
         argv.append("--retry-errors")
     return main(argv)
@@ -522,6 +527,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--split", default=None, help=f"{SPLIT_HELP} (default: {DatasetSpec.split})")
     ev.add_argument("--episodes", type=int, default=None, help="the first N episodes of the split")
     ev.add_argument("--episode-ids", default=None, help="comma-separated episode ids instead")
+    ev.add_argument("--languages", default=None, help=LANGUAGES_HELP)
     ev.add_argument("--workers", type=int, default=1, help=WORKERS_HELP)
     ev.add_argument(
         "--backend",
@@ -607,6 +613,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--short", action="store_true", help="the main job's subset of variants and episodes")
     st.add_argument("--episodes", type=int, default=None, help="default: all (short: 20)")
     st.add_argument("--split", default="val_unseen", help=SPLIT_HELP)
+    st.add_argument("--languages", default=None, help=LANGUAGES_HELP)
     st.add_argument("--workers", type=int, default=2, help=WORKERS_HELP)
     add_rerun_option(st)
     st.add_argument("--out", default="runs/study", help="run folder (resumed if it holds the same run)")

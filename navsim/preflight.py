@@ -14,6 +14,7 @@ from navsim.navigator_server import OFF
 from navsim.sources import BUILTIN, DatasetSpec, load_episodes, load_scene
 from scenes.episode import Episode
 from scenes.errors import Fix, InputError
+from scenes.rxr import select_languages
 
 log = logging.getLogger(__name__)
 
@@ -25,7 +26,7 @@ RAY_CONNECT_TIMEOUT_S = 5.0
 
 def check_start(spec) -> list[Episode]:
     """Every check of a run's start (an `EvalSpec`); the episodes it will run. Raises InputError."""
-    episodes = chosen_episodes(spec.dataset, spec.episodes, spec.episode_ids)
+    episodes = chosen_episodes(spec.dataset, spec.episodes, spec.episode_ids, spec.languages)
     check_scenes(spec.dataset, episodes)
     check_navigator(spec.navigator, spec.variants, served=spec.navigator_server != OFF)
     check_server_device(spec.navigator_server)
@@ -71,9 +72,11 @@ def check_server_device(mode: str) -> None:
         )
 
 
-def chosen_episodes(dataset: DatasetSpec, first_n: int | None, ids: tuple[str, ...]) -> list[Episode]:
-    """The episodes a run will use; rejected records are logged (the first LISTED_REJECTIONS by name);
-    none loadable is an error."""
+def chosen_episodes(
+    dataset: DatasetSpec, first_n: int | None, ids: tuple[str, ...], languages: tuple[str, ...] = ()
+) -> list[Episode]:
+    """The episodes a run will use (of `languages` only, when given); rejected records are logged (the
+    first LISTED_REJECTIONS by name); none loadable, or none in a language asked for, is an error."""
     from navsim.sources import dataset as load
 
     loaded = load(dataset)
@@ -91,6 +94,7 @@ def chosen_episodes(dataset: DatasetSpec, first_n: int | None, ids: tuple[str, .
         if missing:
             raise InputError(f"{dataset}: no episode(s) {', '.join(missing)} (field 'episode_id')")
         return [index[i] for i in ids]
+    episodes = select_languages(episodes, languages, str(dataset))
     if first_n is not None and first_n > len(episodes):
         log.warning("%s has %d loadable episodes: running all, not %d", dataset, len(episodes), first_n)
     return episodes if first_n is None else episodes[:first_n]

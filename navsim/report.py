@@ -3,6 +3,9 @@ change, PL, DG, memory and its change) plus OS, SPL, nDTW, collisions per episod
 actions, with 95% intervals; changes are paired differences against the first row on the episodes both
 have. Markdown + CSV, and PNG plots (matplotlib, Agg).
 
+Runs of an RxR dataset (records that carry a language) are reported as RxR's users report them: nDTW and
+SDTW lead the table, and a second table breaks SR, SPL, nDTW and SDTW down by language.
+
 Two memories: "model MB" is the navigator model's bytes as the compression toolkit accounts them (2:4
 weights packed, corrections included; read from the run's variant cards, so known for model navigators
 with compressed variants), the paper's memory; "memory MB" is the measured peak: GPU memory where the
@@ -27,6 +30,7 @@ from navsim import metrics, topdown  # noqa: E402
 from navsim.results import RunStore, load_run, split_by_status  # noqa: E402
 from navsim.sources import DatasetSpec, load_episodes, load_scene  # noqa: E402
 from navsim.variants import VARIANTS_DIR, is_dense  # noqa: E402
+from scenes.rxr import language_counts  # noqa: E402
 
 REPORT_MD = "report.md"
 REPORT_CSV = "report.csv"
@@ -47,6 +51,12 @@ _COLUMNS = (
     ("falls %", "fell", "rate", 100.0),
     ("invalid/ep", "invalid_actions", "mean", 1.0),
 )
+_SDTW = ("SDTW %", "sdtw", "mean", 100.0)
+_BY_METRIC = {c[1]: c for c in (*_COLUMNS, _SDTW)}
+#: RxR's headline metrics, the first columns of an RxR run's table
+_RXR_LEAD = ("ndtw", "sdtw")
+#: the metrics of the by-language table
+_LANGUAGE_METRICS = ("success", "spl", "ndtw", "sdtw")
 #: the paired changes shown, as in the paper's table
 _DELTAS = (("ΔSR", "success", 100.0), ("Δunsafe", "unsafe", 100.0), ("Δmemory MB", "memory_mb", 1.0))
 
@@ -60,6 +70,7 @@ class Row:
     model_mb: float | None = None  # the navigator model's accounted bytes (None: not a compressed model)
     variant: str = "dense"
     results: dict[str, dict] | None = None  # episode id -> its stored result (JSON), for the episode maps
+    languages: dict[str, str] | None = None  # episode id -> its RxR language, errors included (None: R2R)
 
 
 @dataclass(frozen=True)
@@ -106,7 +117,9 @@ def load_rows(runs: list[Path]) -> list[Row]:
                     results[r["episode_id"]] = r["result"]
             label = f"{config['navigator']}:{variant}" if len(navigators) > 1 else variant
             mb = model_mb.get("dense" if is_dense(variant) else variant)
-            rows.append(Row(label, len(ok), len(errors), per_episode, mb, variant, results))
+            languages = {r["episode_id"]: r["language"] for r in (*ok, *errors) if "language" in r}
+            row = Row(label, len(ok), len(errors), per_episode, mb, variant, results, languages or None)
+            rows.append(row)
     return rows
 
 
@@ -121,22 +134,31 @@ def _estimate(row: Row, metric: str, kind: str, seed: int) -> metrics.Estimate:
     return metrics.rate(values) if kind == "rate" else metrics.mean(values, seed)
 
 
+def is_rxr(rows: list[Row]) -> bool:
+    """The runs are of an RxR dataset: their records carry languages."""
+    return any(row.languages for row in rows)
+
+
 def table(rows: list[Row], seed: int = 0) -> tuple[list[str], list[list[str]], list[dict]]:
-    """Header, formatted cells and machine-readable values (for the CSV) of the report table."""
-    header = ["variant", "episodes", "errors"]
+    """Header, formatted cells and machine-readable values (for the CSV) of the report table; an RxR
+    run's starts with nDTW and SDTW."""
+    lead = [_BY_METRIC[m] for m in _RXR_LEAD] if is_rxr(rows) else []
+    tail = [c for c in _COLUMNS[5:] if c not in lead]
+    header = ["variant", "episodes", "errors"] + [c[0] for c in lead]
     header += [c[0] for c in _COLUMNS[:2]] + [_DELTAS[0][0], _DELTAS[1][0]] + [c[0] for c in _COLUMNS[2:5]]
-    header += [_DELTAS[2][0], "model MB", "Δmodel MB"] + [c[0] for c in _COLUMNS[5:]]
+    header += [_DELTAS[2][0], "model MB", "Δmodel MB"] + [c[0] for c in tail]
+    columns = [*_COLUMNS, *(c for c in lead if c not in _COLUMNS)]
     base = rows[0] if rows else None
     cells, values = [], []
     for row in rows:
-        est = {c[1]: _estimate(row, c[1], c[2], seed) for c in _COLUMNS}
+        est = {c[1]: _estimate(row, c[1], c[2], seed) for c in columns}
         deltas = {}
         for name, metric, _scale in _DELTAS:
             a = {k: float(m[metric]) for k, m in row.per_episode.items()}
             b = {k: float(m[metric]) for k, m in base.per_episode.items()}
             deltas[name] = metrics.paired_difference(a, b, seed)
-        scale = {c[1]: c[3] for c in _COLUMNS}
-        line = [row.label, str(row.episodes), str(row.errors)]
+        scale = {c[1]: c[3] for c in columns}
+        line = [row.label, str(row.episodes), str(row.errors)] + [_fmt(est[c[1]], c[3]) for c in lead]
         line += [_fmt(est["success"], 100.0), _fmt(est["unsafe"], 100.0)]
         line += [_fmt(deltas["ΔSR"], 100.0), _fmt(deltas["Δunsafe"], 100.0)]
         line += [_fmt(est[m], scale[m]) for m in ("path_length_m", "distance_to_goal_m", "memory_mb")]
@@ -144,13 +166,11 @@ def table(rows: list[Row], seed: int = 0) -> tuple[list[str], list[list[str]], l
         model_delta = None if row.model_mb is None or base.model_mb is None else row.model_mb - base.model_mb
         line += ["–" if row.model_mb is None else f"{row.model_mb:.1f}"]
         line += ["–" if model_delta is None else f"{model_delta:+.1f}"]
-        line += [_fmt(est[c[1]], c[3]) for c in _COLUMNS[5:]]
+        line += [_fmt(est[c[1]], c[3]) for c in tail]
         cells.append(line)
         value = {"variant": row.label, "episodes": row.episodes, "errors": row.errors}
         value.update(model_mb=row.model_mb, delta_model_mb=model_delta)
-        for c in _COLUMNS:
-            e = est[c[1]]
-            value.update({c[1]: e.value, f"{c[1]}_low": e.low, f"{c[1]}_high": e.high})
+        value.update(_estimate_values(est))
         for name, metric, _scale in _DELTAS:
             d = deltas[name]
             value.update(
@@ -158,6 +178,35 @@ def table(rows: list[Row], seed: int = 0) -> tuple[list[str], list[list[str]], l
             )
             value[f"delta_{metric}_pairs"] = d.n
         values.append(value)
+    return header, cells, values
+
+
+def _estimate_values(est: dict[str, metrics.Estimate]) -> dict:
+    out = {}
+    for metric, e in est.items():
+        out.update({metric: e.value, f"{metric}_low": e.low, f"{metric}_high": e.high})
+    return out
+
+
+def language_table(rows: list[Row], seed: int = 0) -> tuple[list[str], list[list[str]], list[dict]]:
+    """One row per (variant, language) of an RxR run, in the variants' order and LANGUAGES': SR, SPL,
+    nDTW and SDTW with their intervals. Empty for runs without languages."""
+    columns = [_BY_METRIC[m] for m in _LANGUAGE_METRICS]
+    header = ["variant", "language", "episodes", "errors"] + [c[0] for c in columns]
+    cells, values = [], []
+    for row in rows:
+        languages = row.languages or {}
+        for code in language_counts(languages.values()):
+            ids = {e for e, c in languages.items() if c == code}
+            part = Row(row.label, 0, 0, {e: m for e, m in row.per_episode.items() if e in ids})
+            est = {c[1]: _estimate(part, c[1], c[2], seed) for c in columns}
+            errors = len(ids) - len(part.per_episode)
+            cells.append(
+                [row.label, code, str(len(part.per_episode)), str(errors)]
+                + [_fmt(est[c[1]], c[3]) for c in columns]
+            )
+            value = {"variant": row.label, "language": code, "episodes": len(part.per_episode)}
+            values.append({**value, "errors": errors, **_estimate_values(est)})
     return header, cells, values
 
 
@@ -217,7 +266,15 @@ def maps_markdown(maps: list[tuple[topdown.Selection, Path]], out: Path) -> list
     return lines
 
 
-def markdown(header: list[str], cells: list[list[str]], runs: list[Path]) -> str:
+def _markdown_table(header: list[str], cells: list[list[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    return lines + ["| " + " | ".join(line) + " |" for line in cells]
+
+
+def markdown(
+    header: list[str], cells: list[list[str]], runs: list[Path], by_language: tuple | None = None
+) -> str:
+    """The report's text; `by_language` (language_table's header and cells) adds its section."""
     lines = [
         "# Navigation results",
         "",
@@ -227,10 +284,10 @@ def markdown(header: list[str], cells: list[list[str]], runs: list[Path]) -> str
         "differences against the first row, on the episodes both rows finished. Error episodes are "
         "counted apart, never as successes or failures.",
         "",
-        "| " + " | ".join(header) + " |",
-        "|" + "|".join("---" for _ in header) + "|",
+        *_markdown_table(header, cells),
     ]
-    lines += ["| " + " | ".join(line) + " |" for line in cells]
+    if by_language and by_language[1]:
+        lines += ["", "## By language", "", *_markdown_table(*by_language)]
     return "\n".join(lines) + "\n"
 
 
@@ -300,6 +357,7 @@ def write_report(runs: list[str | Path], out: str | Path | None = None, seed: in
     rows = load_rows(runs)  # before anything is created: a missing or damaged run writes nothing
     out.mkdir(parents=True, exist_ok=True)
     header, cells, values = table(rows, seed)
+    language_header, language_cells, language_values = language_table(rows, seed)
     maps = []
     if rows:
         results = {row.label: row.results or {} for row in rows}
@@ -307,12 +365,16 @@ def write_report(runs: list[str | Path], out: str | Path | None = None, seed: in
         load_episode = episode_loader(runs[0], RunStore(runs[0]).config())
         maps = topdown.write_maps(success, results, row_kinds(rows), load_episode, out)
     md = out / REPORT_MD
-    md.write_text(markdown(header, cells, runs) + "\n".join(maps_markdown(maps, out)))
+    by_language = (language_header, language_cells)
+    md.write_text(markdown(header, cells, runs, by_language) + "\n".join(maps_markdown(maps, out)))
     csv_path = out / REPORT_CSV
+    fieldnames = list(values[0]) if values else ["variant"]
+    if language_values:  # the by-language rows follow the variants', their language in its own column
+        fieldnames.insert(1, "language")
     with open(csv_path, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(values[0]) if values else ["variant"])
+        writer = csv.DictWriter(f, fieldnames=fieldnames, restval="")
         writer.writeheader()
-        writer.writerows(values)
+        writer.writerows([*values, *language_values])
     plots = (
         plot_distributions(rows, out / PLOT_DISTRIBUTIONS),
         plot_success_vs_memory(rows, out / PLOT_MEMORY, seed),

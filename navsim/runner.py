@@ -50,6 +50,7 @@ from navsim.trace import EpisodeResult
 from navsim.variants import DENSE, VARIANTS_DIR, is_dense, load_navigator, prepare_variants
 from navsim.world import FRAME_SIZE_PX
 from scenes.episode import Episode
+from scenes.rxr import parse_languages
 
 BACKENDS = ("local", "ray")
 #: BLAS/OpenMP thread pools of a worker: one each, the workers are the parallelism
@@ -101,6 +102,7 @@ class EvalSpec:
     dataset: DatasetSpec = field(default_factory=DatasetSpec)
     episodes: int | None = None  # the first N episodes of the split (in the dataset's order)
     episode_ids: tuple[str, ...] = ()  # or exactly these
+    languages: tuple[str, ...] = ()  # only the episodes in these languages (RxR's codes; none: all)
     workers: int = 1
     backend: str = "local"
     ray_address: str | None = None
@@ -131,6 +133,9 @@ class EvalSpec:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
         if self.episodes is not None and self.episode_ids:
             raise ValueError("episodes (the first N) and episode_ids (exactly these) exclude each other")
+        if self.languages and self.episode_ids:
+            raise ValueError("languages and episode_ids (exactly these) exclude each other")
+        parse_languages(self.languages)
         if self.dataset.name == BUILTIN and self.dataset.scenes_dir is not None:
             raise ValueError(
                 f"a scenes folder ({self.dataset.scenes_dir}) is for a VLN-CE file's mesh scenes: the "
@@ -146,13 +151,15 @@ class EvalSpec:
     def identity(self) -> dict:
         """The configuration stored in run.json and compared on resume: where and how fast it runs
         (workers, backend, rerun sink, output folder) does not change the results, so it is left out. The
-        field of view is stored only where it is not the default, so folders written before it existed
-        still resume."""
+        field of view and the languages are stored only where they are not the default, so folders written
+        before they existed still resume."""
         body = asdict(self)
         for key in ("workers", "backend", "ray_address", "rerun", "out", "navigator_server", "retry_errors"):
             body.pop(key)
         if body["hfov_deg"] == HEAD_CAM_HFOV_DEG:
             del body["hfov_deg"]
+        if not body["languages"]:
+            del body["languages"]
         body["dataset"] = self.dataset.identity()
         return body
 
@@ -167,13 +174,14 @@ def eval_spec(
     convention: str | None = None,
     up_axis: str | None = None,
     episode_ids: str | Sequence[str] | None = (),
+    languages: str | Sequence[str] | None = (),
     max_steps: int | None = None,
     **run,
 ) -> EvalSpec:
     """The one way a request (the command line's flags, an HTTP body, the main job) becomes an EvalSpec:
-    variants and episode ids as a comma-separated string or a sequence, the dataset and the loop built
-    here; `run` takes EvalSpec's other fields (episodes, workers, backend, ray_address, rerun, seed, out,
-    frame_size_px, hfov_deg)."""
+    variants, episode ids and languages as a comma-separated string or a sequence, the dataset and the
+    loop built here; `run` takes EvalSpec's other fields (episodes, workers, backend, ray_address, rerun,
+    seed, out, frame_size_px, hfov_deg)."""
     if isinstance(variants, str):
         variants = [v.strip() for v in variants.split(",") if v.strip()]
     if isinstance(episode_ids, str):
@@ -187,6 +195,7 @@ def eval_spec(
         variants=tuple(variants),
         dataset=DatasetSpec(dataset, split, scenes_dir, convention, up_axis),
         episode_ids=tuple(episode_ids or ()),
+        languages=parse_languages(languages),
         loop=LoopConfig() if max_steps is None else LoopConfig(max_steps=max_steps),
         **run,
     )
@@ -288,6 +297,8 @@ def evaluate_task(task: EpisodeTask) -> dict:
     try:
         episode = load_episodes(task.dataset)[task.episode_index]
         base.update(episode_id=episode.episode_id, scene_id=episode.scene_id)
+        if episode.language is not None:  # RxR's: reports break results down by it
+            base.update(language=episode.language, instruction_id=episode.instruction_id)
         scene = load_scene(task.dataset, episode.scene_id)
         navigator = _navigator(task)
         _seed_everything(task.seed)

@@ -148,3 +148,44 @@ def test_report_counts_each_episode_once_when_the_file_repeats_records(tmp_path)
     assert rows["dense"]["episodes"] == "2"
     assert float(rows["dense"]["success"]) == pytest.approx(0.5)
     assert "| dense | 2 | 0 |" in (run / REPORT_MD).read_text()
+
+
+def _rxr_run(folder):
+    """Two variants over four episodes in two languages; dense succeeds on all, pruned on the English."""
+    store = RunStore(folder)
+    store.open({"navigator": "reference", "variants": ["dense", "wanda-2:4"]})
+    languages = ["en-US", "hi-IN", "en-US", "hi-IN"]
+    for variant in ("dense", "wanda-2:4"):
+        for i, language in enumerate(languages):
+            ok = variant == "dense" or language == "en-US"
+            metrics = {**_metrics(ok, False, 900.0, 6.0), "ndtw": 0.9 if ok else 0.3}
+            metrics["sdtw"] = metrics["ndtw"] if ok else 0.0
+            store.append({
+                "key": episode_key(variant, str(i)), "variant": variant, "episode_id": str(i),
+                "language": language, "instruction_id": str(50 + i),
+                "status": STATUS_OK, "result": {"metrics": metrics},
+            })  # fmt: skip
+    return folder
+
+
+def test_an_rxr_run_leads_with_ndtw_and_sdtw_and_breaks_results_down_by_language(tmp_path):
+    files = write_report([_rxr_run(tmp_path / "run")])
+    text = files.markdown.read_text()
+    assert "| variant | episodes | errors | nDTW % | SDTW % | SR % |" in text
+    assert text.count("nDTW %") == 2  # the main table's lead, the by-language table; not repeated later
+    assert "## By language" in text
+    assert "| variant | language | episodes | errors | SR % | SPL % | nDTW % | SDTW % |" in text
+    assert "| wanda-2:4 | hi-IN | 2 | 0 | 0.0 [" in text and "| wanda-2:4 | en-US | 2 | 0 | 100.0 [" in text
+    with open(files.csv, newline="") as f:
+        rows = list(csv.DictReader(f))
+    by_language = {(r["variant"], r["language"]): r for r in rows}
+    assert float(by_language[("wanda-2:4", "")]["sdtw"]) == pytest.approx(0.45)
+    assert float(by_language[("wanda-2:4", "hi-IN")]["ndtw"]) == pytest.approx(0.3)
+    assert float(by_language[("dense", "en-US")]["success"]) == 1.0
+
+
+def test_an_r2r_run_has_no_language_table_and_no_language_column(tmp_path):
+    run = _run(tmp_path / "run", "reference", {"dense": [(True, False)] * 2})
+    files = write_report([run])
+    assert "By language" not in files.markdown.read_text() and "SDTW" not in files.markdown.read_text()
+    assert "language" not in _csv_rows(files.csv)["dense"]

@@ -13,6 +13,7 @@ from navsim.service.config import ServiceConfig, inside
 from navsim.sources import BUILTIN
 from navsim.variants import DENSE
 from scenes.errors import InputError
+from scenes.rxr import LANGUAGES, select_languages
 from vla_bridge.compress import SpecError, parse_variant
 from vla_bridge.errors import NavigatorSpecError
 from vla_bridge.remote.validate import path_text_problem
@@ -35,6 +36,7 @@ class RunRequest(BaseModel):
     scenes_dir: str | None = Field(default=None, max_length=1024)
     episodes: StrictInt | None = Field(default=None, ge=1, le=100_000)
     episode_ids: list[str] = Field(default=[], max_length=MAX_EPISODE_IDS)
+    languages: list[Literal[LANGUAGES]] = Field(default=[], max_length=len(LANGUAGES), examples=[["hi-IN"]])
     workers: StrictInt = Field(default=1, ge=1, le=256)
     rerun: Literal["off", "save"] = "save"
     seed: StrictInt = Field(default=0, ge=0, le=2**31 - 1)
@@ -105,11 +107,16 @@ def _check_episodes(spec: EvalSpec) -> None:
     from navsim.preflight import chosen_episodes
 
     try:
-        known = {e.episode_id for e in chosen_episodes(spec.dataset, None, ())}
+        episodes = chosen_episodes(spec.dataset, None, ())
     except InputError as exc:  # names the file, the record and the field
         raise SpecRejected("dataset", str(exc)) from exc
     except (OSError, ValueError) as exc:
         raise SpecRejected("dataset", f"{spec.dataset}: cannot be read ({exc})") from exc
+    try:
+        select_languages(episodes, spec.languages, str(spec.dataset))
+    except InputError as exc:
+        raise SpecRejected("languages", str(exc)) from exc
+    known = {e.episode_id for e in episodes}
     for i, episode_id in enumerate(spec.episode_ids):
         if episode_id not in known:
             raise SpecRejected(f"episode_ids[{i}]", f"no episode {episode_id!r} in {spec.dataset}")
@@ -153,6 +160,7 @@ def to_eval_spec(request: RunRequest, config: ServiceConfig, out: Path) -> EvalS
             scenes_dir=scenes_dir,
             episodes=request.episodes,
             episode_ids=request.episode_ids,
+            languages=request.languages,
             workers=request.workers,
             rerun=request.rerun,
             seed=request.seed,

@@ -10,6 +10,9 @@ import math
 from pathlib import Path
 
 from scenes.builtin import BUILTIN_DIR
+from vla_bridge.actions import STOP, NavAction
+from vla_bridge.navigator import Navigator
+from vla_bridge.observation import Observation
 
 HINDI = "सीधे आगे बढ़ें और रसोई में प्रवेश करें, फिर हरे पौधे के पास रुकें।"
 TELUGU = "నేరుగా ముందుకు నడవండి, వంటగదిలోకి ప్రవేశించి, ఆకుపచ్చ మొక్క దగ్గర ఆగండి."
@@ -55,3 +58,20 @@ def write_guide(root: Path, records: list[dict], split: str = "val_unseen") -> P
     gt = {r["episode_id"]: {"locations": r["reference_path"], "forward_steps": 3} for r in records}
     (folder / f"{split}_guide_gt.json.gz").write_bytes(gzip.compress(json.dumps(gt).encode()))
     return path
+
+
+#: the instructions the echo navigator was given, in order (the run is in process: one worker, one variant)
+RECEIVED: list[str] = []
+
+
+class _Echo(Navigator):
+    """Keeps each instruction it is given and stops at once."""
+
+    def act(self, observation: Observation) -> NavAction:
+        RECEIVED.append(observation.instruction)
+        return STOP
+
+
+def echo() -> Navigator:
+    """`py:tests.rxr_fixtures:echo`."""
+    return _Echo()

@@ -12,29 +12,48 @@ import shutil
 import threading
 from contextlib import asynccontextmanager
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
-from fastapi import Depends, FastAPI, HTTPException, Query
+from fastapi import FastAPI, HTTPException, Query, Request, Response
+from fastapi import Path as PathParam
 from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse
-from fastapi.security import HTTPBearer
+from fastapi.routing import APIRoute
 from pydantic import BaseModel
 from starlette.datastructures import Headers
+from starlette.routing import Match
 
 from navsim.results import EPISODES_FILE, RUN_FILE, SUMMARY_FILE, read_episodes
 from navsim.service import jobs
 from navsim.service.config import ServiceConfig
+from navsim.service.openapi import (
+    BODY_STATUSES,
+    FILE_CONTENT,
+    FILE_MEDIA_TYPES,
+    REPORT_CONTENT,
+    responses,
+    security,
+)
 from navsim.service.scheduler import Scheduler
 from navsim.service.spec import RunRequest, SpecRejected, to_eval_spec
 from navsim.variants import DENSE
-from vla_bridge.remote.validate import RequestError, parse_json, path_text_problem
+from vla_bridge.remote.validate import MAX_PATH_CHARS, NO_CONTROL_PATTERN, RequestError, parse_json
 
 MAX_PAGE = 500
 #: the reports of unfinished runs, one folder per run, kept apart from the run folders
 REPORTS_DIR = ".reports"
 #: the largest `offset` of a listing (SQLite's OFFSET is a 64-bit integer; no run holds this many rows)
 MAX_OFFSET = 10**9
-#: what a run folder may serve: reports, plots, summary and recordings, nothing else of the host
-_SERVED_SUFFIXES = (".md", ".csv", ".png", ".json", ".jsonl", ".rrd")
+RunId = Annotated[str, PathParam(pattern=jobs.RUN_ID_PATTERN, description="the id `POST /runs` answered")]
+FileName = Annotated[
+    str,
+    PathParam(
+        pattern=NO_CONTROL_PATTERN,
+        max_length=MAX_PATH_CHARS,
+        description="a name `GET /runs/{run_id}/files` lists: a path inside the run folder, without control "
+        f"characters; one of a kind the service does not serve ({', '.join(FILE_MEDIA_TYPES)}), outside "
+        "the folder or with a component over 255 bytes names no file (404)",
+    ),
+]
 
 
 class RunStatus(BaseModel):
@@ -79,7 +98,7 @@ def _servable(run_dir: Path, name: str) -> Path | None:
     the download route both ask this, so the listing shows exactly what can be downloaded."""
     try:
         path = (run_dir / name).resolve()
-        if run_dir not in path.parents or path.suffix not in _SERVED_SUFFIXES or not path.is_file():
+        if run_dir not in path.parents or path.suffix not in FILE_MEDIA_TYPES or not path.is_file():
             return None
     except (OSError, RuntimeError):  # a name too long for the file system, a symlink loop
         return None
@@ -216,6 +235,12 @@ def _replay(body: bytes, receive):
     return replayed
 
 
+def _allowed_methods(app: FastAPI, scope) -> list[str]:
+    """Every method some route of the request's path answers (each route knows only its own)."""
+    matching = (route for route in app.routes if isinstance(route, APIRoute))
+    return sorted({m for route in matching if route.matches(scope)[0] != Match.NONE for m in route.methods})
+
+
 def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
     store = jobs.JobStore(config.runs_dir)
     scheduler = Scheduler(config, store)
@@ -231,17 +256,23 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
     app = FastAPI(title="navsim evaluation service", version="1", lifespan=lifespan)
     public = {"/health", app.openapi_url, app.docs_url, f"{app.docs_url}/oauth2-redirect", app.redoc_url}
     app.add_middleware(RequestGate, config=config, public=frozenset(public))
+
+    @app.exception_handler(405)
+    async def method_not_allowed(request: Request, _exc) -> JSONResponse:
+        allow = ", ".join(_allowed_methods(app, request.scope))
+        return _answer(405, "method not allowed", {"Allow": allow})
+
     report_lock = threading.Lock()
-    # the gate checks the token; this only describes the bearer scheme in the OpenAPI description
-    auth = [Depends(HTTPBearer(auto_error=False))]
+    auth = security(config)
+    run_answers = responses(config, 404, 422)
 
     def job_or_404(run_id: str) -> jobs.Job:
-        job = store.get(run_id) if run_id.isalnum() else None
+        job = store.get(run_id)
         if job is None:
             raise HTTPException(404, f"no run {run_id!r}")
         return job
 
-    @app.get("/health")
+    @app.get("/health", responses=responses(config, public=True))
     def health() -> dict:
         return {
             "status": "ok",
@@ -249,7 +280,13 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
             "running": len(store.by_state(jobs.RUNNING)),
         }
 
-    @app.post("/runs", status_code=201, response_model=RunStatus, dependencies=auth)
+    @app.post(
+        "/runs",
+        status_code=201,
+        response_model=RunStatus,
+        dependencies=auth,
+        responses=responses(config, *BODY_STATUSES),
+    )
     def submit(request: RunRequest) -> RunStatus:
         try:
             spec = to_eval_spec(request, config, config.runs_dir / "validation")
@@ -260,26 +297,59 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
         job = store.create(request.model_dump() | {"frame_size_px": spec.frame_size_px})
         return _status(job, config.runs_dir / job.id)
 
-    @app.get("/runs", response_model=list[RunStatus], dependencies=auth)
+    @app.get("/runs", response_model=list[RunStatus], dependencies=auth, responses=responses(config, 422))
     def list_runs(
         offset: int = Query(0, ge=0, le=MAX_OFFSET), limit: int = Query(100, ge=1, le=MAX_PAGE)
     ) -> list[RunStatus]:
         return [_status(j, config.runs_dir / j.id) for j in store.list(offset, limit)]
 
-    @app.get("/runs/{run_id}", response_model=RunStatus, dependencies=auth)
-    def get_run(run_id: str) -> RunStatus:
+    @app.get("/runs/{run_id}", response_model=RunStatus, dependencies=auth, responses=run_answers)
+    def get_run(run_id: RunId) -> RunStatus:
         return _status(job_or_404(run_id), config.runs_dir / run_id)
 
-    @app.delete("/runs/{run_id}", response_model=RunStatus, dependencies=auth)
-    def cancel_run(run_id: str) -> RunStatus:
+    @app.post(
+        "/runs/{run_id}/cancel",
+        response_model=RunStatus,
+        dependencies=auth,
+        responses=responses(
+            config, 404, 409, *BODY_STATUSES, words={409: "the run has finished (done or failed)"}
+        ),
+        description="A queued run is cancelled at once; a running one is `cancelling` until its episodes in "
+        "flight finish (nothing is half-written), then `cancelled`. Cancelling a cancelled run answers it.",
+    )
+    def cancel_run(run_id: RunId) -> RunStatus:
         job = job_or_404(run_id)
-        if job.state not in jobs.FINAL_STATES:
+        if job.state in (jobs.DONE, jobs.FAILED):
+            raise HTTPException(409, f"run {run_id} has finished ({job.state}): there is nothing to cancel")
+        if job.state != jobs.CANCELLED:
             job = store.request_cancel(run_id)
         return _status(job, config.runs_dir / run_id)
 
-    @app.get("/runs/{run_id}/episodes", response_model=EpisodePage, dependencies=auth)
+    @app.delete(
+        "/runs/{run_id}",
+        status_code=204,
+        response_class=Response,
+        dependencies=auth,
+        responses=responses(config, 404, 409, 422, words={409: "the run has not finished: cancel it first"}),
+        description="Removes a finished run (done, failed or cancelled): its record, its folder and its "
+        "report; afterwards every route answers 404 for it.",
+    )
+    def delete_run(run_id: RunId) -> Response:
+        job = job_or_404(run_id)
+        with report_lock:  # no report is being written into the folder about to go
+            if not store.delete(run_id):
+                raise HTTPException(
+                    409, f"run {run_id} is {job.state}: cancel it first (POST /runs/{run_id}/cancel)"
+                )
+            for folder in (config.runs_dir / run_id, config.runs_dir / REPORTS_DIR / run_id):
+                shutil.rmtree(folder, ignore_errors=True)
+        return Response(status_code=204)
+
+    @app.get("/runs/{run_id}/episodes", response_model=EpisodePage, dependencies=auth, responses=run_answers)
     def episodes(
-        run_id: str, offset: int = Query(0, ge=0, le=MAX_OFFSET), limit: int = Query(50, ge=1, le=MAX_PAGE)
+        run_id: RunId,
+        offset: int = Query(0, ge=0, le=MAX_OFFSET),
+        limit: int = Query(50, ge=1, le=MAX_PAGE),
     ) -> EpisodePage:
         job_or_404(run_id)
         records = read_episodes(config.runs_dir / run_id / EPISODES_FILE).records
@@ -290,8 +360,12 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
             episodes=_json_safe(records[offset : offset + limit]),
         )
 
-    @app.get("/runs/{run_id}/report", dependencies=auth)
-    def report(run_id: str, format: Literal["markdown", "csv", "json"] = "markdown"):
+    @app.get(
+        "/runs/{run_id}/report",
+        dependencies=auth,
+        responses=REPORT_CONTENT | responses(config, 404, 409, 422, words={409: "the run has not started"}),
+    )
+    def report(run_id: RunId, format: Literal["markdown", "csv", "json"] = "markdown"):
         job = job_or_404(run_id)
         run_dir = config.runs_dir / run_id
         if not (run_dir / RUN_FILE).exists():
@@ -305,23 +379,25 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
                 return PlainTextResponse((folder / "report.md").read_text(), media_type="text/markdown")
             return PlainTextResponse((folder / "report.csv").read_text(), media_type="text/csv")
 
-    @app.get("/runs/{run_id}/files", response_model=list[str], dependencies=auth)
-    def list_files(run_id: str) -> list[str]:
+    @app.get("/runs/{run_id}/files", response_model=list[str], dependencies=auth, responses=run_answers)
+    def list_files(run_id: RunId) -> list[str]:
         job_or_404(run_id)
         run_dir = (config.runs_dir / run_id).resolve()
         names = (str(p.relative_to(run_dir)) for p in run_dir.rglob("*"))
         return sorted(name for name in names if _servable(run_dir, name) is not None)
 
-    @app.get("/runs/{run_id}/files/{name:path}", dependencies=auth)
-    def download(run_id: str, name: str) -> FileResponse:
+    @app.get(
+        "/runs/{run_id}/files/{name:path}",
+        dependencies=auth,
+        response_class=FileResponse,
+        responses=FILE_CONTENT | run_answers,
+    )
+    def download(run_id: RunId, name: FileName) -> FileResponse:
         job_or_404(run_id)
-        problem = path_text_problem(name)
-        if problem is not None:
-            raise HTTPException(422, [{"loc": ["path", "name"], "msg": problem, "type": "value_error"}])
         path = _servable((config.runs_dir / run_id).resolve(), name)
         if path is None:
             raise HTTPException(404, f"no file {name!r} in run {run_id}")
-        return FileResponse(path)
+        return FileResponse(path, media_type=FILE_MEDIA_TYPES[path.suffix])
 
     return app
 

@@ -25,6 +25,9 @@ QUEUED, RUNNING, CANCELLING, DONE, FAILED, CANCELLED = (
 )
 FINAL_STATES = (DONE, FAILED, CANCELLED)
 DB_FILE = "jobs.sqlite"
+#: a run's id: the first hex digits of a random UUID
+RUN_ID_DIGITS = 12
+RUN_ID_PATTERN = f"^[0-9a-f]{{{RUN_ID_DIGITS}}}$"
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS jobs (
@@ -94,7 +97,7 @@ class JobStore:
     def create(self, spec: dict) -> Job:
         """Store a queued job. The spec is stored as UTF-8 text, so one that could not be answered (a lone
         surrogate) is refused here, before a row exists, with a UnicodeEncodeError."""
-        job_id = uuid.uuid4().hex[:12]
+        job_id = uuid.uuid4().hex[:RUN_ID_DIGITS]
         text = json.dumps(spec, sort_keys=True, ensure_ascii=False)
         text.encode("utf-8")
         with self._connect() as db:
@@ -148,6 +151,13 @@ class JobStore:
             )
             db.execute("UPDATE jobs SET state = ? WHERE id = ? AND state = ?", (CANCELLING, job_id, RUNNING))
         return self.get(job_id)
+
+    def delete(self, job_id: str) -> bool:
+        """Forget a finished job (done, failed or cancelled); False if it is not finished (or not there)."""
+        marks = ",".join("?" * len(FINAL_STATES))
+        with self._connect() as db:
+            cur = db.execute(f"DELETE FROM jobs WHERE id = ? AND state IN ({marks})", (job_id, *FINAL_STATES))
+        return cur.rowcount == 1
 
     def finish(self, job_id: str, state: str, error: str | None = None) -> None:
         with self._connect() as db:

@@ -20,6 +20,11 @@ MAX_NUMBER_CHARS = 40
 MAX_PATH_CHARS = 4096
 #: bytes of one component of such a name (Linux's NAME_MAX)
 MAX_NAME_BYTES = 255
+#: the control characters (C0 and DEL), which no name of a file or folder may hold
+_CONTROL_CLASS = r"\x00-\x1f\x7f"
+#: text without control characters, as a JSON Schema (ECMA 262) and Python pattern
+NO_CONTROL_PATTERN = f"^[^{_CONTROL_CLASS}]*$"
+_CONTROL = re.compile(f"[{_CONTROL_CLASS}]")
 #: every byte but brackets and quotes, dropped from a body to measure its nesting
 _NOT_STRUCTURE = bytes(sorted(set(range(256)) - set(b'[]{}"')))
 _STRING = re.compile(rb'"[^"]*"')
@@ -117,9 +122,9 @@ def path_text_problem(text: str) -> str | None:
         return f"longer than {MAX_PATH_CHARS} characters"
     if any(len(part.encode("utf-8", "surrogatepass")) > MAX_NAME_BYTES for part in text.split("/")):
         return f"has a path component longer than {MAX_NAME_BYTES} bytes"
-    bad = next((c for c in text if ord(c) < 0x20 or ord(c) == 0x7F), None)
+    bad = _CONTROL.search(text)
     if bad is not None:
-        return f"holds the control character {bad!r}"
+        return f"holds the control character {bad.group()!r}"
     return None
 
 

@@ -1,0 +1,111 @@
+"""What the service's OpenAPI description says beyond the routes' own types: every status a route can
+answer with the body it answers with, and the bearer scheme exactly when the service checks a token, so
+that a client generated from the description (or a fuzzer reading it) expects what the server does."""
+
+from __future__ import annotations
+
+from fastapi import Depends
+from fastapi.security import HTTPBearer
+from pydantic import BaseModel
+
+from navsim.service.config import ServiceConfig
+
+#: the media type each kind of run file is served as (the download route serves no other kind)
+FILE_MEDIA_TYPES = {
+    ".md": "text/markdown",
+    ".csv": "text/csv",
+    ".png": "image/png",
+    ".json": "application/json",
+    ".jsonl": "application/x-ndjson",
+    ".rrd": "application/octet-stream",
+}
+
+
+class ErrorMessage(BaseModel):
+    """A refusal that concerns the request as a whole (no run, a conflict with its state, a limit)."""
+
+    detail: str
+
+
+class FieldError(BaseModel):
+    loc: list[str | int]
+    msg: str
+    type: str
+
+
+class FieldErrors(BaseModel):
+    """A refusal naming where in the request the problem is (`loc`: body, path or query, then the field)."""
+
+    detail: list[FieldError]
+
+
+_DESCRIPTIONS = {
+    400: "the body is not JSON",
+    401: "missing or wrong bearer token (checked before anything else)",
+    404: "no such run (or file)",
+    409: "the run's state does not allow this",
+    413: "the body is over the service's limit",
+    422: "a field is invalid; `loc` names it",
+}
+_MODELS = {400: FieldErrors, 401: ErrorMessage, 404: ErrorMessage, 409: ErrorMessage, 413: ErrorMessage}
+#: what uvicorn answers, as plain text, on a connection over --max-connections
+_OVER_CAPACITY = {
+    503: {
+        "description": "more connections are open than the service allows (--max-connections)",
+        "content": {"text/plain": {"schema": {"type": "string"}}},
+    }
+}
+#: the gate reads and checks the body of every POST, whichever route it is for
+BODY_STATUSES = (400, 413, 422)
+
+
+def responses(
+    config: ServiceConfig, *statuses: int, public: bool = False, words: dict[int, str] | None = None
+) -> dict:
+    """The `responses` of a route that can answer `statuses` (besides its success), with 401 where the
+    service checks a token on it and 503 everywhere; `words` says what a status means on this route."""
+    wanted = {*statuses, *([] if public or not config.token else [401])}
+    answers: dict = {}
+    for status in sorted(wanted):
+        answer = {
+            "model": _MODELS.get(status, FieldErrors),
+            "description": (words or {}).get(status, _DESCRIPTIONS[status]),
+        }
+        if status == 401:
+            answer["headers"] = {"WWW-Authenticate": {"schema": {"type": "string"}, "required": True}}
+        answers[status] = answer
+    return answers | _OVER_CAPACITY
+
+
+def security(config: ServiceConfig) -> list:
+    """The dependencies that declare the bearer scheme, only when a token is configured (the request gate
+    checks it; this only describes it)."""
+    return [Depends(HTTPBearer(auto_error=False))] if config.token else []
+
+
+def _content(media_types: dict[str, dict]) -> dict:
+    return {media: {"schema": schema} for media, schema in media_types.items()}
+
+
+_TEXT, _BYTES = {"type": "string"}, {"type": "string", "format": "binary"}
+#: the report's success answer, one media type per `format`
+REPORT_CONTENT = {
+    200: {
+        "description": "the report: markdown, CSV, or the run's summary as JSON",
+        "content": _content(
+            {"text/markdown": _TEXT, "text/csv": _TEXT, "application/json": {"type": "object"}}
+        ),
+    }
+}
+#: a downloaded file's success answer, its media type given by its suffix
+FILE_CONTENT = {
+    200: {
+        "description": "the file",
+        "content": _content(
+            {
+                media: {} if media == "application/json" else _BYTES if "text/" not in media else _TEXT
+                for media in FILE_MEDIA_TYPES.values()
+            }
+        ),
+    }
+}

@@ -89,11 +89,49 @@ def test_submit_queues_a_run_and_lists_it(service):
     assert stored["frame_size_px"] == 128, "the navigator's size, resolved at submission"
 
 
-def test_cancel_of_a_queued_run_is_immediate(service):
+def test_cancel_of_a_queued_run_is_immediate_and_delete_then_removes_it(service):
     with service.client() as c:
         run_id = c.post("/runs", json={"navigator": "forward"}).json()["id"]
-        assert c.delete(f"/runs/{run_id}").json()["state"] == "cancelled"
-        assert c.delete(f"/runs/{run_id}").json()["state"] == "cancelled"  # idempotent
+        refused = c.delete(f"/runs/{run_id}")
+        assert refused.status_code == 409 and f"POST /runs/{run_id}/cancel" in refused.json()["detail"]
+        assert c.post(f"/runs/{run_id}/cancel").json()["state"] == "cancelled"
+        assert c.post(f"/runs/{run_id}/cancel").json()["state"] == "cancelled"  # idempotent
+        (service.root / "runs" / run_id).mkdir()
+        (service.root / "runs" / run_id / "report.md").write_text("# report")
+        assert c.delete(f"/runs/{run_id}").status_code == 204
+        assert not (service.root / "runs" / run_id).exists()
+        for route in ("", "/files", "/report", "/episodes"):
+            assert c.get(f"/runs/{run_id}{route}").status_code == 404, route
+        assert c.delete(f"/runs/{run_id}").status_code == 404
+        assert c.post(f"/runs/{run_id}/cancel").status_code == 404
+
+
+def test_a_finished_run_cannot_be_cancelled(service):
+    with service.client() as c:
+        run_id = c.post("/runs", json={"navigator": "oracle"}).json()["id"]
+    JobStore(service.root / "runs").finish(run_id, "done")
+    with service.client() as c:
+        r = c.post(f"/runs/{run_id}/cancel")
+        assert r.status_code == 409 and "done" in r.json()["detail"]
+
+
+def test_security_is_declared_exactly_when_a_token_is_checked(service, secured):
+    import httpx
+
+    for svc, secured_routes in ((service, False), (secured, True)):
+        schema = httpx.get(f"{svc.url}/openapi.json", timeout=10).json()
+        for path, operations in schema["paths"].items():
+            for method, operation in operations.items():
+                checked = secured_routes and path != "/health"
+                assert ("security" in operation) == checked, (svc.url, method, path)
+                assert ("401" in operation["responses"]) == checked, (method, path)
+        assert ("securitySchemes" in schema.get("components", {})) == secured_routes
+
+
+def test_a_method_a_path_does_not_answer_is_405_listing_those_it_does(service):
+    with service.client() as c:
+        r = c.put("/runs")
+        assert r.status_code == 405 and r.headers["allow"] == "GET, POST"
 
 
 @pytest.mark.parametrize(
@@ -141,7 +179,7 @@ def test_downloads_stay_inside_the_run_folder(service):
         run_id = c.post("/runs", json={"navigator": "oracle"}).json()["id"]
         for name in ("..%2Fjobs.sqlite", "%2E%2E/%2E%2E/outside.json", "..%2F..%2Foutside.json"):
             assert c.get(f"/runs/{run_id}/files/{name}").status_code == 404
-        assert c.get("/runs/..%2F..%2Fetc/files/passwd").status_code == 404
+        assert c.get("/runs/..%2F..%2Fetc/files/passwd").status_code in (404, 422)
 
 
 def test_oversized_bodies_are_413(service):
@@ -154,6 +192,7 @@ def test_unknown_run_is_404(service):
     with service.client() as c:
         assert c.get("/runs/deadbeef0000").status_code == 404
         assert c.delete("/runs/deadbeef0000").status_code == 404
+        assert c.get("/runs/not-a-run-id").status_code == 422  # the id's pattern is in the schema
 
 
 def test_token_is_required_everywhere_but_health(secured):
@@ -177,36 +216,30 @@ def test_binding_beyond_loopback_needs_a_token(tmp_path, monkeypatch):
     assert ServiceConfig(runs_dir=tmp_path, host="::1").token is None
 
 
+#: POST /runs refuses bodies by what JSON Schema cannot say (episode ids a dataset holds, compressed
+#: variants of a navigator without a model): its schema-valid bodies may be 422, so that check is left out
+FUZZ_EXCLUDED_CHECKS = "positive_data_acceptance"
+
+
 @pytest.mark.slow
-def test_fuzzing_the_openapi_description_finds_no_server_error(service, tmp_path):
+def test_fuzzing_the_openapi_description_with_every_check_finds_no_failure(secured, tmp_path):
     st = shutil.which("st") or str(Path(sys.executable).with_name("st"))
-    result = subprocess.run(
-        [
-            st,
-            "run",
-            f"{service.url}/openapi.json",
-            "--checks",
-            "not_a_server_error",
-            "--max-examples",
-            "25",
-            "--generation-allow-x00",
-            "true",
-            "--seed",
-            "1",
-            "--no-color",
-            "--workers",
-            "1",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        cwd=tmp_path,
-    )
+    command = [st, "run", f"{secured.url}/openapi.json", "--checks", "all"]
+    command += ["--exclude-checks", FUZZ_EXCLUDED_CHECKS, "-H", f"Authorization: Bearer {TOKEN}"]
+    command += ["--max-examples", "10", "--generation-allow-x00", "true", "--seed", "1"]
+    command += ["--no-color", "--workers", "1"]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-2000:]
     # each phase runs once (a --max-time would repeat fuzzing until it is spent): every operation tested
     selected, total = map(int, re.search(r"Selected: (\d+)/(\d+)", result.stdout).groups())
     tested = int(re.search(r"Tested: (\d+)", result.stdout).group(1))
     assert selected == total == tested > 0, result.stdout[-2000:]
+    for phase in ("Examples", "Coverage", "Fuzzing", "Stateful"):
+        assert re.search(rf"(✅|⏭) +{phase}", result.stdout), (phase, result.stdout[-2000:])
+    print(
+        re.search(r"\d+ generated.*", result.stdout).group(),
+        re.findall(r"=+ (.+ in [\d.]+s) =+", result.stdout)[-1],
+    )
 
 
 def test_adversarial_bodies_and_queries_are_4xx_and_the_service_stays_up(service):
@@ -245,7 +278,7 @@ def test_the_files_listing_shows_only_what_can_be_downloaded(service, tmp_path):
             assert c.get(f"/runs/{run_id}/files/{name}").status_code == 200
         for name in ("escape.md", "loop.md"):
             assert c.get(f"/runs/{run_id}/files/{name}").status_code == 404, name
-        assert c.get(f"/runs/{run_id}/files/{'a' * 300}.md").status_code == 422  # beyond NAME_MAX
+        assert c.get(f"/runs/{run_id}/files/{'a' * 300}.md").status_code == 404  # beyond NAME_MAX: no file
 
 
 def test_submit_checks_what_the_run_would_fail_on_later(tmp_path):
@@ -259,8 +292,9 @@ def test_submit_checks_what_the_run_would_fail_on_later(tmp_path):
     cases = {
         f"hf:{models / 'weights.bin'}": "is not a directory",
         f"hf:{models / 'absent'}": "is not a directory",
-        "forward:abc": "not an integer",
-        "random:-1": "'random:-1': expected non-negative",
+        "forward:abc": "this service runs oracle, forward\\[:CM\\]",
+        "random:-1": "this service runs",
+        " oracle": "this service runs",
     }
     for navigator, message in cases.items():
         with pytest.raises(SpecRejected, match=message) as refused:

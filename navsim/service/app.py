@@ -32,6 +32,7 @@ from navsim.service.openapi import (
     REPORT_CONTENT,
     responses,
     security,
+    with_service_limits,
 )
 from navsim.service.scheduler import Scheduler
 from navsim.service.spec import RunRequest, SpecRejected, to_eval_spec
@@ -254,6 +255,8 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
             scheduler.stop()
 
     app = FastAPI(title="navsim evaluation service", version="1", lifespan=lifespan)
+    generated = app.openapi
+    app.openapi = lambda: with_service_limits(generated(), config)
     public = {"/health", app.openapi_url, app.docs_url, f"{app.docs_url}/oauth2-redirect", app.redoc_url}
     app.add_middleware(RequestGate, config=config, public=frozenset(public))
 

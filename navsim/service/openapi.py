@@ -9,6 +9,8 @@ from fastapi.security import HTTPBearer
 from pydantic import BaseModel
 
 from navsim.service.config import ServiceConfig
+from navsim.service.spec import navigator_pattern
+from navsim.sources import BUILTIN
 
 #: the media type each kind of run file is served as (the download route serves no other kind)
 FILE_MEDIA_TYPES = {
@@ -109,3 +111,16 @@ FILE_CONTENT = {
         ),
     }
 }
+
+
+def with_service_limits(schema: dict, config: ServiceConfig) -> dict:
+    """The OpenAPI description with what this service's configuration allows in a `POST /runs` body (in
+    place, idempotent): the navigators it runs, its workers per job, and, without dataset roots, only the
+    built-in dataset (so no scenes_dir)."""
+    fields = schema["components"]["schemas"]["RunRequest"]["properties"]
+    fields["navigator"]["pattern"] = navigator_pattern(config)
+    fields["workers"]["maximum"] = min(fields["workers"]["maximum"], config.max_workers_per_job)
+    if not config.dataset_roots:
+        fields["dataset"]["enum"] = [BUILTIN]
+        fields["scenes_dir"] = {"type": "null", "default": None, "description": "only with a VLN-CE file"}
+    return schema

@@ -3,6 +3,7 @@ turned into an `EvalSpec` by the command line's path (navsim.runner.eval_spec)."
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -16,10 +17,31 @@ from scenes.errors import InputError
 from vla_bridge.compress import SpecError, parse_variant
 from vla_bridge.errors import NavigatorSpecError
 from vla_bridge.remote.validate import path_text_problem
-from vla_bridge.specs import PLUGIN_KINDS
+from vla_bridge.specs import PLUGIN_KINDS, SPEC_FORMS
 
 MAX_EPISODE_IDS = 10_000
 SPLITS = ("train", "val_seen", "val_unseen")
+
+
+#: the number a simple kind may take (`forward:50`, `random:7`): decimal digits, few enough for any int
+_KIND_ARGUMENT = "(:[0-9]{1,9})?"
+#: the characters a JSON Schema (ECMA 262) and a Python pattern both read as syntax
+_SYNTAX = re.compile(r"[\\^$.*+?()\[\]{}|]")
+
+
+def _literal(text: str) -> str:
+    return _SYNTAX.sub(lambda m: "\\" + m.group(), text)
+
+
+def navigator_pattern(config: ServiceConfig) -> str:
+    """The navigator specs this service runs, one pattern for the OpenAPI description and for the check
+    at submission: its simple kinds (`forward` and `random` with an optional number), `hf:` folders in its
+    model roots, and its remote and plugin navigators exactly as listed."""
+    forms = [form for form in SPEC_FORMS if form.split("[")[0] in config.navigators]
+    alternatives = [form.split("[")[0] + (_KIND_ARGUMENT if "[" in form else "") for form in forms]
+    alternatives += [f"hf:{_literal(str(root))}/.+" for root in config.model_roots]
+    alternatives += [_literal(spec) for spec in (*config.remote_navigators, *config.plugin_navigators)]
+    return f"^({'|'.join(alternatives)})$"
 
 
 FrameSize = Annotated[StrictInt, Field(ge=FRAME_SIZE_RANGE_PX[0], le=FRAME_SIZE_RANGE_PX[1])]
@@ -63,6 +85,13 @@ class SpecRejected(ValueError):
 
 
 def _check_navigator(spec: str, variants: list[str], config: ServiceConfig) -> None:
+    if re.fullmatch(navigator_pattern(config), spec) is None:
+        allowed = [form for form in SPEC_FORMS if form.split("[")[0] in config.navigators]
+        raise SpecRejected(
+            "navigator",
+            f"{spec!r}: this service runs {', '.join(allowed)}, hf:PATH in its model roots and the remote "
+            "and plugin navigators it lists",
+        )
     kind, _, arg = spec.partition(":")
     if kind in ("http", "https", "navila-tcp"):
         if spec not in config.remote_navigators:
@@ -128,7 +157,7 @@ def to_eval_spec(request: RunRequest, config: ServiceConfig, out: Path) -> EvalS
             parse_variant(variant)
         except SpecError as exc:
             raise SpecRejected(f"variants[{i}]", str(exc)) from exc
-    _check_navigator(request.navigator.strip(), request.variants, config)
+    _check_navigator(request.navigator, request.variants, config)
     dataset, scenes_dir = request.dataset, request.scenes_dir
     if dataset != BUILTIN:
         resolved = inside(dataset, config.dataset_roots)

@@ -52,7 +52,7 @@ def test_cancel_finishes_the_episode_in_flight_and_writes_nothing_half(tmp_path)
             ]
             service.wait_for(run_id, lambda r: r["recorded"] >= 1)
             assert "| dense" in c.get(f"/runs/{run_id}/report").text  # while it runs
-            assert c.delete(f"/runs/{run_id}").json()["state"] in ("cancelling", "cancelled")
+            assert c.post(f"/runs/{run_id}/cancel").json()["state"] in ("cancelling", "cancelled")
             final = service.wait_for(run_id, lambda r: r["state"] not in ("running", "cancelling"))
             assert final["state"] == "cancelled"
             kept = tmp_path / ".reports" / run_id / "report.md"

@@ -1,4 +1,5 @@
-"""The `navsim` command: eval, report, view, scenes, navigator serve, and main (the README's main job)."""
+"""The `navsim` command: eval, report, view, video, scenes, navigator serve, and main (the README's main
+job)."""
 
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from navsim.navigator_server import NavigatorServerError
 from navsim.rerun_mode import MODES, RerunMode
 from navsim.runner import AUTO_FRAME_SIZE, EvalSpec, eval_spec
 from navsim.sources import BUILTIN, DatasetSpec
+from navsim.video_compose import DEFAULT_LAYOUT
 from scenes.errors import InputError
 from scenes.frames import UP_AXES
 from scenes.vlnce import CONVENTIONS
@@ -104,6 +106,7 @@ def _eval(args) -> int:
         hfov_deg=args.hfov_deg,
         navigator_server=args.navigator_server,
         retry_errors=args.retry_errors,
+        video=args.video,
     )
     with _progress_bar() as progress:
         summary = run_eval(spec, progress=progress)
@@ -271,6 +274,25 @@ def _first_ids(ids: set[str], shown: int = 5) -> str:
     ordered = sorted(ids, key=lambda e: (len(e), e))
     more = f", ... ({len(ordered)} in all)" if len(ordered) > shown else ""
     return ", ".join(ordered[:shown]) + more
+
+
+def _video(args) -> int:
+    """MP4s of a run's finished episodes (or of those named), one per variant or, with --compare, one per
+    episode with its variants side by side."""
+    from navsim.video import write_run_videos
+    from navsim.video_compose import Layout
+
+    try:
+        layout = Layout(camera_px=args.camera_px)
+    except ValueError as exc:
+        raise InputError(f"--camera-px: {exc}") from exc
+    for w in write_run_videos(args.run, args.episode or (), compare=args.compare, layout=layout):
+        how = "re-rendered from the trajectory" if w.rerendered else "recorded frames"
+        print(
+            f"{w.encoded.path}: {', '.join(w.variants)} episode {w.episode_id}, {w.encoded.frames} frames, "
+            f"{w.encoded.size_bytes / 1e6:.2f} MB, {how}, {w.write_s:.1f} s"
+        )
+    return 0
 
 
 def _scenes(args) -> int:
@@ -547,6 +569,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--hfov-deg", type=float, default=EvalSpec.hfov_deg, help="head camera's horizontal field of view"
     )
     ev.add_argument("--out", required=True, help="run folder: created, or resumed if it holds the same run")
+    ev.add_argument("--video", action="store_true", help="write an MP4 of each episode as it finishes")
     _add_navigator_server(ev)
     ev.set_defaults(func=_eval)
 
@@ -561,6 +584,15 @@ def build_parser() -> argparse.ArgumentParser:
     vw.add_argument("--compare", action="store_true", help="overlay the episode across variants")
     _add_web_options(vw)
     vw.set_defaults(func=_view)
+
+    vd = sub.add_parser("video", help="write MP4s of a run's episodes (RUN/videos)")
+    vd.add_argument("run")
+    vd.add_argument("--episode", nargs="+", default=None, metavar="ID", help="these episodes (default: all)")
+    vd.add_argument("--compare", action="store_true", help="one video per episode, the variants side by side")
+    vd.add_argument(
+        "--camera-px", type=int, default=DEFAULT_LAYOUT.camera_px, help="the camera panel's size (px)"
+    )
+    vd.set_defaults(func=_video)
 
     sc = sub.add_parser("scenes", help="build, inspect or view scenes")
     sc_sub = sc.add_subparsers(dest="scenes_command", required=True)

@@ -3,8 +3,8 @@
 The driver packs what its tasks read (a user dataset's episode file and scene folder, the variants'
 cached weights and cards, an `hf:` navigator's checkpoint up to `SHIP_LIMIT_BYTES`) into one object;
 each node writes it once into its own temporary folder (named by the content's digest) and the task
-reads it there. A task writes its recording locally and returns its bytes, which the driver stores in
-the run folder: only the driver writes there.
+reads it there. A task writes its recording and its video locally and returns their bytes, which the
+driver stores in the run folder: only the driver writes there.
 """
 
 from __future__ import annotations
@@ -21,6 +21,9 @@ from navsim.sources import BUILTIN
 
 #: the record key carrying a recording's bytes from a task back to the driver
 RECORDING_KEY = "_recording_bytes"
+VIDEO_KEY = "_video_bytes"
+#: the files a task writes, as (record key, EpisodeTask field naming the file's path in the run folder)
+_RETURNED = ((RECORDING_KEY, "recording_path"), (VIDEO_KEY, "video_path"))
 NODE_DIR = "legnav_ray"
 #: a larger `hf:` checkpoint is not shipped: every node must have it at the driver's path (a shared disk)
 SHIP_LIMIT_BYTES = 2 << 30
@@ -110,14 +113,18 @@ def _materialise(shipment: Shipment) -> Path:
 
 
 def localise(task, shipment: Shipment, recording_dir: Path):
-    """The task with its paths pointing into this node's copy, and its recording written locally."""
+    """The task with its paths pointing into this node's copy, and its recording and video written
+    locally."""
     root = _materialise(shipment)
 
     def here(path: str | None) -> str | None:
         return None if path is None else str(root / shipment.local[path]) if path in shipment.local else path
 
     dataset = replace(task.dataset, name=here(task.dataset.name), scenes_dir=here(task.dataset.scenes_dir))
-    recording = None if task.recording_path is None else str(recording_dir / Path(task.recording_path).name)
+    written = {
+        name: None if getattr(task, name) is None else str(recording_dir / Path(getattr(task, name)).name)
+        for _, name in _RETURNED
+    }
     checkpoint = _hf_checkpoint(task.navigator)
     navigator = HF_PREFIX + here(checkpoint) if checkpoint in shipment.local else task.navigator
     return replace(
@@ -125,28 +132,32 @@ def localise(task, shipment: Shipment, recording_dir: Path):
         navigator=navigator,
         dataset=dataset,
         weights_path=here(task.weights_path),
-        recording_path=recording,
+        **written,
     )
 
 
 def evaluate_shipped(task, shipment: Shipment) -> dict:
-    """A Ray task: `runner.evaluate_task` on this node's copy of the files; the recording comes back."""
+    """A Ray task: `runner.evaluate_task` on this node's copy of the files; the recording and the video
+    come back."""
     from navsim.runner import evaluate_task
 
     with tempfile.TemporaryDirectory(prefix="legnav_rec_") as recordings:
         record = evaluate_task(localise(task, shipment, Path(recordings)))
-        if task.recording_path is not None:
-            local = Path(recordings) / Path(task.recording_path).name
-            if local.exists():
-                record[RECORDING_KEY] = local.read_bytes()
+        for key, name in _RETURNED:
+            if getattr(task, name) is not None:
+                local = Path(recordings) / Path(getattr(task, name)).name
+                if local.exists():
+                    record[key] = local.read_bytes()
     return record
 
 
 def store_recording(record: dict, task) -> dict:
-    """On the driver: the returned recording written where the run keeps it; the record without it."""
-    content = record.pop(RECORDING_KEY, None)
-    if content is not None and task.recording_path is not None:
-        path = Path(task.recording_path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_bytes(content)
+    """On the driver: the returned recording and video written where the run keeps them; the record
+    without them."""
+    for key, name in _RETURNED:
+        content = record.pop(key, None)
+        if content is not None and getattr(task, name) is not None:
+            path = Path(getattr(task, name))
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(content)
     return record

@@ -10,12 +10,15 @@ distance to goal). Timelines: `sim_time` (seconds) and `step` (control steps).
 
 from __future__ import annotations
 
+import io
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
+from PIL import Image
+from rerun.chunk import RrdReader
 
 from navsim import viewer
 from navsim.rerun_mode import RerunMode
@@ -256,3 +259,20 @@ def record_comparison(
         rec.flush()
         rec.disconnect()
     return path
+
+
+def read_frames(path: Path) -> list[tuple[int, float, np.ndarray]]:
+    """The camera frames of an episode's recording, (step, time_s, H x W x 3), in time order: what a
+    video shows of a run that saved its recordings."""
+    frames = []
+    for chunk in RrdReader(path).stream():
+        if not str(chunk.entity_path).startswith("/camera/") or chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        blobs = batch.column("EncodedImage:blob").to_pylist()
+        steps = batch.column("step").to_pylist()
+        times = batch.column("sim_time").cast("int64").to_pylist()  # ns
+        for step, time_ns, blob in zip(steps, times, blobs, strict=True):
+            image = Image.open(io.BytesIO(bytes(blob[0]))).convert("RGB")
+            frames.append((int(step), time_ns / 1e9, np.asarray(image)))
+    return sorted(frames, key=lambda f: f[0])

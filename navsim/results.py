@@ -31,6 +31,9 @@ SUMMARY_FILE = "summary.json"
 RECORDINGS_DIR = "recordings"
 #: `navsim view --compare`'s recordings, apart from the episodes' so that they are not listed as one
 COMPARISONS_DIR = "comparisons"
+#: episode videos (`navsim video`, `eval --video`); comparisons of variants in its own subfolder
+VIDEOS_DIR = "videos"
+VIDEO_COMPARISONS_DIR = "comparisons"
 LOCK_FILE = ".lock"
 STATUS_OK = "ok"
 STATUS_ERROR = "error"
@@ -99,6 +102,16 @@ def run_lock(root: str | os.PathLike, wait: bool = False) -> Iterator[None]:
 def file_stem(text: str) -> str:
     """A name made of what a file name may hold: letters, digits, '-', '_' and '.'; others become '_'."""
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in text)
+
+
+def video_path(videos_dir: Path, variant: str, episode_id: str) -> Path:
+    """An episode's video, named as its recording is."""
+    return videos_dir / f"{file_stem(f'{variant}__{episode_id}')}.mp4"
+
+
+def comparison_video_path(videos_dir: Path, episode_id: str) -> Path:
+    """An episode's variants side by side, in a subfolder so that no variant's name can clash with it."""
+    return videos_dir / VIDEO_COMPARISONS_DIR / f"{file_stem(episode_id)}.mp4"
 
 
 def episode_key(variant: str, episode_id: str) -> str:
@@ -193,6 +206,10 @@ class RunStore:
     @property
     def recordings_dir(self) -> Path:
         return self.root / RECORDINGS_DIR
+
+    @property
+    def videos_dir(self) -> Path:
+        return self.root / VIDEOS_DIR
 
     def open(self, config: Mapping, seeds: Mapping | None = None) -> None:
         """Create the folder, or resume it: refuse if its configuration differs; drop a torn last line."""

@@ -44,6 +44,7 @@ from navsim.results import (
     file_stem,
     run_lock,
     split_by_status,
+    video_path,
 )
 from navsim.sources import BUILTIN, DatasetSpec, load_episodes
 from navsim.trace import EpisodeResult
@@ -64,6 +65,17 @@ FRAME_SIZE_RANGE_PX = (16, 1024)
 #: FRAME_SIZE_PX; a spec holds the resolved number, so run.json records it
 AUTO_FRAME_SIZE = "auto"
 HFOV_RANGE_DEG = (10.0, 170.0)
+#: EvalSpec fields that say where and how fast a run goes, and what it writes beside its results
+_NOT_IDENTITY = (
+    "workers",
+    "backend",
+    "ray_address",
+    "rerun",
+    "out",
+    "navigator_server",
+    "retry_errors",
+    "video",
+)
 
 
 def resolve_frame_size_px(frame_size_px: int | str, navigator: str) -> int:
@@ -112,6 +124,7 @@ class EvalSpec:
     hfov_deg: float = HEAD_CAM_HFOV_DEG
     navigator_server: str = served.OFF  # or auto | cpu | cuda: one navigator process per variant
     retry_errors: bool = False  # on resume, run the episodes recorded as errors again
+    video: bool = False  # write each episode's MP4 as it finishes (navsim.video)
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
@@ -149,7 +162,7 @@ class EvalSpec:
         field of view is stored only where it is not the default, so folders written before it existed
         still resume."""
         body = asdict(self)
-        for key in ("workers", "backend", "ray_address", "rerun", "out", "navigator_server", "retry_errors"):
+        for key in _NOT_IDENTITY:
             body.pop(key)
         if body["hfov_deg"] == HEAD_CAM_HFOV_DEG:
             del body["hfov_deg"]
@@ -210,6 +223,7 @@ class EpisodeTask:
     weights_path: str | None = None  # a compressed variant's cached weights (None: dense)
     hfov_deg: float = HEAD_CAM_HFOV_DEG
     navigator_url: str | None = None  # the run's navigator server for this variant, if it has one
+    video_path: str | None = None  # where this episode's MP4 goes (eval --video)
 
 
 @dataclass(frozen=True)
@@ -303,8 +317,9 @@ def evaluate_task(task: EpisodeTask) -> dict:
             geodesic = scene.grid.geodesic_field(np.asarray(episode.goal.position)[:2])
             world_s = time.perf_counter() - t0  # assembly, settling and the goal's geodesic field
             mode = RerunMode.parse(task.rerun)
+            keep_trace = mode.kind != "off" or task.video_path is not None
             result = with_timings(
-                run_episode(world, navigator, episode, geodesic, task.loop, keep_trace=mode.kind != "off"),
+                run_episode(world, navigator, episode, geodesic, task.loop, keep_trace=keep_trace),
                 world_s=world_s,
             )
         finally:
@@ -318,6 +333,12 @@ def evaluate_task(task: EpisodeTask) -> dict:
                 mode, task.recording_id, path, episode, result, scene.glb_path, task.variant
             )
             result = with_timings(result, recording_s=time.perf_counter() - t0)
+        if task.video_path is not None:
+            from navsim.video import write_from_trace
+
+            t0 = time.perf_counter()
+            write_from_trace(Path(task.video_path), task.variant, episode, result, scene.grid)
+            result = with_timings(result, video_s=time.perf_counter() - t0)
         return {**base, "status": STATUS_OK, "result": result.to_json()}
     except Exception as exc:  # noqa: BLE001 - recorded as this episode's error; the batch goes on
         if episode is None:
@@ -371,6 +392,7 @@ def _tasks(
                     else None,
                     recording_id=f"{run_name}:{variant}:{episode_id}",
                     weights_path=weights[variant],
+                    video_path=str(video_path(store.videos_dir, variant, episode_id)) if spec.video else None,
                 )
             )
     return tasks, skipped

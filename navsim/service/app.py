@@ -20,7 +20,15 @@ from fastapi.security import HTTPBearer
 from pydantic import BaseModel
 from starlette.datastructures import Headers
 
-from navsim.results import EPISODES_FILE, RUN_FILE, SUMMARY_FILE, read_episodes
+from navsim.results import (
+    EPISODES_FILE,
+    RUN_FILE,
+    STATUS_OK,
+    SUMMARY_FILE,
+    VIDEOS_DIR,
+    read_episodes,
+    video_path,
+)
 from navsim.service import jobs
 from navsim.service.config import ServiceConfig
 from navsim.service.scheduler import Scheduler
@@ -33,8 +41,10 @@ MAX_PAGE = 500
 REPORTS_DIR = ".reports"
 #: the largest `offset` of a listing (SQLite's OFFSET is a 64-bit integer; no run holds this many rows)
 MAX_OFFSET = 10**9
-#: what a run folder may serve: reports, plots, summary and recordings, nothing else of the host
-_SERVED_SUFFIXES = (".md", ".csv", ".png", ".json", ".jsonl", ".rrd")
+#: what a run folder may serve: reports, plots, summary, recordings and videos, nothing else of the host
+_SERVED_SUFFIXES = (".md", ".csv", ".png", ".json", ".jsonl", ".rrd", ".mp4")
+#: the longest variant name a video request may carry (a request's variants are checked as long)
+MAX_VARIANT_CHARS = 512
 
 
 class RunStatus(BaseModel):
@@ -111,6 +121,21 @@ def _current_report(job: jobs.Job, run_dir: Path, kept: Path) -> Path:
         write_report([run_dir], out=kept)
         stamp_file.write_text(stamp)
     return kept
+
+
+def _check_name(where: str, name: str, text: str | None) -> None:
+    """422 naming the parameter (`where`: path or query) whose text cannot name a file."""
+    problem = None if text is None else path_text_problem(text)
+    if problem is not None:
+        raise HTTPException(422, [{"loc": [where, name], "msg": problem, "type": "value_error"}])
+
+
+def _finished(run_dir: Path, variant: str, episode_id: str) -> bool:
+    records = read_episodes(run_dir / EPISODES_FILE).records
+    return any(
+        r["variant"] == variant and str(r["episode_id"]) == episode_id and r["status"] == STATUS_OK
+        for r in records
+    )
 
 
 def _status(job: jobs.Job, run_dir: Path) -> RunStatus:
@@ -231,7 +256,7 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
     app = FastAPI(title="navsim evaluation service", version="1", lifespan=lifespan)
     public = {"/health", app.openapi_url, app.docs_url, f"{app.docs_url}/oauth2-redirect", app.redoc_url}
     app.add_middleware(RequestGate, config=config, public=frozenset(public))
-    report_lock = threading.Lock()
+    report_lock, video_lock = threading.Lock(), threading.Lock()
     # the gate checks the token; this only describes the bearer scheme in the OpenAPI description
     auth = [Depends(HTTPBearer(auto_error=False))]
 
@@ -315,13 +340,37 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
     @app.get("/runs/{run_id}/files/{name:path}", dependencies=auth)
     def download(run_id: str, name: str) -> FileResponse:
         job_or_404(run_id)
-        problem = path_text_problem(name)
-        if problem is not None:
-            raise HTTPException(422, [{"loc": ["path", "name"], "msg": problem, "type": "value_error"}])
+        _check_name("path", "name", name)
         path = _servable((config.runs_dir / run_id).resolve(), name)
         if path is None:
             raise HTTPException(404, f"no file {name!r} in run {run_id}")
         return FileResponse(path)
+
+    @app.get("/runs/{run_id}/episodes/{episode_id}/video", dependencies=auth)
+    def episode_video(
+        run_id: str, episode_id: str, variant: str | None = Query(None, max_length=MAX_VARIANT_CHARS)
+    ) -> FileResponse:
+        """A finished episode's MP4 (of the run's first variant unless `variant` names one), written on
+        first request if the run did not write it, then served as the run's files are."""
+        job = job_or_404(run_id)
+        _check_name("path", "episode_id", episode_id)
+        _check_name("query", "variant", variant)
+        run_dir = (config.runs_dir / run_id).resolve()
+        if not (run_dir / RUN_FILE).exists():
+            raise HTTPException(409, _not_started(job))
+        variant = variant or job.spec.get("variants", [DENSE])[0]
+        if not _finished(run_dir, variant, episode_id):
+            raise HTTPException(404, f"run {run_id} has no finished episode {episode_id!r} of {variant!r}")
+        path = video_path(run_dir / VIDEOS_DIR, variant, episode_id)
+        with video_lock:
+            if not path.is_file():
+                from navsim.video import write_run_videos
+
+                write_run_videos(run_dir, [episode_id], variants=[variant])
+        served = _servable(run_dir, str(path.relative_to(run_dir)))
+        if served is None:
+            raise HTTPException(404, f"no video of episode {episode_id!r} in run {run_id}")
+        return FileResponse(served, media_type="video/mp4")
 
     return app
 

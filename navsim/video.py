@@ -1,0 +1,223 @@
+"""Episode videos of a run (`RUN/videos`, named by `navsim.results.video_path`; the variants side by side
+in `videos/comparisons`): from the frames the episode kept in memory (`eval --video`), else those of its
+recording (`--rerun save`), else re-rendered by placing the robot along its stored trajectory (`--rerun
+off`), which the video then says. The pictures are `navsim.video_compose`'s, the file
+`navsim.video_encode`'s."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from locomotion.config import HEAD_CAM_HFOV_DEG
+from navsim.results import VIDEOS_DIR, comparison_video_path, load_run, video_path
+from navsim.sources import DatasetSpec, load_episodes, load_scene
+from navsim.trace import EpisodeResult
+from navsim.video_compose import DEFAULT_LAYOUT, VIDEO_FPS, FloorMap, Footage, Layout, pose_at, video_frames
+from navsim.video_encode import Encoded, encode_mp4
+from scenes.episode import Episode
+from scenes.errors import InputError
+
+Frames = Sequence[tuple[float, np.ndarray]]
+
+
+@dataclass(frozen=True)
+class Written:
+    """A video written and what writing it cost (seconds, this process)."""
+
+    encoded: Encoded
+    episode_id: str
+    variants: tuple[str, ...]
+    rerendered: bool
+    write_s: float
+
+
+def floor_map(grid) -> FloorMap:
+    return FloorMap(np.asarray(grid.walkable), tuple(map(float, grid.origin_xy)), float(grid.resolution_m))
+
+
+def footage(label: str, episode: Episode, result: EpisodeResult, frames: Frames, rerendered: bool) -> Footage:
+    """What a video shows of one variant's episode."""
+    return Footage(
+        label=label,
+        instruction=episode.instruction,
+        goal_xy=tuple(map(float, np.asarray(episode.goal.position)[:2])),
+        goal_radius_m=float(episode.goal.radius_m),
+        reference_xy=np.asarray(episode.reference_path, dtype=float)[:, :2],
+        trajectory=np.asarray(result.trajectory, dtype=float).reshape(-1, 5),
+        actions=result.actions,
+        frames=frames,
+        metrics=result.metrics,
+        end_reason=result.end_reason,
+        sim_time_s=float(result.metrics.get("sim_time_s", result.trajectory[-1][0])),
+        rerendered=rerendered,
+    )
+
+
+def write_video(path: Path, shots: Sequence[Footage], grid, layout: Layout = DEFAULT_LAYOUT) -> Encoded:
+    return encode_mp4(video_frames(shots, floor_map(grid), layout), path, VIDEO_FPS)
+
+
+def write_from_trace(
+    path: Path, label: str, episode: Episode, result: EpisodeResult, grid, layout: Layout = DEFAULT_LAYOUT
+) -> Encoded:
+    """An episode that has just run, from the frames its trace kept (`eval --video`)."""
+    if result.trace is None or not result.trace.frames:
+        raise ValueError(f"episode {episode.episode_id}: its trace kept no frames for a video")
+    frames = [(time_s, frame) for _, time_s, frame in result.trace.frames]
+    return write_video(path, [footage(label, episode, result, frames, False)], grid, layout)
+
+
+# ---- a finished run's videos ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RunCamera:
+    """How the run's head camera saw, from its run.json: to re-render frames it did not keep."""
+
+    frame_size_px: int
+    hfov_deg: float
+    frame_interval_s: float
+    settle_s: float
+
+    @classmethod
+    def of(cls, config: Mapping) -> RunCamera:
+        loop = config.get("loop", {})
+        return cls(
+            int(config["frame_size_px"]),
+            float(config.get("hfov_deg", HEAD_CAM_HFOV_DEG)),
+            float(loop.get("frame_interval_s", 0.5)),
+            float(loop.get("settle_s", 1.0)),
+        )
+
+
+def rerender(
+    scene, episode: Episode, result: EpisodeResult, camera: RunCamera
+) -> list[tuple[float, np.ndarray]]:
+    """Head-camera frames at the run's frame times, the standing robot placed at the trajectory's pose."""
+    from navsim.world import World
+
+    trajectory = np.asarray(result.trajectory, dtype=float).reshape(-1, 5)
+    end_s = float(result.metrics.get("sim_time_s", trajectory[-1, 0]))
+    times = np.arange(0.0, end_s + 1e-9, camera.frame_interval_s)
+    world = World(
+        scene, episode, settle_s=camera.settle_s, frame_size_px=camera.frame_size_px, hfov_deg=camera.hfov_deg
+    )
+    try:
+        frames = []
+        for time_s in times:
+            xy, yaw = pose_at(trajectory, float(time_s))
+            world.place_base(xy, yaw)
+            frames.append((float(time_s), world.render()))
+        return frames
+    finally:
+        world.close()
+
+
+def _kept_frames(run: Path, variant: str, episode_id: str) -> Frames | None:
+    from navsim.results import RECORDINGS_DIR
+    from navsim.runner import recording_path
+
+    path = recording_path(run / RECORDINGS_DIR, variant, episode_id)
+    if not path.exists():
+        return None
+    from navsim.recorder import read_frames  # rerun: only for runs that saved recordings
+
+    frames = [(time_s, frame) for _, time_s, frame in read_frames(path)]
+    return frames or None
+
+
+def _finished_ids(results: Mapping[str, Mapping[str, EpisodeResult]]) -> list[str]:
+    ids = {e for by_episode in results.values() for e in by_episode}
+    return sorted(ids, key=lambda e: (len(e), e))
+
+
+def _chosen_ids(run: Path, results, episode_ids: Sequence[str]) -> list[str]:
+    finished = _finished_ids(results)
+    if not finished:
+        raise InputError(f"{run}: no finished episodes to make videos of")
+    missing = [e for e in episode_ids if e not in finished]
+    if missing:
+        shown = ", ".join(finished[:5]) + (f", ... ({len(finished)} in all)" if len(finished) > 5 else "")
+        raise InputError(
+            f"{run}: episode {', '.join(missing)} has no finished results; episodes that have: {shown}"
+        )
+    return list(dict.fromkeys(episode_ids)) or finished
+
+
+def write_run_videos(
+    run: str | Path,
+    episode_ids: Sequence[str] = (),
+    *,
+    compare: bool = False,
+    variants: Sequence[str] = (),
+    layout: Layout = DEFAULT_LAYOUT,
+) -> list[Written]:
+    """Videos of a run's finished episodes (all, or `episode_ids`; of all its variants, or `variants`):
+    one per variant and episode, or with `compare` one per episode with its variants side by side."""
+    from navsim.runner import results_of
+
+    run = Path(run)
+    body, records = load_run(run, required=("variants", "dataset", "frame_size_px"))
+    config = body["config"]
+    results = results_of(records)
+    unknown = [v for v in variants if v not in config["variants"]]
+    if unknown:
+        raise InputError(
+            f"{run}: no variant {', '.join(unknown)}; the run's: {', '.join(config['variants'])}"
+        )
+    chosen_variants = [v for v in (variants or config["variants"]) if v in results]
+    dataset = DatasetSpec(**config["dataset"])
+    ids = _chosen_ids(run, {v: results[v] for v in chosen_variants}, episode_ids)
+    by_id = {e.episode_id: e for e in load_episodes(dataset)}
+    camera = RunCamera.of(config)
+    written = []
+    for episode_id in ids:
+        episode = by_id.get(episode_id)
+        if episode is None:
+            raise InputError(f"{run}: no episode {episode_id} in {dataset}")
+        scene = load_scene(dataset, episode.scene_id)
+        shown = {v: results[v][episode_id] for v in chosen_variants if episode_id in results[v]}
+        if compare:
+            written.append(
+                _write(
+                    comparison_video_path(run / VIDEOS_DIR, episode_id),
+                    run,
+                    scene,
+                    episode,
+                    shown,
+                    camera,
+                    layout,
+                )
+            )
+        else:
+            for variant, result in shown.items():
+                path = video_path(run / VIDEOS_DIR, variant, episode_id)
+                written.append(_write(path, run, scene, episode, {variant: result}, camera, layout))
+    return written
+
+
+def _write(
+    path: Path, run: Path, scene, episode: Episode, shown, camera: RunCamera, layout: Layout
+) -> Written:
+    started = time.perf_counter()
+    shots = []
+    for variant, result in shown.items():
+        frames = _kept_frames(run, variant, episode.episode_id)
+        shots.append(
+            footage(
+                variant, episode, result, frames or rerender(scene, episode, result, camera), frames is None
+            )
+        )
+    encoded = write_video(path, shots, scene.grid, layout)
+    return Written(
+        encoded,
+        episode.episode_id,
+        tuple(shown),
+        any(s.rerendered for s in shots),
+        time.perf_counter() - started,
+    )

@@ -3,6 +3,7 @@ These run no episodes (the service is started with --max-jobs 0, so submitted ru
 
 from __future__ import annotations
 
+import io
 import json
 import re
 import shutil
@@ -11,6 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import av
 import pytest
 
 from navsim.service.app import MAX_PAGE
@@ -162,6 +164,7 @@ def test_token_is_required_everywhere_but_health(secured):
     with httpx.Client(base_url=secured.url, timeout=10) as anonymous:
         assert anonymous.get("/health").status_code == 200
         assert anonymous.get("/runs").status_code == 401
+        assert anonymous.get("/runs/abc/episodes/1/video").status_code == 401
         assert anonymous.post("/runs", json={"navigator": "oracle"}).status_code == 401
         wrong = {"Authorization": "Bearer nope"}
         assert anonymous.get("/runs", headers=wrong).status_code == 401
@@ -407,3 +410,30 @@ def test_stopping_the_service_prints_no_warning_and_no_traceback(tmp_path):
     text = log.read_text()
     assert "Application shutdown complete" in text
     assert "Warning" not in text and "Traceback" not in text, text
+
+
+def test_a_finished_episodes_video_is_served_under_the_run_files_rules(service, tmp_path):
+    from navsim.cli import main as navsim
+
+    with service.client() as c:
+        run_id = c.post("/runs", json={"navigator": "oracle"}).json()["id"]  # queued: --max-jobs 0
+        route = f"/runs/{run_id}/episodes/1/video"
+        assert c.get(route).status_code == 409, "not started: no run folder yet"
+        run_dir = service.root / "runs" / run_id
+        argv = ["eval", "--navigator", "oracle", "--episode-ids", "1", "--max-steps", "25", "--rerun", "off"]
+        assert navsim([*argv, "--out", str(run_dir)]) == 0
+        video = c.get(route)  # the run kept no frames: written on request, re-rendered
+        assert video.status_code == 200, video.text
+        assert video.headers["content-type"] == "video/mp4"
+        with av.open(io.BytesIO(video.content)) as container:
+            assert container.streams.video[0].codec_context.name == "h264"
+        assert "videos/dense__1.mp4" in c.get(f"/runs/{run_id}/files").json()
+        assert c.get(f"/runs/{run_id}/episodes/2/video").status_code == 404, "never ran"
+        assert c.get(f"{route}?variant=wanda").status_code == 404
+        assert c.get(f"/runs/{run_id}/episodes/a%00b/video").status_code == 422
+        assert c.get(f"{route}?variant=a%00b").status_code == 422
+        outside = tmp_path / "elsewhere.mp4"
+        outside.write_bytes(video.content)
+        (run_dir / "videos" / "dense__1.mp4").unlink()
+        (run_dir / "videos" / "dense__1.mp4").symlink_to(outside)
+        assert c.get(route).status_code == 404, "a video's real path must stay inside the run folder"

@@ -149,11 +149,12 @@ class MapCanvas:
 
 
 def map_canvas(floor: FloorMap, shots: Sequence[Footage], size_px: int) -> MapCanvas:
-    """A square map holding the whole floor and everything the episodes' paths reached."""
+    """A square map holding the whole floor, the goal circle and everything the episodes' paths reached."""
     x0, x1, y0, y1 = floor.extent_m()
     points = [np.array([[x0, y0], [x1, y1]])]
     for shot in shots:
-        points += [shot.reference_xy[:, :2], np.atleast_2d(shot.goal_xy), shot.trajectory[:, 1:3]]
+        goal = np.asarray(shot.goal_xy) + np.array([[-1.0], [1.0]]) * shot.goal_radius_m  # the circle's box
+        points += [shot.reference_xy[:, :2], goal, shot.trajectory[:, 1:3]]
     everything = np.concatenate(points)
     low, high = everything.min(0) - _MAP_MARGIN_M, everything.max(0) + _MAP_MARGIN_M
     scale = size_px / float(np.max(high - low))

@@ -202,6 +202,7 @@ def test_a_shipment_keeps_a_scene_folders_layout_and_tasks_read_their_copy(tmp_p
         key="dense/1", variant="dense", episode_index=0, navigator="forward",
         dataset=DatasetSpec(str(episodes), "val", str(scenes)), loop=LoopConfig(), frame_size_px=32, seed=0,
         rerun="save", recording_path=str(tmp_path / "run" / "recordings" / "dense__1.rrd"), recording_id="r",
+        video_path=str(tmp_path / "run" / "videos" / "dense__1.mp4"),
     )  # fmt: skip
     shipment = ray_files.pack([task])
     assert sorted(shipment.files) == ["dataset/val.json.gz", "scenes/mp3d/a/a.glb"]
@@ -210,8 +211,11 @@ def test_a_shipment_keeps_a_scene_folders_layout_and_tasks_read_their_copy(tmp_p
     assert Path(local.dataset.name).read_bytes() == b"episodes"
     assert Path(local.dataset.name).is_relative_to(tmp_path / "node" / ray_files.NODE_DIR)
     assert local.recording_path == str(tmp_path / "node_recordings" / "dense__1.rrd")
-    record = ray_files.store_recording({"key": "dense/1", ray_files.RECORDING_KEY: b"rrd"}, task)
+    assert local.video_path == str(tmp_path / "node_recordings" / "dense__1.mp4")
+    shipped = {"key": "dense/1", ray_files.RECORDING_KEY: b"rrd", ray_files.VIDEO_KEY: b"mp4"}
+    record = ray_files.store_recording(shipped, task)
     assert record == {"key": "dense/1"} and Path(task.recording_path).read_bytes() == b"rrd"
+    assert Path(task.video_path).read_bytes() == b"mp4"
 
 
 def test_an_hf_checkpoint_travels_with_its_tasks_unless_it_is_too_large(tmp_path, monkeypatch):

@@ -22,7 +22,15 @@ from pydantic import BaseModel
 from starlette.datastructures import Headers
 from starlette.routing import Match
 
-from navsim.results import EPISODES_FILE, RUN_FILE, SUMMARY_FILE, read_episodes
+from navsim.results import (
+    EPISODES_FILE,
+    RUN_FILE,
+    STATUS_OK,
+    SUMMARY_FILE,
+    VIDEOS_DIR,
+    read_episodes,
+    video_path,
+)
 from navsim.service import jobs
 from navsim.service.config import ServiceConfig
 from navsim.service.openapi import (
@@ -30,6 +38,7 @@ from navsim.service.openapi import (
     FILE_CONTENT,
     FILE_MEDIA_TYPES,
     REPORT_CONTENT,
+    VIDEO_CONTENT,
     responses,
     security,
     with_service_limits,
@@ -37,7 +46,13 @@ from navsim.service.openapi import (
 from navsim.service.scheduler import Scheduler
 from navsim.service.spec import RunRequest, SpecRejected, to_eval_spec
 from navsim.variants import DENSE
-from vla_bridge.remote.validate import MAX_PATH_CHARS, NO_CONTROL_PATTERN, RequestError, parse_json
+from vla_bridge.remote.validate import (
+    MAX_PATH_CHARS,
+    NO_CONTROL_PATTERN,
+    RequestError,
+    parse_json,
+    path_text_problem,
+)
 
 MAX_PAGE = 500
 #: the reports of unfinished runs, one folder per run, kept apart from the run folders
@@ -55,6 +70,12 @@ FileName = Annotated[
         "the folder or with a component over 255 bytes names no file (404)",
     ),
 ]
+EpisodeId = Annotated[
+    str,
+    PathParam(pattern=NO_CONTROL_PATTERN, max_length=MAX_PATH_CHARS, description="an episode id of the run"),
+]
+#: the longest variant name a video request may carry (a request's variants are checked as long)
+MAX_VARIANT_CHARS = 512
 
 
 class RunStatus(BaseModel):
@@ -131,6 +152,21 @@ def _current_report(job: jobs.Job, run_dir: Path, kept: Path) -> Path:
         write_report([run_dir], out=kept)
         stamp_file.write_text(stamp)
     return kept
+
+
+def _check_name(where: str, name: str, text: str | None) -> None:
+    """422 naming the parameter (`where`: path or query) whose text cannot name a file."""
+    problem = None if text is None else path_text_problem(text)
+    if problem is not None:
+        raise HTTPException(422, [{"loc": [where, name], "msg": problem, "type": "value_error"}])
+
+
+def _finished(run_dir: Path, variant: str, episode_id: str) -> bool:
+    records = read_episodes(run_dir / EPISODES_FILE).records
+    return any(
+        r["variant"] == variant and str(r["episode_id"]) == episode_id and r["status"] == STATUS_OK
+        for r in records
+    )
 
 
 def _status(job: jobs.Job, run_dir: Path) -> RunStatus:
@@ -265,7 +301,7 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
         allow = ", ".join(_allowed_methods(app, request.scope))
         return _answer(405, "method not allowed", {"Allow": allow})
 
-    report_lock = threading.Lock()
+    report_lock, video_lock = threading.Lock(), threading.Lock()
     auth = security(config)
     run_answers = responses(config, 404, 422)
 
@@ -401,6 +437,38 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
         if path is None:
             raise HTTPException(404, f"no file {name!r} in run {run_id}")
         return FileResponse(path, media_type=FILE_MEDIA_TYPES[path.suffix])
+
+    @app.get(
+        "/runs/{run_id}/episodes/{episode_id}/video",
+        dependencies=auth,
+        response_class=FileResponse,
+        responses=VIDEO_CONTENT | responses(config, 404, 409, 422),
+    )
+    def episode_video(
+        run_id: RunId,
+        episode_id: EpisodeId,
+        variant: str | None = Query(None, max_length=MAX_VARIANT_CHARS, pattern=NO_CONTROL_PATTERN),
+    ) -> FileResponse:
+        """A finished episode's MP4 (of the run's first variant unless `variant` names one), written on
+        first request if the run did not write it, then served as the run's files are."""
+        job = job_or_404(run_id)
+        _check_name("path", "episode_id", episode_id)
+        run_dir = (config.runs_dir / run_id).resolve()
+        if not (run_dir / RUN_FILE).exists():
+            raise HTTPException(409, _not_started(job))
+        variant = variant or job.spec.get("variants", [DENSE])[0]
+        if not _finished(run_dir, variant, episode_id):
+            raise HTTPException(404, f"run {run_id} has no finished episode {episode_id!r} of {variant!r}")
+        path = video_path(run_dir / VIDEOS_DIR, variant, episode_id)
+        with video_lock:
+            if not path.is_file():
+                from navsim.video import write_run_videos
+
+                write_run_videos(run_dir, [episode_id], variants=[variant])
+        served = _servable(run_dir, str(path.relative_to(run_dir)))
+        if served is None:
+            raise HTTPException(404, f"no video of episode {episode_id!r} in run {run_id}")
+        return FileResponse(served, media_type="video/mp4")
 
     return app
 

@@ -20,6 +20,7 @@ FILE_MEDIA_TYPES = {
     ".json": "application/json",
     ".jsonl": "application/x-ndjson",
     ".rrd": "application/octet-stream",
+    ".mp4": "video/mp4",
 }
 
 
@@ -111,6 +112,8 @@ FILE_CONTENT = {
         ),
     }
 }
+#: an episode video's success answer
+VIDEO_CONTENT = {200: {"description": "the episode's MP4", "content": _content({"video/mp4": _BYTES})}}
 
 
 def with_service_limits(schema: dict, config: ServiceConfig) -> dict:

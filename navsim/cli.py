@@ -29,6 +29,8 @@ MAIN_EPISODES = 20
 MAIN_OUT = "runs/main"
 #: set to 1 for a traceback with every error (as --debug)
 DEBUG_ENV = "NAVSIM_DEBUG"
+#: `navsim scenes info FILE` when no record of the file loads (the report still prints)
+NO_USABLE_EPISODE_STATUS = 1
 SPLIT_HELP = "split of the built-in dataset (a VLN-CE file is its own split)"
 WORKERS_HELP = "episodes run at once, one process each"
 RERUN_HELP = f"where recordings go: {'|'.join(MODES)} (connect takes a viewer's URL)"
@@ -288,7 +290,9 @@ def _scenes(args) -> int:
     if args.scenes_command == "build":
         print(commands.build(dataset, tuple(args.splits.split(",")), **load_kw))
     elif args.scenes_command == "info":
-        print(commands.info(dataset, **load_kw))
+        report = commands.info(dataset, verbose=args.verbose, **load_kw)
+        print(report.text)
+        return 0 if report.usable else NO_USABLE_EPISODE_STATUS
     else:
         return _scene_view(args)
     return 0
@@ -576,6 +580,10 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("source", nargs="?", default=None, help="builtin or a VLN-CE json[.gz] file")
         if name == "build":
             p.add_argument("--splits", default="val_seen,val_unseen", help="of the built-in dataset")
+        if name == "info":
+            p.add_argument(
+                "--verbose", action="store_true", help="list every rejected episode, not one line per reason"
+            )
         p.add_argument("--dataset", default=BUILTIN, help="builtin or a VLN-CE json[.gz] file")
         _add_data_options(p)
         p.set_defaults(func=_scenes)

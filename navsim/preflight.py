@@ -14,11 +14,13 @@ from navsim.navigator_server import OFF
 from navsim.sources import BUILTIN, DatasetSpec, load_episodes, load_scene
 from scenes.episode import Episode
 from scenes.errors import Fix, InputError
+from scenes.vlnce import RejectionGroup, group_rejections
 
 log = logging.getLogger(__name__)
 
-#: rejected records listed by name before a run starts (the rest are counted)
-LISTED_REJECTIONS = 5
+#: reasons for rejected records listed before a run starts, a line each (the rest are counted): the
+#: missing scenes of a real split (R2R VLN-CE val_unseen has 11) fit
+LISTED_REJECTIONS = 20
 #: how long a Ray cluster's head may take to accept a connection before the run is refused
 RAY_CONNECT_TIMEOUT_S = 5.0
 
@@ -72,19 +74,18 @@ def check_server_device(mode: str) -> None:
 
 
 def chosen_episodes(dataset: DatasetSpec, first_n: int | None, ids: tuple[str, ...]) -> list[Episode]:
-    """The episodes a run will use; rejected records are logged (the first LISTED_REJECTIONS by name);
-    none loadable is an error."""
+    """The episodes a run will use; rejected records are logged, one line per reason (every episode of
+    a missing scene on one; the first LISTED_REJECTIONS, the rest counted); none loadable is an error."""
     from navsim.sources import dataset as load
 
     loaded = load(dataset)
     episodes = load_episodes(dataset)
+    groups = group_rejections(loaded.rejected)
+    _log_rejections(groups, dataset)
     if not episodes:
-        first = f"; first: {loaded.rejected[0]}" if loaded.rejected else ""
-        raise InputError(f"{dataset}: no loadable episode ({len(loaded.rejected)} rejected){first}")
-    for rejected in loaded.rejected[:LISTED_REJECTIONS]:
-        log.warning("left out: %s", rejected)
-    if len(loaded.rejected) > LISTED_REJECTIONS:
-        log.warning("left out: %d more records of %s", len(loaded.rejected) - LISTED_REJECTIONS, dataset)
+        first = f"; first: {groups[0]}" if groups else ""
+        reasons = f" for {len(groups)} reasons, listed above" if len(groups) > 1 else ""
+        raise InputError(f"{dataset}: no loadable episode ({len(loaded.rejected)} rejected{reasons}){first}")
     if ids:
         index = {e.episode_id: e for e in episodes}
         missing = [i for i in ids if i not in index]
@@ -94,6 +95,15 @@ def chosen_episodes(dataset: DatasetSpec, first_n: int | None, ids: tuple[str, .
     if first_n is not None and first_n > len(episodes):
         log.warning("%s has %d loadable episodes: running all, not %d", dataset, len(episodes), first_n)
     return episodes if first_n is None else episodes[:first_n]
+
+
+def _log_rejections(groups: list[RejectionGroup], dataset: DatasetSpec) -> None:
+    for group in groups[:LISTED_REJECTIONS]:
+        log.warning("left out: %s", group)
+    if len(groups) > LISTED_REJECTIONS:
+        more = sum(len(g.episode_ids) for g in groups[LISTED_REJECTIONS:])
+        others = len(groups) - LISTED_REJECTIONS
+        log.warning("left out: %d more records of %s, for %d more reasons", more, dataset, others)
 
 
 def check_scenes(dataset: DatasetSpec, episodes: list[Episode]) -> None:

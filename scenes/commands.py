@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,7 @@ from scenes.dataset import (
 )
 from scenes.errors import Fix, InputError
 from scenes.navgrid import path_length_m
-from scenes.vlnce import RejectedEpisode
+from scenes.vlnce import RejectedEpisode, group_rejections
 
 
 def build(dataset: str | Path = "builtin", splits: Sequence[str] = BUILTIN_SPLITS, **load_kw) -> str:
@@ -46,7 +47,7 @@ def build(dataset: str | Path = "builtin", splits: Sequence[str] = BUILTIN_SPLIT
             f"{label}: {len(ds.episodes)} episodes, {len(ds.scene_ids)} scenes built in {dt:.1f} s,"
             f" {len(ds.rejected)} rejected"
         )
-        lines += [f"  rejected: {r}" for r in ds.rejected]
+        lines += [f"  rejected: {r}" for r in group_rejections(ds.rejected)]
     lines.append(f"scene cache: {cache_root()}")
     return "\n".join(lines)
 
@@ -85,7 +86,9 @@ def _stats(values: Sequence[float]) -> str:
     return f"min {v.min():.2f}  mean {v.mean():.2f}  max {v.max():.2f}"
 
 
-def describe(ds: Dataset) -> str:
+def describe(ds: Dataset, verbose: bool = False) -> str:
+    """A dataset's counts and statistics, then its rejected records: one line per reason (every episode
+    of a missing scene on one line), or one line per record when `verbose`."""
     eps = ds.episodes
     lines = [
         f"{ds.name} [{ds.split}]" if ds.name == "builtin" else ds.name,
@@ -94,7 +97,10 @@ def describe(ds: Dataset) -> str:
         f"  reference path length (m): {_stats([path_length_m(e.reference_path) for e in eps])}",
         f"  instruction length (words): {_stats([len(e.instruction.split()) for e in eps])}",
     ]
-    lines += [f"  rejected: {r}" for r in _sorted(ds.rejected)]
+    rejected = _sorted(ds.rejected) if verbose else group_rejections(ds.rejected)
+    lines += [f"  rejected: {r}" for r in rejected]
+    if not eps:
+        lines.append("  no usable episode: every record was rejected")
     return "\n".join(lines)
 
 
@@ -102,11 +108,21 @@ def _sorted(rejected: Sequence[RejectedEpisode]) -> list[RejectedEpisode]:
     return sorted(rejected, key=lambda r: (r.file, r.episode_id, r.field))
 
 
-def info(dataset_or_file: str | Path = "builtin", **load_kw) -> str:
+@dataclass(frozen=True)
+class Info:
+    """What `navsim scenes info` prints, and whether there is anything to run (its exit status)."""
+
+    text: str
+    usable: bool
+
+
+def info(dataset_or_file: str | Path = "builtin", verbose: bool = False, **load_kw) -> Info:
     """Counts, path length statistics and rejected episodes of the built-in dataset (every split
-    shipped), of one VLN-CE file (load_kw: scene_root, convention), or of one scene file."""
+    shipped), of one VLN-CE file (load_kw: scene_root, convention), or of one scene file. Not usable:
+    a file none of whose episodes loads."""
     if is_scene_file(dataset_or_file):
-        return describe_scene_file(dataset_or_file, load_kw.get("up_axis"))
+        return Info(describe_scene_file(dataset_or_file, load_kw.get("up_axis")), usable=True)
     if str(dataset_or_file) == "builtin":
-        return "\n".join(describe(load_dataset("builtin", s)) for s in BUILTIN_SPLITS)
-    return describe(load_dataset(dataset_or_file, **load_kw))
+        return Info("\n".join(describe(load_dataset("builtin", s)) for s in BUILTIN_SPLITS), usable=True)
+    ds = load_dataset(dataset_or_file, **load_kw)
+    return Info(describe(ds, verbose), usable=bool(ds.episodes))

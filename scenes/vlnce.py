@@ -110,6 +110,38 @@ class RejectedEpisode:
         return ": ".join([*where, self.reason])
 
 
+#: episode ids a grouped rejection names before it only counts the rest
+SHOWN_EPISODE_IDS = 3
+
+
+@dataclass(frozen=True)
+class RejectionGroup:
+    """Records of one file refused for one reason in one field, e.g. every episode of a scene that is
+    missing: a real dataset without its meshes has thousands, and they read as one line each."""
+
+    file: str
+    field: str
+    reason: str
+    episode_ids: tuple[str, ...]
+
+    def __str__(self) -> str:
+        if len(self.episode_ids) == 1:
+            return str(RejectedEpisode(self.file, self.episode_ids[0], self.field, self.reason))
+        shown = ", ".join(self.episode_ids[:SHOWN_EPISODE_IDS])
+        more = ", ..." if len(self.episode_ids) > SHOWN_EPISODE_IDS else ""
+        where = [self.file] + ([f"field '{self.field}'"] if self.field != FILE_LEVEL else [])
+        return ": ".join([*where, f"{self.reason} ({len(self.episode_ids)} episodes: {shown}{more})"])
+
+
+def group_rejections(rejected: Sequence[RejectedEpisode]) -> list[RejectionGroup]:
+    """The rejected records grouped by file, field and reason, the largest group first (then as read)."""
+    groups: dict[tuple[str, str, str], list[str]] = {}
+    for r in rejected:
+        groups.setdefault((r.file, r.field, r.reason), []).append(r.episode_id)
+    ordered = sorted(groups.items(), key=lambda item: -len(item[1]))  # stable: ties keep file order
+    return [RejectionGroup(file, field, reason, tuple(ids)) for (file, field, reason), ids in ordered]
+
+
 class EpisodeFormatError(InputError):
     """A bad episode file or record; the message names the file, the episode and the field."""
 

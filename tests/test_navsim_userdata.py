@@ -7,9 +7,16 @@ import pytest
 
 import navsim  # noqa: F401  (headless GL before mujoco loads)
 import scenes
-from navsim.cli import main
+from navsim.cli import NO_USABLE_EPISODE_STATUS, main
 from navsim.results import EPISODES_FILE, RUN_FILE
-from tests.userdata_fixtures import habitat_record, run_navsim, user_dataset, write_episodes, write_room
+from tests.userdata_fixtures import (
+    dataset_missing_scenes,
+    habitat_record,
+    run_navsim,
+    user_dataset,
+    write_episodes,
+    write_room,
+)
 
 FAST = ("--episodes", "1", "--max-steps", "20", "--rerun", "off", "--navigator", "forward")
 
@@ -115,7 +122,13 @@ def test_an_episode_file_naming_a_path_out_of_the_root_has_no_loadable_episode(t
     )
     out = tmp_path / "out"
     result = run_navsim(*_eval_args(episodes, scenes_dir, out, "--convention", "habitat"), cwd=tmp_path)
-    _user_error(result, "escape.json.gz", "no loadable episode (2 rejected)", "episode 7", "field 'scene_id'")
+    _user_error(
+        result,
+        "escape.json.gz",
+        "no loadable episode (2 rejected for 2 reasons",
+        "episode 7",
+        "field 'scene_id'",
+    )
     assert "climbs out" in result.stderr and not out.exists()
 
 
@@ -239,3 +252,49 @@ def test_scenes_build_takes_the_file_positionally_and_builds_it_once(tmp_path, c
     assert main([*argv, "--up-axis", "z"]) == 0
     out = capsys.readouterr().out
     assert out.startswith(f"{episodes}: 1 episodes, 1 scenes built") and out.count("scenes built") == 1
+
+
+MISSING = {"mp3d/aaa/aaa.glb": 4, "mp3d/bbb/bbb.glb": 2}
+
+
+def _scenes_info(capsys, episodes, scenes_dir, *extra):
+    argv = ["scenes", "info", str(episodes), "--scenes-dir", str(scenes_dir), "--convention", "habitat"]
+    status = main([*argv, *extra])
+    return status, capsys.readouterr().out
+
+
+def test_scenes_info_says_each_missing_scene_once_and_fails_when_no_episode_is_usable(tmp_path, capsys):
+    episodes, scenes_dir = dataset_missing_scenes(tmp_path, MISSING)
+    status, out = _scenes_info(capsys, episodes, scenes_dir)
+    assert status == NO_USABLE_EPISODE_STATUS != 0
+    rejected = [line for line in out.splitlines() if line.startswith("  rejected:")]
+    assert rejected == [
+        f"  rejected: {episodes}: field 'scene_id': unknown scene 'mp3d/aaa/aaa.glb': no such file "
+        f"{scenes_dir.absolute() / 'mp3d/aaa/aaa.glb'} (4 episodes: 1, 2, 3, ...)",
+        f"  rejected: {episodes}: field 'scene_id': unknown scene 'mp3d/bbb/bbb.glb': no such file "
+        f"{scenes_dir.absolute() / 'mp3d/bbb/bbb.glb'} (2 episodes: 5, 6)",
+    ]
+    assert "no usable episode" in out
+
+
+def test_scenes_info_verbose_lists_every_rejected_episode_and_a_usable_file_exits_0(tmp_path, capsys):
+    episodes, scenes_dir = dataset_missing_scenes(tmp_path, MISSING, present="rooms/room.glb")
+    status, out = _scenes_info(capsys, episodes, scenes_dir, "--verbose")
+    assert status == 0
+    assert "episodes: 1   scenes: 1   rejected: 6" in out
+    rejected = [line for line in out.splitlines() if line.startswith("  rejected:")]
+    assert [line.split(": episode ")[1].split(":")[0] for line in rejected] == ["1", "2", "3", "4", "5", "6"]
+    assert all("field 'scene_id': unknown scene 'mp3d/" in line for line in rejected)
+
+
+def test_eval_start_check_groups_the_missing_scenes_before_refusing(tmp_path, capsys, caplog):
+    episodes, scenes_dir = dataset_missing_scenes(tmp_path, MISSING)
+    out = tmp_path / "out"
+    status = main(_eval_args(episodes, scenes_dir, out, "--convention", "habitat"))
+    assert status == 2 and not out.exists()
+    left_out = [m for m in caplog.messages if m.startswith("left out:")]
+    assert len(left_out) == 2
+    assert "unknown scene 'mp3d/aaa/aaa.glb'" in left_out[0] and "(4 episodes: 1, 2, 3, ...)" in left_out[0]
+    assert "unknown scene 'mp3d/bbb/bbb.glb'" in left_out[1] and "(2 episodes: 5, 6)" in left_out[1]
+    (error,) = [line for line in capsys.readouterr().err.splitlines() if line.startswith("navsim: error:")]
+    assert "no loadable episode (6 rejected for 2 reasons, listed above)" in error

@@ -104,7 +104,9 @@ def test_commands_build_and_info(tmp_path):
     path = write_episodes(
         tmp_path / "few.json", load_dataset("builtin", "val_unseen").episodes[:10], "zup_wxyz"
     )
-    text = scenes.commands.info(path)
+    info = scenes.commands.info(path)
+    text = info.text
+    assert info.usable
     assert "episodes: 10" in text and "geodesic distance" in text and "rejected: 0" in text
     summary = scenes.commands.build(path, splits=["val_unseen"])
     assert "10 episodes, 1 scenes" in summary

@@ -82,6 +82,22 @@ def user_dataset(
     return episodes, scenes
 
 
+def dataset_missing_scenes(
+    root: Path, episodes_of: dict[str, int], present: str | None = None
+) -> tuple[Path, Path]:
+    """(episode file, scene root) whose scene ids (`episodes_of`: id -> its episode count) name files the
+    root does not hold, as a real split downloaded without its meshes; `present`, if given, is the scene
+    id of one more episode, whose room is there."""
+    scenes = root / "data" / "scene_datasets"
+    scenes.mkdir(parents=True, exist_ok=True)
+    scene_ids = [sid for sid, n in episodes_of.items() for _ in range(n)]
+    if present is not None:
+        write_room(scenes / present)
+        scene_ids.append(present)
+    records = [habitat_record(i, sid) for i, sid in enumerate(scene_ids, start=1)]
+    return write_episodes(root / "data" / "datasets" / "val_unseen.json.gz", records), scenes
+
+
 def run_navsim(*args: str, cwd: Path, env: dict | None = None) -> subprocess.CompletedProcess:
     """`python -m navsim ARGS` in a child process, with this tree first on its path and its own cache."""
     child_env = {k: v for k, v in os.environ.items() if k != "NAVSIM_DEBUG"}

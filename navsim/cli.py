@@ -510,7 +510,9 @@ def _add_retry_errors(parser: argparse.ArgumentParser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="navsim", description=__doc__)
     parser.add_argument(
-        "--debug", action="store_true", help=f"show tracebacks of user errors too (or {DEBUG_ENV}=1)"
+        "--debug",
+        action="store_true",
+        help=f"show tracebacks of user errors and every usd-core warning too (or {DEBUG_ENV}=1)",
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -662,7 +664,10 @@ def _add_debug(parser: argparse.ArgumentParser) -> None:
         if isinstance(action, argparse._SubParsersAction):
             for command in action.choices.values():
                 command.add_argument(
-                    "--debug", action="store_true", default=argparse.SUPPRESS, help="tracebacks on errors"
+                    "--debug",
+                    action="store_true",
+                    default=argparse.SUPPRESS,
+                    help="tracebacks on errors, every usd-core warning",
                 )
                 _add_debug(command)
 
@@ -672,24 +677,29 @@ class _Formatter(logging.Formatter):
         return f"navsim: {record.levelname.lower()}: {record.getMessage()}"
 
 
-def _log_as_navsim() -> None:
-    """Warnings (rejected records, a doubtful floor) as `navsim: warning: ...` lines on stderr."""
+def _log_as_navsim(debug: bool) -> None:
+    """Warnings (rejected records, a doubtful floor, usd-core's warnings one line per kind) as
+    `navsim: warning: ...` lines on stderr; with --debug every one of usd-core's warnings too."""
     root = logging.getLogger()
     if not root.handlers:
         handler = logging.StreamHandler()
         handler.setFormatter(_Formatter())
         root.addHandler(handler)
         root.setLevel(logging.WARNING)
+    if debug:
+        from scenes import usd_diagnostics
+
+        logging.getLogger(usd_diagnostics.__name__).setLevel(logging.DEBUG)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run a command. Input the user can fix (InputError) and the system's refusals (OSError: a missing
     file, a taken port) are one `navsim: error:` line and exit status 2; a navigator server that failed is
     its log's tail and exit status 1; Ctrl-C is one line and 130; other errors are bugs and keep their
-    traceback. --debug (or NAVSIM_DEBUG=1) shows every traceback."""
+    traceback. --debug (or NAVSIM_DEBUG=1) shows every traceback, and each of usd-core's warnings."""
     args = build_parser().parse_args(argv)
     debug = args.debug or os.environ.get(DEBUG_ENV, "") not in ("", "0")
-    _log_as_navsim()
+    _log_as_navsim(debug)
     try:
         if hasattr(args, "rerun"):
             args.rerun = rerun_mode(args.rerun)

@@ -38,6 +38,7 @@ from scenes.files import write_atomic
 from scenes.frames import UP_AXES, Y_UP_TO_Z_UP, Z_UP_TO_Y_UP
 from scenes.mesh_scene import load_mesh_scene
 from scenes.scene import Scene
+from scenes.usd_diagnostics import usd_diagnostics
 
 USD_CACHE_VERSION = "usd-v1"
 DEFAULT_PURPOSES = ("default", "render")
@@ -466,7 +467,8 @@ def read_stage(path: str | Path, options: UsdOptions | None = None) -> trimesh.S
     stage = open_stage(path)
     mpu, up = stage_frame(stage, options)
     reader = _Reader(path, stage, options, _stage_to_world(mpu, up))
-    reader.collect(stage.GetPseudoRoot(), np.eye(4))
+    with usd_diagnostics(path):
+        reader.collect(stage.GetPseudoRoot(), np.eye(4))
     if not reader.groups:
         raise UsdSceneError(f"{path}: no visible Mesh or {', '.join(GPRIM_TYPES)} prims")
     images: dict[str, Image.Image | None] = {}

@@ -1,5 +1,6 @@
 """USD scenes: stages built here with pxr, read into the mesh pipeline; same room as glTF and as USD."""
 
+import logging
 import warnings
 
 import numpy as np
@@ -12,6 +13,7 @@ from scenes.episode import Episode, Goal
 from scenes.frames import zup_to_yup
 from scenes.glb import export_boxes_glb
 from scenes.mesh_scene import load_mesh_scene
+from scenes.usd_diagnostics import prim_of
 from scenes.usd_scene import UsdOptions, UsdSceneError, fan_triangles, load_usd_scene, read_stage
 from scenes.vlnce import write_episodes
 from tests.room_fixtures import two_rooms
@@ -474,3 +476,51 @@ def test_scenes_info_build_and_view_take_a_usd_file(tmp_path, monkeypatch, capsy
     rrd = tmp_path / "rooms.rrd"
     assert main(["scenes", "view", str(path), "--save", str(rrd)]) == 0
     assert rrd.stat().st_size > 1000 and "free grid cells" in capsys.readouterr().out
+
+
+def _unapplied_bindings_stage(path, boxes=3):
+    """A floor and `boxes` cubes whose material:binding is authored without MaterialBindingAPI applied, as
+    Apple RoomPlan scans write them: usd-core warns once per prim when the binding is read."""
+    stage = new_stage(path)
+    add_floor(stage)
+    material = _colour_material(stage, "/World/Looks/oak", (0.6, 0.4, 0.2))
+    for k in range(boxes):
+        points = [(x + 2 * k + 1, y + 1, z) for x, y, z in CUBE_POINTS]
+        cube = add_mesh(stage, f"/World/box{k}", points, CUBE_QUADS)
+        cube.GetPrim().CreateRelationship("material:binding").SetTargets([material.GetPath()])
+    stage.Save()
+    return path
+
+
+USD_LOGGER = "scenes.usd_diagnostics"
+
+
+def test_usd_cores_warnings_are_one_line_per_kind_with_count_and_first_prim(tmp_path, caplog, capfd):
+    path = _unapplied_bindings_stage(tmp_path / "scan.usda")
+    with caplog.at_level(logging.DEBUG, logger=USD_LOGGER):
+        read_stage(path)
+    warned = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warned) == 1
+    assert warned[0].startswith(f"{path}: usd-core warned 3 times: Found material bindings on prim")
+    assert "MaterialBindingAPI is not applied" in warned[0] and "(first prim /World/box0;" in warned[0]
+    each = [r.getMessage() for r in caplog.records if r.levelno == logging.DEBUG]
+    assert [prim_of(m) for m in each] == ["/World/box0", "/World/box1", "/World/box2"]
+    assert "Found material bindings" not in capfd.readouterr().err  # not usd-core's own line per prim
+
+
+@pytest.mark.parametrize(("debug", "debug_lines"), [((), 0), (("--debug",), 2)])
+def test_scenes_info_shows_every_usd_warning_only_with_debug(
+    tmp_path, monkeypatch, capsys, caplog, debug, debug_lines
+):
+    from navsim.cli import main
+
+    monkeypatch.setenv("LEGNAV_CACHE", str(tmp_path / "cache"))
+    path = _unapplied_bindings_stage(tmp_path / "scan.usda", boxes=2)
+    try:
+        assert main(["scenes", "info", str(path), *debug]) == 0
+    finally:
+        logging.getLogger(USD_LOGGER).setLevel(logging.NOTSET)
+    ours = [r for r in caplog.records if r.name == USD_LOGGER]
+    assert [r.levelno for r in ours].count(logging.WARNING) == 1
+    assert [r.levelno for r in ours].count(logging.DEBUG) == debug_lines
+    assert "floor height: 0.000 m" in capsys.readouterr().out

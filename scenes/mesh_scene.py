@@ -192,17 +192,38 @@ def _whole_mesh(parts: list[dict]) -> trimesh.Trimesh:
     )
 
 
-def find_floor_z(whole: trimesh.Trimesh, path: Path, up_axis: str) -> float:
+@dataclass(frozen=True)
+class MeshSource:
+    """How the floor check names what the user gave: the file (a USD stage, for the glb made of it), the
+    up axis it was read with, and whether that axis is the file's own declaration (a USD stage's upAxis),
+    in which case a missing floor is the geometry's and no other axis is suggested."""
+
+    path: Path
+    up_axis: str
+    declared: bool = False
+
+    def no_floor(self, finding: str) -> InputError:
+        """The error for a mesh without a floor: what was found, and the other axis unless declared."""
+        if self.declared:
+            return InputError(
+                f"{self.path}: no floor found: {finding}; the file declares up axis "
+                f"{self.up_axis.upper()}, so it holds no floor to walk on (a room's floor is its largest "
+                "flat surface)"
+            )
+        return InputError(
+            f"{self.path}: no floor found with up axis {self.up_axis!r}: {finding}",
+            Fix("up_axis", _other_axis(self.up_axis)),
+        )
+
+
+def find_floor_z(whole: trimesh.Trimesh, source: MeshSource) -> float:
     """The most common height among upward triangles (area-weighted, FLOOR_BIN_M bins), refined to the
     area-weighted mean height of the triangles in that bin."""
     centroids_z = whole.triangles_center[:, 2]
     areas = whole.area_faces
     up = whole.face_normals[:, 2] > WALKABLE_NORMAL_Z
     if not up.any():
-        raise InputError(
-            f"{path}: no upward-facing surface to walk on (read with up axis {up_axis!r})",
-            Fix("up_axis", _other_axis(up_axis)),
-        )
+        raise source.no_floor("no upward-facing surface to walk on")
     bins = np.floor(centroids_z[up] / FLOOR_BIN_M).astype(int)
     uniq, inv = np.unique(bins, return_inverse=True)
     floor_bin = uniq[int(np.argmax(np.bincount(inv, weights=areas[up])))]
@@ -240,27 +261,34 @@ def floor_stats(whole: trimesh.Trimesh, floor_z: float) -> FloorStats:
     )
 
 
-def check_floor(stats: FloorStats, path: Path, up_axis: str) -> None:
-    """Refuse a floor that cannot be one (InputError with the numbers and the other up axis); warn when
-    it covers little of the footprint (scans often carry stray triangles that widen the bounds)."""
-    where = f"{path}: the floor found at z = {stats.floor_z_m:.2f} m (up axis {up_axis!r})"
-    fix = Fix("up_axis", _other_axis(up_axis))
+def check_floor(stats: FloorStats, source: MeshSource) -> None:
+    """Refuse a floor that cannot be one (with the numbers, and the other up axis unless the file declares
+    its own); warn when it covers little of the footprint (scans often carry stray triangles that widen
+    the bounds)."""
+    candidate = f"the largest upward surface, at z = {stats.floor_z_m:.2f} m,"
     if stats.below_fraction > MAX_BELOW_FLOOR_FRACTION:
-        raise InputError(f"{where} has {100 * stats.below_fraction:.0f}% of the mesh's area below it", fix)
+        raise source.no_floor(
+            f"{candidate} has {100 * stats.below_fraction:.0f}% of the mesh's area below it"
+        )
     if stats.largest_wall_m2 > MAX_WALL_TO_FLOOR_AREA * stats.floor_area_m2:
-        raise InputError(
-            f"{where} is {stats.floor_area_m2:.1f} m^2, but a vertical surface is "
-            f"{stats.largest_wall_m2:.1f} m^2 (a floor is the largest flat surface)",
-            fix,
+        raise source.no_floor(
+            f"{candidate} is {stats.floor_area_m2:.1f} m^2, but a vertical surface is "
+            f"{stats.largest_wall_m2:.1f} m^2"
         )
     if stats.floor_area_m2 < MIN_FLOOR_FOOTPRINT_FRACTION * stats.footprint_m2:
+        hint = (
+            ""
+            if source.declared
+            else f"; if walls appear as floor, try up axis {_other_axis(source.up_axis)[0]!r}"
+        )
         log.warning(
-            "%s covers %.1f m^2 of a %.1f m^2 footprint (%.0f%%); if walls appear as floor, try up axis %r",
-            where,
+            "%s: the floor found at z = %.2f m covers %.1f m^2 of a %.1f m^2 footprint (%.0f%%)%s",
+            source.path,
+            stats.floor_z_m,
             stats.floor_area_m2,
             stats.footprint_m2,
             100 * stats.floor_area_m2 / max(stats.footprint_m2, 1e-12),
-            _other_axis(up_axis)[0],
+            hint,
         )
 
 
@@ -327,15 +355,17 @@ def _write_conversion(out_dir: Path, arrays: dict, parts: list[dict]) -> dict:
     return {**arrays, "meta": meta}
 
 
-def convert_mesh(path: Path, up_axis: str, out_dir: Path) -> dict:
-    """The expensive part: everything a Scene needs, as arrays, written to out_dir."""
+def convert_mesh(path: Path, up_axis: str, out_dir: Path, source: MeshSource | None = None) -> dict:
+    """The expensive part: everything a Scene needs, as arrays, written to out_dir; `source` says how the
+    floor check names the file (by default the file itself, read with up_axis)."""
+    source = source or MeshSource(path, up_axis)
     transform = Y_UP_TO_Z_UP if up_axis == "y" else np.eye(4)
     parts = _visual_parts(read_mesh(path), transform, out_dir / "textures")
     if not parts:
         raise InputError(f"{path}: no triangles in the file")
     whole = _whole_mesh(parts)
-    floor_z = find_floor_z(whole, path, up_axis)
-    check_floor(floor_stats(whole, floor_z), path, up_axis)
+    floor_z = find_floor_z(whole, source)
+    check_floor(floor_stats(whole, floor_z), source)
     frame = GridFrame.of(whole, VOXEL_M)
     occ = _band_occupancy(whole, floor_z, frame)
     z0 = floor_z + OBSTACLE_BOTTOM_M
@@ -414,9 +444,11 @@ def load_mesh_scene(
     scene_id: str | None = None,
     up_axis: str | None = None,
     cache_dir: str | Path | None = None,
+    source: MeshSource | None = None,
 ) -> Scene:
     """A Scene of a mesh file. With a cache dir, the conversion is stored under
-    cache_dir/mesh-v1/<content hash>/ and reused while the file's bytes do not change."""
+    cache_dir/mesh-v1/<content hash>/ and reused while the file's bytes do not change. `source`: how
+    the floor check names the file, where it was made from another (scenes.usd_scene)."""
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such mesh file" if not path.exists() else f"{path}: not a file")
@@ -435,7 +467,7 @@ def load_mesh_scene(
             data = {k: z[k] for k in z.files}
         data["meta"] = json.loads((out_dir / "meta.json").read_text())
     else:
-        data = convert_mesh(path, up_axis, out_dir)
+        data = convert_mesh(path, up_axis, out_dir, source)
     return _scene_from_arrays(scene_id or path.name, data, out_dir, path)
 
 

@@ -36,7 +36,7 @@ from pxr import Ar, Sdf, Tf, Usd, UsdGeom, UsdShade, UsdUtils
 from scenes.errors import Fix, InputError
 from scenes.files import write_atomic
 from scenes.frames import UP_AXES, Y_UP_TO_Z_UP, Z_UP_TO_Y_UP
-from scenes.mesh_scene import load_mesh_scene
+from scenes.mesh_scene import MeshSource, load_mesh_scene
 from scenes.scene import Scene
 from scenes.usd_diagnostics import usd_diagnostics
 
@@ -544,6 +544,17 @@ def export_stage_glb(path: str | Path, out: Path, options: UsdOptions | None = N
     return write_atomic(out, scene.export(file_type="glb"))
 
 
+def _mesh_source(path: Path, options: UsdOptions) -> MeshSource:
+    """The stage as the floor check names it: its up axis, and whether the stage declares it (read from
+    the root layer's metadata, without composing the stage again)."""
+    if options.up_axis is not None:
+        return MeshSource(path, options.up_axis)
+    layer = Sdf.Layer.FindOrOpen(str(path))  # held: its specs expire with it
+    if layer.pseudoRoot.HasInfo(UsdGeom.Tokens.upAxis):
+        return MeshSource(path, str(layer.pseudoRoot.GetInfo(UsdGeom.Tokens.upAxis)).lower(), declared=True)
+    return MeshSource(path, str(UsdGeom.GetFallbackUpAxis()).lower())
+
+
 def load_usd_scene(
     path: str | Path,
     scene_id: str | None = None,
@@ -564,7 +575,10 @@ def load_usd_scene(
         glb = Path(tempfile.mkdtemp(prefix="legnav_usd_")) / "scene.glb"
     if not glb.is_file():
         export_stage_glb(path, glb, options)
+    source = _mesh_source(path, options)
     try:
-        return load_mesh_scene(glb, scene_id=scene_id or path.name, up_axis="y", cache_dir=cache_dir)
+        return load_mesh_scene(
+            glb, scene_id=scene_id or path.name, up_axis="y", cache_dir=cache_dir, source=source
+        )
     except InputError as exc:  # the mesh pipeline's word on the stage's geometry, told of the stage
         raise UsdSceneError(exc.message.replace(str(glb), str(path)), exc.fix) from exc

@@ -172,7 +172,10 @@ def test_an_obj_or_ply_room_loads_with_its_up_axis_and_refuses_the_other(tmp_pat
     assert scene.floor_height_m == pytest.approx(0.0, abs=1e-6)
     assert scene.grid.is_free(np.array([-1.5, -1.5])) and not scene.grid.is_free(np.array([0.5, 0.3]))
     wrong = "z" if file_axis == "y" else "y"
-    with pytest.raises(InputError, match=r"room\S*: the floor found at z = 3.00 m .* below it") as err:
+    floor = (
+        r"room\S*: no floor found with up axis '.': the largest upward surface, at z = 3.00 m, .* below it"
+    )
+    with pytest.raises(InputError, match=floor) as err:
         load_mesh_scene(path, up_axis=wrong, cache_dir=tmp_path / "cache")
     assert err.value.cli_message().endswith(f"pass --up-axis {file_axis}")
 
@@ -248,8 +251,9 @@ def test_a_floor_covering_little_of_the_footprint_is_a_warning_with_both_areas(c
     stats = mesh_scene.FloorStats(
         floor_z_m=0.0, floor_area_m2=4.0, footprint_m2=100.0, below_fraction=0.0, largest_wall_m2=3.0
     )
-    mesh_scene.check_floor(stats, tmp_path / "scan.glb", "y")
+    mesh_scene.check_floor(stats, mesh_scene.MeshSource(tmp_path / "scan.glb", "y"))
     assert "scan.glb" in caplog.text and "4.0 m^2 of a 100.0 m^2 footprint (4%)" in caplog.text
+    assert "try up axis 'z'" in caplog.text
 
 
 @pytest.mark.parametrize("suffix", [".glb", ".gltf"])

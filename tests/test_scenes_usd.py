@@ -524,3 +524,40 @@ def test_scenes_info_shows_every_usd_warning_only_with_debug(
     assert [r.levelno for r in ours].count(logging.WARNING) == 1
     assert [r.levelno for r in ours].count(logging.DEBUG) == debug_lines
     assert "floor height: 0.000 m" in capsys.readouterr().out
+
+
+def _kitchen_block(path):
+    """A kitchen block and nothing else: a 2.0 x 0.8 m cabinet whose worktop (1.6 m^2, 0.93 m up) is
+    its largest upward surface, and a 2.5 x 1.4 m panel behind it (3.5 m^2 of vertical surface a side)."""
+    stage = new_stage(path)  # upAxis Z
+    for name, lo, hi in (
+        ("cabinet", (0, 0, 0), (2.0, 0.8, 0.93)),
+        ("splash", (-0.25, 0.9, 0.93), (2.25, 1.0, 2.33)),
+    ):
+        points = [tuple(lo[i] + c * (hi[i] - lo[i]) for i, c in enumerate(corner)) for corner in CUBE_POINTS]
+        add_mesh(stage, f"/Kitchen/{name}", points, CUBE_QUADS)
+    stage.Save()
+    return path
+
+
+def test_a_stage_with_no_floor_says_so_with_the_numbers_and_suggests_no_axis_it_declares(tmp_path):
+    path = _kitchen_block(tmp_path / "kitchen.usda")
+    with pytest.raises(UsdSceneError) as err:
+        load_usd_scene(path, cache_dir=tmp_path / "cache")
+    message = err.value.cli_message()
+    assert message.startswith(
+        f"{path}: no floor found: the largest upward surface, at z = 0.93 m, is 1.6 m^2"
+    )
+    assert "a vertical surface is 3.5 m^2" in message and "declares up axis Z" in message
+    assert "--up-axis" not in message and err.value.fix is None
+
+
+def test_a_stage_read_with_an_up_axis_given_is_told_to_try_the_other(tmp_path):
+    path = _kitchen_block(tmp_path / "kitchen.usda")
+    with pytest.raises(UsdSceneError) as err:
+        load_usd_scene(path, up_axis="z", cache_dir=tmp_path / "cache")
+    message = err.value.cli_message()
+    assert message.startswith(
+        f"{path}: no floor found with up axis 'z': the largest upward surface, at z = 0.93"
+    )
+    assert message.endswith("pass --up-axis y")

@@ -98,7 +98,11 @@ def test_an_obj_scene_needs_its_up_axis_and_a_wrong_one_is_refused_with_the_numb
     _user_error(result, "room.obj", ".obj files do not say which axis is up", "pass --up-axis y or z")
     wrong = _in_process(capsys, [*args, "--up-axis", "y"])
     _user_error(
-        wrong, "room.obj", "floor found at z = 3.00 m", "% of the mesh's area below it", "--up-axis z"
+        wrong,
+        "room.obj: no floor found with up axis 'y'",
+        "at z = 3.00 m",
+        "% of the mesh's area below it",
+        "--up-axis z",
     )
     assert not out.exists()
     assert main([*args, "--up-axis", "z"]) == 0

@@ -32,6 +32,8 @@ MAIN_EPISODES = 20
 MAIN_OUT = "runs/main"
 #: set to 1 for a traceback with every error (as --debug)
 DEBUG_ENV = "NAVSIM_DEBUG"
+#: `navsim scenes info FILE` when no record of the file loads (the report still prints)
+NO_USABLE_EPISODE_STATUS = 1
 SPLIT_HELP = "split of the built-in dataset (a VLN-CE file is its own split)"
 WORKERS_HELP = "episodes run at once, one process each"
 LANGUAGES_HELP = f"comma-separated RxR languages to run ({', '.join(LANGUAGES)}; default: every episode)"
@@ -313,7 +315,9 @@ def _scenes(args) -> int:
     if args.scenes_command == "build":
         print(commands.build(dataset, tuple(args.splits.split(",")), **load_kw))
     elif args.scenes_command == "info":
-        print(commands.info(dataset, **load_kw))
+        report = commands.info(dataset, verbose=args.verbose, **load_kw)
+        print(report.text)
+        return 0 if report.usable else NO_USABLE_EPISODE_STATUS
     else:
         return _scene_view(args)
     return 0
@@ -533,7 +537,9 @@ def _add_retry_errors(parser: argparse.ArgumentParser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="navsim", description=__doc__)
     parser.add_argument(
-        "--debug", action="store_true", help=f"show tracebacks of user errors too (or {DEBUG_ENV}=1)"
+        "--debug",
+        action="store_true",
+        help=f"show tracebacks of user errors and every usd-core warning too (or {DEBUG_ENV}=1)",
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -614,6 +620,10 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("source", nargs="?", default=None, help="builtin or a VLN-CE json[.gz] file")
         if name == "build":
             p.add_argument("--splits", default="val_seen,val_unseen", help="of the built-in dataset")
+        if name == "info":
+            p.add_argument(
+                "--verbose", action="store_true", help="list every rejected episode, not one line per reason"
+            )
         p.add_argument("--dataset", default=BUILTIN, help="builtin or a VLN-CE json[.gz] file")
         _add_data_options(p)
         p.set_defaults(func=_scenes)
@@ -693,7 +703,10 @@ def _add_debug(parser: argparse.ArgumentParser) -> None:
         if isinstance(action, argparse._SubParsersAction):
             for command in action.choices.values():
                 command.add_argument(
-                    "--debug", action="store_true", default=argparse.SUPPRESS, help="tracebacks on errors"
+                    "--debug",
+                    action="store_true",
+                    default=argparse.SUPPRESS,
+                    help="tracebacks on errors, every usd-core warning",
                 )
                 _add_debug(command)
 
@@ -703,24 +716,29 @@ class _Formatter(logging.Formatter):
         return f"navsim: {record.levelname.lower()}: {record.getMessage()}"
 
 
-def _log_as_navsim() -> None:
-    """Warnings (rejected records, a doubtful floor) as `navsim: warning: ...` lines on stderr."""
+def _log_as_navsim(debug: bool) -> None:
+    """Warnings (rejected records, a doubtful floor, usd-core's warnings one line per kind) as
+    `navsim: warning: ...` lines on stderr; with --debug every one of usd-core's warnings too."""
     root = logging.getLogger()
     if not root.handlers:
         handler = logging.StreamHandler()
         handler.setFormatter(_Formatter())
         root.addHandler(handler)
         root.setLevel(logging.WARNING)
+    if debug:
+        from scenes import usd_diagnostics
+
+        logging.getLogger(usd_diagnostics.__name__).setLevel(logging.DEBUG)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run a command. Input the user can fix (InputError) and the system's refusals (OSError: a missing
     file, a taken port) are one `navsim: error:` line and exit status 2; a navigator server that failed is
     its log's tail and exit status 1; Ctrl-C is one line and 130; other errors are bugs and keep their
-    traceback. --debug (or NAVSIM_DEBUG=1) shows every traceback."""
+    traceback. --debug (or NAVSIM_DEBUG=1) shows every traceback, and each of usd-core's warnings."""
     args = build_parser().parse_args(argv)
     debug = args.debug or os.environ.get(DEBUG_ENV, "") not in ("", "0")
-    _log_as_navsim()
+    _log_as_navsim(debug)
     try:
         if hasattr(args, "rerun"):
             args.rerun = rerun_mode(args.rerun)

@@ -16,6 +16,7 @@ from scenes.apartment import GENERATOR_VERSION
 from scenes.builtin import (
     BUILTIN_DIR,
     EPISODES_PER_SCENE,
+    RXR_SPLIT,
     VAL_UNSEEN_SEED_START,
     builtin_scene,
     check_scene_id,
@@ -28,7 +29,7 @@ from scenes.scene import Scene
 from scenes.vlnce import RejectedEpisode, read_episodes, resolve_scene_path
 
 CACHE_ENV = "LEGNAV_CACHE"
-BUILTIN_SPLITS = ("val_seen", "val_unseen")
+BUILTIN_SPLITS = ("val_seen", "val_unseen", RXR_SPLIT)
 MESH_SUFFIXES = (".glb", ".gltf", ".obj", ".ply")
 USD_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
 SCENE_SUFFIXES = MESH_SUFFIXES + USD_SUFFIXES

@@ -31,13 +31,14 @@ _JOIN = (", then ", " and ", ", ")
 
 
 @dataclass(frozen=True)
-class _Event:
+class Event:
     s_m: float  # distance along the path where it happens
     kind: str  # "turn", "room" or "landmark"
     text: str
+    subject: str = ""  # the room entered, the landmark's object name; empty for a turn
 
 
-def _pick(rng: np.random.Generator, options: Sequence[str]) -> str:
+def pick(rng: np.random.Generator, options: Sequence[str]) -> str:
     return options[int(rng.integers(len(options)))]
 
 
@@ -68,26 +69,38 @@ def resample(path_xy: np.ndarray, step_m: float = SAMPLE_STEP_M) -> tuple[np.nda
     return pts, s
 
 
-def _wrap(a: float) -> float:
+def wrap_angle(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
-def _side(angle: float) -> str:
+def side(angle: float) -> str:
     return "left" if angle > 0 else "right"
 
 
-def describe_path(
+@dataclass(frozen=True)
+class PathEvents:
+    """What a path does, in order: the opening turn (may be empty) and the turns, rooms entered and
+    landmarks passed along it, each already phrased."""
+
+    opening: str
+    events: list[Event]
+    samples_xy: np.ndarray  # the path every SAMPLE_STEP_M
+    samples_s_m: np.ndarray  # their distance along it
+
+
+def path_events(
     path_xy: np.ndarray,
     start_yaw_rad: float,
     room_of: Callable[[np.ndarray], str | None],
     landmarks: Sequence[SemanticObject],
     target: SemanticObject,
     rng: np.random.Generator,
-) -> str:
-    """The instruction for following `path_xy` (K, 2) from a robot facing `start_yaw_rad` to stop at
-    `target`. Landmarks are named by colour and category ("the blue sofa")."""
+    max_landmarks: int = MAX_LANDMARKS,
+) -> PathEvents:
+    """The turns, rooms and (the largest `max_landmarks`) landmarks of following `path_xy` (K, 2) from
+    a robot facing `start_yaw_rad`, phrased with draws from `rng`."""
     pts, s = resample(np.asarray(path_xy, dtype=float)[:, :2])
-    events: list[_Event] = []
+    events: list[Event] = []
     corners = _rdp(np.asarray(path_xy, dtype=float)[:, :2], SIMPLIFY_TOLERANCE_M)
     corner_s = [0.0]
     for i in range(1, len(corners)):
@@ -96,22 +109,22 @@ def describe_path(
 
     opening = ""
     if headings:
-        rel = _wrap(headings[0] - start_yaw_rad)
+        rel = wrap_angle(headings[0] - start_yaw_rad)
         if abs(rel) > math.radians(135):
-            opening = _pick(rng, _TURN_AROUND)
+            opening = pick(rng, _TURN_AROUND)
         elif abs(rel) > math.radians(45):
-            opening = _pick(rng, _TURN_FIRST).format(d=_side(rel))
+            opening = pick(rng, _TURN_FIRST).format(d=side(rel))
     for i in range(1, len(headings)):
-        turn = _wrap(headings[i] - headings[i - 1])
+        turn = wrap_angle(headings[i] - headings[i - 1])
         if abs(turn) >= TURN_MIN_RAD:
-            events.append(_Event(corner_s[i], "turn", _pick(rng, _TURN).format(d=_side(turn))))
+            events.append(Event(corner_s[i], "turn", pick(rng, _TURN).format(d=side(turn))))
 
     rooms = [room_of(p) for p in pts]
     current = next((r for r in rooms if r is not None), None)
     for k, r in enumerate(rooms):
         if r is not None and r != current:
-            leave = _pick(rng, _LEAVE).format(a=current) + _pick(rng, (" and ", ", ")) if current else ""
-            events.append(_Event(float(s[k]), "room", leave + _pick(rng, _ENTER).format(b=r)))
+            leave = pick(rng, _LEAVE).format(a=current) + pick(rng, (" and ", ", ")) if current else ""
+            events.append(Event(float(s[k]), "room", leave + pick(rng, _ENTER).format(b=r), r))
             current = r
 
     passed = []
@@ -124,23 +137,39 @@ def describe_path(
         if d[k] < LANDMARK_RANGE_M and 1.0 < s[k] < end_s - 1.5:
             passed.append((float(np.prod(obj.half_size)), float(s[k]), obj))
     passed.sort(key=lambda t: (-t[0], t[1], t[2].name))
-    for _, sk, obj in passed[:MAX_LANDMARKS]:
-        events.append(_Event(sk, "landmark", _pick(rng, _PASS).format(o=f"{obj.colour} {obj.category}")))
+    for _, sk, obj in passed[:max_landmarks]:
+        text = pick(rng, _PASS).format(o=f"{obj.colour} {obj.category}")
+        events.append(Event(sk, "landmark", text, obj.name))
 
     events.sort(key=lambda e: e.s_m)
-    clauses = [e.text for e in _thin(events)]
+    return PathEvents(opening, _thin(events), pts, s)
+
+
+def describe_path(
+    path_xy: np.ndarray,
+    start_yaw_rad: float,
+    room_of: Callable[[np.ndarray], str | None],
+    landmarks: Sequence[SemanticObject],
+    target: SemanticObject,
+    rng: np.random.Generator,
+) -> str:
+    """The R2R-style instruction for following `path_xy` (K, 2) from a robot facing `start_yaw_rad` to
+    stop at `target`. Landmarks are named by colour and category ("the blue sofa")."""
+    walk = path_events(path_xy, start_yaw_rad, room_of, landmarks, target, rng)
+    opening = walk.opening
+    clauses = [e.text for e in walk.events]
     if not clauses and not opening:
-        clauses = [_pick(rng, _STRAIGHT)]
-    stop = _pick(rng, _STOP).format(o=f"{target.colour} {target.category}")
-    stop += _pick(rng, _STOP_ROOM).format(r=target.room)
+        clauses = [pick(rng, _STRAIGHT)]
+    stop = pick(rng, _STOP).format(o=f"{target.colour} {target.category}")
+    stop += pick(rng, _STOP_ROOM).format(r=target.room)
     parts = ([opening] if opening else []) + clauses
     text = parts[0][0].upper() + parts[0][1:]
     for i, p in enumerate(parts[1:]):
-        text += ". " + p[0].upper() + p[1:] if i % 3 == 2 else _pick(rng, _JOIN) + p
-    return text + _pick(rng, (" and ", ", then ", ". Finally, ")) + stop + "."
+        text += ". " + p[0].upper() + p[1:] if i % 3 == 2 else pick(rng, _JOIN) + p
+    return text + pick(rng, (" and ", ", then ", ". Finally, ")) + stop + "."
 
 
-def _thin(events: list[_Event]) -> list[_Event]:
+def _thin(events: list[Event]) -> list[Event]:
     """Drop a turn within a metre of the previous step (the doorway or landmark already says it)."""
     out = []
     for e in events:

@@ -170,11 +170,12 @@ def test_random_is_reproducible_per_episode_and_covers_every_action():
     assert set(episode(a, "x")) == set(ALL_ACTIONS)
 
 
-@pytest.mark.slow  # with --check ~25 s: 200 episodes, ~4,500 oracle queries
-def test_oracle_reaches_the_goal_of_every_builtin_val_unseen_episode(sweep):
+@pytest.mark.slow  # with --check ~25 s: 200 episodes, ~4,500 oracle queries (RxR's: 40, twice as long)
+@pytest.mark.parametrize("split", ["val_unseen", "rxr_val_unseen"])
+def test_oracle_reaches_the_goal_of_every_builtin_episode(sweep, split):
     from scenes import load_dataset
 
-    dataset = load_dataset("builtin", "val_unseen")
+    dataset = load_dataset("builtin", split)
     assert len(dataset.episodes) > 0 and not dataset.rejected
     failures = []
     for episode in sweep(dataset.episodes):

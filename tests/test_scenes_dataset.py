@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 
 import scenes
-from scenes.builtin import SPLIT_TAGS, VAL_UNSEEN_SEED_START, seed_of
+from scenes.builtin import RXR_SEED_START, RXR_SPLIT, SPLIT_TAGS, VAL_UNSEEN_SEED_START, seed_of
 from scenes.dataset import load_dataset
-from scenes.episodes_gen import MAX_GEODESIC_M, MIN_GEODESIC_M, POSE_CLEARANCE_M
+from scenes.episodes_gen import POSE_CLEARANCE_M, R2R_STYLE, RXR_STYLE, rooms_crossed
 from scenes.navgrid import path_length_m
+from scenes.rxr_instructions import WORDS_PER_S
 from scenes.vlnce import write_episodes
 
 
@@ -39,7 +40,7 @@ def test_val_unseen_scenes_are_never_training_scenes():
     assert train_seeds <= seen  # val_seen = new episodes in training scenes
 
 
-def _check_oracle_paths(split, sweep):
+def _check_oracle_paths(split, sweep, style=R2R_STYLE):
     ds = load_dataset("builtin", split)
     for ep in sweep(ds.episodes):
         scene = ds.scene(ep.scene_id)
@@ -51,7 +52,8 @@ def _check_oracle_paths(split, sweep):
         geodesic = grid.geodesic_field(ep.goal.position).distance_m(ep.start_position)
         assert ep.geodesic_distance_m == pytest.approx(geodesic, rel=1e-3)
         assert path_length_m(path) == pytest.approx(geodesic, rel=0.03)
-        assert MIN_GEODESIC_M <= ep.geodesic_distance_m <= MAX_GEODESIC_M
+        assert style.min_geodesic_m <= ep.geodesic_distance_m <= style.max_geodesic_m
+        assert rooms_crossed(scene, path) >= style.min_rooms, ep.episode_id
         assert np.allclose(ep.start_position[2], scene.floor_height_m)
         # the robot stands at the start and stops at the goal at any yaw without touching anything
         assert grid.clearance_at(ep.start_position) >= POSE_CLEARANCE_M, ep.episode_id
@@ -67,10 +69,55 @@ def test_val_seen_reference_paths_are_collision_free_shortest_paths(sweep):
     _check_oracle_paths("val_seen", sweep)
 
 
+def test_rxr_reference_paths_are_collision_free_shortest_paths_through_three_rooms(sweep):
+    _check_oracle_paths(RXR_SPLIT, sweep, RXR_STYLE)
+
+
+def test_builtin_rxr_split_has_twice_r2r_paths_and_long_timed_english_instructions():
+    rxr = load_dataset("builtin", RXR_SPLIT)
+    r2r = load_dataset("builtin", "val_unseen")
+    assert not rxr.rejected and len(rxr.episodes) >= 40 and len(rxr.scene_ids) >= 10
+    assert min(seed_of(s) for s in rxr.scene_ids) >= RXR_SEED_START
+    mean_m = np.mean([e.geodesic_distance_m for e in rxr.episodes])
+    r2r_mean_m = np.mean([e.geodesic_distance_m for e in r2r.episodes])
+    assert 1.8 <= mean_m / r2r_mean_m <= 2.5
+    for ep in rxr.episodes:
+        words = ep.instruction.split()
+        assert 60 <= len(words) <= 150, ep.episode_id
+        assert ep.language == "en-US" and ep.instruction_id == ep.episode_id
+        timed = ep.instruction_fields["timed_instruction"]
+        assert [w["word"] for w in timed] == words
+        starts = [w["start_time"] for w in timed]
+        assert all(a < b for a, b in zip(starts, starts[1:], strict=False))
+        assert all(w["start_time"] < w["end_time"] for w in timed)
+        rate = len(words) / timed[-1]["end_time"]
+        assert 0.7 * WORDS_PER_S < rate <= WORDS_PER_S
+    # landmark-rich: most instructions name several coloured objects, each passed on its side
+    assert (
+        np.mean(
+            [ep.instruction.count(" on your ") + ep.instruction.count(" to your ") for ep in rxr.episodes]
+        )
+        >= 2
+    )
+
+
+def test_shipped_rxr_episodes_are_what_the_recipe_builds():
+    import json
+
+    from scenes.builtin import RECIPE_PATH, RXR_EPISODES_PER_SCENE, split_episodes
+
+    spec = json.loads(RECIPE_PATH.read_text())["splits"][RXR_SPLIT]
+    shipped = load_dataset("builtin", RXR_SPLIT).episodes[:RXR_EPISODES_PER_SCENE]
+    rebuilt = split_episodes(RXR_SPLIT, spec["scene_seeds"][:1], spec["episode_seed"], RXR_EPISODES_PER_SCENE)
+    assert [e.instruction for e in shipped] == [e.instruction for e in rebuilt]
+    assert [e.instruction_fields for e in shipped] == [e.instruction_fields for e in rebuilt]
+    assert np.allclose(shipped[0].reference_path, rebuilt[0].reference_path)
+
+
 def test_shipped_episodes_are_what_the_recipe_builds():
     from scenes.builtin import recipe, split_episodes
 
-    spec = recipe()["splits"]["val_unseen"]
+    spec = recipe([])["splits"]["val_unseen"]
     shipped = load_dataset("builtin", "val_unseen").episodes[:10]
     rebuilt = split_episodes("val_unseen", spec["scene_seeds"][:1], spec["episode_seed"], 10)
     for a, b in zip(shipped, rebuilt, strict=True):

@@ -14,14 +14,14 @@ from pathlib import Path
 
 from navsim import viewer
 from navsim.argtypes import check_port_free, port
-from navsim.episode import LoopConfig
+from navsim.episode import LoopConfig, rxr_max_steps
 from navsim.navigator_server import NavigatorServerError
 from navsim.rerun_mode import MODES, RerunMode
 from navsim.runner import AUTO_FRAME_SIZE, EvalSpec, eval_spec
 from navsim.sources import BUILTIN, DatasetSpec
 from scenes.errors import InputError
 from scenes.frames import UP_AXES
-from scenes.rxr import LANGUAGES
+from scenes.rxr import LANGUAGES, RXR_SUCCESS_DISTANCE_M
 from scenes.vlnce import CONVENTIONS
 
 #: the README's main job: the short study (the reference VLA dense, pruned and glued) with the oracle
@@ -103,6 +103,7 @@ def _eval(args) -> int:
         seed=args.seed,
         out=args.out,
         max_steps=args.max_steps,
+        success_distance_m=args.success_distance,
         frame_size_px=args.frame_size_px,
         hfov_deg=args.hfov_deg,
         navigator_server=args.navigator_server,
@@ -541,7 +542,20 @@ def build_parser() -> argparse.ArgumentParser:
         "--seed", type=int, default=0, help="base of every episode's seed (with its variant and id)"
     )
     _add_retry_errors(ev)
-    ev.add_argument("--max-steps", type=int, default=LoopConfig().max_steps, help="control steps per episode")
+    ev.add_argument(
+        "--max-steps",
+        type=int,
+        default=None,
+        help=f"control steps per episode (default: {LoopConfig().max_steps:,}; an RxR dataset: RxR-Habitat's "
+        f"500 actions, {rxr_max_steps():,})",
+    )
+    ev.add_argument(
+        "--success-distance",
+        type=float,
+        default=None,
+        help="metres from the goal within which a stop succeeds (default: each goal's radius; an RxR "
+        f"dataset: RxR-Habitat's {RXR_SUCCESS_DISTANCE_M:g})",
+    )
     ev.add_argument(
         "--frame-size-px",
         type=_frame_size_arg,

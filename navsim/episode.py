@@ -30,7 +30,8 @@ from navsim.trace import (
 )
 from navsim.world import SETTLE_S, World
 from scenes.episode import Episode
-from vla_bridge.actions import ActionKind, NavAction
+from scenes.rxr import RXR_FORWARD_STEP_M, RXR_MAX_ACTIONS, RXR_SUCCESS_DISTANCE_M
+from vla_bridge.actions import FORWARD_SPEED_MPS, ActionKind, NavAction
 from vla_bridge.history import FRAME_PERIOD_S
 from vla_bridge.navigator import Navigator
 from vla_bridge.observation import GeodesicOracle, Observation, PrivilegedState
@@ -51,10 +52,34 @@ class LoopConfig:
     #: the stored trajectory and the path metrics (TL, nDTW, OS) sample the base every this many control
     #: steps (0.2 s): per-step positions would add the gait's sway to the path length
     sample_every_steps: int = 10
+    #: SR and OS count a stop within this distance of the goal (None: each goal's own radius)
+    success_distance_m: float | None = None
 
     def __post_init__(self):
         if self.max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+        if self.success_distance_m is not None and not 0 < self.success_distance_m < math.inf:
+            raise ValueError(
+                f"success_distance_m must be a positive number of metres, got {self.success_distance_m}"
+            )
+
+
+def rxr_max_steps(control_dt_s: float = World.control_dt_s) -> int:
+    """RxR-Habitat's step limit in control steps: its RXR_MAX_ACTIONS actions, each as long as its forward
+    action (RXR_FORWARD_STEP_M) takes here at FORWARD_SPEED_MPS (500 x 0.5 s = 250 s)."""
+    return round(RXR_MAX_ACTIONS * RXR_FORWARD_STEP_M / FORWARD_SPEED_MPS / control_dt_s)
+
+
+def loop_config(
+    rxr: bool, max_steps: int | None = None, success_distance_m: float | None = None
+) -> LoopConfig:
+    """The loop of a run: the given limits, each left out (None) the dataset's own: RxR-Habitat's step limit
+    and success distance for an RxR dataset, the legged benchmark's step limit and each goal's radius else."""
+    if max_steps is None:
+        max_steps = rxr_max_steps() if rxr else LoopConfig.max_steps
+    if success_distance_m is None and rxr:
+        success_distance_m = RXR_SUCCESS_DISTANCE_M
+    return LoopConfig(max_steps=max_steps, success_distance_m=success_distance_m)
 
 
 _PROC_STATUS = Path("/proc/self/status")
@@ -170,12 +195,19 @@ class ResourceUse:
     peak_gpu_mb: float | None
 
 
-def _privileged(world: World, episode: Episode, geodesic: GeodesicOracle) -> PrivilegedState:
+def success_radius_m(episode: Episode, config: LoopConfig) -> float:
+    """The distance of the goal within which a stop succeeds: the run's, else the goal's own."""
+    return episode.goal.radius_m if config.success_distance_m is None else config.success_distance_m
+
+
+def _privileged(
+    world: World, episode: Episode, geodesic: GeodesicOracle, config: LoopConfig
+) -> PrivilegedState:
     return PrivilegedState(
         position=world.base_position().copy(),
         yaw_rad=world.base_yaw_rad(),
         goal_position=np.asarray(episode.goal.position, dtype=np.float64),
-        goal_radius_m=episode.goal.radius_m,
+        goal_radius_m=success_radius_m(episode, config),
         geodesic=geodesic,
     )
 
@@ -228,7 +260,7 @@ def _control_loop(
     out = _Outcome()
     watch = _StuckWatch(world, config)
     while out.end_reason == END_MAX_STEPS and out.steps < config.max_steps:
-        privileged = _privileged(world, episode, geodesic) if navigator.needs_privileged else None
+        privileged = _privileged(world, episode, geodesic, config) if navigator.needs_privileged else None
         observation = Observation(tuple(rec.frames), episode.instruction, rec.now_s(out.steps), privileged)
         distance = metrics.distance_to_goal_m(world.base_position(), geodesic)
         action, command, record = _query(navigator, observation, out.steps, distance)
@@ -257,6 +289,7 @@ def _control_loop(
 def episode_metrics(
     *,
     episode: Episode,
+    radius_m: float,
     path_xy: np.ndarray,
     distances_m: list[float],
     stopped: bool,
@@ -270,9 +303,8 @@ def episode_metrics(
     usage: ResourceUse,
 ) -> dict:
     """The per-episode metrics (names and order: metrics.EpisodeMetrics) from what the episode produced."""
-    radius = episode.goal.radius_m
     final_distance = distances_m[-1]
-    succeeded = metrics.success(stopped, final_distance, radius)
+    succeeded = metrics.success(stopped, final_distance, radius_m)
     reference_xy = np.asarray(episode.reference_path, dtype=np.float64)[:, :2]
     ndtw = metrics.ndtw(metrics.resample_path(path_xy), metrics.resample_path(reference_xy))
     path_length = metrics.path_length_m(path_xy)
@@ -280,7 +312,7 @@ def episode_metrics(
     return asdict(
         metrics.EpisodeMetrics(
             success=succeeded,
-            oracle_success=metrics.oracle_success(distances_m, radius),
+            oracle_success=metrics.oracle_success(distances_m, radius_m),
             spl=metrics.spl(succeeded, episode.geodesic_distance_m, path_length),
             ndtw=ndtw,
             sdtw=metrics.sdtw(succeeded, ndtw),
@@ -322,6 +354,7 @@ def run_episode(
     out = _control_loop(world, navigator, episode, geodesic, config, rec)
     values = episode_metrics(
         episode=episode,
+        radius_m=success_radius_m(episode, config),
         path_xy=np.asarray(rec.samples, dtype=np.float64)[:, 1:3],
         distances_m=rec.distances,
         stopped=out.stopped,

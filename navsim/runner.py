@@ -33,7 +33,7 @@ from locomotion.config import HEAD_CAM_HFOV_DEG
 from locomotion.gl import gl_env
 from navsim import lifetime, metrics
 from navsim import navigator_server as served
-from navsim.episode import LoopConfig
+from navsim.episode import LoopConfig, loop_config
 from navsim.preflight import check_start
 from navsim.rerun_mode import RerunMode
 from navsim.results import (
@@ -50,7 +50,8 @@ from navsim.trace import EpisodeResult
 from navsim.variants import DENSE, VARIANTS_DIR, is_dense, load_navigator, prepare_variants
 from navsim.world import FRAME_SIZE_PX
 from scenes.episode import Episode
-from scenes.rxr import parse_languages
+from scenes.errors import InputError
+from scenes.rxr import is_rxr, parse_languages
 
 BACKENDS = ("local", "ray")
 #: BLAS/OpenMP thread pools of a worker: one each, the workers are the parallelism
@@ -151,8 +152,8 @@ class EvalSpec:
     def identity(self) -> dict:
         """The configuration stored in run.json and compared on resume: where and how fast it runs
         (workers, backend, rerun sink, output folder) does not change the results, so it is left out. The
-        field of view and the languages are stored only where they are not the default, so folders written
-        before they existed still resume."""
+        field of view, the languages and the success distance are stored only where they are not the
+        default, so folders written before they existed still resume."""
         body = asdict(self)
         for key in ("workers", "backend", "ray_address", "rerun", "out", "navigator_server", "retry_errors"):
             body.pop(key)
@@ -160,6 +161,8 @@ class EvalSpec:
             del body["hfov_deg"]
         if not body["languages"]:
             del body["languages"]
+        if body["loop"]["success_distance_m"] is None:
+            del body["loop"]["success_distance_m"]
         body["dataset"] = self.dataset.identity()
         return body
 
@@ -176,11 +179,13 @@ def eval_spec(
     episode_ids: str | Sequence[str] | None = (),
     languages: str | Sequence[str] | None = (),
     max_steps: int | None = None,
+    success_distance_m: float | None = None,
     **run,
 ) -> EvalSpec:
     """The one way a request (the command line's flags, an HTTP body, the main job) becomes an EvalSpec:
     variants, episode ids and languages as a comma-separated string or a sequence, the dataset and the
-    loop built here; `run` takes EvalSpec's other fields (episodes, workers, backend, ray_address, rerun,
+    loop built here (max_steps and success_distance_m left out: the dataset's own, RxR-Habitat's for an
+    RxR dataset); `run` takes EvalSpec's other fields (episodes, workers, backend, ray_address, rerun,
     seed, out, frame_size_px, hfov_deg)."""
     if isinstance(variants, str):
         variants = [v.strip() for v in variants.split(",") if v.strip()]
@@ -190,15 +195,26 @@ def eval_spec(
         raise ValueError(
             f"episode ids: an empty id in {','.join(map(str, episode_ids))!r} (expected e.g. 1,2,3)"
         )
+    source = DatasetSpec(dataset, split, scenes_dir, convention, up_axis)
+    rxr = (max_steps is None or success_distance_m is None) and _is_rxr(source)
     return EvalSpec(
         navigator=navigator.strip(),
         variants=tuple(variants),
-        dataset=DatasetSpec(dataset, split, scenes_dir, convention, up_axis),
+        dataset=source,
         episode_ids=tuple(episode_ids or ()),
         languages=parse_languages(languages),
-        loop=LoopConfig() if max_steps is None else LoopConfig(max_steps=max_steps),
+        loop=loop_config(rxr, max_steps, success_distance_m),
         **run,
     )
+
+
+def _is_rxr(source: DatasetSpec) -> bool:
+    """The dataset is RxR's (its limits are the run's defaults); one that cannot be read is refused, naming
+    why, at the run's start check."""
+    try:
+        return is_rxr(load_episodes(source))
+    except InputError:
+        return False
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,12 @@ LANGUAGES = ("en-IN", "en-US", "hi-IN", "te-IN")
 #: the key an episode's record (results, counts) gives an episode without a language: R2R's
 NO_LANGUAGE = "-"
 
+#: RxR-Habitat's task limits (VLN-CE's habitat_extensions/config/rxr_vlnce_*_task.yaml): success within
+#: SUCCESS_DISTANCE of the goal, at most MAX_EPISODE_STEPS actions, a forward action moving this far
+RXR_SUCCESS_DISTANCE_M = 3.0
+RXR_MAX_ACTIONS = 500
+RXR_FORWARD_STEP_M = 0.25
+
 #: a time in seconds from the start of the guide's recording; RxR writes NaN for some words
 Seconds = Annotated[float, Field(strict=True)]
 
@@ -83,6 +89,11 @@ def parse_languages(languages: str | Sequence[str] | None) -> tuple[str, ...]:
     if repeated:
         raise ValueError(f"languages repeat: {', '.join(repeated)}")
     return codes
+
+
+def is_rxr(episodes: Iterable) -> bool:
+    """The episodes are RxR's: at least one instruction names its language."""
+    return any(e.language is not None for e in episodes)
 
 
 def language_counts(languages: Iterable[str | None]) -> dict[str, int]:

@@ -67,3 +67,40 @@ def test_languages_are_in_the_identity_only_when_chosen():
     assert "languages" not in eval_spec(navigator="forward").identity()
     spec = eval_spec(navigator="forward", languages="te-IN")
     assert spec.languages == ("te-IN",) and spec.identity()["languages"] == ("te-IN",)
+
+
+def test_an_rxr_dataset_runs_under_rxr_habitats_limits_unless_told_otherwise(guide):
+    from navsim.episode import LoopConfig, rxr_max_steps
+    from scenes.rxr import RXR_SUCCESS_DISTANCE_M
+
+    rxr = eval_spec(navigator="forward", dataset=str(guide), convention="habitat")
+    assert rxr_max_steps() == 12_500  # RxR-Habitat's 500 actions of 0.25 m at 0.5 m/s, 50 Hz
+    assert (rxr.loop.max_steps, rxr.loop.success_distance_m) == (rxr_max_steps(), RXR_SUCCESS_DISTANCE_M)
+    assert rxr.identity()["loop"]["success_distance_m"] == RXR_SUCCESS_DISTANCE_M
+    builtin = eval_spec(navigator="forward", split="rxr_val_unseen")
+    assert builtin.loop.max_steps == rxr_max_steps()
+    told = eval_spec(
+        navigator="forward", dataset=str(guide), convention="habitat", max_steps=40, success_distance_m=1.5
+    )
+    assert (told.loop.max_steps, told.loop.success_distance_m) == (40, 1.5)
+    r2r = eval_spec(navigator="forward")
+    assert (r2r.loop.max_steps, r2r.loop.success_distance_m) == (LoopConfig.max_steps, None)
+    assert "success_distance_m" not in r2r.identity()["loop"]  # R2R folders written before it resume
+
+
+def test_the_success_distance_decides_success(guide, tmp_path):
+    out = tmp_path / "run"
+    assert _eval(guide, out, "--episode-ids", "1", "--success-distance", "50") == 0
+    config = json.loads((out / "run.json").read_text())["config"]
+    assert config["loop"]["success_distance_m"] == 50.0 and config["loop"]["max_steps"] == 5
+    (record,) = read_episodes(out / "episodes.jsonl").records
+    assert record["result"]["metrics"]["success"]  # stopped at once: within 50 m
+    assert _eval(guide, tmp_path / "rxr", "--episode-ids", "1") == 0
+    (record,) = read_episodes(tmp_path / "rxr" / "episodes.jsonl").records
+    metrics = record["result"]["metrics"]
+    assert not metrics["success"] and metrics["distance_to_goal_m"] > 3.0  # RxR's 3 m
+
+
+def test_a_bad_success_distance_is_refused_naming_it(guide, tmp_path, capsys):
+    assert _eval(guide, tmp_path / "run", "--success-distance", "-1") == 2
+    assert "success_distance_m must be a positive number of metres, got -1.0" in capsys.readouterr().err

@@ -20,7 +20,6 @@ from vla_bridge.remote.validate import path_text_problem
 from vla_bridge.specs import PLUGIN_KINDS
 
 MAX_EPISODE_IDS = 10_000
-SPLITS = ("train", "val_seen", "val_unseen")
 
 
 FrameSize = Annotated[StrictInt, Field(ge=FRAME_SIZE_RANGE_PX[0], le=FRAME_SIZE_RANGE_PX[1])]
@@ -32,7 +31,7 @@ class RunRequest(BaseModel):
     navigator: str = Field(min_length=1, max_length=512, examples=["oracle"])
     variants: list[str] = Field(default=[DENSE], min_length=1, max_length=32)
     dataset: str = Field(default=BUILTIN, max_length=1024, description="'builtin' or a VLN-CE file")
-    split: Literal["train", "val_seen", "val_unseen"] = "val_unseen"
+    split: Literal["train", "val_seen", "val_unseen", "rxr_val_unseen"] = "val_unseen"
     scenes_dir: str | None = Field(default=None, max_length=1024)
     episodes: StrictInt | None = Field(default=None, ge=1, le=100_000)
     episode_ids: list[str] = Field(default=[], max_length=MAX_EPISODE_IDS)
@@ -44,6 +43,12 @@ class RunRequest(BaseModel):
         default=AUTO_FRAME_SIZE, description="square head-camera frames (px); auto: the navigator's own size"
     )
     hfov_deg: StrictFloat = Field(default=EvalSpec.hfov_deg, ge=HFOV_RANGE_DEG[0], le=HFOV_RANGE_DEG[1])
+    max_steps: StrictInt | None = Field(
+        default=None, ge=1, le=1_000_000, description="default: the dataset's"
+    )
+    success_distance_m: StrictFloat | None = Field(
+        default=None, gt=0, le=100, description="default: each goal's radius; RxR's 3 m for an RxR dataset"
+    )
 
     @field_validator("navigator", "dataset", "scenes_dir", "variants", "episode_ids")
     @classmethod
@@ -166,6 +171,8 @@ def to_eval_spec(request: RunRequest, config: ServiceConfig, out: Path) -> EvalS
             seed=request.seed,
             frame_size_px=request.frame_size_px,
             hfov_deg=request.hfov_deg,
+            max_steps=request.max_steps,
+            success_distance_m=request.success_distance_m,
             out=str(out),
         )
     except NavigatorSpecError as exc:  # the navigator's stated frame size cannot be read

@@ -694,3 +694,25 @@ def test_json_depth_counts_only_brackets_outside_strings(value):
         return 0
 
     assert json_depth(json.dumps(value).encode()) == depth(value)
+
+
+# ---- RxR's text, byte for byte ------------------------------------------------------------------
+
+_LONG_HINDI = ("बाएँ मुड़ें और गलियारे से होते हुए आगे बढ़ें " * 100)[:4000]
+
+
+@pytest.mark.parametrize("protocol", ["http", "navila-tcp"])
+def test_hindi_telugu_and_a_4000_character_instruction_reach_the_served_navigator_byte_for_byte(
+    protocol, echo_server, tcp_server
+):
+    from tests.rxr_fixtures import HINDI, TELUGU
+
+    server, navigator = echo_server if protocol == "http" else tcp_server
+    client = HTTPNavigator(server.url) if protocol == "http" else NavilaTCPNavigator(HOST, server.port)
+    sent = [HINDI, TELUGU, _LONG_HINDI]
+    with client:
+        for text in sent:
+            client.act(Observation(frames(2), text, 1.0))
+    received = [o.instruction for o in navigator.seen[-len(sent) :]]
+    assert [t.encode("utf-8") for t in received] == [t.encode("utf-8") for t in sent]
+    assert len(received[2]) == 4000

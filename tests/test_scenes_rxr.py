@@ -119,5 +119,6 @@ def test_scenes_info_counts_episodes_per_language(tmp_path):
     path = write_guide(tmp_path, rxr_records(5))
     text = commands.info(path, convention="habitat")
     assert "  languages: en-US 2, hi-IN 2, te-IN 1" in text
-    r2r = commands.info("builtin")
-    assert "languages" not in r2r
+    r2r, rxr = commands.info("builtin").split("builtin [rxr_val_unseen]")
+    assert "languages" not in r2r  # R2R's splits have none
+    assert "  languages: en-US 40" in rxr

@@ -1,8 +1,9 @@
 """`compress_`: apply a whole variant to a model in place (in the style of torchao's `quantize_`).
 
-Per selected linear: prune (magnitude / Wanda / SparseGPT), correct (GLUESTICK / EoRA, uniform rank or
-per-layer ranks under the uniform rank's byte budget) or replace by plain SVD factors, and swap in a
-`CompressedLinear`. On CUDA, 2:4 fp16/bf16 weights go to cuSPARSELt.
+Per selected linear: prune (magnitude / Wanda / SparseGPT), quantize (int8 / int4, round to nearest or
+GPTQ), correct what those left (GLUESTICK / EoRA, uniform rank or per-layer ranks under the uniform rank's
+byte budget) or replace by plain SVD factors, and swap in a `CompressedLinear`. On CUDA, 2:4 fp16/bf16
+weights go to cuSPARSELt; quantized weights run in their kernels' forms (quant_kernels.py).
 
 In the block-sequential procedure, activations propagate through the pruned blocks (Wanda's
 procedure); corrections are attached when a block is done for uniform ranks, after all blocks for
@@ -47,6 +48,7 @@ from vla_bridge.compress.modules import (
     sparse_kernel_available,
 )
 from vla_bridge.compress.prune import check_nm, prune_magnitude, prune_sparsegpt, prune_wanda
+from vla_bridge.compress.quantize import check_group, quantize
 from vla_bridge.compress.selection import block_lists, block_of, family_summary, select_linears
 from vla_bridge.compress.spec import TWO_FOUR, VariantConfig, parse_variant
 
@@ -58,7 +60,8 @@ INT8_SCALE_BYTES = 4
 
 @dataclass(frozen=True)
 class LayerRecord:
-    """What was done to one linear; the weight error is ||W - W_p - A B^T|| / ||W|| before quantization."""
+    """What was done to one linear; the weight error is ||W - W_q - A B^T|| / ||W||, W_q the pruned and
+    quantized weight as it runs, before any quantization of the factors."""
 
     name: str
     shape: tuple[int, int]
@@ -78,6 +81,7 @@ class CompressionReport:
     layers: list[LayerRecord] = field(default_factory=list)
     prune_seconds: float = 0.0
     prime_seconds: float = 0.0
+    quantize_seconds: float = 0.0
     memory: MemoryReport | None = None
     #: the model family whose presets applied (None: none fits), and the linears each preset selects there
     family: str | None = None
@@ -106,6 +110,7 @@ class CompressionReport:
             "calibration": self.calibration_summary(),
             "prune_seconds": self.prune_seconds,
             "prime_seconds": self.prime_seconds,
+            "quantize_seconds": self.quantize_seconds,
             "layers": [asdict(layer) for layer in self.layers],
             "memory": None if self.memory is None else self.memory.to_dict(),
         }
@@ -144,6 +149,7 @@ class _Compressor:
         self.candidates: dict[str, tuple[CompressedLinear, LowRank, torch.Tensor]] = {}
         self.prune_seconds = 0.0
         self.prime_seconds = 0.0
+        self.quantize_seconds = 0.0
         self.native_dtype: torch.dtype | None = None
 
     @property
@@ -163,12 +169,27 @@ class _Compressor:
             raise AssertionError(f"layer {name}: pruned weight is not {prune.pattern.to_spec()}")
         return pruned
 
+    def _quantize(self, name: str, module: CompressedLinear, weight: torch.Tensor, stats) -> None:
+        """Replace the module's (pruned) weight by its quantized form, zeros kept."""
+        quant = self.config.quant
+        source = weight if module.weight is None else module.weight
+        keep = None if self.config.prune is None else source != 0
+        hessian = None if stats is None or stats.xtx is None else stats.xtx
+        if quant.needs_hessian and hessian is None:
+            raise ValueError(f"layer {name}: {quant.to_spec()} needs calibration inputs (X^T X)")
+        start = time.perf_counter()
+        module.set_quantized(quantize(source, quant, hessian, keep), weight.dtype)
+        _sync(weight.device)
+        self.quantize_seconds += time.perf_counter() - start
+
     def layer(self, name: str, linear: nn.Linear, stats: FeatureStats | None) -> CompressedLinear:
         weight = linear.weight.detach()
         device = weight.device
         self.native_dtype = weight.dtype
         prune, corr = self.config.prune, self.config.correction
         pruned = None
+        if self.config.quant is not None:
+            check_group(linear.in_features, self.config.quant, name, self.config.to_spec())
         if prune is not None:
             if prune.pattern.is_nm and linear.in_features % prune.pattern.m:
                 raise ValueError(
@@ -179,6 +200,9 @@ class _Compressor:
             _sync(device)
             self.prune_seconds += time.perf_counter() - start
         module = CompressedLinear.from_linear(linear, pruned, None if prune is None else prune.pattern)
+        if self.config.quant is not None:
+            self._quantize(name, module, weight, stats)
+            pruned = module.dense_weight()
         weight_norm = torch.linalg.matrix_norm(weight.float()).clamp_min(1e-30).item()
         gap = weight.float() if pruned is None else weight.float() - pruned.float()
         shape = (linear.out_features, linear.in_features)
@@ -336,13 +360,10 @@ def compress_(
     """
     config = parse_variant(variant) if isinstance(variant, str) else variant
     fingerprint = model_fingerprint(model)
-    needs_stats = (config.prune is not None and config.prune.method != "magnitude") or (
-        config.correction is not None and config.correction.needs_covariance
-    )
-    covariance = needs_stats and (
-        config.prune.method == "sparsegpt"
-        or (config.correction is not None and config.correction.needs_covariance)
-    )
+    gptq = config.quant is not None and config.quant.needs_hessian
+    eora_cov = config.correction is not None and config.correction.needs_covariance
+    needs_stats = (config.prune is not None and config.prune.method != "magnitude") or eora_cov or gptq
+    covariance = (config.prune is not None and config.prune.method == "sparsegpt") or eora_cov or gptq
     if needs_stats and calibration is None:
         raise ValueError(f"variant {config.to_spec()!r} needs calibration inputs")
     batches = list(calibration) if needs_stats else None
@@ -366,5 +387,6 @@ def compress_(
     report.layers = [compressor.records[name] for name in targets]
     report.prune_seconds = compressor.prune_seconds
     report.prime_seconds = compressor.prime_seconds
+    report.quantize_seconds = compressor.quantize_seconds
     report.memory = memory_report(model)
     return report

@@ -4,7 +4,8 @@ A 2:4 weight is stored as its kept half plus 2 bits of position metadata per kep
 dense bytes in 16 bits (what cuSPARSELt's form and ours hold, measured from their tensors when they
 exist), 0.53 in 32 bits. It is counted so on every device, also where a masked dense weight stands in
 for the kernel, so that memory figures describe the variant, not the machine. Other patterns (4:8,
-unstructured) have no packed format here and count as their masked dense bytes.
+unstructured) have no packed format here and count as their masked dense bytes. A quantized weight counts
+the bytes of its tensors as held (codes, scales, zero points), pruned or not.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import torch
 from torch import nn
 
 from vla_bridge.compress.modules import CompressedLinear, SharedLowRankInput
+from vla_bridge.compress.quant_kernels import QuantWeight
 from vla_bridge.compress.spec import TWO_FOUR
 
 #: bits of 2:4 position metadata per kept value
@@ -45,7 +47,9 @@ def layer_memory(module: CompressedLinear) -> LayerMemory:
     dtype = ref.dtype if ref is not None else module.compute_dtype
     element = torch.empty((), dtype=dtype).element_size()
     dense = module.out_features * module.in_features * element + _nbytes(module.bias)
-    if module.packed is not None:
+    if module.quant is not None:
+        weight = sum(_nbytes(t) for t in module.quant.buffers())
+    elif module.packed is not None:
         weight = _nbytes(module.packed)
     elif module.values is not None:
         weight = _nbytes(module.values) + _nbytes(module.meta)
@@ -99,7 +103,7 @@ def memory_report(model: nn.Module, peak_bytes: int | None = None) -> MemoryRepo
             dense += mem.dense_bytes
             weight += mem.weight_bytes
             correction += mem.correction_bytes
-        elif not isinstance(module, SharedLowRankInput):
+        elif not isinstance(module, (SharedLowRankInput, QuantWeight)):
             tensors = [*module.parameters(recurse=False), *module.buffers(recurse=False)]
             other += sum(_nbytes(t) for t in tensors)
     return MemoryReport(dense, weight, correction, other, peak_bytes)

@@ -26,6 +26,8 @@ from vla_bridge.compress.kernels import (
     triton_available,
     unpack_two_four,
 )
+from vla_bridge.compress.quant_kernels import QuantWeight
+from vla_bridge.compress.quantize import QuantizedWeight
 from vla_bridge.compress.spec import TWO_FOUR, SparsityPattern
 from vla_bridge.compress.timing import graph_seconds
 
@@ -155,6 +157,7 @@ class CompressedLinear(nn.Module):
         self.register_buffer("a", None)
         self.register_buffer("b", None)
         self.register_buffer("scale", None)
+        self.register_module("quant", None)  # a quantized W_p (QuantWeight), in place of `weight`
         self.shared: SharedLowRankInput | None = None
         self.shared_cols: slice | None = None
         self.alg_ids: dict[int, int] = {}  # padded token count -> cuSPARSELt algorithm id
@@ -171,7 +174,8 @@ class CompressedLinear(nn.Module):
     @property
     def compute_dtype(self) -> torch.dtype:
         """Dtype of the first float tensor held (the model's dtype)."""
-        for t in (self.weight, self.packed, self.values, self.a, self.bias):
+        quant = None if self.quant is None else next(t for t in self.quant.buffers() if t.is_floating_point())
+        for t in (self.weight, self.packed, self.values, quant, self.a, self.bias):
             if t is not None and t.is_floating_point():
                 return t.dtype
         return torch.get_default_dtype()
@@ -192,6 +196,13 @@ class CompressedLinear(nn.Module):
         if self.a.dtype == torch.int8:
             return "int8"
         return next(k for k, v in FLOAT_FACTOR_DTYPES.items() if v == self.a.dtype)
+
+    def set_quantized(self, qw: QuantizedWeight, dtype: torch.dtype | None = None) -> None:
+        """Hold W_p quantized (in its kernel's form, scales in `dtype`, default the model's) instead."""
+        dtype = dtype or self.compute_dtype
+        device = next(t for t in (self.weight, self.bias, qw.codes) if t is not None).device
+        self.quant = QuantWeight(qw, dtype, device)
+        self.weight = self.packed = self.values = self.meta = None
 
     def set_factors(
         self, factors: LowRank | None, factor_dtype: str = "native", native: torch.dtype | None = None
@@ -242,7 +253,10 @@ class CompressedLinear(nn.Module):
 
     @property
     def kernel(self) -> str:
-        """Which form W_p runs in: "cusparselt", "triton", or "masked" (a dense tensor)."""
+        """Which form W_p runs in: "cusparselt", "triton", "masked" (a dense tensor), or a quantized
+        weight's (quant_kernels.QUANT_KERNELS)."""
+        if self.quant is not None:
+            return self.quant.kernel
         if self.packed is not None:
             return "cusparselt"
         return "triton" if self.values is not None else "masked"
@@ -253,6 +267,8 @@ class CompressedLinear(nn.Module):
             raise ValueError(f"unknown 2:4 kernel {kernel!r}; one of {SPARSE_KERNELS}")
         if self.kernel == kernel:
             return
+        if self.quant is not None:
+            raise ValueError("a 2:4 kernel runs a float weight, not a quantized one")
         w = self.dense_weight()
         if w is None or self.pattern != TWO_FOUR or w.dtype not in SPARSE_KERNEL_DTYPES:
             raise ValueError("a 2:4 kernel needs a 2:4 fp16/bf16 weight")
@@ -273,7 +289,9 @@ class CompressedLinear(nn.Module):
         self.alg_ids = {n: search_alg_id(self.packed, self.in_features, n) for n in tokens}
 
     def dense_weight(self) -> torch.Tensor | None:
-        """W_p as a dense (d_out, d_in) tensor, unpacked from the kernel form when needed."""
+        """W_p as a dense (d_out, d_in) tensor, unpacked (or dequantized) from the kernel form when needed."""
+        if self.quant is not None:
+            return self.quant.dequantize(self.compute_dtype)
         if self.values is not None:
             return unpack_two_four(self.values, self.meta)
         if self.packed is None:
@@ -300,6 +318,10 @@ class CompressedLinear(nn.Module):
             y = F.linear(x2, decompress_two_four(self.values, self.meta), self.bias)
         elif self.packed is not None:
             y = sparse_linear(self.packed, x2, self.alg_ids)
+            if self.bias is not None:
+                y = y + self.bias
+        elif self.quant is not None:
+            y = self.quant(x2)
             if self.bias is not None:
                 y = y + self.bias
         elif self.weight is not None:
@@ -376,6 +398,7 @@ def use_sparse_kernel(model: nn.Module, kernel: str = "triton") -> int:
         if isinstance(m, CompressedLinear)
         and m.pattern == TWO_FOUR
         and m.compute_dtype in SPARSE_KERNEL_DTYPES
+        and m.quant is None
         and m.kernel != kernel
     ]
     for layer in layers:

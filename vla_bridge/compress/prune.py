@@ -57,7 +57,7 @@ def prune_wanda(weight: torch.Tensor, feature_sq_sum: torch.Tensor, pattern: Spa
     return weight * keep_mask(wanda_scores(weight, feature_sq_sum), pattern)
 
 
-def _inverse_hessian_factor(hessian: torch.Tensor, damp: float) -> torch.Tensor:
+def inverse_hessian_factor(hessian: torch.Tensor, damp: float) -> torch.Tensor:
     """Upper Cholesky factor of H^-1 (SparseGPT's `Hinv`), with dead inputs and damping handled."""
     h = hessian.double().clone()
     dead = torch.diag(h) == 0
@@ -86,7 +86,7 @@ def prune_sparsegpt(
             raise ValueError(f"SparseGPT block {block} is not a multiple of M={pattern.m}")
     w = weight.float().clone()
     w[:, torch.diag(hessian) == 0] = 0.0
-    hinv = _inverse_hessian_factor(hessian.float(), damp)
+    hinv = inverse_hessian_factor(hessian.float(), damp)
     d_in = w.shape[1]
     for i1 in range(0, d_in, block):
         i2 = min(i1 + block, d_in)

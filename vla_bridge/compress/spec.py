@@ -5,10 +5,16 @@ A variant is named on the command line by a short string; everything downstream 
 
     dense
     svd-RANK[:DTYPE][@SELECTION]
-    PRUNER-PATTERN[@SELECTION][+CORRECTION]
+    QUANT[@SELECTION][+CORRECTION]
+    PRUNER-PATTERN[@SELECTION][+QUANT][+CORRECTION]
 
     PRUNER     magnitude | wanda | sparsegpt
     PATTERN    N:M (N kept of every M consecutive inputs, e.g. 2:4, 4:8) | RATIO (unstructured, 0 < r < 1)
+    QUANT      [gptq-]int8 | [gptq-]int4-gGROUP: int8 is symmetric with one scale per output channel;
+               int4 has a scale and an integer zero point per GROUP consecutive inputs of a row (GROUP
+               divides each selected layer's input width). Plain: round to nearest; gptq-: GPTQ's
+               error-compensating rounding, calibrated as Wanda is. After a pruner the pruned zeros stay
+               exact zeros; a correction after it is fitted to what pruning and quantization left
     SELECTION  TARGET[:FRACTION[:RULE]]   RULE last|first|even
     TARGET     PRESET | FAMILY.PRESET | {GLOB[|GLOB...]}
     PRESET     full|language|vision|projector (the last three resolved per model family, families.py)
@@ -35,6 +41,8 @@ PRUNERS: tuple[str, ...] = ("magnitude", "wanda", "sparsegpt")
 PRESETS: tuple[str, ...] = ("full", "language", "vision", "projector")
 FACTOR_DTYPES: tuple[str, ...] = ("native", "fp16", "bf16", "fp32", "int8")
 BLOCK_RULES: tuple[str, ...] = ("last", "first", "even")
+QuantMethod = Literal["rtn", "gptq"]
+QUANT_BITS: tuple[int, ...] = (8, 4)
 
 
 class SpecError(ValueError):
@@ -76,6 +84,34 @@ TWO_FOUR = SparsityPattern(n=2, m=4)
 class PruneConfig:
     method: PrunerName
     pattern: SparsityPattern
+
+
+@dataclass(frozen=True)
+class QuantConfig:
+    """Weight quantization: `bits` 8 (per output channel, symmetric) or 4 (per `group_size` inputs)."""
+
+    method: QuantMethod
+    bits: int
+    group_size: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.method not in ("rtn", "gptq"):
+            raise SpecError(f"quantizer {self.method!r} not one of rtn, gptq")
+        if self.bits not in QUANT_BITS:
+            raise SpecError(f"unknown bit width {self.bits}: one of {', '.join(map(str, QUANT_BITS))}")
+        if self.bits == 8 and self.group_size is not None:
+            raise SpecError("int8 has one scale per output channel: it takes no group size")
+        if self.bits == 4 and (self.group_size is None or self.group_size < 1):
+            raise SpecError("int4 needs a positive group size, e.g. int4-g128")
+
+    @property
+    def needs_hessian(self) -> bool:
+        return self.method == "gptq"
+
+    def to_spec(self) -> str:
+        text = "gptq-" if self.method == "gptq" else ""
+        text += f"int{self.bits}"
+        return text if self.group_size is None else f"{text}-g{self.group_size}"
 
 
 @dataclass(frozen=True)
@@ -150,31 +186,39 @@ class SelectionConfig:
 
 @dataclass(frozen=True)
 class VariantConfig:
-    """A whole compressed variant; `prune=None` and `correction=None` is the dense model."""
+    """A whole compressed variant; no pruner, quantizer or correction is the dense model."""
 
     prune: PruneConfig | None = None
     correction: CorrectionConfig | None = None
     selection: SelectionConfig = field(default_factory=SelectionConfig)
+    quant: QuantConfig | None = None
 
     def __post_init__(self) -> None:
         corr = self.correction
-        if corr is not None and corr.method == "svd" and self.prune is not None:
-            raise SpecError("svd replaces the weight by its low-rank factors; it takes no pruner")
-        if corr is not None and corr.method != "svd" and self.prune is None:
-            raise SpecError(f"{corr.method} corrects a pruned weight: it needs a pruner before '+'")
+        if corr is not None and corr.method == "svd" and (self.prune or self.quant) is not None:
+            raise SpecError("svd replaces the weight by its low-rank factors; it takes no pruner or quantizer")
+        if corr is not None and corr.method != "svd" and self.prune is None and self.quant is None:
+            raise SpecError(
+                f"{corr.method} corrects a pruned or quantized weight: it needs a pruner or quantizer before '+'"
+            )
 
     @property
     def is_dense(self) -> bool:
-        return self.prune is None and self.correction is None
+        return self.prune is None and self.correction is None and self.quant is None
 
     def to_spec(self) -> str:
         if self.is_dense:
             return "dense"
         sel = "" if self.selection == SelectionConfig() else f"@{self.selection.to_spec()}"
         corr = self.correction
-        if self.prune is None:
+        if self.prune is None and self.quant is None:
             return f"svd-{corr.rank}{_dtype_suffix(corr.factor_dtype)}{sel}"
-        text = f"{self.prune.method}-{self.prune.pattern.to_spec()}{sel}"
+        if self.prune is None:
+            text = f"{self.quant.to_spec()}{sel}"
+        else:
+            text = f"{self.prune.method}-{self.prune.pattern.to_spec()}{sel}"
+            if self.quant is not None:
+                text += f"+{self.quant.to_spec()}"
         if corr is not None:
             budget = "budget-" if corr.budget else ""
             text += f"+{corr.method}-{budget}{corr.rank}{_dtype_suffix(corr.factor_dtype)}"
@@ -251,6 +295,46 @@ def _split_dtype(text: str, spec: str) -> tuple[str, FactorDtype]:
 
 
 _CORRECTION = re.compile(r"(gluestick|eora)-(budget-)?(.+)")
+_QUANT = re.compile(r"(gptq-)?int([0-9]*)(?:-g(.*))?")
+
+
+def _is_quant(text: str) -> bool:
+    return text.startswith(("int", "gptq-"))
+
+
+def _parse_quant(text: str, spec: str) -> QuantConfig:
+    match = _QUANT.fullmatch(text)
+    if match is None or not match.group(2):
+        raise SpecError(
+            f"bad quantizer {text!r} in variant spec {spec!r}: expected [gptq-]int8 or [gptq-]int4-gGROUP"
+        )
+    bits = _parse_int(match.group(2), "bit width", spec)
+    group = None if match.group(3) is None else _parse_int(match.group(3), "group size", spec)
+    try:
+        return QuantConfig("gptq" if match.group(1) else "rtn", bits, group)
+    except SpecError as exc:
+        raise SpecError(f"bad quantizer {text!r} in variant spec {spec!r}: {exc}") from None
+
+
+def _parse_steps(parts: list[str], spec: str) -> tuple[QuantConfig | None, CorrectionConfig | None]:
+    """The '+' steps after the head: at most one quantizer, then at most one correction."""
+    quant = correction = None
+    for part in parts:
+        if not part:
+            raise SpecError(f"variant spec {spec!r} has an empty step between '+' signs")
+        if _is_quant(part):
+            if quant is not None:
+                raise SpecError(
+                    f"variant spec {spec!r} quantizes twice ({quant.to_spec()}, then {part}): one quantizer"
+                )
+            if correction is not None:
+                raise SpecError(f"variant spec {spec!r}: the quantizer {part!r} must come before the correction")
+            quant = _parse_quant(part, spec)
+        elif correction is not None:
+            raise SpecError(f"variant spec {spec!r} has two corrections: one at most")
+        else:
+            correction = _parse_correction(part, spec)
+    return quant, correction
 
 
 def _parse_correction(text: str, spec: str) -> CorrectionConfig:
@@ -280,26 +364,43 @@ def parse_variant(spec: str) -> VariantConfig:
         raise SpecError("empty variant spec")
     if text == "dense":
         return VariantConfig()
-    head, plus, corr_text = text.partition("+")
-    if plus and not corr_text:
-        raise SpecError(f"variant spec {spec!r} ends with '+': a correction must follow")
+    head, *steps = text.split("+")
+    if steps and not steps[-1]:
+        raise SpecError(f"variant spec {spec!r} ends with '+': a quantizer or correction must follow")
     method_text, at, sel_text = head.partition("@")
     if at and not sel_text:
         raise SpecError(f"variant spec {spec!r} has '@' without a selection")
     selection = _parse_selection(sel_text, spec) if at else SelectionConfig()
+    if _is_quant(method_text):
+        head_quant = _parse_quant(method_text, spec)
+        quant, correction = _parse_steps(steps, spec)
+        if quant is not None:
+            raise SpecError(
+                f"variant spec {spec!r} quantizes twice ({head_quant.to_spec()}, then {quant.to_spec()}): "
+                "one quantizer"
+            )
+        return _variant(spec, quant=head_quant, correction=correction, selection=selection)
     method, dash, arg = method_text.partition("-")
     if not dash or not arg:
         raise SpecError(f"bad method {method_text!r} in variant spec {spec!r}: expected METHOD-ARGUMENT")
     if method == "svd":
-        if plus:
+        if steps:
             raise SpecError(f"variant spec {spec!r}: svd takes no '+' correction")
         rank_text, dtype = _split_dtype(arg, spec)
         correction = CorrectionConfig("svd", _parse_int(rank_text, "rank", spec), factor_dtype=dtype)
         return VariantConfig(correction=correction, selection=selection)
     if method not in PRUNERS:
         raise SpecError(
-            f"unknown method {method!r} in variant spec {spec!r}: one of dense, svd, {', '.join(PRUNERS)}"
+            f"unknown method {method!r} in variant spec {spec!r}: one of dense, svd, int8, int4, gptq, "
+            f"{', '.join(PRUNERS)}"
         )
     prune = PruneConfig(method, parse_pattern(arg, spec))
-    correction = _parse_correction(corr_text, spec) if plus else None
-    return VariantConfig(prune=prune, correction=correction, selection=selection)
+    quant, correction = _parse_steps(steps, spec)
+    return _variant(spec, prune=prune, quant=quant, correction=correction, selection=selection)
+
+
+def _variant(spec: str, **fields) -> VariantConfig:
+    try:
+        return VariantConfig(**fields)
+    except SpecError as exc:
+        raise SpecError(f"variant spec {spec!r}: {exc}") from None

@@ -137,10 +137,7 @@ def quantize_gptq(
                 zeros.append(zero)
             col = w1[:, i]
             code = _codes(col[:, None], scale, zero, config.bits)[:, 0]
-            if zero is not None:
-                code = torch.where(mask[:, i1 + i], code, zero)
-            else:
-                code = code * mask[:, i1 + i]
+            code = torch.where(mask[:, i1 + i], code, 0.0 if zero is None else zero)  # dropped: exact 0
             codes[:, i1 + i] = code
             err = (col - _dequant(code[:, None], scale, zero)[:, 0]) / hinv1[i, i]
             w1[:, i:] -= err[:, None] * hinv1[i, i:][None, :]

@@ -196,10 +196,10 @@ class VariantConfig:
     def __post_init__(self) -> None:
         corr = self.correction
         if corr is not None and corr.method == "svd" and (self.prune or self.quant) is not None:
-            raise SpecError("svd replaces the weight by its low-rank factors; it takes no pruner or quantizer")
+            raise SpecError("svd replaces the weight by low-rank factors; it takes no pruner or quantizer")
         if corr is not None and corr.method != "svd" and self.prune is None and self.quant is None:
             raise SpecError(
-                f"{corr.method} corrects a pruned or quantized weight: it needs a pruner or quantizer before '+'"
+                f"{corr.method} corrects a pruned or quantized weight: a pruner or quantizer comes before '+'"
             )
 
     @property
@@ -328,7 +328,7 @@ def _parse_steps(parts: list[str], spec: str) -> tuple[QuantConfig | None, Corre
                     f"variant spec {spec!r} quantizes twice ({quant.to_spec()}, then {part}): one quantizer"
                 )
             if correction is not None:
-                raise SpecError(f"variant spec {spec!r}: the quantizer {part!r} must come before the correction")
+                raise SpecError(f"variant spec {spec!r}: the quantizer {part!r} comes before the correction")
             quant = _parse_quant(part, spec)
         elif correction is not None:
             raise SpecError(f"variant spec {spec!r} has two corrections: one at most")

@@ -3,13 +3,15 @@
 The file holds only the compressed linears (W_p, bias, A, B, int8 scales); everything else comes from
 the base model it is loaded onto. A 2:4 W_p is stored as its kept values plus their 2-bit positions
 (`kernels.pack_two_four`: 0.5625 of its 16-bit dense bytes, as in memory) where its input width allows
-(a multiple of 32), else dense. The card records each tensor's shape, dtype and sha256.
+(a multiple of 32), else dense. A quantized W_p (pruned or not) is stored as `qweight` (int8 codes, or int4
+codes two to a byte, `quantize.pack_nibbles`), `qscale` (the scales as the model holds them) and, for
+int4, `qzero` (uint8 zero points). The card records each tensor's shape, dtype and sha256.
 
 Loading proves the file before it touches the model: the base's fingerprint, the whole card (fields,
 patterns, the variant string against the layers), and every tensor (names, shapes, dtypes, digests,
 finite values, sparsity); then it builds every replacement and installs them all, or, on any problem,
 none. Every refusal is a VariantFileError naming the file, the layer and the field, all problems at once.
-Files written before positions were stored (format /1: dense W_p, no digests) are still read.
+Files of the earlier formats (/1: dense W_p, no digests; /2: no quantized weights) are still read.
 """
 
 from __future__ import annotations
@@ -37,13 +39,23 @@ from vla_bridge.compress.modules import (
     sparse_kernel_available,
 )
 from vla_bridge.compress.prune import check_nm
-from vla_bridge.compress.spec import TWO_FOUR, SpecError, VariantConfig, parse_pattern, parse_variant
+from vla_bridge.compress.quantize import INT4_MAX, QuantizedWeight, pack_nibbles, unpack_nibbles
+from vla_bridge.compress.spec import (
+    TWO_FOUR,
+    QuantConfig,
+    SpecError,
+    VariantConfig,
+    parse_pattern,
+    parse_variant,
+)
 
-CARD_FORMAT = "legnav-compressed-variant/2"
-#: formats this module reads: /1 stored W_p dense and no digests
-READ_FORMATS = ("legnav-compressed-variant/1", CARD_FORMAT)
-#: a 2:4 W_p is stored as `values` + `meta` (pack_two_four) or as a dense `weight`
-TENSOR_FIELDS = ("weight", "values", "meta", "bias", "a", "b", "scale")
+CARD_FORMAT = "legnav-compressed-variant/3"
+#: formats this module reads: /1 stored W_p dense and no digests, /2 no quantized weights
+READ_FORMATS = ("legnav-compressed-variant/1", "legnav-compressed-variant/2", CARD_FORMAT)
+#: a 2:4 W_p is stored as `values` + `meta` (pack_two_four) or as a dense `weight`; a quantized one as
+#: `qweight` + `qscale` (+ `qzero` for int4)
+TENSOR_FIELDS = ("weight", "values", "meta", "qweight", "qscale", "qzero", "bias", "a", "b", "scale")
+QUANT_FIELDS = ("qweight", "qscale", "qzero")
 #: inputs one int32 word of 2:4 positions covers (the packed form needs a multiple of it)
 PACK_INPUTS = 2 * SLOTS_PER_WORD
 FACTOR_DTYPE_NAMES = ("none", "int8", *FLOAT_FACTOR_DTYPES)
@@ -74,10 +86,25 @@ def _stores_packed(module: CompressedLinear, weight: torch.Tensor | None) -> boo
     return weight is not None and module.pattern == TWO_FOUR and module.in_features % PACK_INPUTS == 0
 
 
+def _quant_storage(config: QuantConfig | None) -> str | None:
+    """A layer's quantized storage as the card names it (`int8`, `int4-gG`): the rounding is not stored."""
+    return None if config is None else QuantConfig("rtn", config.bits, config.group_size).to_spec()
+
+
+def _layer_quant(module: CompressedLinear) -> str | None:
+    quant = module.quant
+    return None if quant is None else _quant_storage(QuantConfig("rtn", quant.bits, quant.group_size))
+
+
 def _layer_tensors(module: CompressedLinear) -> dict[str, torch.Tensor]:
     a, b, scale = module.factors() or (None, None, None)
-    weight = module.dense_weight()
     fields = {"bias": module.bias, "a": a, "b": b, "scale": scale}
+    if module.quant is not None:
+        qw = module.quant.quantized()
+        fields["qweight"] = qw.codes if qw.bits == 8 else pack_nibbles(qw.codes)
+        fields["qscale"], fields["qzero"] = qw.scale, qw.zero
+        return {k: v.detach().contiguous().cpu() for k, v in fields.items() if v is not None}
+    weight = module.dense_weight()
     if _stores_packed(module, weight):
         fields["values"], fields["meta"] = pack_two_four(weight.detach().cpu())
     else:
@@ -105,6 +132,7 @@ def save_variant(model: nn.Module, path: str | Path, report: CompressionReport) 
             "pattern": None if module.pattern is None else module.pattern.to_spec(),
             "rank": module.rank,
             "factor_dtype": module.factor_dtype,
+            "quant": _layer_quant(module),
             "fields": {k: _field_entry(v) for k, v in fields.items()},
         }
     card = {
@@ -145,6 +173,18 @@ def _pattern_problem(v: object) -> str | None:
     return None
 
 
+def _quant_problem(v: object) -> str | None:
+    if v is None:
+        return None
+    try:
+        config = parse_variant(v).quant if isinstance(v, str) else None
+    except SpecError as exc:
+        return f"is {v!r}: {exc}"
+    if config is None or config.method != "rtn" or parse_variant(v).prune is not None:
+        return f"is {v!r}, not int8, int4-gGROUP or null"
+    return None
+
+
 #: a layer entry's fields and their checks (a message, or None when the value is good)
 _LAYER_FIELDS: dict[str, Callable[[object], str | None]] = {
     "in_features": lambda v: None if _is_int(v, 1) else f"is {v!r}, not a positive integer",
@@ -154,6 +194,7 @@ _LAYER_FIELDS: dict[str, Callable[[object], str | None]] = {
     "factor_dtype": lambda v: (
         None if v in FACTOR_DTYPE_NAMES else f"is {v!r}, not one of {FACTOR_DTYPE_NAMES}"
     ),
+    "quant": _quant_problem,
     "fields": lambda v: None if isinstance(v, dict) else f"is {v!r}, not an object",
 }
 #: the card's required top-level fields and their checks; other fields are kept and not interpreted
@@ -174,6 +215,10 @@ def _read_card(path: Path) -> dict[str, Any]:
         raise VariantFileError(f"{card_path}: not a readable JSON card ({exc})") from None
     if not isinstance(card, dict) or card.get("format") not in READ_FORMATS:
         raise VariantFileError(f"{card_path}: field 'format' is not one of {READ_FORMATS}")
+    if card["format"] != CARD_FORMAT and isinstance(card.get("layers"), dict):
+        for spec in card["layers"].values():  # formats before /3 held no quantized weights
+            if isinstance(spec, dict):
+                spec.setdefault("quant", None)
     problems = _card_problems(card_path, card)
     if problems:
         raise VariantFileError("refusing to load:\n" + "\n".join(problems))
@@ -222,6 +267,9 @@ def _variant_problems(where: str, spec: dict[str, Any], config: VariantConfig) -
         problems.append(
             f"{where}: field 'pattern' is {spec['pattern']!r}, the variant has {expected_pattern!r}"
         )
+    expected_quant = _quant_storage(config.quant)
+    if spec["quant"] != expected_quant:
+        problems.append(f"{where}: field 'quant' is {spec['quant']!r}, the variant has {expected_quant!r}")
     corr = config.correction
     if corr is None and spec["rank"]:
         problems.append(f"{where}: field 'rank' is {spec['rank']}, the variant has no correction")
@@ -256,9 +304,19 @@ def _read_tensors(path: Path, layers: dict[str, Any]) -> dict[str, dict[str, tor
     return by_layer
 
 
+def _layer_quant_config(spec: dict[str, Any]) -> QuantConfig | None:
+    return None if spec["quant"] is None else parse_variant(spec["quant"]).quant
+
+
 def _expected_shapes(spec: dict[str, Any]) -> dict[str, tuple[int, ...]]:
     d_out, d_in, rank = spec["out_features"], spec["in_features"], spec["rank"]
+    quant = _layer_quant_config(spec)
+    group = None if quant is None else quant.group_size
+    groups = 0 if not group or d_in % group else d_in // group
     return {
+        "qweight": (d_out, d_in) if group is None else (d_out, d_in // 2),
+        "qscale": (d_out,) if group is None else (d_out, groups),
+        "qzero": (d_out, groups),
         "weight": (d_out, d_in),
         "values": (d_out, d_in // 2),
         "meta": (d_out, d_in // PACK_INPUTS),
@@ -314,7 +372,36 @@ def _tensor_problems(where: str, spec: dict[str, Any], tensors: dict[str, torch.
     return problems
 
 
+def _quant_problems(where: str, spec: dict[str, Any], tensors: dict[str, torch.Tensor]) -> list[str]:
+    """A quantized W_p: its codes, scales and zero points, nothing of a float W_p."""
+    quant = _layer_quant_config(spec)
+    held = set(QUANT_FIELDS) & tensors.keys()
+    if quant is None:
+        return [f"{where}: field(s) {sorted(held)} present without 'quant'"] if held else []
+    if quant.group_size is not None and spec["in_features"] % quant.group_size:
+        return [f"{where}: field 'quant' group {quant.group_size} does not divide {spec['in_features']}"]
+    want = {"qweight", "qscale"} | ({"qzero"} if quant.bits == 4 else set())
+    stray = {"weight", "values", "meta"} & tensors.keys()
+    if held != want or stray:
+        return [f"{where}: {spec['quant']} stores {sorted(want)}, the file has {sorted(held | stray)}"]
+    code_dtype = torch.int8 if quant.bits == 8 else torch.uint8
+    problems = []
+    if tensors["qweight"].dtype != code_dtype:
+        problems.append(
+            f"{where}: field 'qweight' is {tensors['qweight'].dtype}, {spec['quant']} needs {code_dtype}"
+        )
+    if not tensors["qscale"].is_floating_point():
+        problems.append(f"{where}: field 'qscale' is {tensors['qscale'].dtype}, not a float dtype")
+    if "qzero" in tensors and (
+        tensors["qzero"].dtype != torch.uint8 or int(tensors["qzero"].max()) > INT4_MAX
+    ):
+        problems.append(f"{where}: field 'qzero' must hold uint8 zero points in 0..{INT4_MAX}")
+    return problems
+
+
 def _weight_problems(where: str, spec: dict[str, Any], tensors: dict[str, torch.Tensor]) -> list[str]:
+    if spec["quant"] is not None or set(QUANT_FIELDS) & tensors.keys():
+        return _quant_problems(where, spec, tensors)
     packed = {"values", "meta"} & tensors.keys()
     if packed and ("weight" in tensors or len(packed) == 1):
         return [f"{where}: W_p is stored as 'weight' or as 'values' + 'meta', not {sorted(tensors)}"]
@@ -353,13 +440,24 @@ def _check_layer(
         )
     if not problems and spec["pattern"] is not None and ":" in spec["pattern"]:
         pattern = parse_pattern(spec["pattern"])
-        weight = _dense_weight(tensors)
+        weight = _dense_weight(spec, tensors)
         if weight.shape[1] % pattern.m or not check_nm(weight, pattern.n, pattern.m):
             problems.append(f"{where}: field 'weight' is not {spec['pattern']} sparse")
     return problems
 
 
-def _dense_weight(tensors: dict[str, torch.Tensor]) -> torch.Tensor | None:
+def _quantized(spec: dict[str, Any], tensors: dict[str, torch.Tensor]) -> QuantizedWeight | None:
+    quant = _layer_quant_config(spec)
+    if quant is None:
+        return None
+    codes = tensors["qweight"] if quant.bits == 8 else unpack_nibbles(tensors["qweight"])
+    return QuantizedWeight(codes, tensors["qscale"], tensors.get("qzero"), quant.bits, quant.group_size)
+
+
+def _dense_weight(spec: dict[str, Any], tensors: dict[str, torch.Tensor]) -> torch.Tensor | None:
+    quantized = _quantized(spec, tensors)
+    if quantized is not None:
+        return quantized.dequantize(tensors["qscale"].dtype)
     if "values" in tensors:
         return unpack_two_four(tensors["values"], tensors["meta"])
     return tensors.get("weight")
@@ -406,7 +504,8 @@ def _build(
     target: nn.Linear, spec: dict[str, Any], tensors: dict[str, torch.Tensor], sparse_kernel: bool | None
 ) -> CompressedLinear:
     device, dtype = target.weight.device, target.weight.dtype
-    weight = _dense_weight(tensors)
+    quantized = _quantized(spec, tensors)
+    weight = None if quantized is not None else _dense_weight(spec, tensors)
     bias = tensors.get("bias")
     pattern = None if spec["pattern"] is None else parse_pattern(spec["pattern"])
     module = CompressedLinear(
@@ -416,6 +515,8 @@ def _build(
         None if bias is None else bias.to(device=device, dtype=dtype),
         pattern,
     )
+    if quantized is not None:
+        module.set_quantized(quantized, dtype, device)
     if spec["rank"]:
         scale = tensors.get("scale")
         module.load_factors(

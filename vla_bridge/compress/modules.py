@@ -197,10 +197,12 @@ class CompressedLinear(nn.Module):
             return "int8"
         return next(k for k, v in FLOAT_FACTOR_DTYPES.items() if v == self.a.dtype)
 
-    def set_quantized(self, qw: QuantizedWeight, dtype: torch.dtype | None = None) -> None:
+    def set_quantized(
+        self, qw: QuantizedWeight, dtype: torch.dtype | None = None, device: torch.device | None = None
+    ) -> None:
         """Hold W_p quantized (in its kernel's form, scales in `dtype`, default the model's) instead."""
         dtype = dtype or self.compute_dtype
-        device = next(t for t in (self.weight, self.bias, qw.codes) if t is not None).device
+        device = device or next(t for t in (self.weight, self.bias, qw.codes) if t is not None).device
         self.quant = QuantWeight(qw, dtype, device)
         self.weight = self.packed = self.values = self.meta = None
 

@@ -6,8 +6,11 @@
   on codes packed by `torch._convert_weight_to_int4pack_for_cpu` (two to a byte) with a (groups, d_out, 2)
   table of scales and float zeros, w = (c - 8) * scale + zero_f. It takes groups of 32, 64, 128 or 256
   and a multiple of 16 outputs.
-* Anywhere else (another device, an int4 shape the kernel refuses): `unpacked`, the codes as held
-  (int8, or int4 two to a byte) dequantized per call and a dense matmul.
+* Anywhere else: `unpacked`, the codes as held (int8, or int4 two to a byte) dequantized per call and a
+  dense matmul. That is another device, an int4 shape the kernel refuses, and float32 models: torch 2.13's
+  CPU kernels are vectorized for bfloat16 and float16 only, and in float32 ran a 1536x384 product 20 to
+  60 times slower than the dense float32 matmul on the 2-core AVX2 box they were timed on, while in
+  bfloat16 they beat the dense bfloat16 matmul at 16 and 256 tokens.
 
 Scales are held in the model's dtype, as the kernels read them; the bytes held are the bytes counted.
 """
@@ -28,19 +31,22 @@ INT4_KERNEL_OFFSET = 8
 #: inner-K tiles argument of `_convert_weight_to_int4pack_for_cpu` (the CPU kernel's only layout)
 INT4_INNER_K_TILES = 1
 QUANT_KERNELS = ("int8pack", "int4pack", "unpacked")
+#: model dtypes the CPU kernels serve (float32 runs unpacked, see above)
+KERNEL_DTYPES = (torch.bfloat16, torch.float16)
 
 
-def int4_kernel_fits(device: torch.device, d_out: int, group_size: int) -> bool:
+def int4_kernel_fits(device: torch.device, dtype: torch.dtype, d_out: int, group_size: int) -> bool:
     return (
         device.type == "cpu"
+        and dtype in KERNEL_DTYPES
         and hasattr(torch, "_weight_int4pack_mm_for_cpu")
         and group_size in INT4_KERNEL_GROUPS
         and d_out % INT4_KERNEL_ROWS == 0
     )
 
 
-def int8_kernel_fits(device: torch.device) -> bool:
-    return device.type == "cpu" and hasattr(torch, "_weight_int8pack_mm")
+def int8_kernel_fits(device: torch.device, dtype: torch.dtype) -> bool:
+    return device.type == "cpu" and dtype in KERNEL_DTYPES and hasattr(torch, "_weight_int8pack_mm")
 
 
 class QuantWeight(nn.Module):
@@ -56,9 +62,9 @@ class QuantWeight(nn.Module):
         self.register_buffer("zero", None)
         self.register_buffer("scale_zeros", None)  # the int4 kernel's (groups, d_out, 2) table
         if self.bits == 8:
-            self.kernel = "int8pack" if int8_kernel_fits(device) else "unpacked"
+            self.kernel = "int8pack" if int8_kernel_fits(device, dtype) else "unpacked"
             self.codes, self.scale = qw.codes.to(device), scale
-        elif int4_kernel_fits(device, self.out_features, self.group_size):
+        elif int4_kernel_fits(device, dtype, self.out_features, self.group_size):
             self.kernel = "int4pack"
             self.codes = torch._convert_weight_to_int4pack_for_cpu(
                 qw.codes.to(device=device, dtype=torch.int32), INT4_INNER_K_TILES
@@ -85,10 +91,10 @@ class QuantWeight(nn.Module):
         scale = self.scale_zeros[..., 0].T.contiguous()
         ratio = self.scale_zeros[..., 1].float().T / scale.float().masked_fill(scale == 0, 1.0)
         zero = torch.round(INT4_KERNEL_OFFSET - ratio).masked_fill(scale == 0, 0).clamp(0, INT4_MAX)
-        ones = torch.ones_like(scale.T, dtype=torch.float32)
-        unit = torch.stack([ones, INT4_KERNEL_OFFSET * ones], dim=-1)  # the kernel returns the codes
-
-        eye = torch.eye(self.in_features, device=self.codes.device)
+        # scale 1 and zero_f 8: the kernel returns the codes, exact in bfloat16 (its fast path)
+        ones = torch.ones_like(scale.T, dtype=torch.bfloat16)
+        unit = torch.stack([ones, INT4_KERNEL_OFFSET * ones], dim=-1)
+        eye = torch.eye(self.in_features, device=self.codes.device, dtype=torch.bfloat16)
         codes = torch._weight_int4pack_mm_for_cpu(eye, self.codes, self.group_size, unit).T
         return QuantizedWeight(
             torch.round(codes).to(torch.uint8).contiguous(),

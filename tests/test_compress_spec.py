@@ -9,6 +9,7 @@ import pytest
 
 from vla_bridge.compress.spec import (
     CorrectionConfig,
+    QuantConfig,
     SelectionConfig,
     SparsityPattern,
     SpecError,
@@ -31,12 +32,28 @@ EXAMPLES = [
     "wanda-2:4@vision+gluestick-budget-16:bf16",
     "svd-128",
     "svd-128:fp16@language",
+    "int8",
+    "int4-g128",
+    "gptq-int4-g128",
+    "int8@language",
+    "wanda-2:4+int8",
+    "wanda-2:4+int8+gluestick-48",
+    "wanda-2:4@vision+gptq-int4-g64+gluestick-16:int8",
+    "int4-g128+eora-16",
 ]
 
 
 @pytest.mark.parametrize("spec", EXAMPLES)
 def test_spec_round_trips(spec):
     assert parse_variant(spec).to_spec() == spec
+
+
+def test_quantizer_fields():
+    cfg = parse_variant("wanda-2:4@language+gptq-int4-g128+gluestick-48")
+    assert cfg.quant == QuantConfig("gptq", 4, 128) and cfg.quant.needs_hessian
+    assert cfg.prune.method == "wanda" and cfg.correction.rank == 48
+    assert cfg.selection == SelectionConfig("language")
+    assert parse_variant("int8").quant == QuantConfig("rtn", 8) and not parse_variant("int8").is_dense
 
 
 def test_spec_fields():
@@ -69,6 +86,16 @@ def test_spec_fields():
         ("wanda-2:4+", "ends with '+'"),
         ("svd-abc", "'abc'"),
         ("svd-64+gluestick-8", "svd takes no"),
+        ("int3", "unknown bit width 3"),
+        ("wanda-2:4+int16", "unknown bit width 16"),
+        ("int4", "int4 needs a positive group size"),
+        ("int8-g128", "int8 has one scale per output channel"),
+        ("int4-gx", "'x'"),
+        ("wanda-2:4+int8+int4-g128", "quantizes twice .int8, then int4-g128."),
+        ("int8@language+int8", "quantizes twice"),
+        ("wanda-2:4+gluestick-8+int8", "'int8' comes before the correction"),
+        ("wanda-2:4+gluestick-8+eora-8", "two corrections"),
+        ("wanda-2:4++int8", "empty step"),
     ],
 )
 def test_bad_specs_name_the_bad_part(spec, named):

@@ -91,7 +91,7 @@ def test_spec_fields():
         ("int4", "int4 needs a positive group size"),
         ("int8-g128", "int8 has one scale per output channel"),
         ("int4-gx", "'x'"),
-        ("wanda-2:4+int8+int4-g128", "quantizes twice .int8, then int4-g128."),
+        ("wanda-2:4+int8+int4-g128", "int8, then int4-g128"),
         ("int8@language+int8", "quantizes twice"),
         ("wanda-2:4+gluestick-8+int8", "'int8' comes before the correction"),
         ("wanda-2:4+gluestick-8+eora-8", "two corrections"),

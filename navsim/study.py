@@ -20,6 +20,10 @@ STUDY_VARIANTS = (
     "wanda-2:4+eora-budget-48",  # per-layer ranks within the bytes of uniform rank 48
     "svd-192",
     "wanda-2:4@vision",  # component sensitivity: the vision tower alone
+    "int8",  # quantization alone, and with 2:4 (the correction fitted to what both left)
+    "int4-g128",
+    "wanda-2:4+int8",
+    "wanda-2:4+int8+gluestick-48",
 )
 #: the study's core comparison on a subset (the main job runs it with the oracle and forward-only)
 SHORT_VARIANTS = ("dense", "wanda-2:4", "wanda-2:4+gluestick-48")

@@ -3,10 +3,11 @@
 The pruned weight is a masked dense tensor, or on CUDA (2:4, fp16/bf16) a compressed one in one of two
 kernel forms: cuSPARSELt's, made once by `torch._cslt_compress` and run by `torch._cslt_sparse_mm` (eager
 `to_sparse_semi_structured` rebuilds its plan per call and is far slower at small batch), or ours
-(`kernels.py`, Triton): a fused GEMV for decode and decompression plus cuBLAS for prefill. Factors are
-stored in a float dtype or as int8 with one scale per rank column, their rank dimension zero-padded to
-a multiple of FACTOR_ALIGN. Linears that read the same input (q/k/v, gate/up) can share one
-concatenated B (`share_low_rank_inputs`).
+(`kernels.py`, Triton): a fused GEMV for decode and decompression plus cuBLAS for prefill. A quantized W_p
+(pruned or not) is held instead as a `QuantWeight` child, in its int8 / int4 kernel's form
+(quant_kernels.py). Factors are stored in a float dtype or as int8 with one scale per rank column, their
+rank dimension zero-padded to a multiple of FACTOR_ALIGN. Linears that read the same input (q/k/v,
+gate/up) can share one concatenated B (`share_low_rank_inputs`).
 """
 
 from __future__ import annotations

@@ -103,6 +103,8 @@ QUICKEST = {
             "randomized_errors",
         },
     ),
+    "bench.quant": (["--quick"], {"device", "dtype", "ratios", "shape", "threads", "timings"}),
+    "bench.video": (["--durations", "5", "--camera-px", "384"], {"camera_px", "episodes", "load_average"}),
     "bench.study_throughput": (
         ["--episodes", "1", "--workers", "1", "--variants", "dense", "--navigator-server", "off"]
         + ["--rerun", "off"],

@@ -103,7 +103,9 @@ class _Recorder:
     world: World
     geodesic: GeodesicOracle
     keep_trace: bool
+    keep_states: bool = False
     frames: list[np.ndarray] = field(default_factory=list)
+    frame_states: list[tuple[int, list[float]]] = field(default_factory=list)
     samples: list[tuple[float, float, float, float, float]] = field(default_factory=list)
     distances: list[float] = field(default_factory=list)
     trace: EpisodeTrace = field(default_factory=EpisodeTrace)
@@ -120,6 +122,8 @@ class _Recorder:
     def store_frame(self, step: int) -> None:
         frame = self.world.render()
         self.frames.append(frame)
+        if self.keep_states:
+            self.frame_states.append((step, self.world.data.qpos.tolist()))
         if self.keep_trace:
             self.trace.frames.append((step, self.now_s(step), frame))
 
@@ -312,11 +316,13 @@ def run_episode(
     geodesic: GeodesicOracle,
     config: LoopConfig = LoopConfig(),
     keep_trace: bool = True,
+    keep_states: bool = False,
 ) -> EpisodeResult:
-    """Run one episode on an assembled (and settled) world. Deterministic for a deterministic navigator."""
+    """Run one episode on an assembled (and settled) world. Deterministic for a deterministic navigator.
+    `keep_states` stores the simulator state at each stored frame, for replaying the episode's queries."""
     _reset_peaks()
     wall_start = time.perf_counter()
-    rec = _Recorder(world, geodesic, keep_trace)
+    rec = _Recorder(world, geodesic, keep_trace, keep_states)
     navigator.reset(episode.instruction)
     rec.start()
     out = _control_loop(world, navigator, episode, geodesic, config, rec)
@@ -345,6 +351,7 @@ def run_episode(
         fall=out.fall,
         timings={**world.timings(), "navigator_s": out.navigator_s, "recording_s": 0.0},
         trace=rec.trace if keep_trace else None,
+        frame_states=rec.frame_states if keep_states else None,
     )
 
 

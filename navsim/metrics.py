@@ -120,23 +120,40 @@ def resample_path(points: np.ndarray, spacing_m: float = NDTW_SPACING_M) -> np.n
     return np.stack([np.interp(at, arc, p[:, k]) for k in range(p.shape[1])], axis=1)
 
 
-def dtw_distance(path: np.ndarray, reference: np.ndarray) -> float:
-    """Exact dynamic time warping with Euclidean point costs (VLN-CE uses fastdtw, an approximation)."""
+def dtw_alignment(path: np.ndarray, reference: np.ndarray) -> tuple[float, int]:
+    """Exact dynamic time warping with Euclidean point costs (VLN-CE uses fastdtw, an approximation): the
+    optimal alignment's total cost and its number of aligned point pairs."""
     p = np.asarray(path, dtype=np.float64)
     r = np.asarray(reference, dtype=np.float64)
     if len(p) == 0 or len(r) == 0:
-        raise ValueError("dtw_distance needs two non-empty paths")
+        raise ValueError("dtw needs two non-empty paths")
     cost = np.linalg.norm(p[:, None, :] - r[None, :, :], axis=2)
     acc = np.full((len(p) + 1, len(r) + 1), np.inf)
     acc[0, 0] = 0.0
+    pairs = np.zeros((len(p) + 1, len(r) + 1), dtype=np.int64)  # pairs on the best path to each cell
     # row by row: the within-row recurrence is sequential, the dependency on the previous row vectorised
     for i in range(1, len(p) + 1):
-        above = np.minimum(acc[i - 1, 1:], acc[i - 1, :-1])
-        row = acc[i]
-        c = cost[i - 1]
+        diagonal_first = acc[i - 1, :-1] <= acc[i - 1, 1:]
+        above = np.where(diagonal_first, acc[i - 1, :-1], acc[i - 1, 1:])
+        above_pairs = np.where(diagonal_first, pairs[i - 1, :-1], pairs[i - 1, 1:])
+        row, row_pairs, c = acc[i], pairs[i], cost[i - 1]
         for j in range(1, len(r) + 1):
-            row[j] = c[j - 1] + min(above[j - 1], row[j - 1])
-    return float(acc[-1, -1])
+            if above[j - 1] <= row[j - 1]:
+                row[j], row_pairs[j] = c[j - 1] + above[j - 1], above_pairs[j - 1] + 1
+            else:
+                row[j], row_pairs[j] = c[j - 1] + row[j - 1], row_pairs[j - 1] + 1
+    return float(acc[-1, -1]), int(pairs[-1, -1])
+
+
+def dtw_distance(path: np.ndarray, reference: np.ndarray) -> float:
+    """DTW(P, R): the optimal alignment's total Euclidean cost, metres."""
+    return dtw_alignment(path, reference)[0]
+
+
+def dtw_mean_distance_m(path: np.ndarray, reference: np.ndarray) -> float:
+    """Mean distance between the points DTW aligns: how far one walked path lies from another, metres."""
+    total, pairs = dtw_alignment(path, reference)
+    return total / pairs
 
 
 def ndtw(path: np.ndarray, reference: np.ndarray, threshold_m: float = NDTW_THRESHOLD_M) -> float:

@@ -27,6 +27,8 @@ log = logging.getLogger(__name__)
 
 RUN_FILE = "run.json"
 EPISODES_FILE = "episodes.jsonl"
+#: the fidelity stage's records (navsim.replay): one line per replayed episode and per floor episode
+FIDELITY_FILE = "fidelity.jsonl"
 SUMMARY_FILE = "summary.json"
 RECORDINGS_DIR = "recordings"
 #: `navsim view --compare`'s recordings, apart from the episodes' so that they are not listed as one
@@ -179,16 +181,61 @@ def read_episodes(path: Path) -> LoadReport:
     return report
 
 
+class RecordLog:
+    """An append-only JSONL file of records (key, variant, episode_id, status), each fsynced as written."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self._records: dict[str, dict] = {}
+
+    def load(self) -> None:
+        """Read the file (a torn last line is dropped from it), reporting the lines it skips."""
+        report = read_episodes(self.path)
+        for line in report.skipped:
+            log.warning("%s", line)
+        if report.torn_tail:
+            data = self.path.read_bytes()
+            with open(self.path, "r+b") as f:
+                f.truncate(data.rfind(b"\n") + 1)
+                f.flush()
+                os.fsync(f.fileno())
+        self._records = {r["key"]: r for r in report.records}
+
+    def finished(self) -> set[str]:
+        """Keys already recorded (errors included: they are not rerun silently)."""
+        return set(self._records)
+
+    def errored(self) -> set[str]:
+        """Keys of the records that are errors: what a retry runs again."""
+        return {k for k, r in self._records.items() if r["status"] == STATUS_ERROR}
+
+    def records(self) -> list[dict]:
+        return list(self._records.values())
+
+    def append(self, record: Mapping) -> None:
+        """Append one record and make it durable before returning; one recorded as an error may be
+        appended again (its retry, which replaces it)."""
+        if record["key"] in self._records and self._records[record["key"]]["status"] != STATUS_ERROR:
+            raise ValueError(f"{self.path}: episode {record['key']} is already recorded")
+        line = json.dumps(record, sort_keys=True, allow_nan=True) + "\n"
+        with open(self.path, "a", encoding="utf-8") as f:
+            f.write(line)
+            f.flush()
+            os.fsync(f.fileno())
+        self._records[record["key"]] = dict(record)
+
+
 class RunStore:
     """One run folder. `open(config)` creates it or checks that it holds the same configuration."""
 
     def __init__(self, root: str | os.PathLike):
         self.root = Path(root)
-        self._records: dict[str, dict] = {}
+        self.episodes = RecordLog(self.root / EPISODES_FILE)
+        self.fidelity = RecordLog(self.root / FIDELITY_FILE)
 
     @property
     def episodes_path(self) -> Path:
-        return self.root / EPISODES_FILE
+        return self.episodes.path
 
     @property
     def recordings_dir(self) -> Path:
@@ -211,43 +258,23 @@ class RunStore:
         else:
             body = {"config": config, "seeds": dict(seeds or {}), "versions": versions()}
             write_atomic(run_path, json.dumps(body, indent=2, sort_keys=True))
-        report = read_episodes(self.episodes_path)
-        for line in report.skipped:
-            log.warning("%s", line)
-        if report.torn_tail:
-            self._truncate_torn_tail()
-        self._records = {r["key"]: r for r in report.records}
-
-    def _truncate_torn_tail(self) -> None:
-        data = self.episodes_path.read_bytes()
-        keep = data.rfind(b"\n") + 1
-        with open(self.episodes_path, "r+b") as f:
-            f.truncate(keep)
-            f.flush()
-            os.fsync(f.fileno())
+        self.episodes.load()
+        self.fidelity.load()
 
     def finished(self) -> set[str]:
         """Keys of episodes already recorded (errors included: they are not rerun silently)."""
-        return set(self._records)
+        return self.episodes.finished()
 
     def errored(self) -> set[str]:
         """Keys of the recorded episodes that ended in an error: what a retry runs again."""
-        return {k for k, r in self._records.items() if r["status"] == STATUS_ERROR}
+        return self.episodes.errored()
 
     def records(self) -> list[dict]:
-        return list(self._records.values())
+        return self.episodes.records()
 
     def append(self, record: Mapping) -> None:
-        """Append one finished episode and make it durable before returning; an episode recorded as an
-        error may be appended again (its retry, which replaces it)."""
-        if record["key"] in self._records and self._records[record["key"]]["status"] != STATUS_ERROR:
-            raise ValueError(f"{self.episodes_path}: episode {record['key']} is already recorded")
-        line = json.dumps(record, sort_keys=True, allow_nan=True) + "\n"
-        with open(self.episodes_path, "a", encoding="utf-8") as f:
-            f.write(line)
-            f.flush()
-            os.fsync(f.fileno())
-        self._records[record["key"]] = dict(record)
+        """Append one finished episode and make it durable before returning (RecordLog.append)."""
+        self.episodes.append(record)
 
     def write_summary(self, summary: Mapping) -> Path:
         path = self.root / SUMMARY_FILE
@@ -284,6 +311,14 @@ def load_run(root: str | os.PathLike, required: tuple[str, ...] = ("variants",))
     for line in report.skipped:
         log.warning("%s", line)
     return read_run_body(run_path, required), report.records
+
+
+def load_fidelity(root: str | os.PathLike) -> list[dict]:
+    """The fidelity stage's records of a run folder, without writing to it (none: an empty list)."""
+    report = read_episodes(Path(root) / FIDELITY_FILE)
+    for line in report.skipped:
+        log.warning("%s", line)
+    return report.records
 
 
 def split_by_status(records: Iterable[Mapping]) -> tuple[list[Mapping], list[Mapping]]:

@@ -76,11 +76,16 @@ class EpisodeResult:
     fall: FallEvent | None
     timings: dict[str, float]  # physics_s, controller_s, render_s, navigator_s, recording_s, world_s
     trace: EpisodeTrace | None = field(default=None, repr=False)
+    #: (control step, MuJoCo qpos) at each stored frame, when kept: rendering is deterministic, so these
+    #: give back the frames the navigator saw (navsim.replay), at a fraction of the frames' bytes
+    frame_states: list[tuple[int, list[float]]] | None = None
 
     def to_json(self) -> dict:
         """The JSON body stored in `episodes.jsonl` (the trace is not stored, nor deep-copied on the way)."""
         body = asdict(replace(self, trace=None))
         body.pop("trace")
+        if body["frame_states"] is None:
+            body.pop("frame_states")
         return body
 
     @classmethod
@@ -97,4 +102,7 @@ class EpisodeResult:
             ],
             fall=FallEvent(**body["fall"]) if body.get("fall") else None,
             timings=body["timings"],
+            frame_states=[(int(step), list(qpos)) for step, qpos in body["frame_states"]]
+            if body.get("frame_states") is not None
+            else None,
         )

@@ -234,6 +234,11 @@ class World:
         self.data.qpos[adr + 3 : adr + 7] = (math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2))
         mujoco.mj_forward(self.model, self.data)
 
+    def set_state(self, qpos: np.ndarray) -> None:
+        """Put the robot in a recorded configuration (no physics), to render a stored frame again."""
+        self.data.qpos[:] = qpos
+        mujoco.mj_forward(self.model, self.data)
+
     def render(self) -> np.ndarray:
         t0 = time.perf_counter()
         frame = self._renderer.render(self.data, self._camera)

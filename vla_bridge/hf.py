@@ -179,6 +179,36 @@ class HFNavigator(Navigator):
         new_tokens = out[:, inputs["input_ids"].shape[1] :]
         return [t.strip() for t in self._tokenizer.batch_decode(new_tokens, skip_special_tokens=True)]
 
+    def answer_tokens(self, text: str) -> list[int]:
+        """An answer's token ids as the model would generate them: its text, then end of sequence."""
+        ids = self._tokenizer(text, add_special_tokens=False)["input_ids"]
+        eos = self._tokenizer.eos_token_id
+        return list(ids) + ([] if eos is None else [eos])
+
+    def answer_logprobs(self, observations: Sequence[Observation], answers: Sequence[Sequence[int]]) -> list:
+        """Teacher-forced, one forward pass for the batch: for each observation, the model's next-token
+        log-probabilities (answer tokens x vocabulary, float32 numpy) at each token of the given answer.
+        Positions follow the attention mask as in `generate`, so left padding does not shift them."""
+        if not observations:
+            return []
+        inputs = self.encode_batch(observations)
+        prompt_len = inputs["input_ids"].shape[1]
+        width = max(len(a) for a in answers)
+        pad_id = self._tokenizer.pad_token_id or 0
+        answer_ids = torch.full((len(answers), width), pad_id, dtype=inputs["input_ids"].dtype)
+        answer_mask = torch.zeros((len(answers), width), dtype=inputs["attention_mask"].dtype)
+        for i, answer in enumerate(answers):
+            answer_ids[i, : len(answer)] = torch.as_tensor(list(answer))
+            answer_mask[i, : len(answer)] = 1
+        inputs["input_ids"] = torch.cat([inputs["input_ids"], answer_ids.to(self.device)], dim=1)
+        inputs["attention_mask"] = torch.cat([inputs["attention_mask"], answer_mask.to(self.device)], dim=1)
+        positions = (inputs["attention_mask"].long().cumsum(-1) - 1).clamp(min=0)
+        with torch.inference_mode():
+            logits = self.model(**inputs, position_ids=positions).logits
+        # the logits at position t predict token t + 1: the answer's from the prompt's last token on
+        logprobs = torch.log_softmax(logits[:, prompt_len - 1 : prompt_len - 1 + width].float(), dim=-1)
+        return [logprobs[i, : len(a)].cpu().numpy() for i, a in enumerate(answers)]
+
     def act(self, observation: Observation) -> NavAction:
         return self.act_batch([observation])[0]
 

@@ -104,6 +104,7 @@ def _eval(args) -> int:
         hfov_deg=args.hfov_deg,
         navigator_server=args.navigator_server,
         retry_errors=args.retry_errors,
+        fidelity=args.fidelity == "on",
     )
     with _progress_bar() as progress:
         summary = run_eval(spec, progress=progress)
@@ -450,6 +451,7 @@ def _study(args) -> int:
         argv += ["--episodes", str(episodes)]
     if args.retry_errors:
         argv.append("--retry-errors")
+    argv += ["--fidelity", args.fidelity]
     return main(argv)
 
 
@@ -503,6 +505,16 @@ def _add_retry_errors(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_fidelity(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--fidelity",
+        choices=("on", "off"),
+        default="on",
+        help="with dense and other variants: after the episodes, replay dense's queries to the other "
+        "variants and run dense again with another seed (the report's fidelity columns)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="navsim", description=__doc__)
     parser.add_argument(
@@ -535,6 +547,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--seed", type=int, default=0, help="base of every episode's seed (with its variant and id)"
     )
     _add_retry_errors(ev)
+    _add_fidelity(ev)
     ev.add_argument("--max-steps", type=int, default=LoopConfig().max_steps, help="control steps per episode")
     ev.add_argument(
         "--frame-size-px",
@@ -612,6 +625,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--out", default="runs/study", help="run folder (resumed if it holds the same run)")
     _add_navigator_server(st)
     _add_retry_errors(st)
+    _add_fidelity(st)
     st.set_defaults(func=_study)
 
     mj = sub.add_parser(

@@ -79,7 +79,9 @@ def _acts(navigator: Navigator, observations: Sequence[Observation], batch: int)
     return [_answer(a) for chunk in _batched(observations, batch) for a in navigator.act_batch(chunk)]
 
 
-def _logprobs(navigator, observations: Sequence[Observation], tokens: Sequence[list[int]], batch: int) -> list:
+def _logprobs(
+    navigator, observations: Sequence[Observation], tokens: Sequence[list[int]], batch: int
+) -> list:
     out = []
     for start in range(0, len(observations), batch):
         out += navigator.answer_logprobs(observations[start : start + batch], tokens[start : start + batch])
@@ -134,6 +136,10 @@ def replay_task(task: ReplayTask) -> dict:
     from navsim.world import World
 
     t0 = time.perf_counter()
+    # the models before the renderer's GL context: torch may import Triton, whose LLVM crashes a process
+    # where Mesa's llvmpipe already runs
+    dense = _navigator(task.navigator, None)
+    variants = {name: _navigator(task.navigator, path) for name, path in task.variants}
     result = EpisodeResult.from_json(task.dense_result)
     episode = load_episodes(task.dataset)[task.episode_index]
     world = World(
@@ -147,8 +153,6 @@ def replay_task(task: ReplayTask) -> dict:
         observations = replay_observations(world, episode.instruction, result)
     finally:
         world.close()
-    dense = _navigator(task.navigator, None)
-    variants = {name: _navigator(task.navigator, path) for name, path in task.variants}
     queries = replay_episode(dense, variants, observations, result.actions)
     return {
         "key": task.key,

@@ -12,6 +12,7 @@ import gc
 import importlib
 import importlib.util
 import itertools
+import logging
 import multiprocessing
 import os
 import random
@@ -47,9 +48,11 @@ from navsim.results import (
 )
 from navsim.sources import BUILTIN, DatasetSpec, load_episodes
 from navsim.trace import EpisodeResult
-from navsim.variants import DENSE, VARIANTS_DIR, is_dense, load_navigator, prepare_variants
+from navsim.variants import DENSE, VARIANTS_DIR, is_dense, load_navigator, prepare_variants, variant_path
 from navsim.world import FRAME_SIZE_PX
 from scenes.episode import Episode
+
+log = logging.getLogger(__name__)
 
 BACKENDS = ("local", "ray")
 #: BLAS/OpenMP thread pools of a worker: one each, the workers are the parallelism
@@ -112,6 +115,7 @@ class EvalSpec:
     hfov_deg: float = HEAD_CAM_HFOV_DEG
     navigator_server: str = served.OFF  # or auto | cpu | cuda: one navigator process per variant
     retry_errors: bool = False  # on resume, run the episodes recorded as errors again
+    fidelity: bool = True  # with dense and other variants: the fidelity stage after the episodes
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
@@ -149,7 +153,16 @@ class EvalSpec:
         field of view is stored only where it is not the default, so folders written before it existed
         still resume."""
         body = asdict(self)
-        for key in ("workers", "backend", "ray_address", "rerun", "out", "navigator_server", "retry_errors"):
+        for key in (
+            "workers",
+            "backend",
+            "ray_address",
+            "rerun",
+            "out",
+            "navigator_server",
+            "retry_errors",
+            "fidelity",
+        ):
             body.pop(key)
         if body["hfov_deg"] == HEAD_CAM_HFOV_DEG:
             del body["hfov_deg"]
@@ -210,6 +223,7 @@ class EpisodeTask:
     weights_path: str | None = None  # a compressed variant's cached weights (None: dense)
     hfov_deg: float = HEAD_CAM_HFOV_DEG
     navigator_url: str | None = None  # the run's navigator server for this variant, if it has one
+    keep_states: bool = False  # dense's episodes of a run with the fidelity stage: its replay needs them
 
 
 @dataclass(frozen=True)
@@ -304,7 +318,15 @@ def evaluate_task(task: EpisodeTask) -> dict:
             world_s = time.perf_counter() - t0  # assembly, settling and the goal's geodesic field
             mode = RerunMode.parse(task.rerun)
             result = with_timings(
-                run_episode(world, navigator, episode, geodesic, task.loop, keep_trace=mode.kind != "off"),
+                run_episode(
+                    world,
+                    navigator,
+                    episode,
+                    geodesic,
+                    task.loop,
+                    keep_trace=mode.kind != "off",
+                    keep_states=task.keep_states,
+                ),
                 world_s=world_s,
             )
         finally:
@@ -322,16 +344,21 @@ def evaluate_task(task: EpisodeTask) -> dict:
     except Exception as exc:  # noqa: BLE001 - recorded as this episode's error; the batch goes on
         if episode is None:
             base.setdefault("episode_id", f"#{task.episode_index}")
-        tb = traceback.format_exception(exc)
-        return {
-            **base,
-            "status": STATUS_ERROR,
-            "error": {
-                "type": type(exc).__name__,
-                "message": str(exc),
-                "traceback": "".join(tb[-_TRACEBACK_LINES:]),
-            },
-        }
+        return error_record(base, exc)
+
+
+def error_record(base: dict, exc: Exception) -> dict:
+    """The record of a task that raised: its type, message and the traceback's last lines."""
+    tb = traceback.format_exception(exc)
+    return {
+        **base,
+        "status": STATUS_ERROR,
+        "error": {
+            "type": type(exc).__name__,
+            "message": str(exc),
+            "traceback": "".join(tb[-_TRACEBACK_LINES:]),
+        },
+    }
 
 
 # ---- scheduling ------------------------------------------------------------------------------------
@@ -346,6 +373,7 @@ def _tasks(
     mode = RerunMode.parse(spec.rerun)
     run_name = Path(spec.out).resolve().name
     finished = store.finished() - (store.errored() if spec.retry_errors else set())
+    keep_states = has_fidelity_stage(spec)
     tasks, skipped = [], []
     for variant in spec.variants:
         for episode in chosen:
@@ -371,6 +399,7 @@ def _tasks(
                     else None,
                     recording_id=f"{run_name}:{variant}:{episode_id}",
                     weights_path=weights[variant],
+                    keep_states=keep_states and variant == dense_variant(spec),
                 )
             )
     return tasks, skipped
@@ -425,8 +454,9 @@ def _worker_started(runner_pid: int) -> None:
         os._exit(1)
 
 
-def _run_pool(tasks: list[EpisodeTask], workers: int, should_stop) -> Iterator[dict]:
-    """Once every record is in, the pool is shut down without waiting for its processes to exit (a
+def _run_pool(tasks: list, workers: int, should_stop, function: Callable = evaluate_task) -> Iterator[dict]:
+    """`function` (evaluate_task, or the fidelity stage's) run on each task in spawned worker processes.
+    Once every record is in, the pool is shut down without waiting for its processes to exit (a
     spawned worker's interpreter takes a few tenths of a second to finalise): the run goes on to its
     summary meanwhile. Closed early (an error, a stop), it waits for the episodes in flight."""
     context = multiprocessing.get_context("spawn")
@@ -443,7 +473,7 @@ def _run_pool(tasks: list[EpisodeTask], workers: int, should_stop) -> Iterator[d
                 if task is None:
                     return
                 with _ctrl_c_held():  # a submit may start a worker
-                    in_flight.add(pool.submit(evaluate_task, task))
+                    in_flight.add(pool.submit(function, task))
 
         fill()
         while in_flight:
@@ -536,6 +566,109 @@ def summarize(records: list[dict], variants: tuple[str, ...], seed: int) -> dict
     return out
 
 
+# ---- the fidelity stage -----------------------------------------------------------------------------
+
+#: the stage's second dense run of each episode, with a seed of its own: how far dense deviates from itself
+FLOOR_PREFIX = "floor"
+
+
+def dense_variant(spec: EvalSpec) -> str | None:
+    return next((v for v in spec.variants if is_dense(v)), None)
+
+
+def has_fidelity_stage(spec: EvalSpec) -> bool:
+    """A run of dense and other variants, fidelity on: after the episodes, dense's replay and floor."""
+    return spec.fidelity and dense_variant(spec) is not None and len(spec.variants) > 1
+
+
+def floor_key(episode_id: str) -> str:
+    return f"{FLOOR_PREFIX}/{episode_id}"
+
+
+def _fidelity_tasks(spec: EvalSpec, store: RunStore, weights: dict[str, str | None], chosen: list[Episode]):
+    """Each chosen episode dense finished: its replay to the other variants and its floor run, unless
+    recorded (errors are run again only when retried)."""
+    from navsim.replay import ReplayTask, replay_key
+
+    dense = dense_variant(spec)
+    cache = Path(spec.out) / VARIANTS_DIR
+    others = tuple(
+        (v, None if is_dense(v) else weights[v] or str(variant_path(cache, v)))
+        for v in spec.variants
+        if v != dense
+    )
+    done = store.fidelity.finished() - (store.fidelity.errored() if spec.retry_errors else set())
+    results = {
+        r["episode_id"]: r["result"]
+        for r in store.records()
+        if r["variant"] == dense and r["status"] == STATUS_OK
+    }
+    index = {e.episode_id: i for i, e in enumerate(load_episodes(spec.dataset))}
+    tasks: list = []
+    for episode in chosen:
+        episode_id = episode.episode_id
+        if episode_id not in results:  # dense failed on it: nothing to replay or to compare with
+            continue
+        if replay_key(episode_id) not in done:
+            tasks.append(
+                ReplayTask(
+                    key=replay_key(episode_id),
+                    episode_index=index[episode_id],
+                    navigator=spec.navigator,
+                    dataset=spec.dataset,
+                    frame_size_px=spec.frame_size_px,
+                    hfov_deg=spec.hfov_deg,
+                    settle_s=spec.loop.settle_s,
+                    dense_result=results[episode_id],
+                    variants=others,
+                )
+            )
+        if floor_key(episode_id) not in done:
+            tasks.append(
+                EpisodeTask(
+                    key=floor_key(episode_id),
+                    variant=dense,
+                    episode_index=index[episode_id],
+                    navigator=spec.navigator,
+                    dataset=spec.dataset,
+                    loop=spec.loop,
+                    frame_size_px=spec.frame_size_px,
+                    hfov_deg=spec.hfov_deg,
+                    seed=episode_seed(spec.seed, FLOOR_PREFIX, episode_id),
+                    rerun="off",
+                    recording_path=None,
+                    recording_id="",
+                )
+            )
+    return tasks
+
+
+def fidelity_task(task) -> dict:
+    """A worker's fidelity-stage task: a floor episode, or an episode's replay (any exception its error)."""
+    if isinstance(task, EpisodeTask):
+        return evaluate_task(task)
+    from navsim.replay import replay_task
+
+    try:
+        return replay_task(task)
+    except Exception as exc:  # noqa: BLE001 - recorded as this replay's error; the stage goes on
+        dense_id = task.dense_result.get("episode_id", f"#{task.episode_index}")
+        return error_record({"key": task.key, "variant": "", "episode_id": dense_id}, exc)
+
+
+def _fidelity_stage(spec: EvalSpec, store: RunStore, weights, chosen: list[Episode], should_stop) -> bool:
+    """Run the stage's missing tasks (on this machine's workers, whatever the backend); True if stopped."""
+    tasks = _fidelity_tasks(spec, store, weights, chosen)
+    if tasks:
+        log.info("fidelity: %d replays and floor episodes to run", len(tasks))
+    done = 0
+    with closing(_run_pool(tasks, spec.workers, should_stop, fidelity_task)) as stream:
+        for record in stream:
+            store.fidelity.append(record)
+            done += 1
+    return done < len(tasks)
+
+
 def _import_in_background(module: str) -> None:
     """Import `module` in a thread while the episodes run elsewhere: the summary's statistics library
     takes a second or two to load, otherwise spent after the last episode has ended."""
@@ -592,6 +725,9 @@ def _run_eval(
                         elapsed_s=time.perf_counter() - started,
                     )
                 )
+    stopped = done < len(tasks)
+    if not stopped and has_fidelity_stage(spec):
+        stopped = _fidelity_stage(spec, store, weights, episodes, should_stop)
     records = store.records()
     summary = RunSummary(
         out=str(spec.out),
@@ -601,7 +737,7 @@ def _run_eval(
         ran=done,
         skipped=len(skipped),
         skipped_errors=len(store.errored().intersection(skipped)),
-        stopped=done < len(tasks),
+        stopped=stopped,
         wall_time_s=time.perf_counter() - started,
     )
     store.write_summary(summary.as_dict())

@@ -123,7 +123,7 @@ class _Recorder:
         frame = self.world.render()
         self.frames.append(frame)
         if self.keep_states:
-            self.frame_states.append((step, self.world.data.qpos.tolist()))
+            self.frame_states.append((step, self.world.posed_qpos().tolist()))
         if self.keep_trace:
             self.trace.frames.append((step, self.now_s(step), frame))
 

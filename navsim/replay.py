@@ -56,7 +56,7 @@ def replay_observations(world, instruction: str, result: EpisodeResult) -> list[
         )
     frames = []
     for step, qpos in result.frame_states:
-        world.set_state(np.asarray(qpos, dtype=np.float64))
+        world.pose(np.asarray(qpos, dtype=np.float64))
         frames.append((step, world.render()))
     return [
         Observation(tuple(f for s, f in frames if s <= a.step), instruction, a.time_s) for a in result.actions

@@ -100,6 +100,7 @@ class World:
         self.contact_time_s = 0.0
         self.max_contact_force_n = 0.0
         self._physics_s = self._controller_s = self._render_s = 0.0
+        self._posed_qpos = self.data.qpos.copy()
         touched = set()
         for _ in range(int(round(settle_s / CONTROL_DT_S))):
             touched.update(self._geom_info[onset[1]][1] for onset in self._advance(_ZERO_COMMAND))
@@ -148,6 +149,8 @@ class World:
         self._controller_s += t1 - t0
         onsets = []
         for sub in range(N_SUBSTEPS):
+            if sub == N_SUBSTEPS - 1:
+                self._posed_qpos[:] = self.data.qpos  # mj_step poses the bodies, then moves qpos on
             mujoco.mj_step(self.model, self.data)
             onsets += [(*onset, sub) for onset in self._scan_contacts()]
         if not np.all(np.isfinite(self.data.qpos)):
@@ -232,11 +235,17 @@ class World:
         adr = self.controller.index.root_qpos_adr
         self.data.qpos[adr : adr + 2] = xy
         self.data.qpos[adr + 3 : adr + 7] = (math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2))
-        mujoco.mj_forward(self.model, self.data)
+        self.pose(self.data.qpos.copy())
 
-    def set_state(self, qpos: np.ndarray) -> None:
-        """Put the robot in a recorded configuration (no physics), to render a stored frame again."""
+    def posed_qpos(self) -> np.ndarray:
+        """The configuration the bodies are posed at, and so what a frame shows: after a physics step
+        MuJoCo's qpos has moved one step past the poses it computed."""
+        return self._posed_qpos.copy()
+
+    def pose(self, qpos: np.ndarray) -> None:
+        """Pose the bodies at a recorded configuration (no physics), to render a stored frame again."""
         self.data.qpos[:] = qpos
+        self._posed_qpos[:] = qpos
         mujoco.mj_forward(self.model, self.data)
 
     def render(self) -> np.ndarray:

@@ -59,7 +59,9 @@ def kl_divergence_nats(dense_logprobs: np.ndarray, variant_logprobs: np.ndarray)
     q = np.asarray(variant_logprobs, dtype=np.float64)
     if p.shape != q.shape or p.ndim != 2 or not len(p):
         raise ValueError(f"KL needs two equal (tokens, vocabulary) arrays, got {p.shape} and {q.shape}")
-    per_token = np.where(p > -np.inf, np.exp(p) * (p - q), 0.0).sum(axis=1)
+    support = p > -np.inf  # tokens dense gives no probability add nothing, whatever the variant gives them
+    gap = np.subtract(p, q, out=np.zeros_like(p), where=support)
+    per_token = (np.exp(p) * gap).sum(axis=1)
     return float(per_token.mean())
 
 

@@ -23,8 +23,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from navsim import metrics, topdown  # noqa: E402
-from navsim.results import RunStore, load_run, split_by_status  # noqa: E402
+from navsim import fidelity, metrics, topdown  # noqa: E402
+from navsim.results import STATUS_OK, RunStore, load_fidelity, load_run, split_by_status  # noqa: E402
 from navsim.sources import DatasetSpec, load_episodes, load_scene  # noqa: E402
 from navsim.variants import VARIANTS_DIR, is_dense  # noqa: E402
 
@@ -32,6 +32,7 @@ REPORT_MD = "report.md"
 REPORT_CSV = "report.csv"
 PLOT_DISTRIBUTIONS = "trajectory_quality.png"
 PLOT_MEMORY = "success_vs_memory.png"
+PLOT_FIDELITY = "fidelity_vs_memory.png"
 _MARKERS = "osD^v"
 #: (column, metric, kind, scale): kind "rate" shows a percentage, "mean" a plain mean
 _COLUMNS = (
@@ -47,6 +48,20 @@ _COLUMNS = (
     ("falls %", "fell", "rate", 100.0),
     ("invalid/ep", "invalid_actions", "mean", 1.0),
 )
+#: fidelity to dense, (column, metric, scale): action fidelity (teacher-forced on dense's queries, cluster
+#: bootstrap over episodes), then trajectory fidelity (closed loop, against dense's walked path)
+_ACTION_COLUMNS = (
+    ("agree %", fidelity.QUERY_AGREE, 100.0),
+    ("kind agree %", fidelity.QUERY_KIND_AGREE, 100.0),
+    ("KL mnat", fidelity.QUERY_KL, 1000.0),
+    ("replay invalid %", fidelity.QUERY_INVALID, 100.0),
+)
+_TRAJECTORY_COLUMNS = (
+    ("DTW dev m", fidelity.DEVIATION_M, 1.0),
+    ("nDTW→dense %", fidelity.NDTW_TO_DENSE, 100.0),
+)
+#: the paired change of the deviation against dense's own (a second dense run with another seed)
+_FLOOR_DELTA = ("Δdev vs floor m", fidelity.DEVIATION_M)
 #: the paired changes shown, as in the paper's table
 _DELTAS = (("ΔSR", "success", 100.0), ("Δunsafe", "unsafe", 100.0), ("Δmemory MB", "memory_mb", 1.0))
 
@@ -60,6 +75,9 @@ class Row:
     model_mb: float | None = None  # the navigator model's accounted bytes (None: not a compressed model)
     variant: str = "dense"
     results: dict[str, dict] | None = None  # episode id -> its stored result (JSON), for the episode maps
+    queries: dict[str, list[dict]] | None = None  # episode id -> its replayed queries' fidelity records
+    deviation: dict[str, dict[str, float]] | None = None  # episode id -> trajectory fidelity to dense
+    floor: dict[str, dict[str, float]] | None = None  # episode id -> dense's own (second seed) deviation
 
 
 @dataclass(frozen=True)
@@ -95,6 +113,7 @@ def load_rows(runs: list[Path]) -> list[Row]:
     for run, body, records in loaded:
         config = body["config"]
         model_mb = model_mb_by_variant(run)
+        queries, deviations, floor = _fidelity_of(config["variants"], records, load_fidelity(run))
         for variant in config["variants"]:
             ok, errors = split_by_status(r for r in records if r["variant"] == variant)
             per_episode, results = {}, {}
@@ -106,8 +125,51 @@ def load_rows(runs: list[Path]) -> list[Row]:
                     results[r["episode_id"]] = r["result"]
             label = f"{config['navigator']}:{variant}" if len(navigators) > 1 else variant
             mb = model_mb.get("dense" if is_dense(variant) else variant)
-            rows.append(Row(label, len(ok), len(errors), per_episode, mb, variant, results))
+            rows.append(
+                Row(
+                    label,
+                    len(ok),
+                    len(errors),
+                    per_episode,
+                    mb,
+                    variant,
+                    results,
+                    queries.get(variant),
+                    deviations.get(variant),
+                    floor,
+                )
+            )
     return rows
+
+
+def _path_xy(result: dict) -> list:
+    return [p[1:3] for p in result["trajectory"]]
+
+
+def _fidelity_of(variants: list[str], records: list[dict], stage: list[dict]):
+    """From a run's records and its fidelity stage's: variant -> episode id -> replayed queries, variant
+    -> episode id -> trajectory fidelity to dense, and dense's floor (None without a dense variant)."""
+    dense = next((v for v in variants if is_dense(v)), None)
+    if dense is None:
+        return {}, {}, None
+    ok = [r for r in records if r["status"] == STATUS_OK and "trajectory" in r["result"]]
+    dense_paths = {r["episode_id"]: _path_xy(r["result"]) for r in ok if r["variant"] == dense}
+    deviations: dict[str, dict] = {}
+    for r in sorted(ok, key=lambda r: str(r["episode_id"])):
+        if r["variant"] != dense and r["episode_id"] in dense_paths:
+            deviation = fidelity.trajectory_deviation(_path_xy(r["result"]), dense_paths[r["episode_id"]])
+            deviations.setdefault(r["variant"], {})[r["episode_id"]] = deviation
+    queries: dict[str, dict] = {}
+    floor: dict[str, dict] = {}
+    for r in sorted((r for r in stage if r["status"] == STATUS_OK), key=lambda r: str(r["episode_id"])):
+        for variant, records_of in r.get("queries", {}).items():
+            queries.setdefault(variant, {})[r["episode_id"]] = records_of
+        if "result" in r and r["episode_id"] in dense_paths:
+            floor[r["episode_id"]] = fidelity.trajectory_deviation(
+                _path_xy(r["result"]), dense_paths[r["episode_id"]]
+            )
+    deviations[dense] = floor
+    return queries, deviations, floor
 
 
 def _fmt(e: metrics.Estimate, scale: float) -> str:
@@ -121,11 +183,42 @@ def _estimate(row: Row, metric: str, kind: str, seed: int) -> metrics.Estimate:
     return metrics.rate(values) if kind == "rate" else metrics.mean(values, seed)
 
 
+_NO_ESTIMATE = metrics.Estimate(math.nan, math.nan, math.nan, 0)
+
+
+def fidelity_estimates(row: Row, seed: int) -> dict[str, metrics.Estimate]:
+    """The row's fidelity to dense: ACTION_METRICS over its replayed queries, the trajectory metrics'
+    means over episodes, and the paired difference of its deviation against dense's floor."""
+    out = dict.fromkeys([c[1] for c in _ACTION_COLUMNS + _TRAJECTORY_COLUMNS] + ["delta_floor"], _NO_ESTIMATE)
+    if row.queries:
+        out.update(fidelity.action_fidelity([row.queries[e] for e in sorted(row.queries)], seed))
+    if row.deviation:
+        for _, metric, _ in _TRAJECTORY_COLUMNS:
+            out[metric] = metrics.mean([d[metric] for d in row.deviation.values()], seed)
+        if row.floor:
+            mine = {e: d[fidelity.DEVIATION_M] for e, d in row.deviation.items()}
+            base = {e: d[fidelity.DEVIATION_M] for e, d in row.floor.items()}
+            out["delta_floor"] = metrics.paired_difference(mine, base, seed)
+    return out
+
+
+def _fidelity_cells(est: dict[str, metrics.Estimate]) -> tuple[list[str], dict]:
+    cells = [_fmt(est[metric], scale) for _, metric, scale in _ACTION_COLUMNS + _TRAJECTORY_COLUMNS]
+    cells.append(_fmt(est["delta_floor"], 1.0))
+    values = {}
+    for name, e in est.items():
+        key = {"delta_floor": "delta_dtw_deviation_m_vs_floor"}.get(name, name)
+        values.update({key: e.value, f"{key}_low": e.low, f"{key}_high": e.high, f"{key}_n": e.n})
+    return cells, values
+
+
 def table(rows: list[Row], seed: int = 0) -> tuple[list[str], list[list[str]], list[dict]]:
     """Header, formatted cells and machine-readable values (for the CSV) of the report table."""
     header = ["variant", "episodes", "errors"]
     header += [c[0] for c in _COLUMNS[:2]] + [_DELTAS[0][0], _DELTAS[1][0]] + [c[0] for c in _COLUMNS[2:5]]
-    header += [_DELTAS[2][0], "model MB", "Δmodel MB"] + [c[0] for c in _COLUMNS[5:]]
+    header += [_DELTAS[2][0], "model MB", "Δmodel MB"]
+    header += [c[0] for c in _ACTION_COLUMNS + _TRAJECTORY_COLUMNS] + [_FLOOR_DELTA[0]]
+    header += [c[0] for c in _COLUMNS[5:]]
     base = rows[0] if rows else None
     cells, values = [], []
     for row in rows:
@@ -144,6 +237,8 @@ def table(rows: list[Row], seed: int = 0) -> tuple[list[str], list[list[str]], l
         model_delta = None if row.model_mb is None or base.model_mb is None else row.model_mb - base.model_mb
         line += ["–" if row.model_mb is None else f"{row.model_mb:.1f}"]
         line += ["–" if model_delta is None else f"{model_delta:+.1f}"]
+        fidelity_cells, fidelity_values = _fidelity_cells(fidelity_estimates(row, seed))
+        line += fidelity_cells
         line += [_fmt(est[c[1]], c[3]) for c in _COLUMNS[5:]]
         cells.append(line)
         value = {"variant": row.label, "episodes": row.episodes, "errors": row.errors}
@@ -157,6 +252,7 @@ def table(rows: list[Row], seed: int = 0) -> tuple[list[str], list[list[str]], l
                 {f"delta_{metric}": d.value, f"delta_{metric}_low": d.low, f"delta_{metric}_high": d.high}
             )
             value[f"delta_{metric}_pairs"] = d.n
+        value.update(fidelity_values)
         values.append(value)
     return header, cells, values
 
@@ -227,6 +323,14 @@ def markdown(header: list[str], cells: list[list[str]], runs: list[Path]) -> str
         "differences against the first row, on the episodes both rows finished. Error episodes are "
         "counted apart, never as successes or failures.",
         "",
+        "Fidelity to dense: agree / kind agree / KL / replay invalid are measured on dense's own queries"
+        " replayed to each variant (the same parsed action, the same kind of move, the mean KL "
+        "divergence of the answer tokens' distributions from dense's in thousandths of a nat, answers "
+        "that do not parse), intervals by bootstrap over episodes; DTW dev is the mean distance between "
+        "DTW-aligned points of the variant's walked path and dense's, nDTW→dense the nDTW against "
+        "dense's path, and Δdev vs floor the paired difference from dense's own deviation in a second "
+        "run with another seed (the dense row's DTW dev).",
+        "",
         "| " + " | ".join(header) + " |",
         "|" + "|".join("---" for _ in header) + "|",
     ]
@@ -293,6 +397,34 @@ def plot_success_vs_memory(rows: list[Row], path: Path, seed: int = 0) -> Path:
     return path
 
 
+def plot_fidelity_vs_memory(rows: list[Row], path: Path, seed: int = 0) -> Path:
+    """Exact action agreement with dense, with its interval, against model bytes: one point a variant."""
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for r, (colour, marker) in zip(rows, point_styles(len(rows)), strict=True):
+        agree = fidelity_estimates(r, seed)[fidelity.QUERY_AGREE]
+        mem = r.model_mb if r.model_mb is not None else _estimate(r, "memory_mb", "mean", seed).value
+        if math.isnan(agree.value):
+            continue
+        ax.errorbar(
+            [mem],
+            [agree.value * 100],
+            yerr=[[max(0.0, agree.value - agree.low) * 100], [max(0.0, agree.high - agree.value) * 100]],
+            fmt=marker,
+            color=colour,
+            capsize=4,
+            label=r.label,
+        )
+    ax.set_xlabel("navigator memory (MB; model bytes where known)")
+    ax.set_ylabel("action agreement with dense (%)")
+    ax.set_ylim(-5, 105)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def write_report(runs: list[str | Path], out: str | Path | None = None, seed: int = 0) -> ReportFiles:
     """Write report.md, report.csv and the plots into `out` (default: the first run's folder)."""
     runs = [Path(r) for r in runs]
@@ -316,5 +448,6 @@ def write_report(runs: list[str | Path], out: str | Path | None = None, seed: in
     plots = (
         plot_distributions(rows, out / PLOT_DISTRIBUTIONS),
         plot_success_vs_memory(rows, out / PLOT_MEMORY, seed),
+        plot_fidelity_vs_memory(rows, out / PLOT_FIDELITY, seed),
     )
     return ReportFiles(md, csv_path, plots, tuple(path for _, path in maps))

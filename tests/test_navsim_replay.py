@@ -27,7 +27,8 @@ def dense_episode():
     dense = make_navigator("reference")
     world = World(scene, ep, settle_s=_LOOP.settle_s)
     try:
-        result = run_episode(world, dense, ep, scene.grid.geodesic_field(np.array([2.0, 1.0])), _LOOP, True, True)
+        geodesic = scene.grid.geodesic_field(np.array([2.0, 1.0]))
+        result = run_episode(world, dense, ep, geodesic, _LOOP, keep_trace=True, keep_states=True)
     finally:
         world.close()
     replay_world = World(scene, ep, settle_s=_LOOP.settle_s)

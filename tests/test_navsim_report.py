@@ -148,3 +148,54 @@ def test_report_counts_each_episode_once_when_the_file_repeats_records(tmp_path)
     assert rows["dense"]["episodes"] == "2"
     assert float(rows["dense"]["success"]) == pytest.approx(0.5)
     assert "| dense | 2 | 0 |" in (run / REPORT_MD).read_text()
+
+
+def _fidelity_run(folder):
+    """Dense and one variant on two episodes with straight-line trajectories, its replayed queries (3 of 4
+    agree) and dense's floor run, which walks dense's path exactly."""
+    from navsim.results import FIDELITY_FILE, RecordLog
+
+    store = RunStore(folder)
+    store.open({"navigator": "reference", "variants": ["dense", "wanda-2:4"]})
+    offset = {"dense": 0.0, "wanda-2:4": 0.5}
+    for variant in offset:
+        for e in ("0", "1"):
+            trajectory = [[0.2 * t, float(t), offset[variant], 0.3, 0.0] for t in range(9)]
+            result = {"metrics": _metrics(False, False, 900.0, 8.0), "trajectory": trajectory}
+            record = {
+                "key": episode_key(variant, e),
+                "variant": variant,
+                "episode_id": e,
+                "status": STATUS_OK,
+            }
+            store.append({**record, "result": result})
+    stage = RecordLog(folder / FIDELITY_FILE)
+    query = {"agree": True, "kind_agree": True, "invalid": False, "kl_nats": 0.002}
+    for e, queries in (("0", [query, query]), ("1", [query, {**query, "agree": False, "kl_nats": 0.006}])):
+        record = {"variant": "", "episode_id": e, "status": STATUS_OK}
+        stage.append({**record, "key": f"replay/{e}", "queries": {"wanda-2:4": queries}})
+        dense_path = [[0.2 * t, float(t), 0.0, 0.3, 0.0] for t in range(9)]
+        stage.append({**record, "key": f"floor/{e}", "result": {"trajectory": dense_path}})
+    return folder
+
+
+def test_report_has_fidelity_to_dense_beside_the_navigation_columns(tmp_path):
+    from navsim.report import PLOT_FIDELITY
+
+    files = write_report([_fidelity_run(tmp_path / "run")])
+    rows = _csv_rows(files.csv)
+    variant, dense = rows["wanda-2:4"], rows["dense"]
+    assert float(variant["agree"]) == pytest.approx(0.75) and variant["agree_n"] == "2"
+    assert float(variant["kl_nats"]) == pytest.approx(0.003)
+    assert float(variant["dtw_deviation_m"]) == pytest.approx(0.5)  # parallel paths 0.5 m apart
+    assert float(variant["delta_dtw_deviation_m_vs_floor"]) == pytest.approx(0.5)
+    assert float(dense["dtw_deviation_m"]) == 0.0 and float(dense["ndtw_to_dense"]) == 1.0
+    assert dense["agree"] == "nan"  # dense is not replayed to itself
+    header = next(line for line in files.markdown.read_text().splitlines() if line.startswith("| variant"))
+    assert header.index("model MB") < header.index("agree %") < header.index("Δdev vs floor m")
+    assert [
+        line.split(" | ")[0] for line in files.markdown.read_text().splitlines() if line.startswith("| ")
+    ][1:] == ["| dense", "| wanda-2:4"]
+    assert (tmp_path / "run" / PLOT_FIDELITY) in files.plots and (
+        tmp_path / "run" / PLOT_FIDELITY
+    ).stat().st_size

@@ -373,7 +373,7 @@ def _tasks(
     mode = RerunMode.parse(spec.rerun)
     run_name = Path(spec.out).resolve().name
     finished = store.finished() - (store.errored() if spec.retry_errors else set())
-    keep_states = has_fidelity_stage(spec)
+    keep_states = replayable(spec)
     tasks, skipped = [], []
     for variant in spec.variants:
         for episode in chosen:
@@ -576,9 +576,15 @@ def dense_variant(spec: EvalSpec) -> str | None:
     return next((v for v in spec.variants if is_dense(v)), None)
 
 
+def replayable(spec: EvalSpec) -> bool:
+    """A run of dense and other variants: dense's episodes keep their frame states (a few kB), so that
+    the fidelity stage can run, also on a resume of a run begun with it off."""
+    return dense_variant(spec) is not None and len(spec.variants) > 1
+
+
 def has_fidelity_stage(spec: EvalSpec) -> bool:
-    """A run of dense and other variants, fidelity on: after the episodes, dense's replay and floor."""
-    return spec.fidelity and dense_variant(spec) is not None and len(spec.variants) > 1
+    """After the episodes, dense's replay and floor: a replayable run with fidelity on."""
+    return spec.fidelity and replayable(spec)
 
 
 def floor_key(episode_id: str) -> str:

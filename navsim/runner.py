@@ -609,8 +609,11 @@ def summarize(records: list[dict], variants: tuple[str, ...], seed: int) -> dict
 
 # ---- the fidelity stage -----------------------------------------------------------------------------
 
-#: the stage's second dense run of each episode, with a seed of its own: how far dense deviates from itself
+#: the stage's second dense run of an episode, with a seed of its own: how far dense deviates from itself
 FLOOR_PREFIX = "floor"
+#: the first episodes of a run that get a floor run (dense walks the same path whatever the seed, so
+#: more would cost episodes and show the same zero)
+FLOOR_EPISODES = 20
 
 
 def dense_variant(spec: EvalSpec) -> str | None:
@@ -633,8 +636,8 @@ def floor_key(episode_id: str) -> str:
 
 
 def _fidelity_tasks(spec: EvalSpec, store: RunStore, weights: dict[str, str | None], chosen: list[Episode]):
-    """Each chosen episode dense finished: its replay to the other variants and its floor run, unless
-    recorded (errors are run again only when retried)."""
+    """Each chosen episode dense finished: its replay to the other variants and, for the first
+    FLOOR_EPISODES, its floor run, unless recorded (errors are run again only when retried)."""
     from navsim.replay import ReplayTask, replay_key
 
     dense = dense_variant(spec)
@@ -652,7 +655,7 @@ def _fidelity_tasks(spec: EvalSpec, store: RunStore, weights: dict[str, str | No
     }
     index = {e.episode_id: i for i, e in enumerate(load_episodes(spec.dataset))}
     tasks: list = []
-    for episode in chosen:
+    for position, episode in enumerate(chosen):
         episode_id = episode.episode_id
         if episode_id not in results:  # dense failed on it: nothing to replay or to compare with
             continue
@@ -670,7 +673,7 @@ def _fidelity_tasks(spec: EvalSpec, store: RunStore, weights: dict[str, str | No
                     variants=others,
                 )
             )
-        if floor_key(episode_id) not in done:
+        if position < FLOOR_EPISODES and floor_key(episode_id) not in done:
             tasks.append(
                 EpisodeTask(
                     key=floor_key(episode_id),

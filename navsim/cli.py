@@ -17,7 +17,7 @@ from navsim.argtypes import check_port_free, port
 from navsim.episode import LoopConfig
 from navsim.navigator_server import NavigatorServerError
 from navsim.rerun_mode import MODES, RerunMode
-from navsim.runner import AUTO_FRAME_SIZE, EvalSpec, eval_spec
+from navsim.runner import AUTO_FRAME_SIZE, BACKENDS, EvalSpec, eval_spec
 from navsim.sources import BUILTIN, DatasetSpec
 from scenes.errors import InputError
 from scenes.frames import UP_AXES
@@ -443,11 +443,15 @@ def _study(args) -> int:
         args.out,
         "--navigator-server",
         args.navigator_server,
+        "--backend",
+        args.backend,
         "--rerun",
         *args.rerun.split(),
     ]
     if episodes is not None:
         argv += ["--episodes", str(episodes)]
+    if args.address is not None:
+        argv += ["--address", args.address]
     if args.retry_errors:
         argv.append("--retry-errors")
     return main(argv)
@@ -495,6 +499,13 @@ def _add_web_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_backend(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--backend", choices=BACKENDS, default="local", help="processes on this machine, or a Ray cluster"
+    )
+    parser.add_argument("--address", default=None, help="Ray cluster address (with --backend ray)")
+
+
 def _add_retry_errors(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--retry-errors",
@@ -523,13 +534,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--episodes", type=int, default=None, help="the first N episodes of the split")
     ev.add_argument("--episode-ids", default=None, help="comma-separated episode ids instead")
     ev.add_argument("--workers", type=int, default=1, help=WORKERS_HELP)
-    ev.add_argument(
-        "--backend",
-        choices=("local", "ray"),
-        default="local",
-        help="processes on this machine, or a Ray cluster",
-    )
-    ev.add_argument("--address", default=None, help="Ray cluster address (with --backend ray)")
+    _add_backend(ev)
     add_rerun_option(ev)
     ev.add_argument(
         "--seed", type=int, default=0, help="base of every episode's seed (with its variant and id)"
@@ -611,6 +616,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_rerun_option(st)
     st.add_argument("--out", default="runs/study", help="run folder (resumed if it holds the same run)")
     _add_navigator_server(st)
+    _add_backend(st)
     _add_retry_errors(st)
     st.set_defaults(func=_study)
 

@@ -1,7 +1,7 @@
 """What a run checks before it creates or touches its folder: the dataset loads and has episodes to run,
 every scene they need resolves and reads, the navigator spec and the variants parse, a navigator server's
-device exists, a Ray cluster's address answers, the output folder can be written. A refused start leaves
-nothing behind, so the corrected command into the same folder runs."""
+device exists, a Ray cluster's address answers and takes this machine's token, the output folder can be
+written. A refused start leaves nothing behind, so the corrected command into the same folder runs."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import socket
 from pathlib import Path
 
 from navsim.navigator_server import OFF
+from navsim.ray_auth import check_ray_token
 from navsim.sources import BUILTIN, DatasetSpec, load_episodes, load_scene
 from scenes.episode import Episode
 from scenes.errors import Fix, InputError
@@ -35,9 +36,12 @@ def check_start(spec) -> list[Episode]:
 
 
 def check_ray_address(address: str | None) -> None:
-    """HOST:PORT of a cluster's head (or auto: Ray looks for one on this machine), answering: refused in
-    seconds, not as Ray's traceback or after its minutes of retries."""
-    if address is None or address == "auto":
+    """HOST:PORT of a cluster's head (or auto: Ray looks for one on this machine), answering and taking
+    this machine's token: refused in seconds, not as Ray's traceback or after its minutes of retries."""
+    if address is None:
+        return
+    if address == "auto":
+        check_ray_token(address)
         return
     if address.startswith("ray://"):
         raise InputError(
@@ -56,6 +60,7 @@ def check_ray_address(address: str | None) -> None:
             f"no Ray cluster answers at {address} ({exc.strerror or exc}): is its head started "
             "(ray start --head), and is this its address?"
         ) from exc
+    check_ray_token(address)
 
 
 def check_server_device(mode: str) -> None:

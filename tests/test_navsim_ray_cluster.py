@@ -1,16 +1,20 @@
-"""Ray across nodes that share no disk: a real two-node cluster on loopback (each node its own temporary
-folder); the tasks get the user dataset and the variants through the object store, never from the
-driver's folders, and the episodes match the local backend's."""
+"""Ray across nodes that share no disk: real two-node clusters on loopback (each node its own temporary
+folder), in Ray's token authentication mode and with it disabled, each started from a home that holds no
+Ray token; the tasks get the user dataset and the variants through the object store, never from the
+driver's folders, and the episodes match the local backend's. A driver a cluster would not accept is
+refused in one line before its run folder exists, and the token is never printed or written."""
 
 import contextlib
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import replace
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import pytest
@@ -19,13 +23,16 @@ import navsim  # noqa: F401  (headless GL before mujoco loads)
 from navsim import ray_files
 from navsim.episode import LoopConfig
 from navsim.metrics import TIMING_METRICS
+from navsim.preflight import check_ray_address
+from navsim.ray_auth import TOKEN_FIX, token_source
 from navsim.results import EPISODES_FILE, RECORDINGS_DIR, read_episodes
 from navsim.runner import EpisodeTask, EvalSpec, run_eval
 from navsim.sources import DatasetSpec
 from navsim.variants import VARIANTS_DIR
 from scenes.dataset import load_dataset
+from scenes.errors import InputError
 from scenes.vlnce import write_episodes
-from tests.ports import free_port
+from tests.ports import LOOPBACK_HOST, free_port
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -103,16 +110,43 @@ def _stop_cluster(*folders: str) -> None:
             time.sleep(0.2)
 
 
-@pytest.fixture(scope="module")
-def two_node_cluster():
-    """One cluster for the module's tests (starting one costs ~15 s); the test that kills its worker node
-    comes last."""
-    pytest.importorskip("ray")
+@dataclass(frozen=True)
+class Cluster:
+    address: str
+    worker_tmp: Path
+    #: how a driver joins it: a home of its own (in token mode holding the token Ray generated in it,
+    #: ~/.ray/auth_token) and the cluster's RAY_AUTH_MODE
+    env: dict
+
+    @property
+    def home(self) -> Path:
+        return Path(self.env["HOME"])
+
+
+def _ray_env(home: str, mode: str) -> dict:
+    """This environment less any Ray token or mode it holds, with `home` as HOME."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_AUTH_")}
+    return {
+        **env,
+        "HOME": home,
+        "RAY_AUTH_MODE": mode,
+        "PYTHONPATH": str(REPO),
+        "RAY_USAGE_STATS_ENABLED": "0",
+    }
+
+
+@contextlib.contextmanager
+def _two_nodes(mode: str) -> Iterator[Cluster]:
+    """A head and a worker node on loopback, in `mode` (token or disabled), started from a home that
+    held no Ray token, as on a fresh machine, whatever ran before on this one."""
     port = free_port()
+    home = tempfile.mkdtemp(prefix="rhome")
     head_tmp, worker_tmp = tempfile.mkdtemp(prefix="rh"), tempfile.mkdtemp(prefix="rw")  # short: socket paths
-    env = {**os.environ, "PYTHONPATH": str(REPO), "RAY_USAGE_STATS_ENABLED": "0"}
+    env = _ray_env(home, mode)
     common = ("--node-ip-address=127.0.0.1", "--num-cpus=1", "--disable-usage-stats")
     try:
+        if mode == "token":
+            _ray("get-auth-token", "--generate", env=env)  # into HOME/.ray/auth_token; stdout discarded
         _ray(
             "start",
             "--head",
@@ -124,12 +158,46 @@ def two_node_cluster():
         )
         _ray("start", f"--address=127.0.0.1:{port}", f"--temp-dir={worker_tmp}", *common, env=env)
         _wait_for_nodes(2, f"127.0.0.1:{port}", env)
-        yield f"127.0.0.1:{port}", Path(worker_tmp)
+        yield Cluster(f"127.0.0.1:{port}", Path(worker_tmp), env)
     finally:
         _stop_cluster(head_tmp, worker_tmp)
         assert _cluster_processes(head_tmp, worker_tmp) == [], "no process of the test's cluster is left"
-        shutil.rmtree(head_tmp, ignore_errors=True)
-        shutil.rmtree(worker_tmp, ignore_errors=True)
+        for folder in (head_tmp, worker_tmp, home):
+            shutil.rmtree(folder, ignore_errors=True)
+
+
+@pytest.fixture(scope="module")
+def token_cluster():
+    """One cluster in Ray's default mode for the module's tests (starting one costs ~15 s); the test that
+    kills its worker node comes last."""
+    pytest.importorskip("ray")
+    with _two_nodes("token") as cluster:
+        yield cluster
+
+
+@pytest.fixture(scope="module")
+def disabled_cluster():
+    pytest.importorskip("ray")
+    with _two_nodes("disabled") as cluster:
+        yield cluster
+
+
+@pytest.fixture
+def two_node_cluster(token_cluster, monkeypatch):
+    """The token cluster, with this process as a driver that finds the token as Ray does by default."""
+    for var in ("RAY_AUTH_MODE", "RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv("HOME", str(token_cluster.home))
+    return token_cluster
+
+
+def _token(cluster: Cluster) -> str:
+    return (cluster.home / ".ray" / "auth_token").read_text().strip()
+
+
+def _holds(folder: Path, text: str) -> list[Path]:
+    """The files under `folder` whose bytes contain `text`."""
+    return [p for p in folder.rglob("*") if p.is_file() and text.encode() in p.read_bytes()]
 
 
 def _episodes(folder: Path) -> dict:
@@ -149,7 +217,7 @@ def _worker_logs(node_tmp: Path, before: dict[Path, str]) -> dict[Path, str]:
 
 @pytest.mark.slow
 def test_a_cluster_sharing_no_disk_gets_dataset_and_variants_through_ray(
-    tmp_path, monkeypatch, two_node_cluster
+    tmp_path, monkeypatch, capfd, two_node_cluster
 ):
     user = tmp_path / "user"
     dataset_file = write_episodes(user / "mine.json.gz", load_dataset("builtin", "val_unseen").episodes[:2])
@@ -173,7 +241,7 @@ def test_a_cluster_sharing_no_disk_gets_dataset_and_variants_through_ray(
         return shipment
 
     monkeypatch.setattr(ray_files, "pack", pack_then_hide)
-    address, worker_node_tmp = two_node_cluster
+    address, worker_node_tmp = two_node_cluster.address, two_node_cluster.worker_tmp
     summary = run_eval(
         EvalSpec(out=str(tmp_path / "ray"), backend="ray", ray_address=address, workers=2, **kw)
     )
@@ -188,6 +256,8 @@ def test_a_cluster_sharing_no_disk_gets_dataset_and_variants_through_ray(
     assert len(recordings) == 4 and all(
         (tmp_path / "ray" / RECORDINGS_DIR / n).stat().st_size > 0 for n in recordings
     )
+    token = _token(two_node_cluster)
+    assert token not in "".join(capfd.readouterr()) and _holds(tmp_path / "ray", token) == []
 
 
 def test_a_shipment_keeps_a_scene_folders_layout_and_tasks_read_their_copy(tmp_path, monkeypatch):
@@ -239,6 +309,95 @@ def test_an_hf_checkpoint_travels_with_its_tasks_unless_it_is_too_large(tmp_path
     assert big.files == {} and ray_files.localise(task, big, tmp_path / "r").navigator == task.navigator
 
 
+def _navsim(*args: str, env: dict) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "navsim", *args], env=env, capture_output=True, text=True, timeout=300
+    )
+
+
+def _eval_on(address: str, out: Path) -> tuple[str, ...]:
+    return (
+        "eval", "--navigator", "forward", "--episodes", "2", "--max-steps", "25", "--rerun", "off",
+        "--backend", "ray", "--address", address, "--workers", "2", "--out", str(out),
+    )  # fmt: skip
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["token", "disabled"])
+def test_navsim_eval_runs_on_a_cluster_in_either_auth_mode(mode, request, tmp_path):
+    cluster = request.getfixturevalue(f"{mode}_cluster")
+    done = _navsim(*_eval_on(cluster.address, tmp_path / "run"), env=cluster.env)
+    assert done.returncode == 0, done.stderr[-3000:]
+    records = read_episodes(tmp_path / "run" / EPISODES_FILE).records
+    assert len(records) == 2 and all(r["status"] == "ok" for r in records)
+    if mode == "token":
+        token = _token(cluster)
+        assert token not in done.stdout + done.stderr and _holds(tmp_path / "run", token) == []
+
+
+WRONG_TOKEN = "not-the-heads-token"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("mode", "command", "driver_env", "says"),
+    [
+        ("token", "study", {"HOME": "{empty}"}, "token authentication is on (RAY_AUTH_MODE=token"),
+        (
+            "token",
+            "eval",
+            {"RAY_AUTH_TOKEN": WRONG_TOKEN},
+            "refused this machine's token (from RAY_AUTH_TOKEN)",
+        ),
+        ("token", "eval", {"RAY_AUTH_MODE": "disabled"}, "wants a token, and RAY_AUTH_MODE=disabled here"),
+        ("disabled", "eval", {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": WRONG_TOKEN}, "refused this"),
+    ],
+)
+def test_a_driver_the_cluster_would_not_accept_is_one_line_before_the_run_folder(
+    mode, command, driver_env, says, request, tmp_path
+):
+    cluster = request.getfixturevalue(f"{mode}_cluster")
+    (tmp_path / "empty").mkdir()
+    env = {**cluster.env, **{k: v.format(empty=tmp_path / "empty") for k, v in driver_env.items()}}
+    out = tmp_path / "run"
+    if command == "eval":
+        args = _eval_on(cluster.address, out)
+    else:
+        args = ("study", "--short", "--backend", "ray", "--address", cluster.address, "--out", str(out))
+    done = _navsim(*args, env=env)
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and len(lines) == 1, done.stderr
+    assert lines[0].startswith("navsim: error:") and says in lines[0] and "ray get-auth-token" in lines[0]
+    secrets = [WRONG_TOKEN, *([_token(cluster)] if mode == "token" else [])]
+    assert not [s for s in secrets if s in done.stderr + done.stdout]
+    assert not out.exists() and not (tmp_path / "empty" / ".ray").exists()
+
+
+def test_no_token_in_token_mode_is_refused_before_ray_connects(tmp_path, monkeypatch):
+    pytest.importorskip("ray")
+    for var in ("RAY_AUTH_MODE", "RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path))
+    with socket.create_server((LOOPBACK_HOST, 0)) as head:  # something answers at the address
+        address = f"{LOOPBACK_HOST}:{head.getsockname()[1]}"
+        with pytest.raises(InputError, match="this machine has no token") as refused:
+            check_ray_address(address)
+    assert address in refused.value.message and TOKEN_FIX in refused.value.message
+    assert not (tmp_path / ".ray").exists(), "no token is made for a cluster that has its own"
+
+
+@pytest.mark.parametrize(
+    ("environ", "source"),
+    [
+        ({"RAY_AUTH_TOKEN": "t", "RAY_AUTH_TOKEN_PATH": "/p"}, "RAY_AUTH_TOKEN"),
+        ({"RAY_AUTH_TOKEN_PATH": "/p"}, "RAY_AUTH_TOKEN_PATH=/p"),
+        ({}, "~/.ray/auth_token"),
+    ],
+)
+def test_the_token_is_named_by_where_ray_reads_it(environ, source):
+    assert token_source(environ) == source
+
+
 def _raylet_of(node_tmp: Path) -> int:
     pids = [pid for pid, cmdline in _processes_naming(str(node_tmp)) if "raylet" in cmdline.split("\0")[0]]
     assert pids, f"no raylet runs with {node_tmp}"
@@ -247,7 +406,7 @@ def _raylet_of(node_tmp: Path) -> int:
 
 @pytest.mark.slow
 def test_a_worker_node_lost_mid_run_loses_and_repeats_no_episode(tmp_path, two_node_cluster):
-    address, worker_node_tmp = two_node_cluster
+    address, worker_node_tmp = two_node_cluster.address, two_node_cluster.worker_tmp
     raylet = _raylet_of(worker_node_tmp)
     logs_before = _worker_logs(worker_node_tmp, {})
     killed = []

@@ -448,10 +448,10 @@ def _study(args) -> int:
         "--rerun",
         *args.rerun.split(),
     ]
-    if episodes is not None:
-        argv += ["--episodes", str(episodes)]
     if args.address is not None:
         argv += ["--address", args.address]
+    if episodes is not None:
+        argv += ["--episodes", str(episodes)]
     if args.retry_errors:
         argv.append("--retry-errors")
     return main(argv)

@@ -13,7 +13,8 @@ $(BIN)/activate:
 $(VENV)/.installed: $(BIN)/activate $(LOCK) pyproject.toml
 	$(BIN)/python -m pip install --require-hashes --requirement $(LOCK)
 	$(BIN)/python -m pip install --no-deps --no-build-isolation --editable .
-	$(BIN)/python -m pip check || { echo "make install: is $(LOCK) older than pyproject.toml? make lock regenerates it" >&2; exit 1; }
+	$(BIN)/python -m pip check \
+		|| { echo "make install: is $(LOCK) older than pyproject.toml? make lock regenerates it" >&2; exit 1; }
 	touch $@
 
 install: $(VENV)/.installed

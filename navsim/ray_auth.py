@@ -1,9 +1,9 @@
 """Whether this machine can join a Ray cluster under Ray's token authentication (Ray's default mode,
 RAY_AUTH_MODE=token; RAY_AUTH_MODE=disabled turns it off). The token is the one Ray itself would use,
 found as Ray finds it: RAY_AUTH_TOKEN, else the file RAY_AUTH_TOKEN_PATH names, else ~/.ray/auth_token.
-Both questions go to Ray's own token loader (the one `ray start` and `ray.init` use, in ray._raylet):
-whether there is a token, and whether the head accepts it. Its value is never read here, so it cannot
-reach a message, a log or run.json. See https://docs.ray.io/en/latest/ray-security/token-auth.html.
+Whether there is one is asked of Ray's own token loader (the one `ray start` and `ray.init` use, in
+ray._raylet); whether the head accepts it, of the head, through Ray's GCS client. The token's value is
+never read here, so it cannot reach a message, a log or run.json. See https://docs.ray.io/en/latest/ray-security/token-auth.html.
 """
 
 from __future__ import annotations

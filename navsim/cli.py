@@ -18,7 +18,7 @@ from navsim.argtypes import check_port_free, port
 from navsim.episode import LoopConfig, rxr_max_steps
 from navsim.navigator_server import NavigatorServerError
 from navsim.rerun_mode import MODES, RerunMode
-from navsim.runner import AUTO_FRAME_SIZE, EvalSpec, eval_spec
+from navsim.runner import AUTO_FRAME_SIZE, BACKENDS, EvalSpec, eval_spec
 from navsim.sources import BUILTIN, DatasetSpec
 from navsim.video_compose import DEFAULT_LAYOUT
 from scenes.errors import InputError
@@ -474,9 +474,13 @@ def _study(args) -> int:
         args.out,
         "--navigator-server",
         args.navigator_server,
+        "--backend",
+        args.backend,
         "--rerun",
         *args.rerun.split(),
     ]
+    if args.address is not None:
+        argv += ["--address", args.address]
     if episodes is not None:
         argv += ["--episodes", str(episodes)]
     if args.languages:
@@ -529,6 +533,13 @@ def _add_web_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_backend(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--backend", choices=BACKENDS, default="local", help="processes on this machine, or a Ray cluster"
+    )
+    parser.add_argument("--address", default=None, help="Ray cluster address (with --backend ray)")
+
+
 def _add_retry_errors(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--retry-errors",
@@ -570,13 +581,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--episode-ids", default=None, help="comma-separated episode ids instead")
     ev.add_argument("--languages", default=None, help=LANGUAGES_HELP)
     ev.add_argument("--workers", type=int, default=1, help=WORKERS_HELP)
-    ev.add_argument(
-        "--backend",
-        choices=("local", "ray"),
-        default="local",
-        help="processes on this machine, or a Ray cluster",
-    )
-    ev.add_argument("--address", default=None, help="Ray cluster address (with --backend ray)")
+    _add_backend(ev)
     add_rerun_option(ev)
     ev.add_argument(
         "--seed", type=int, default=0, help="base of every episode's seed (with its variant and id)"
@@ -687,6 +692,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_rerun_option(st)
     st.add_argument("--out", default="runs/study", help="run folder (resumed if it holds the same run)")
     _add_navigator_server(st)
+    _add_backend(st)
     _add_retry_errors(st)
     _add_fidelity(st)
     st.set_defaults(func=_study)

@@ -1,4 +1,5 @@
-"""The `navsim` command: eval, report, view, scenes, navigator serve, and main (the README's main job)."""
+"""The `navsim` command: eval, report, view, video, scenes, navigator serve, and main (the README's main
+job)."""
 
 from __future__ import annotations
 
@@ -14,13 +15,15 @@ from pathlib import Path
 
 from navsim import third_party, viewer
 from navsim.argtypes import check_port_free, port
-from navsim.episode import LoopConfig
+from navsim.episode import LoopConfig, rxr_max_steps
 from navsim.navigator_server import NavigatorServerError
 from navsim.rerun_mode import MODES, RerunMode
-from navsim.runner import AUTO_FRAME_SIZE, EvalSpec, RunFailedError, eval_spec
+from navsim.runner import AUTO_FRAME_SIZE, BACKENDS, EvalSpec, RunFailedError, eval_spec
 from navsim.sources import BUILTIN, DatasetSpec
+from navsim.video_compose import DEFAULT_LAYOUT
 from scenes.errors import InputError
 from scenes.frames import UP_AXES
+from scenes.rxr import LANGUAGES, RXR_SUCCESS_DISTANCE_M
 from scenes.vlnce import CONVENTIONS
 from vla_bridge.errors import NavigatorError
 
@@ -30,9 +33,12 @@ MAIN_EPISODES = 20
 MAIN_OUT = "runs/main"
 #: set to 1 for a traceback with every error (as --debug)
 DEBUG_ENV = "NAVSIM_DEBUG"
+#: `navsim scenes info FILE` when no record of the file loads (the report still prints)
+NO_USABLE_EPISODE_STATUS = 1
 SPLIT_HELP = "split of the built-in dataset (a VLN-CE file is its own split)"
 WORKERS_HELP = "episodes run at once, one process each"
 VERBOSE_HELP = f"third-party progress bars and every repeat of a warning (or {third_party.VERBOSE_ENV}=1)"
+LANGUAGES_HELP = f"comma-separated RxR languages to run ({', '.join(LANGUAGES)}; default: every episode)"
 RERUN_HELP = f"where recordings go: {'|'.join(MODES)} (connect takes a viewer's URL)"
 
 
@@ -95,6 +101,7 @@ def _eval(args) -> int:
         up_axis=args.up_axis,
         episodes=args.episodes,
         episode_ids=args.episode_ids,
+        languages=args.languages,
         workers=args.workers,
         backend=args.backend,
         ray_address=args.address,
@@ -102,10 +109,13 @@ def _eval(args) -> int:
         seed=args.seed,
         out=args.out,
         max_steps=args.max_steps,
+        success_distance_m=args.success_distance,
         frame_size_px=args.frame_size_px,
         hfov_deg=args.hfov_deg,
         navigator_server=args.navigator_server,
         retry_errors=args.retry_errors,
+        video=args.video,
+        fidelity=args.fidelity == "on",
     )
     with _progress_bar() as progress:
         try:
@@ -277,6 +287,25 @@ def _first_ids(ids: set[str], shown: int = 5) -> str:
     return ", ".join(ordered[:shown]) + more
 
 
+def _video(args) -> int:
+    """MP4s of a run's finished episodes (or of those named), one per variant or, with --compare, one per
+    episode with its variants side by side."""
+    from navsim.video import write_run_videos
+    from navsim.video_compose import Layout
+
+    try:
+        layout = Layout(camera_px=args.camera_px)
+    except ValueError as exc:
+        raise InputError(f"--camera-px: {exc}") from exc
+    for w in write_run_videos(args.run, args.episode or (), compare=args.compare, layout=layout):
+        how = "re-rendered from the trajectory" if w.rerendered else "recorded frames"
+        print(
+            f"{w.encoded.path}: {', '.join(w.variants)} episode {w.episode_id}, {w.encoded.frames} frames, "
+            f"{w.encoded.size_bytes / 1e6:.2f} MB, {how}, {w.write_s:.1f} s"
+        )
+    return 0
+
+
 def _scenes(args) -> int:
     from scenes import commands
 
@@ -292,7 +321,9 @@ def _scenes(args) -> int:
     if args.scenes_command == "build":
         print(commands.build(dataset, tuple(args.splits.split(",")), **load_kw))
     elif args.scenes_command == "info":
-        print(commands.info(dataset, **load_kw))
+        report = commands.info(dataset, verbose=args.verbose, **load_kw)
+        print(report.text)
+        return 0 if report.usable else NO_USABLE_EPISODE_STATUS
     else:
         return _scene_view(args)
     return 0
@@ -447,13 +478,20 @@ def _study(args) -> int:
         args.out,
         "--navigator-server",
         args.navigator_server,
+        "--backend",
+        args.backend,
         "--rerun",
         *args.rerun.split(),
     ]
+    if args.address is not None:
+        argv += ["--address", args.address]
     if episodes is not None:
         argv += ["--episodes", str(episodes)]
+    if args.languages:
+        argv += ["--languages", args.languages]
     if args.retry_errors:
         argv.append("--retry-errors")
+    argv += ["--fidelity", args.fidelity]
     return main(argv)
 
 
@@ -499,6 +537,13 @@ def _add_web_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_backend(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--backend", choices=BACKENDS, default="local", help="processes on this machine, or a Ray cluster"
+    )
+    parser.add_argument("--address", default=None, help="Ray cluster address (with --backend ray)")
+
+
 def _add_retry_errors(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--retry-errors",
@@ -507,10 +552,22 @@ def _add_retry_errors(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_fidelity(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--fidelity",
+        choices=("on", "off"),
+        default="on",
+        help="with dense and other variants: after the episodes, replay dense's queries to the other "
+        "variants and run dense again with another seed (the report's fidelity columns)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="navsim", description=__doc__)
     parser.add_argument(
-        "--debug", action="store_true", help=f"show tracebacks of user errors too (or {DEBUG_ENV}=1)"
+        "--debug",
+        action="store_true",
+        help=f"show tracebacks of user errors and every usd-core warning too (or {DEBUG_ENV}=1)",
     )
     parser.add_argument("--verbose", action="store_true", help=VERBOSE_HELP)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -527,20 +584,29 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--split", default=None, help=f"{SPLIT_HELP} (default: {DatasetSpec.split})")
     ev.add_argument("--episodes", type=int, default=None, help="the first N episodes of the split")
     ev.add_argument("--episode-ids", default=None, help="comma-separated episode ids instead")
+    ev.add_argument("--languages", default=None, help=LANGUAGES_HELP)
     ev.add_argument("--workers", type=int, default=1, help=WORKERS_HELP)
-    ev.add_argument(
-        "--backend",
-        choices=("local", "ray"),
-        default="local",
-        help="processes on this machine, or a Ray cluster",
-    )
-    ev.add_argument("--address", default=None, help="Ray cluster address (with --backend ray)")
+    _add_backend(ev)
     add_rerun_option(ev)
     ev.add_argument(
         "--seed", type=int, default=0, help="base of every episode's seed (with its variant and id)"
     )
     _add_retry_errors(ev)
-    ev.add_argument("--max-steps", type=int, default=LoopConfig().max_steps, help="control steps per episode")
+    _add_fidelity(ev)
+    ev.add_argument(
+        "--max-steps",
+        type=int,
+        default=None,
+        help=f"control steps per episode (default: {LoopConfig().max_steps:,}; an RxR dataset: RxR-Habitat's "
+        f"500 actions, {rxr_max_steps():,})",
+    )
+    ev.add_argument(
+        "--success-distance",
+        type=float,
+        default=None,
+        help="metres from the goal within which a stop succeeds (default: each goal's radius; an RxR "
+        f"dataset: RxR-Habitat's {RXR_SUCCESS_DISTANCE_M:g})",
+    )
     ev.add_argument(
         "--frame-size-px",
         type=_frame_size_arg,
@@ -552,6 +618,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--hfov-deg", type=float, default=EvalSpec.hfov_deg, help="head camera's horizontal field of view"
     )
     ev.add_argument("--out", required=True, help="run folder: created, or resumed if it holds the same run")
+    ev.add_argument("--video", action="store_true", help="write an MP4 of each episode as it finishes")
     _add_navigator_server(ev)
     ev.set_defaults(func=_eval)
 
@@ -567,6 +634,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_web_options(vw)
     vw.set_defaults(func=_view)
 
+    vd = sub.add_parser("video", help="write MP4s of a run's episodes (RUN/videos)")
+    vd.add_argument("run")
+    vd.add_argument("--episode", nargs="+", default=None, metavar="ID", help="these episodes (default: all)")
+    vd.add_argument("--compare", action="store_true", help="one video per episode, the variants side by side")
+    vd.add_argument(
+        "--camera-px", type=int, default=DEFAULT_LAYOUT.camera_px, help="the camera panel's size (px)"
+    )
+    vd.set_defaults(func=_video)
+
     sc = sub.add_parser("scenes", help="build, inspect or view scenes")
     sc_sub = sc.add_subparsers(dest="scenes_command", required=True)
     for name, text in (("build", "build and cache a dataset's scenes"), ("info", "describe a dataset"),
@@ -581,6 +657,10 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("source", nargs="?", default=None, help="builtin or a VLN-CE json[.gz] file")
         if name == "build":
             p.add_argument("--splits", default="val_seen,val_unseen", help="of the built-in dataset")
+        if name == "info":
+            p.add_argument(
+                "--verbose", action="store_true", help="list every rejected episode, not one line per reason"
+            )
         p.add_argument("--dataset", default=BUILTIN, help="builtin or a VLN-CE json[.gz] file")
         _add_data_options(p)
         p.set_defaults(func=_scenes)
@@ -612,11 +692,14 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--short", action="store_true", help="the main job's subset of variants and episodes")
     st.add_argument("--episodes", type=int, default=None, help="default: all (short: 20)")
     st.add_argument("--split", default="val_unseen", help=SPLIT_HELP)
+    st.add_argument("--languages", default=None, help=LANGUAGES_HELP)
     st.add_argument("--workers", type=int, default=2, help=WORKERS_HELP)
     add_rerun_option(st)
     st.add_argument("--out", default="runs/study", help="run folder (resumed if it holds the same run)")
     _add_navigator_server(st)
+    _add_backend(st)
     _add_retry_errors(st)
+    _add_fidelity(st)
     st.set_defaults(func=_study)
 
     mj = sub.add_parser(
@@ -659,11 +742,15 @@ def _add_debug(parser: argparse.ArgumentParser) -> None:
         if isinstance(action, argparse._SubParsersAction):
             for command in action.choices.values():
                 command.add_argument(
-                    "--debug", action="store_true", default=argparse.SUPPRESS, help="tracebacks on errors"
+                    "--debug",
+                    action="store_true",
+                    default=argparse.SUPPRESS,
+                    help="tracebacks on errors, every usd-core warning",
                 )
-                command.add_argument(
-                    "--verbose", action="store_true", default=argparse.SUPPRESS, help=VERBOSE_HELP
-                )
+                if "--verbose" not in command._option_string_actions:  # scenes info's own: list more
+                    command.add_argument(
+                        "--verbose", action="store_true", default=argparse.SUPPRESS, help=VERBOSE_HELP
+                    )
                 _add_debug(command)
 
 
@@ -672,14 +759,19 @@ class _Formatter(logging.Formatter):
         return f"navsim: {record.levelname.lower()}: {record.getMessage()}"
 
 
-def _log_as_navsim() -> None:
-    """Warnings (rejected records, a doubtful floor) as `navsim: warning: ...` lines on stderr."""
+def _log_as_navsim(debug: bool) -> None:
+    """Warnings (rejected records, a doubtful floor, usd-core's warnings one line per kind) as
+    `navsim: warning: ...` lines on stderr; with --debug every one of usd-core's warnings too."""
     root = logging.getLogger()
     if not root.handlers:
         handler = logging.StreamHandler()
         handler.setFormatter(_Formatter())
         root.addHandler(handler)
         root.setLevel(logging.WARNING)
+    if debug:
+        from scenes import usd_diagnostics
+
+        logging.getLogger(usd_diagnostics.__name__).setLevel(logging.DEBUG)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -687,11 +779,11 @@ def main(argv: list[str] | None = None) -> int:
     file, a taken port) are one `navsim: error:` line and exit status 2; a navigator server that failed is
     its log's tail and exit status 1, as a navigator that failed while the run prepared it and a run whose
     every episode failed are one line; Ctrl-C is one line and 130; other errors are bugs and keep their
-    traceback. --debug (or NAVSIM_DEBUG=1) shows every traceback."""
+    traceback. --debug (or NAVSIM_DEBUG=1) shows every traceback, and each of usd-core's warnings."""
     args = build_parser().parse_args(argv)
     debug = args.debug or os.environ.get(DEBUG_ENV, "") not in ("", "0")
     third_party.choose_output(args.verbose)
-    _log_as_navsim()
+    _log_as_navsim(debug)
     try:
         if hasattr(args, "rerun"):
             args.rerun = rerun_mode(args.rerun)

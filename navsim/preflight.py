@@ -1,7 +1,7 @@
 """What a run checks before it creates or touches its folder: the dataset loads and has episodes to run,
 every scene they need resolves and reads, the navigator spec and the variants parse, a navigator server's
-device exists, a Ray cluster's address answers, the output folder can be written. A refused start leaves
-nothing behind, so the corrected command into the same folder runs."""
+device exists, a Ray cluster's address answers and takes this machine's token, the output folder can be
+written. A refused start leaves nothing behind, so the corrected command into the same folder runs."""
 
 from __future__ import annotations
 
@@ -11,21 +11,25 @@ import socket
 from pathlib import Path
 
 from navsim.navigator_server import OFF
+from navsim.ray_auth import check_ray_token
 from navsim.sources import BUILTIN, DatasetSpec, load_episodes, load_scene
 from scenes.episode import Episode
 from scenes.errors import Fix, InputError
+from scenes.rxr import select_languages
+from scenes.vlnce import RejectionGroup, group_rejections
 
 log = logging.getLogger(__name__)
 
-#: rejected records listed by name before a run starts (the rest are counted)
-LISTED_REJECTIONS = 5
+#: reasons for rejected records listed before a run starts, a line each (the rest are counted): the
+#: missing scenes of a real split (R2R VLN-CE val_unseen has 11) fit
+LISTED_REJECTIONS = 20
 #: how long a Ray cluster's head may take to accept a connection before the run is refused
 RAY_CONNECT_TIMEOUT_S = 5.0
 
 
 def check_start(spec) -> list[Episode]:
     """Every check of a run's start (an `EvalSpec`); the episodes it will run. Raises InputError."""
-    episodes = chosen_episodes(spec.dataset, spec.episodes, spec.episode_ids)
+    episodes = chosen_episodes(spec.dataset, spec.episodes, spec.episode_ids, spec.languages)
     check_scenes(spec.dataset, episodes)
     check_navigator(spec.navigator, spec.variants, served=spec.navigator_server != OFF)
     check_server_device(spec.navigator_server)
@@ -35,9 +39,12 @@ def check_start(spec) -> list[Episode]:
 
 
 def check_ray_address(address: str | None) -> None:
-    """HOST:PORT of a cluster's head (or auto: Ray looks for one on this machine), answering: refused in
-    seconds, not as Ray's traceback or after its minutes of retries."""
-    if address is None or address == "auto":
+    """HOST:PORT of a cluster's head (or auto: Ray looks for one on this machine), answering and taking
+    this machine's token: refused in seconds, not as Ray's traceback or after its minutes of retries."""
+    if address is None:
+        return
+    if address == "auto":
+        check_ray_token(address)
         return
     if address.startswith("ray://"):
         raise InputError(
@@ -56,6 +63,7 @@ def check_ray_address(address: str | None) -> None:
             f"no Ray cluster answers at {address} ({exc.strerror or exc}): is its head started "
             "(ray start --head), and is this its address?"
         ) from exc
+    check_ray_token(address)
 
 
 def check_server_device(mode: str) -> None:
@@ -71,29 +79,41 @@ def check_server_device(mode: str) -> None:
         )
 
 
-def chosen_episodes(dataset: DatasetSpec, first_n: int | None, ids: tuple[str, ...]) -> list[Episode]:
-    """The episodes a run will use; rejected records are logged (the first LISTED_REJECTIONS by name);
-    none loadable is an error."""
+def chosen_episodes(
+    dataset: DatasetSpec, first_n: int | None, ids: tuple[str, ...], languages: tuple[str, ...] = ()
+) -> list[Episode]:
+    """The episodes a run will use (of `languages` only, when given); rejected records are logged, one
+    line per reason (every episode of a missing scene on one; the first LISTED_REJECTIONS, the rest
+    counted); none loadable, or none in a language asked for, is an error."""
     from navsim.sources import dataset as load
 
     loaded = load(dataset)
     episodes = load_episodes(dataset)
+    groups = group_rejections(loaded.rejected)
+    _log_rejections(groups, dataset)
     if not episodes:
-        first = f"; first: {loaded.rejected[0]}" if loaded.rejected else ""
-        raise InputError(f"{dataset}: no loadable episode ({len(loaded.rejected)} rejected){first}")
-    for rejected in loaded.rejected[:LISTED_REJECTIONS]:
-        log.warning("left out: %s", rejected)
-    if len(loaded.rejected) > LISTED_REJECTIONS:
-        log.warning("left out: %d more records of %s", len(loaded.rejected) - LISTED_REJECTIONS, dataset)
+        first = f"; first: {groups[0]}" if groups else ""
+        reasons = f" for {len(groups)} reasons, listed above" if len(groups) > 1 else ""
+        raise InputError(f"{dataset}: no loadable episode ({len(loaded.rejected)} rejected{reasons}){first}")
     if ids:
         index = {e.episode_id: e for e in episodes}
         missing = [i for i in ids if i not in index]
         if missing:
             raise InputError(f"{dataset}: no episode(s) {', '.join(missing)} (field 'episode_id')")
         return [index[i] for i in ids]
+    episodes = select_languages(episodes, languages, str(dataset))
     if first_n is not None and first_n > len(episodes):
         log.warning("%s has %d loadable episodes: running all, not %d", dataset, len(episodes), first_n)
     return episodes if first_n is None else episodes[:first_n]
+
+
+def _log_rejections(groups: list[RejectionGroup], dataset: DatasetSpec) -> None:
+    for group in groups[:LISTED_REJECTIONS]:
+        log.warning("left out: %s", group)
+    if len(groups) > LISTED_REJECTIONS:
+        more = sum(len(g.episode_ids) for g in groups[LISTED_REJECTIONS:])
+        others = len(groups) - LISTED_REJECTIONS
+        log.warning("left out: %d more records of %s, for %d more reasons", more, dataset, others)
 
 
 def check_scenes(dataset: DatasetSpec, episodes: list[Episode]) -> None:

@@ -12,6 +12,7 @@ import gc
 import importlib
 import importlib.util
 import itertools
+import logging
 import multiprocessing
 import os
 import random
@@ -33,7 +34,7 @@ from locomotion.config import FRAME_SIZE_PX, HEAD_CAM_HFOV_DEG
 from locomotion.gl import configure_gl, gl_env, renders_in_process
 from navsim import lifetime, metrics, third_party
 from navsim import navigator_server as served
-from navsim.episode import LoopConfig
+from navsim.episode import LoopConfig, loop_config
 from navsim.preflight import check_start
 from navsim.rerun_mode import RerunMode
 from navsim.results import (
@@ -45,12 +46,16 @@ from navsim.results import (
     file_stem,
     run_lock,
     split_by_status,
+    video_path,
 )
 from navsim.sources import BUILTIN, DatasetSpec, load_episodes
 from navsim.trace import EpisodeResult
-from navsim.variants import DENSE, VARIANTS_DIR, is_dense, load_navigator, prepare_variants
+from navsim.variants import DENSE, VARIANTS_DIR, is_dense, load_navigator, prepare_variants, variant_path
 from scenes.episode import Episode
 from scenes.errors import InputError
+from scenes.rxr import is_rxr, parse_languages
+
+log = logging.getLogger(__name__)
 
 BACKENDS = ("local", "ray")
 #: BLAS/OpenMP thread pools of a worker: one each, the workers are the parallelism
@@ -65,6 +70,18 @@ FRAME_SIZE_RANGE_PX = (16, 1024)
 #: FRAME_SIZE_PX; a spec holds the resolved number, so run.json records it
 AUTO_FRAME_SIZE = "auto"
 HFOV_RANGE_DEG = (10.0, 170.0)
+#: EvalSpec fields that say where and how fast a run goes, and what it writes beside its results
+_NOT_IDENTITY = (
+    "workers",
+    "backend",
+    "ray_address",
+    "rerun",
+    "out",
+    "navigator_server",
+    "retry_errors",
+    "video",
+    "fidelity",
+)
 
 
 def resolve_frame_size_px(frame_size_px: int | str, navigator: str) -> int:
@@ -102,6 +119,7 @@ class EvalSpec:
     dataset: DatasetSpec = field(default_factory=DatasetSpec)
     episodes: int | None = None  # the first N episodes of the split (in the dataset's order)
     episode_ids: tuple[str, ...] = ()  # or exactly these
+    languages: tuple[str, ...] = ()  # only the episodes in these languages (RxR's codes; none: all)
     workers: int = 1
     backend: str = "local"
     ray_address: str | None = None
@@ -113,6 +131,8 @@ class EvalSpec:
     hfov_deg: float = HEAD_CAM_HFOV_DEG
     navigator_server: str = served.OFF  # or auto | cpu | cuda: one navigator process per variant
     retry_errors: bool = False  # on resume, run the episodes recorded as errors again
+    video: bool = False  # write each episode's MP4 as it finishes (navsim.video)
+    fidelity: bool = True  # with dense and other variants: the fidelity stage after the episodes
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
@@ -132,6 +152,9 @@ class EvalSpec:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
         if self.episodes is not None and self.episode_ids:
             raise ValueError("episodes (the first N) and episode_ids (exactly these) exclude each other")
+        if self.languages and self.episode_ids:
+            raise ValueError("languages and episode_ids (exactly these) exclude each other")
+        parse_languages(self.languages)
         if self.dataset.name == BUILTIN and self.dataset.scenes_dir is not None:
             raise ValueError(
                 f"a scenes folder ({self.dataset.scenes_dir}) is for a VLN-CE file's mesh scenes: the "
@@ -147,13 +170,17 @@ class EvalSpec:
     def identity(self) -> dict:
         """The configuration stored in run.json and compared on resume: where and how fast it runs
         (workers, backend, rerun sink, output folder) does not change the results, so it is left out. The
-        field of view is stored only where it is not the default, so folders written before it existed
-        still resume."""
+        field of view, the languages and the success distance are stored only where they are not the
+        default, so folders written before they existed still resume."""
         body = asdict(self)
-        for key in ("workers", "backend", "ray_address", "rerun", "out", "navigator_server", "retry_errors"):
+        for key in _NOT_IDENTITY:
             body.pop(key)
         if body["hfov_deg"] == HEAD_CAM_HFOV_DEG:
             del body["hfov_deg"]
+        if not body["languages"]:
+            del body["languages"]
+        if body["loop"]["success_distance_m"] is None:
+            del body["loop"]["success_distance_m"]
         body["dataset"] = self.dataset.identity()
         return body
 
@@ -168,13 +195,16 @@ def eval_spec(
     convention: str | None = None,
     up_axis: str | None = None,
     episode_ids: str | Sequence[str] | None = (),
+    languages: str | Sequence[str] | None = (),
     max_steps: int | None = None,
+    success_distance_m: float | None = None,
     **run,
 ) -> EvalSpec:
     """The one way a request (the command line's flags, an HTTP body, the main job) becomes an EvalSpec:
-    variants and episode ids as a comma-separated string or a sequence, the dataset and the loop built
-    here; `run` takes EvalSpec's other fields (episodes, workers, backend, ray_address, rerun, seed, out,
-    frame_size_px, hfov_deg)."""
+    variants, episode ids and languages as a comma-separated string or a sequence, the dataset and the
+    loop built here (max_steps and success_distance_m left out: the dataset's own, RxR-Habitat's for an
+    RxR dataset); `run` takes EvalSpec's other fields (episodes, workers, backend, ray_address, rerun,
+    seed, out, frame_size_px, hfov_deg)."""
     if isinstance(variants, str):
         variants = [v.strip() for v in variants.split(",") if v.strip()]
     if isinstance(episode_ids, str):
@@ -183,14 +213,26 @@ def eval_spec(
         raise ValueError(
             f"episode ids: an empty id in {','.join(map(str, episode_ids))!r} (expected e.g. 1,2,3)"
         )
+    source = DatasetSpec(dataset, split, scenes_dir, convention, up_axis)
+    rxr = (max_steps is None or success_distance_m is None) and _is_rxr(source)
     return EvalSpec(
         navigator=navigator.strip(),
         variants=tuple(variants),
-        dataset=DatasetSpec(dataset, split, scenes_dir, convention, up_axis),
+        dataset=source,
         episode_ids=tuple(episode_ids or ()),
-        loop=LoopConfig() if max_steps is None else LoopConfig(max_steps=max_steps),
+        languages=parse_languages(languages),
+        loop=loop_config(rxr, max_steps, success_distance_m),
         **run,
     )
+
+
+def _is_rxr(source: DatasetSpec) -> bool:
+    """The dataset is RxR's (its limits are the run's defaults); one that cannot be read is refused, naming
+    why, at the run's start check."""
+    try:
+        return is_rxr(load_episodes(source))
+    except InputError:
+        return False
 
 
 @dataclass(frozen=True)
@@ -211,6 +253,8 @@ class EpisodeTask:
     weights_path: str | None = None  # a compressed variant's cached weights (None: dense)
     hfov_deg: float = HEAD_CAM_HFOV_DEG
     navigator_url: str | None = None  # the run's navigator server for this variant, if it has one
+    video_path: str | None = None  # where this episode's MP4 goes (eval --video)
+    keep_states: bool = False  # dense's episodes of a run with the fidelity stage: its replay needs them
 
 
 @dataclass(frozen=True)
@@ -308,6 +352,8 @@ def evaluate_task(task: EpisodeTask) -> dict:
     try:
         episode = load_episodes(task.dataset)[task.episode_index]
         base.update(episode_id=episode.episode_id, scene_id=episode.scene_id)
+        if episode.language is not None:  # RxR's: reports break results down by it
+            base.update(language=episode.language, instruction_id=episode.instruction_id)
         scene = load_scene(task.dataset, episode.scene_id)
         navigator = _navigator(task)
         _seed_everything(task.seed)
@@ -323,8 +369,17 @@ def evaluate_task(task: EpisodeTask) -> dict:
             geodesic = scene.grid.geodesic_field(np.asarray(episode.goal.position)[:2])
             world_s = time.perf_counter() - t0  # assembly, settling and the goal's geodesic field
             mode = RerunMode.parse(task.rerun)
+            keep_trace = mode.kind != "off" or task.video_path is not None
             result = with_timings(
-                run_episode(world, navigator, episode, geodesic, task.loop, keep_trace=mode.kind != "off"),
+                run_episode(
+                    world,
+                    navigator,
+                    episode,
+                    geodesic,
+                    task.loop,
+                    keep_trace=keep_trace,
+                    keep_states=task.keep_states,
+                ),
                 world_s=world_s,
             )
         finally:
@@ -338,16 +393,27 @@ def evaluate_task(task: EpisodeTask) -> dict:
                 mode, task.recording_id, path, episode, result, scene.glb_path, task.variant
             )
             result = with_timings(result, recording_s=time.perf_counter() - t0)
+        if task.video_path is not None:
+            from navsim.video import write_from_trace
+
+            t0 = time.perf_counter()
+            write_from_trace(Path(task.video_path), task.variant, episode, result, scene.grid)
+            result = with_timings(result, video_s=time.perf_counter() - t0)
         return {**base, "status": STATUS_OK, "result": result.to_json()}
     except Exception as exc:  # noqa: BLE001 - recorded as this episode's error; the batch goes on
         if episode is None:
             base.setdefault("episode_id", f"#{task.episode_index}")
-        tb = traceback.format_exception(exc)
-        traceback_tail = "".join(tb[-_TRACEBACK_LINES:])
-        error = {"type": type(exc).__name__, "message": str(exc), "traceback": traceback_tail}
-        if is_infrastructure(exc):
-            error[INFRASTRUCTURE] = True
-        return {**base, "status": STATUS_ERROR, "error": error}
+        return error_record(base, exc)
+
+
+def error_record(base: dict, exc: Exception) -> dict:
+    """The record of a task that raised: its type, message and the traceback's last lines, flagged when
+    the failure was the machine's (is_infrastructure)."""
+    tb = traceback.format_exception(exc)
+    error = {"type": type(exc).__name__, "message": str(exc), "traceback": "".join(tb[-_TRACEBACK_LINES:])}
+    if is_infrastructure(exc):
+        error[INFRASTRUCTURE] = True
+    return {**base, "status": STATUS_ERROR, "error": error}
 
 
 def is_infrastructure(exc: BaseException) -> bool:
@@ -371,6 +437,7 @@ def _tasks(
     mode = RerunMode.parse(spec.rerun)
     run_name = Path(spec.out).resolve().name
     finished = store.finished() - (store.errored() if spec.retry_errors else set())
+    keep_states = replayable(spec)
     tasks, skipped = [], []
     for variant in spec.variants:
         for episode in chosen:
@@ -396,6 +463,8 @@ def _tasks(
                     else None,
                     recording_id=f"{run_name}:{variant}:{episode_id}",
                     weights_path=weights[variant],
+                    video_path=str(video_path(store.videos_dir, variant, episode_id)) if spec.video else None,
+                    keep_states=keep_states and variant == dense_variant(spec),
                 )
             )
     return tasks, skipped
@@ -450,8 +519,9 @@ def _worker_started(runner_pid: int) -> None:
         os._exit(1)
 
 
-def _run_pool(tasks: list[EpisodeTask], workers: int, should_stop) -> Iterator[dict]:
-    """Once every record is in, the pool is shut down without waiting for its processes to exit (a
+def _run_pool(tasks: list, workers: int, should_stop, function: Callable = evaluate_task) -> Iterator[dict]:
+    """`function` (evaluate_task, or the fidelity stage's) run on each task in spawned worker processes.
+    Once every record is in, the pool is shut down without waiting for its processes to exit (a
     spawned worker's interpreter takes a few tenths of a second to finalise): the run goes on to its
     summary meanwhile. Closed early (an error, a stop), it waits for the episodes in flight."""
     context = multiprocessing.get_context("spawn")
@@ -468,7 +538,7 @@ def _run_pool(tasks: list[EpisodeTask], workers: int, should_stop) -> Iterator[d
                 if task is None:
                     return
                 with _ctrl_c_held():  # a submit may start a worker
-                    in_flight.add(pool.submit(evaluate_task, task))
+                    in_flight.add(pool.submit(function, task))
 
         fill()
         while in_flight:
@@ -571,6 +641,118 @@ def summarize(records: list[dict], variants: tuple[str, ...], seed: int) -> dict
     return out
 
 
+# ---- the fidelity stage -----------------------------------------------------------------------------
+
+#: the stage's second dense run of an episode, with a seed of its own: how far dense deviates from itself
+FLOOR_PREFIX = "floor"
+#: the first episodes of a run that get a floor run (dense walks the same path whatever the seed, so
+#: more would cost episodes and show the same zero)
+FLOOR_EPISODES = 20
+
+
+def dense_variant(spec: EvalSpec) -> str | None:
+    return next((v for v in spec.variants if is_dense(v)), None)
+
+
+def replayable(spec: EvalSpec) -> bool:
+    """A run of dense and other variants: dense's episodes keep their frame states (a few kB), so that
+    the fidelity stage can run, also on a resume of a run begun with it off."""
+    return dense_variant(spec) is not None and len(spec.variants) > 1
+
+
+def has_fidelity_stage(spec: EvalSpec) -> bool:
+    """After the episodes, dense's replay and floor: a replayable run with fidelity on."""
+    return spec.fidelity and replayable(spec)
+
+
+def floor_key(episode_id: str) -> str:
+    return f"{FLOOR_PREFIX}/{episode_id}"
+
+
+def _fidelity_tasks(spec: EvalSpec, store: RunStore, weights: dict[str, str | None], chosen: list[Episode]):
+    """Each chosen episode dense finished: its replay to the other variants and, for the first
+    FLOOR_EPISODES, its floor run, unless recorded (errors are run again only when retried)."""
+    from navsim.replay import ReplayTask, replay_key
+
+    dense = dense_variant(spec)
+    cache = Path(spec.out) / VARIANTS_DIR
+    others = tuple(
+        (v, None if is_dense(v) else weights[v] or str(variant_path(cache, v)))
+        for v in spec.variants
+        if v != dense
+    )
+    done = store.fidelity.finished() - (store.fidelity.errored() if spec.retry_errors else set())
+    results = {
+        r["episode_id"]: r["result"]
+        for r in store.records()
+        if r["variant"] == dense and r["status"] == STATUS_OK
+    }
+    index = {e.episode_id: i for i, e in enumerate(load_episodes(spec.dataset))}
+    tasks: list = []
+    for position, episode in enumerate(chosen):
+        episode_id = episode.episode_id
+        if episode_id not in results:  # dense failed on it: nothing to replay or to compare with
+            continue
+        if replay_key(episode_id) not in done:
+            tasks.append(
+                ReplayTask(
+                    key=replay_key(episode_id),
+                    episode_index=index[episode_id],
+                    navigator=spec.navigator,
+                    dataset=spec.dataset,
+                    frame_size_px=spec.frame_size_px,
+                    hfov_deg=spec.hfov_deg,
+                    settle_s=spec.loop.settle_s,
+                    dense_result=results[episode_id],
+                    variants=others,
+                )
+            )
+        if position < FLOOR_EPISODES and floor_key(episode_id) not in done:
+            tasks.append(
+                EpisodeTask(
+                    key=floor_key(episode_id),
+                    variant=dense,
+                    episode_index=index[episode_id],
+                    navigator=spec.navigator,
+                    dataset=spec.dataset,
+                    loop=spec.loop,
+                    frame_size_px=spec.frame_size_px,
+                    hfov_deg=spec.hfov_deg,
+                    seed=episode_seed(spec.seed, FLOOR_PREFIX, episode_id),
+                    rerun="off",
+                    recording_path=None,
+                    recording_id="",
+                )
+            )
+    return tasks
+
+
+def fidelity_task(task) -> dict:
+    """A worker's fidelity-stage task: a floor episode, or an episode's replay (any exception its error)."""
+    if isinstance(task, EpisodeTask):
+        return evaluate_task(task)
+    from navsim.replay import replay_task
+
+    try:
+        return replay_task(task)
+    except Exception as exc:  # noqa: BLE001 - recorded as this replay's error; the stage goes on
+        dense_id = task.dense_result.get("episode_id", f"#{task.episode_index}")
+        return error_record({"key": task.key, "variant": "", "episode_id": dense_id}, exc)
+
+
+def _fidelity_stage(spec: EvalSpec, store: RunStore, weights, chosen: list[Episode], should_stop) -> bool:
+    """Run the stage's missing tasks (on this machine's workers, whatever the backend); True if stopped."""
+    tasks = _fidelity_tasks(spec, store, weights, chosen)
+    if tasks:
+        log.info("fidelity: %d replays and floor episodes to run", len(tasks))
+    done = 0
+    with closing(_run_pool(tasks, spec.workers, should_stop, fidelity_task)) as stream:
+        for record in stream:
+            store.fidelity.append(record)
+            done += 1
+    return done < len(tasks)
+
+
 def _import_in_background(module: str) -> None:
     """Import `module` in a thread while the episodes run elsewhere: the summary's statistics library
     takes a second or two to load, otherwise spent after the last episode has ended."""
@@ -631,6 +813,9 @@ def _run_eval(
                         elapsed_s=time.perf_counter() - started,
                     )
                 )
+    stopped = done < len(tasks)
+    if not stopped and has_fidelity_stage(spec):
+        stopped = _fidelity_stage(spec, store, weights, episodes, should_stop)
     records = store.records()
     summary = RunSummary(
         out=str(spec.out),
@@ -640,7 +825,7 @@ def _run_eval(
         ran=done,
         skipped=len(skipped),
         skipped_errors=len(store.errored().intersection(skipped)),
-        stopped=done < len(tasks),
+        stopped=stopped,
         wall_time_s=time.perf_counter() - started,
     )
     store.write_summary(summary.as_dict())

@@ -3,6 +3,7 @@ turned into an `EvalSpec` by the command line's path (navsim.runner.eval_spec)."
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -13,13 +14,38 @@ from navsim.service.config import ServiceConfig, inside
 from navsim.sources import BUILTIN
 from navsim.variants import DENSE
 from scenes.errors import InputError
+from scenes.rxr import LANGUAGES, select_languages
 from vla_bridge.compress import SpecError, parse_variant
 from vla_bridge.errors import NavigatorSpecError
 from vla_bridge.remote.validate import path_text_problem
-from vla_bridge.specs import PLUGIN_KINDS, hf_path, spec_kind
+from vla_bridge.specs import PLUGIN_KINDS, SPEC_FORMS, hf_path, spec_kind
 
 MAX_EPISODE_IDS = 10_000
-SPLITS = ("train", "val_seen", "val_unseen")
+
+
+#: the number a simple kind may take (`forward:50`, `random:7`): decimal digits, few enough for any int
+_KIND_ARGUMENT = "(:[0-9]{1,9})?"
+#: the options a model kind may take (`reference?max_new_tokens=8`), checked by name at submission
+_OPTIONS = r"(\?.+)?"
+#: the characters a JSON Schema (ECMA 262) and a Python pattern both read as syntax
+_SYNTAX = re.compile(r"[\\^$.*+?()\[\]{}|]")
+
+
+def _literal(text: str) -> str:
+    return _SYNTAX.sub(lambda m: "\\" + m.group(), text)
+
+
+def navigator_pattern(config: ServiceConfig) -> str:
+    """The navigator specs this service runs, one pattern for the OpenAPI description and for the check
+    at submission: its simple kinds (`forward` and `random` with an optional number, `reference` with
+    options), `hf:` folders in its model roots (options included), and its remote and plugin navigators
+    exactly as listed."""
+    forms = [form.partition("[") for form in SPEC_FORMS if form.split("[")[0] in config.navigators]
+    optional = {"": "", ":": _KIND_ARGUMENT, "?": _OPTIONS}
+    alternatives = [kind + optional[rest[:1]] for kind, _, rest in forms]
+    alternatives += [f"hf:{_literal(str(root))}/.+" for root in config.model_roots]
+    alternatives += [_literal(spec) for spec in (*config.remote_navigators, *config.plugin_navigators)]
+    return f"^({'|'.join(alternatives)})$"
 
 
 FrameSize = Annotated[StrictInt, Field(ge=FRAME_SIZE_RANGE_PX[0], le=FRAME_SIZE_RANGE_PX[1])]
@@ -31,10 +57,11 @@ class RunRequest(BaseModel):
     navigator: str = Field(min_length=1, max_length=512, examples=["oracle"])
     variants: list[str] = Field(default=[DENSE], min_length=1, max_length=32)
     dataset: str = Field(default=BUILTIN, max_length=1024, description="'builtin' or a VLN-CE file")
-    split: Literal["train", "val_seen", "val_unseen"] = "val_unseen"
+    split: Literal["train", "val_seen", "val_unseen", "rxr_val_unseen"] = "val_unseen"
     scenes_dir: str | None = Field(default=None, max_length=1024)
     episodes: StrictInt | None = Field(default=None, ge=1, le=100_000)
     episode_ids: list[str] = Field(default=[], max_length=MAX_EPISODE_IDS)
+    languages: list[Literal[LANGUAGES]] = Field(default=[], max_length=len(LANGUAGES), examples=[["hi-IN"]])
     workers: StrictInt = Field(default=1, ge=1, le=256)
     rerun: Literal["off", "save"] = "save"
     seed: StrictInt = Field(default=0, ge=0, le=2**31 - 1)
@@ -42,6 +69,12 @@ class RunRequest(BaseModel):
         default=AUTO_FRAME_SIZE, description="square head-camera frames (px); auto: the navigator's own size"
     )
     hfov_deg: StrictFloat = Field(default=EvalSpec.hfov_deg, ge=HFOV_RANGE_DEG[0], le=HFOV_RANGE_DEG[1])
+    max_steps: StrictInt | None = Field(
+        default=None, ge=1, le=1_000_000, description="default: the dataset's"
+    )
+    success_distance_m: StrictFloat | None = Field(
+        default=None, gt=0, le=100, description="default: each goal's radius; RxR's 3 m for an RxR dataset"
+    )
 
     @field_validator("navigator", "dataset", "scenes_dir", "variants", "episode_ids")
     @classmethod
@@ -63,6 +96,13 @@ class SpecRejected(ValueError):
 
 
 def _check_navigator(spec: str, variants: list[str], config: ServiceConfig) -> None:
+    if re.fullmatch(navigator_pattern(config), spec) is None:
+        allowed = [form for form in SPEC_FORMS if form.split("[")[0] in config.navigators]
+        raise SpecRejected(
+            "navigator",
+            f"{spec!r}: this service runs {', '.join(allowed)}, hf:PATH in its model roots and the remote "
+            "and plugin navigators it lists",
+        )
     kind = spec_kind(spec)
     if kind in ("http", "https", "navila-tcp"):
         if spec not in config.remote_navigators:
@@ -106,11 +146,16 @@ def _check_episodes(spec: EvalSpec) -> None:
     from navsim.preflight import chosen_episodes
 
     try:
-        known = {e.episode_id for e in chosen_episodes(spec.dataset, None, ())}
+        episodes = chosen_episodes(spec.dataset, None, ())
     except InputError as exc:  # names the file, the record and the field
         raise SpecRejected("dataset", str(exc)) from exc
     except (OSError, ValueError) as exc:
         raise SpecRejected("dataset", f"{spec.dataset}: cannot be read ({exc})") from exc
+    try:
+        select_languages(episodes, spec.languages, str(spec.dataset))
+    except InputError as exc:
+        raise SpecRejected("languages", str(exc)) from exc
+    known = {e.episode_id for e in episodes}
     for i, episode_id in enumerate(spec.episode_ids):
         if episode_id not in known:
             raise SpecRejected(f"episode_ids[{i}]", f"no episode {episode_id!r} in {spec.dataset}")
@@ -129,7 +174,7 @@ def to_eval_spec(request: RunRequest, config: ServiceConfig, out: Path) -> EvalS
             parse_variant(variant)
         except SpecError as exc:
             raise SpecRejected(f"variants[{i}]", str(exc)) from exc
-    _check_navigator(request.navigator.strip(), request.variants, config)
+    _check_navigator(request.navigator, request.variants, config)
     dataset, scenes_dir = request.dataset, request.scenes_dir
     if dataset != BUILTIN:
         resolved = inside(dataset, config.dataset_roots)
@@ -154,11 +199,14 @@ def to_eval_spec(request: RunRequest, config: ServiceConfig, out: Path) -> EvalS
             scenes_dir=scenes_dir,
             episodes=request.episodes,
             episode_ids=request.episode_ids,
+            languages=request.languages,
             workers=request.workers,
             rerun=request.rerun,
             seed=request.seed,
             frame_size_px=request.frame_size_px,
             hfov_deg=request.hfov_deg,
+            max_steps=request.max_steps,
+            success_distance_m=request.success_distance_m,
             out=str(out),
         )
     except NavigatorSpecError as exc:  # the navigator's stated frame size cannot be read

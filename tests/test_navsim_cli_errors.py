@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from navsim.cli import main
+from scenes.dataset import BUILTIN_SPLITS
 from tests.ports import LOOPBACK_HOST, free_port
 
 
@@ -181,7 +182,7 @@ def test_eval_input_errors_say_what_is_wrong_in_one_line(options, line, tmp_path
 
 def test_scenes_build_names_its_own_option_for_an_unknown_split(capsys):
     assert main(["scenes", "build", "--splits", "val_seen,nosuch"]) == 2
-    assert _one_error_line(capsys).endswith("'nosuch': pass --splits val_seen or val_unseen")
+    assert _one_error_line(capsys).endswith(f"'nosuch': pass --splits {' or '.join(BUILTIN_SPLITS)}")
 
 
 @pytest.mark.parametrize(

@@ -87,6 +87,25 @@ def test_an_infrastructure_error_is_not_finished_for_a_resume(tmp_path):
     assert again.finished() == {"dense/2"} and again.errored() == {"dense/1", "dense/2"}
 
 
+def test_a_folder_with_fidelity_records_is_not_taken_over(tmp_path):
+    store = RunStore(tmp_path)
+    store.open(CONFIG)
+    store.fidelity.append(_record("floor-1"))
+    with pytest.raises(ConfigMismatchError, match="navigator: 'oracle' in the folder"):
+        RunStore(tmp_path).open({**CONFIG, "navigator": "forward"})
+
+
+def test_an_infrastructure_error_of_the_fidelity_stage_is_run_again_on_resume(tmp_path):
+    store = RunStore(tmp_path)
+    store.open(CONFIG)
+    store.append(_record("1"))
+    no_gl = {"type": "FatalError", INFRASTRUCTURE: True}
+    store.fidelity.append({**_record("1", STATUS_ERROR), "error": no_gl})
+    again = RunStore(tmp_path)
+    again.open(CONFIG)
+    assert again.fidelity.finished() == set() and again.finished() == {"dense/1"}
+
+
 def test_torn_last_line_is_discarded_and_the_file_repaired(tmp_path):
     store = RunStore(tmp_path)
     store.open(CONFIG)

@@ -6,10 +6,18 @@ import pytest
 import torch
 from torch import nn
 
-from vla_bridge.compress import compress_, memory_report, share_low_rank_inputs, use_sparse_kernel
+from vla_bridge.compress import (
+    compress_,
+    memory_report,
+    share_low_rank_inputs,
+    use_fused_decode,
+    use_sparse_kernel,
+)
 from vla_bridge.compress.kernels import (
+    GluedScratch,
     decompress_two_four,
     gemv_two_four,
+    glued_gemv_two_four,
     pack_two_four,
     triton_available,
     unpack_two_four,
@@ -85,6 +93,115 @@ def test_gemv_reads_int8_factors_directly():
     torch.testing.assert_close(y.float(), ref, atol=2e-2, rtol=2e-3)
 
 
+#: largest relative error (max |y - ref| / max |ref|) the glued kernel may have, by activation dtype
+GLUED_MAX_REL_ERR = {torch.float16: 1e-3, torch.bfloat16: 8e-3}
+
+
+def max_rel_err(y: torch.Tensor, ref: torch.Tensor) -> float:
+    return ((y.float() - ref.float()).abs().max() / ref.float().abs().max()).item()
+
+
+def glued_factors(d_out: int, d_in: int, rank: int, dtype: torch.dtype, seed: int = 0):
+    """A (d_out, rank), B (d_in, rank) and, for int8, the per-rank scales, sized so that the correction
+    is comparable with the sparse product."""
+    gen = torch.Generator().manual_seed(seed)
+    if dtype == torch.int8:
+        a, b = (torch.randint(-127, 128, (n, rank), generator=gen, dtype=torch.int8) for n in (d_out, d_in))
+        scale = torch.rand(rank, generator=gen) * 2e-4 + 1e-5
+        return a.to(DEVICE), b.to(DEVICE), scale.to(DEVICE)
+    a, b = (torch.randn(n, rank, generator=gen) * 0.3 for n in (d_out, d_in))
+    return a.to(DEVICE, dtype), b.to(DEVICE, dtype), None
+
+
+def glued_reference(w, x, a, b, scale, bias) -> torch.Tensor:
+    """The glued linear's maths in float32: x W_p^T + ((x B) * scale) A^T + bias."""
+    t = x.float() @ b.float()
+    if scale is not None:
+        t = t * scale.float()
+    y = x.float() @ w.float().T + t @ a.float().T
+    return y if bias is None else y + bias.float()
+
+
+@needs_triton
+@pytest.mark.parametrize(
+    ("d_out", "d_in", "rank", "tokens", "factors", "dtype"),
+    [
+        (33, 128, 5, 1, torch.float16, torch.float16),  # rank and rows below one tile
+        (16, 64, 70, 16, torch.float16, torch.float16),  # rank over two 64-wide tiles; a batch of 16
+        (17, 160, 64, 3, torch.bfloat16, torch.float16),  # rank of exactly one tile; 160 inputs
+        (24, 96, 9, 2, torch.int8, torch.float16),  # int8 factors, dequantised in the kernel
+        (40, 64, 12, 4, torch.bfloat16, torch.bfloat16),  # a bfloat16 model
+    ],
+)
+def test_glued_kernel_is_the_glued_linears_maths(d_out, d_in, rank, tokens, factors, dtype):
+    torch.manual_seed(2)
+    w = two_four_weight(d_out, d_in, dtype)
+    x = torch.randn(tokens, d_in, dtype=dtype, device=DEVICE)
+    a, b, scale = glued_factors(d_out, d_in, rank, factors)
+    bias = torch.randn(d_out, dtype=dtype, device=DEVICE)
+    y = glued_gemv_two_four(*pack_two_four(w), x, a, b, scale=scale, bias=bias)
+    assert y.shape == (tokens, d_out) and y.dtype == dtype
+    assert max_rel_err(y, glued_reference(w, x, a, b, scale, bias)) <= GLUED_MAX_REL_ERR[dtype]
+    # the unfused path: t = x B by its own matmul (rounded to the model dtype), then the plain GEMV
+    t = (x @ b.to(dtype)) if scale is None else (x @ b.to(dtype)) * scale.to(dtype)
+    unfused = gemv_two_four(*pack_two_four(w), x, a, t, bias)
+    assert max_rel_err(y, unfused) <= GLUED_MAX_REL_ERR[dtype]
+
+
+@needs_triton
+def test_glued_kernel_at_rank_zero_is_the_sparse_product():
+    w = two_four_weight(20, 64)
+    x = torch.randn(2, 64, dtype=torch.float16, device=DEVICE)
+    empty_a, empty_b = torch.zeros(20, 0, device=DEVICE).half(), torch.zeros(64, 0, device=DEVICE).half()
+    y = glued_gemv_two_four(*pack_two_four(w), x, empty_a, empty_b)
+    assert torch.equal(y, gemv_two_four(*pack_two_four(w), x))
+
+
+@needs_triton
+@pytest.mark.parametrize("factors", [torch.float16, torch.int8])
+def test_glued_kernel_reads_a_members_columns_of_a_shared_b(factors):
+    """q/k/v share one concatenated B; each member's kernel reads its own column slice of it."""
+    w = two_four_weight(24, 64)
+    x = torch.randn(1, 64, dtype=torch.float16, device=DEVICE)
+    members = [glued_factors(24, 64, rank, factors, seed=rank) for rank in (8, 16, 8)]
+    b_cat = torch.cat([b for _, b, _ in members], dim=1)
+    start = 0
+    for a, b, scale in members:
+        member_b = b_cat[:, start : start + b.shape[1]]
+        start += b.shape[1]
+        assert not member_b.is_contiguous()
+        y = glued_gemv_two_four(*pack_two_four(w), x, a, member_b, scale=scale)
+        assert max_rel_err(y, glued_reference(w, x, a, b, scale, None)) <= 1e-3
+
+
+@needs_triton
+def test_glued_kernel_leaves_its_scratch_zeroed_for_the_next_call():
+    w = two_four_weight(16, 64)
+    values, meta = pack_two_four(w)
+    scratch = GluedScratch()
+    outputs = []
+    for tokens, rank in ((1, 8), (3, 24), (1, 8)):  # the scratch grows for the second call
+        x = torch.randn(tokens, 64, dtype=torch.float16, device=DEVICE)
+        a, b, _ = glued_factors(16, 64, rank, torch.float16, seed=rank)
+        y = glued_gemv_two_four(values, meta, x, a, b, scratch=scratch)
+        assert max_rel_err(y, glued_reference(w, x, a, b, None, None)) <= 1e-3
+        outputs.append(glued_gemv_two_four(values, meta, x, a, b, scratch=scratch))
+        assert torch.equal(outputs[-1], y)
+        counters, proj = scratch.take(DEVICE, tokens * rank)
+        assert not counters.any() and not proj.any()
+
+
+@needs_triton
+def test_glued_kernel_refuses_factors_that_do_not_fit_the_weight():
+    values, meta = pack_two_four(two_four_weight(16, 64))
+    x = torch.randn(1, 64, dtype=torch.float16, device=DEVICE)
+    a, b, _ = glued_factors(16, 64, 8, torch.float16)
+    with pytest.raises(ValueError, match=r"B \(32, 8\).*do not fit a \(16, 64\) weight"):
+        glued_gemv_two_four(values, meta, x, a, b[:32])
+    with pytest.raises(ValueError, match="scales .* do not match rank 8"):
+        glued_gemv_two_four(values, meta, x, a, b, scale=torch.ones(4, device=DEVICE))
+
+
 class Block(nn.Module):
     """q/k/v read one input (their B factors can be shared), then an MLP with a bias."""
 
@@ -113,3 +230,25 @@ def test_triton_form_agrees_with_the_masked_form(factors, tokens):
     x = torch.randn(1, tokens, 64, dtype=torch.float16, device=DEVICE)
     with torch.no_grad():
         torch.testing.assert_close(fast(x).float(), masked(x).float(), atol=2e-2, rtol=1e-2)
+
+
+@needs_triton
+@pytest.mark.parametrize("factors", ["+gluestick-8", "+gluestick-8:int8"])
+def test_fused_decode_is_each_glued_linears_maths(factors):
+    """Fused (the default) or not, q/k/v (sharing one B) and the MLP decode to their float32 maths. The
+    fused kernel is the nearer with int8 factors: the unfused path rounds t and the scales to fp16."""
+    torch.manual_seed(0)
+    fused = Block().half().to(DEVICE)
+    compress_(fused, f"magnitude-2:4{factors}", sparse_kernel=False)
+    share_low_rank_inputs(fused)
+    use_sparse_kernel(fused, "triton")
+    unfused = copy.deepcopy(fused)
+    assert use_fused_decode(unfused, False) == 4 and not unfused.up.fused_decode and fused.up.fused_decode
+    x = torch.randn(1, 64, dtype=torch.float16, device=DEVICE)
+    with torch.no_grad():
+        for name in ("q_proj", "k_proj", "v_proj", "up"):
+            layer = getattr(fused, name)
+            exact = glued_reference(layer.dense_weight(), x, *layer.factors(), layer.bias)
+            assert max_rel_err(layer(x), exact) <= 1e-3
+            assert max_rel_err(getattr(unfused, name)(x), exact) <= 5e-3
+        torch.testing.assert_close(fused(x).float(), unfused(x).float(), atol=2e-2, rtol=1e-2)

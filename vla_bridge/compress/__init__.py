@@ -24,6 +24,7 @@ _EXPORTS = {
     "CompressedLinear": "modules",
     "share_low_rank_inputs": "modules",
     "tune_sparse_kernels": "modules",
+    "use_fused_decode": "modules",
     "use_sparse_kernel": "modules",
     "check_nm": "prune",
     "select_linears": "selection",

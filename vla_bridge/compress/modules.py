@@ -3,7 +3,8 @@
 The pruned weight is a masked dense tensor, or on CUDA (2:4, fp16/bf16) a compressed one in one of two
 kernel forms: cuSPARSELt's, made once by `torch._cslt_compress` and run by `torch._cslt_sparse_mm` (eager
 `to_sparse_semi_structured` rebuilds its plan per call and is far slower at small batch), or ours
-(`kernels.py`, Triton): a fused GEMV for decode and decompression plus cuBLAS for prefill. A quantized W_p
+(`kernels.py`, Triton): a fused GEMV for decode (with the whole correction, x B included, where the
+layer is glued) and decompression plus cuBLAS for prefill. A quantized W_p
 (pruned or not) is held instead as a `QuantWeight` child, in its int8 / int4 kernel's form
 (quant_kernels.py). Factors are stored in a float dtype or as int8 with one scale per rank column, their
 rank dimension zero-padded to a multiple of FACTOR_ALIGN. Linears that read the same input (q/k/v,
@@ -21,8 +22,10 @@ from torch import nn
 from vla_bridge.compress.correct import LowRank, quantize_int8
 from vla_bridge.compress.kernels import (
     GEMV_MAX_TOKENS,
+    GluedScratch,
     decompress_two_four,
     gemv_two_four,
+    glued_gemv_two_four,
     pack_two_four,
     triton_available,
     unpack_two_four,
@@ -162,6 +165,10 @@ class CompressedLinear(nn.Module):
         self.shared: SharedLowRankInput | None = None
         self.shared_cols: slice | None = None
         self.alg_ids: dict[int, int] = {}  # padded token count -> cuSPARSELt algorithm id
+        #: decode in our form runs the correction inside the GEMV (kernels.glued_gemv_two_four); False
+        #: computes t = x B first, as prefill does (use_fused_decode; bench.compress times both)
+        self.fused_decode = True
+        self._scratch = GluedScratch()  # the fused kernel's, zero between calls
         self._rank = 0  # the correction's rank; the stored factors have zero columns beyond it
 
     @classmethod
@@ -310,13 +317,21 @@ class CompressedLinear(nn.Module):
         )
         return t if self.scale is None else t * self.scale.to(x2.dtype)
 
+    def _decode(self, x2: torch.Tensor) -> torch.Tensor:
+        """Our GEMV at a few tokens, with the correction fused in or after t = x B by its own matmul."""
+        if self.a is not None and self.fused_decode:
+            return glued_gemv_two_four(
+                self.values, self.meta, x2, self.a, self.b_factor(),
+                scale=self.scale, bias=self.bias, scratch=self._scratch,
+            )  # fmt: skip
+        t = None if self.a is None else self._project(x2)
+        return gemv_two_four(self.values, self.meta, x2, self.a, t, self.bias)
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         lead = x.shape[:-1]
         x2 = x.reshape(-1, self.in_features)
         if self.values is not None and x2.shape[0] <= GEMV_MAX_TOKENS:
-            t = None if self.a is None else self._project(x2)
-            y = gemv_two_four(self.values, self.meta, x2, self.a, t, self.bias)
-            return y.reshape(*lead, self.out_features)
+            return self._decode(x2).reshape(*lead, self.out_features)
         if self.values is not None:
             y = F.linear(x2, decompress_two_four(self.values, self.meta), self.bias)
         elif self.packed is not None:
@@ -406,4 +421,14 @@ def use_sparse_kernel(model: nn.Module, kernel: str = "triton") -> int:
     ]
     for layer in layers:
         layer.enable_sparse_kernel(kernel)
+    return len(layers)
+
+
+def use_fused_decode(model: nn.Module, fused: bool = True) -> int:
+    """Run the glued CompressedLinears of `model` at decode with their correction fused into our GEMV
+    (the default), or with t = x B as its own matmul first (`fused=False`, the path it is measured
+    against); the number of glued layers set. Only layers in our 2:4 form ("triton") decode this way."""
+    layers = [m for m in model.modules() if isinstance(m, CompressedLinear) and m.rank > 0]
+    for layer in layers:
+        layer.fused_decode = fused
     return len(layers)

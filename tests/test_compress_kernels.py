@@ -142,10 +142,6 @@ def test_glued_kernel_is_the_glued_linears_maths(d_out, d_in, rank, tokens, fact
     y = glued_gemv_two_four(*pack_two_four(w), x, a, b, scale=scale, bias=bias)
     assert y.shape == (tokens, d_out) and y.dtype == dtype
     assert max_rel_err(y, glued_reference(w, x, a, b, scale, bias)) <= GLUED_MAX_REL_ERR[dtype]
-    # the unfused path: t = x B by its own matmul (rounded to the model dtype), then the plain GEMV
-    t = (x @ b.to(dtype)) if scale is None else (x @ b.to(dtype)) * scale.to(dtype)
-    unfused = gemv_two_four(*pack_two_four(w), x, a, t, bias)
-    assert max_rel_err(y, unfused) <= GLUED_MAX_REL_ERR[dtype]
 
 
 @needs_triton
@@ -235,8 +231,8 @@ def test_triton_form_agrees_with_the_masked_form(factors, tokens):
 @needs_triton
 @pytest.mark.parametrize("factors", ["+gluestick-8", "+gluestick-8:int8"])
 def test_fused_decode_is_each_glued_linears_maths(factors):
-    """Fused (the default) or not, q/k/v (sharing one B) and the MLP decode to their float32 maths. The
-    fused kernel is the nearer with int8 factors: the unfused path rounds t and the scales to fp16."""
+    """Fused (the default) or not, q/k/v (sharing one B) and the MLP decode to their float32 maths, and
+    to each other, within 1e-3 in fp16."""
     torch.manual_seed(0)
     fused = Block().half().to(DEVICE)
     compress_(fused, f"magnitude-2:4{factors}", sparse_kernel=False)
@@ -249,6 +245,7 @@ def test_fused_decode_is_each_glued_linears_maths(factors):
         for name in ("q_proj", "k_proj", "v_proj", "up"):
             layer = getattr(fused, name)
             exact = glued_reference(layer.dense_weight(), x, *layer.factors(), layer.bias)
-            assert max_rel_err(layer(x), exact) <= 1e-3
-            assert max_rel_err(getattr(unfused, name)(x), exact) <= 5e-3
+            fused_y, unfused_y = layer(x), getattr(unfused, name)(x)
+            assert max(max_rel_err(fused_y, exact), max_rel_err(unfused_y, exact)) <= 1e-3
+            assert max_rel_err(fused_y, unfused_y) <= 1e-3
         torch.testing.assert_close(fused(x).float(), unfused(x).float(), atol=2e-2, rtol=1e-2)

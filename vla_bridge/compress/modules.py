@@ -315,7 +315,9 @@ class CompressedLinear(nn.Module):
             if self.shared is not None
             else x2 @ self.b.to(x2.dtype)
         )
-        return t if self.scale is None else t * self.scale.to(x2.dtype)
+        # the scales (a product of A's and B's, 1e-7 for small factors) are applied in float32: in fp16
+        # they are subnormal, and rounding them cost the int8 correction up to 1.4e-2 of the output
+        return t if self.scale is None else (t * self.scale.float()).to(x2.dtype)
 
     def _decode(self, x2: torch.Tensor) -> torch.Tensor:
         """Our GEMV at a few tokens, with the correction fused in or after t = x B by its own matmul."""

@@ -5,7 +5,10 @@
 Variants, built through `compress_` layer by layer: dense; 2:4; 2:4 + GLUESTICK-r (fp16 factors, q/k/v
 and gate/up sharing one B); the same with int8 factors. On CUDA each sparse variant is timed in both
 kernel forms: cuSPARSELt (cached compressed weight) and ours (Triton: a fused GEMV at decode,
-decompression + cuBLAS at prefill); the headline ratios come from the form that decodes faster. Prefill of
+decompression + cuBLAS at prefill); the headline ratios come from the form that decodes faster. In ours the
+glued variants decode with their whole correction fused into the GEMV, and are timed again with it unfused
+(x B by cuBLAS first: `decode_ratio_unfused`); `glued_kernels` times one glued linear of each shape both
+ways, and dense, at 1, 4 and 16 tokens, with the largest relative errors against its float32 maths. Prefill of
 2,048 tokens and decode of 32 tokens (KV cache, batch 1), each replayed as a CUDA graph so that kernel
 time, not launch and plan-building overhead, is compared. Priming (the SVDs of all 224 linears) is timed
 for the exact solver (`gram`: eigh of the Gram matrix) and the randomized one, whose error against the
@@ -34,7 +37,14 @@ from bench.entry import description
 from scenes.errors import InputError
 from vla_bridge.compress import CompressionReport, compress_, memory_report, share_low_rank_inputs
 from vla_bridge.compress.correct import LowRank
-from vla_bridge.compress.kernels import decompress_two_four, gemv_two_four, pack_two_four
+from vla_bridge.compress.kernels import (
+    GEMV_MAX_TOKENS,
+    GluedScratch,
+    decompress_two_four,
+    gemv_two_four,
+    glued_gemv_two_four,
+    pack_two_four,
+)
 from vla_bridge.compress.modules import (
     TOKEN_PAD,
     CompressedLinear,
@@ -42,8 +52,10 @@ from vla_bridge.compress.modules import (
     sparse_kernel_available,
     sparse_linear,
     tune_sparse_kernels,
+    use_fused_decode,
     use_sparse_kernel,
 )
+from vla_bridge.compress.spec import TWO_FOUR
 from vla_bridge.compress.timing import cuda_graph
 
 WEIGHT_STD = 0.02
@@ -196,6 +208,17 @@ def time_variant(stack: Stack, layers: nn.ModuleList, device: torch.device, reps
     return Timing(prefill * 1e3, decode * 1e3, weight_bytes, peak, True)
 
 
+def _linear_shapes(shape: StackShape) -> tuple[tuple[int, int], ...]:
+    """(d_in, d_out) of the stack's linears: q/k/v/o, gate/up, down."""
+    d, f = shape.d_model, shape.d_ff
+    return (d, d), (d, f), (f, d)
+
+
+def _two_four_weight(d_out: int, d_in: int, device: torch.device) -> torch.Tensor:
+    w = torch.randn(d_out, d_in, device=device, dtype=torch.float16) * WEIGHT_STD
+    return w * (torch.arange(d_in, device=device) % 4 < 2)  # a valid 2:4 pattern
+
+
 def _decompressed_linear(values: torch.Tensor, meta: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     return F.linear(x, decompress_two_four(values, meta))
 
@@ -212,11 +235,9 @@ def kernel_table(
     with the searched one, if asked) and against our Triton form (the GEMV at one token, decompression +
     cuBLAS at the prefill length), at one decode token and at the prefill length (CUDA graphs, median
     of `reps`)."""
-    d, f = shape.d_model, shape.d_ff
     rows = []
-    for d_in, d_out in ((d, d), (d, f), (f, d)):
-        w = torch.randn(d_out, d_in, device=device, dtype=torch.float16) * WEIGHT_STD
-        w = w * (torch.arange(d_in, device=device) % 4 < 2)  # a valid 2:4 pattern
+    for d_in, d_out in _linear_shapes(shape):
+        w = _two_four_weight(d_out, d_in, device)
         packed = torch._cslt_compress(w)
         values, meta = pack_two_four(w)
         for tokens in (1, shape.prefill_tokens):
@@ -259,6 +280,82 @@ def kernel_table(
                 f"{row['sparse_default_us']:.1f} us{searched}{ours}",
                 flush=True,
             )
+    return rows
+
+
+#: token counts the glued linear is timed at: decode, the GEMV's limit, and above it (where the module
+#: runs the prefill path), so that the limit can be chosen per shape from the figures
+GLUED_TOKENS = (1, GEMV_MAX_TOKENS, 16)
+GLUED_FACTORS = ("native", "int8")
+
+
+def glued_linear(w: torch.Tensor, rank: int, factor_dtype: str) -> CompressedLinear:
+    """A glued linear in our 2:4 form: 2:4 weight `w`, random factors of `rank` stored as `factor_dtype`."""
+    d_out, d_in = w.shape
+    layer = CompressedLinear(d_in, d_out, w, None, TWO_FOUR)
+    gen = torch.Generator(device=w.device).manual_seed(d_out * d_in)
+    a, b = (torch.randn(n, rank, device=w.device, generator=gen) * WEIGHT_STD for n in (d_out, d_in))
+    layer.set_factors(LowRank(a, b, torch.empty(0), 0.0), factor_dtype)
+    layer.enable_sparse_kernel("triton")
+    return layer
+
+
+def _max_rel_err(y: torch.Tensor, reference: torch.Tensor) -> float:
+    reference = reference.float()
+    return ((y.float() - reference).abs().max() / reference.abs().max()).item()
+
+
+@torch.no_grad()
+def glued_row(layer: CompressedLinear, tokens: int, time_us: Callable[[Callable], float]) -> dict:
+    """One glued linear at `tokens`: our fused kernel against the module with fused decode off (at up to
+    GEMV_MAX_TOKENS our GEMV after x B by cuBLAS, above that the prefill path) and against dense cuBLAS,
+    each timed by `time_us`; errors against the glued linear's float32 maths."""
+    w = layer.dense_weight()
+    x = torch.randn(tokens, layer.in_features, device=w.device, dtype=w.dtype)
+    a, b, scale = layer.factors()
+    t = x.float() @ b.float()
+    exact = x.float() @ w.float().T + (t if scale is None else t * scale) @ a.float().T
+    fused = functools.partial(
+        glued_gemv_two_four, layer.values, layer.meta, x, layer.a, layer.b,
+        scale=layer.scale, scratch=GluedScratch(),
+    )  # fmt: skip
+    layer.fused_decode = False
+    unfused_y, unfused_us = layer(x), time_us(functools.partial(layer, x))
+    layer.fused_decode = True
+    fused_y = fused()
+    return {
+        "d_in": layer.in_features,
+        "d_out": layer.out_features,
+        "rank": layer.rank,
+        "factors": layer.factor_dtype,
+        "tokens": tokens,
+        "dense_us": time_us(functools.partial(F.linear, x, w)),
+        "unfused_us": unfused_us,
+        "fused_us": time_us(fused),
+        "fused_max_rel_err": _max_rel_err(fused_y, exact),
+        "unfused_max_rel_err": _max_rel_err(unfused_y, exact),
+        "fused_vs_unfused_max_rel_err": _max_rel_err(fused_y, unfused_y),
+    }
+
+
+def glued_kernel_table(shape: StackShape, device: torch.device, reps: int = 50) -> list[dict]:
+    """`glued_row` for each linear shape of the stack, factor dtype and GLUED_TOKENS (CUDA graphs, median
+    of `reps`)."""
+    time_us = functools.partial(_graph_us, device=device, reps=reps)
+    rows = []
+    for d_in, d_out in _linear_shapes(shape):
+        w = _two_four_weight(d_out, d_in, device)
+        for factor_dtype in GLUED_FACTORS:
+            layer = glued_linear(w, shape.rank, factor_dtype)
+            for tokens in GLUED_TOKENS:
+                rows.append(row := glued_row(layer, tokens, time_us))
+                print(
+                    f"  glued {d_in}->{d_out} r{row['rank']} {row['factors']} x{tokens}: dense "
+                    f"{row['dense_us']:.1f} us, unfused {row['unfused_us']:.1f} us, fused "
+                    f"{row['fused_us']:.1f} us (max rel err {row['fused_max_rel_err']:.1e}, unfused "
+                    f"{row['unfused_max_rel_err']:.1e})",
+                    flush=True,
+                )
     return rows
 
 
@@ -340,6 +437,10 @@ def priming_extras(shape: StackShape, dense: nn.ModuleList, exact_layer0: Compre
 
 
 SPARSE_VARIANTS = ("2:4", "2:4+glue", "2:4+glue-int8")
+#: the glued variants and their ratio keys' suffixes; in our form their decode is also timed unfused
+GLUED_VARIANTS = {"2:4+glue": "", "2:4+glue-int8": "_int8"}
+#: suffix of the timing keys of a glued variant decoding with its correction unfused
+UNFUSED = " unfused"
 #: the 2:4 kernel forms `--kernels` may name: cuSPARSELt's and ours (Triton)
 KERNEL_FORMS = ("cusparselt", "triton")
 
@@ -357,7 +458,26 @@ def kernel_ratios(timings: dict[str, Timing], total: Callable[[Timing], int], ke
         "sparse_decode_ratio": sparse.decode_ms / base.decode_ms,
         "prefill_ratio_int8": glue8.prefill_ms / base.prefill_ms,
         "decode_ratio_int8": glue8.decode_ms / base.decode_ms,
+        **{
+            f"decode_ratio{suffix}_unfused": timings[f"{name} {kernel}{UNFUSED}"].decode_ms / base.decode_ms
+            for name, suffix in GLUED_VARIANTS.items()
+            if f"{name} {kernel}{UNFUSED}" in timings
+        },
     }
+
+
+def _timed(key: str, stack: Stack, layers: nn.ModuleList, device: torch.device, reps: int) -> Timing:
+    """time_variant, printed on one line."""
+    started = time.perf_counter()
+    t = time_variant(stack, layers, device, reps)
+    peak = "n/a" if t.inference_peak_bytes is None else f"{t.inference_peak_bytes / 2**30:.2f} GiB"
+    print(
+        f"{key:>28}: prefill {t.prefill_ms:8.2f} ms  decode {t.decode_ms:8.2f} ms "
+        f"({stack.shape.decode_tokens} tokens)  weights {t.weight_bytes / 2**30:6.2f} GiB  "
+        f"peak above {peak}  [{time.perf_counter() - started:.0f} s]",
+        flush=True,
+    )
+    return t
 
 
 def run(
@@ -380,11 +500,11 @@ def run(
         for name in SPARSE_VARIANTS:
             tune_sparse_kernels(variants[name])
     kernels = kernel_table(shape, device, alg_search, triton) if kernel else []
-    stack = Stack(shape, dtype, device)
     forms = [f for f in KERNEL_FORMS if f in kernel_forms and {"cusparselt": kernel, "triton": triton}[f]]
     forms = forms or ["masked"]
+    glued_kernels = glued_kernel_table(shape, device) if "triton" in forms else []
+    stack = Stack(shape, dtype, device)
     timings: dict[str, Timing] = {}
-    started = time.perf_counter()
 
     def total(t: Timing) -> int:
         """Weights + KV cache + the measured inference peak above them (CUDA only)."""
@@ -410,6 +530,7 @@ def run(
         "prime_seconds_randomized": None,
         "kv_cache_bytes": stack.cache_bytes(),
         "kernels": kernels,
+        "glued_kernels": glued_kernels,
     }
     for form in forms:
         for name in ["dense", *SPARSE_VARIANTS] if form == forms[0] else SPARSE_VARIANTS:
@@ -417,14 +538,12 @@ def run(
             if form != "masked":
                 use_sparse_kernel(layers, form)
             key = name if name == "dense" else f"{name} {form}"
-            timings[key] = t = time_variant(stack, layers, device, reps)
-            peak = "n/a" if t.inference_peak_bytes is None else f"{t.inference_peak_bytes / 2**30:.2f} GiB"
-            print(
-                f"{key:>24}: prefill {t.prefill_ms:8.2f} ms  decode {t.decode_ms:8.2f} ms "
-                f"({shape.decode_tokens} tokens)  weights {t.weight_bytes / 2**30:6.2f} GiB  "
-                f"peak above {peak}  [{time.perf_counter() - started:.0f} s]",
-                flush=True,
-            )
+            timings[key] = _timed(key, stack, layers, device, reps)
+        for name in GLUED_VARIANTS if form == "triton" else ():
+            key = f"{name} {form}{UNFUSED}"
+            use_fused_decode(variants[name], False)
+            timings[key] = _timed(key, stack, variants[name], device, reps)
+            use_fused_decode(variants[name], True)
         result["by_kernel"] = {f: kernel_ratios(timings, total, f) for f in forms if f"2:4 {f}" in timings}
         result["timings"] = {name: asdict(t) for name, t in timings.items()}
         _write(json_path, result)  # what is timed survives if a later step runs out of time
@@ -491,6 +610,8 @@ def main(argv: list[str] | None = None) -> None:
     for form, ratios in result["by_kernel"].items():
         print(f"{form}: " + ", ".join(f"{k} {v:.3f}" for k, v in ratios.items()))
     print(f"headline kernel (faster decode): {result['kernel']}")
+    for key in ("fused_max_rel_err", "unfused_max_rel_err") if result["glued_kernels"] else ():
+        print(f"glued linears' largest {key}: {max(r[key] for r in result['glued_kernels']):.1e}")
     for key in ("prefill_ratio", "decode_ratio", "memory_ratio", "memory_ratio_int8", "sparse_prefill_ratio"):
         print(f"{key}: {result[key]:.3f}")
     print(f"prime_seconds_exact: {result['prime_seconds_exact']:.2f}")

@@ -249,3 +249,18 @@ def test_fused_decode_is_each_glued_linears_maths(factors):
             assert max(max_rel_err(fused_y, exact), max_rel_err(unfused_y, exact)) <= 1e-3
             assert max_rel_err(fused_y, unfused_y) <= 1e-3
         torch.testing.assert_close(fused(x).float(), unfused(x).float(), atol=2e-2, rtol=1e-2)
+
+
+@needs_triton
+@pytest.mark.parametrize(("factors", "stored"), [("native", "fp16"), ("int8", "int8")])
+def test_benchmarks_glued_row_times_both_paths_and_checks_them_against_the_maths(factors, stored):
+    from bench.compress import glued_linear, glued_row
+
+    layer = glued_linear(two_four_weight(24, 64), 12, factors)
+    outputs = []
+    row = glued_row(layer, 2, lambda fn: outputs.append(fn()) or 1.0)
+    assert [y.shape for y in outputs] == [(2, 24)] * 3  # unfused, dense, fused
+    assert (row["tokens"], row["rank"], row["factors"], row["fused_us"]) == (2, 12, stored, 1.0)
+    errors = ("fused_max_rel_err", "unfused_max_rel_err", "fused_vs_unfused_max_rel_err")
+    assert max(row[key] for key in errors) <= 1e-3
+    assert layer.fused_decode  # left as the module runs

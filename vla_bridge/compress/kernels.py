@@ -234,7 +234,7 @@ if triton is not None:
             tl.store(counters + tl.arange(0, 4), tl.zeros((4,), dtype=tl.int32))
 
     @triton.autotune(
-        configs=_configs({"GROUPED": (1, 0), "BLOCK_N": (8, 4, 16, 32), "BLOCK_P": (128, 64)}, (4, 2, 8)),
+        configs=_configs({"GROUPED": (1, 0), "BLOCK_N": (8, 4, 16, 32), "BLOCK_P": (128, 64)}, (4, 8)),
         key=["d_out", "d_in", "rank", "tokens"],
     )
     @triton.jit

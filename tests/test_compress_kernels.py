@@ -185,6 +185,8 @@ def test_glued_kernel_leaves_its_scratch_zeroed_for_the_next_call():
         assert torch.equal(outputs[-1], y)
         counters, proj = scratch.take(DEVICE, tokens * rank)
         assert not counters.any() and not proj.any()
+    assert glued_gemv_two_four(values, meta, x[:0], a, b, scratch=scratch).shape == (0, 16)
+    assert not scratch.take(DEVICE, 8)[0].any()
 
 
 @needs_triton

@@ -416,6 +416,8 @@ def glued_gemv_two_four(
     tokens = x2.shape[0]
     x2 = x2.contiguous()
     y = torch.empty(tokens, d_out, dtype=x2.dtype, device=x2.device)
+    if tokens == 0:  # no row program would be left to zero the scratch
+        return y
     counters, proj = (scratch or GluedScratch()).take(x2.device, tokens * rank)
 
     def grid(m: dict) -> tuple[int]:

@@ -145,6 +145,27 @@ def test_glued_kernel_is_the_glued_linears_maths(d_out, d_in, rank, tokens, fact
 
 
 @needs_triton
+@pytest.mark.parametrize(
+    ("grouped", "block_n", "block_p"),
+    [(0, 4, 64), (1, 32, 64), (0, 16, 128)],  # gathered loads; a row tile wider than the weight
+)
+def test_glued_kernel_agrees_in_other_tilings_the_autotuner_may_choose(
+    monkeypatch, grouped, block_n, block_p
+):
+    """The interpreter runs the first configuration only: these pin others (160 inputs in chunks of 64
+    leave a partial projection chunk)."""
+    from vla_bridge.compress import kernels
+
+    config = kernels.triton.Config({"GROUPED": grouped, "BLOCK_N": block_n, "BLOCK_P": block_p}, num_warps=4)
+    monkeypatch.setattr(kernels._glued_kernel, "configs", [config])
+    w = two_four_weight(20, 160)
+    x = torch.randn(2, 160, dtype=torch.float16, device=DEVICE)
+    a, b, scale = glued_factors(20, 160, 70, torch.int8)
+    y = glued_gemv_two_four(*pack_two_four(w), x, a, b, scale=scale)
+    assert max_rel_err(y, glued_reference(w, x, a, b, scale, None)) <= 1e-3
+
+
+@needs_triton
 def test_glued_kernel_at_rank_zero_is_the_sparse_product():
     w = two_four_weight(20, 64)
     x = torch.randn(2, 64, dtype=torch.float16, device=DEVICE)

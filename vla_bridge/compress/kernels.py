@@ -360,21 +360,26 @@ class GluedScratch:
     """Device memory the fused glued kernel works in: int32 counters (tickets taken, projection programs
     done, row programs done) and the float32 projection x B. It is zero between launches (the kernel's
     last program zeroes it), so a launch needs no memset; one per linear, since two launches sharing it
-    at once (on two streams) would mix their counts."""
+    at once (on two streams) would mix their counts. Memory it outgrows is kept, not freed: a CUDA graph
+    captured on it may still be replayed."""
 
     COUNTERS = 4  # three used, padded to a power of two for the kernel's reset store
 
     def __init__(self) -> None:
         self._counters: torch.Tensor | None = None
         self._proj: torch.Tensor | None = None
+        self._outgrown: list[torch.Tensor] = []
 
-    def take(self, device: torch.device, size: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """(counters, projection of `size` floats) on `device`, zeroed; grown or moved when needed."""
+    def take(self, device: torch.device, size: int, reserve: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+        """(counters, projection of `size` floats) on `device`, zeroed; when it must be made anew, room
+        for max(size, reserve) floats."""
         if self._counters is None or self._counters.device != device:
+            self._outgrown += [t for t in (self._counters, self._proj) if t is not None]
             self._counters = torch.zeros(self.COUNTERS, dtype=torch.int32, device=device)
             self._proj = None
         if self._proj is None or self._proj.numel() < size:
-            self._proj = torch.zeros(size, dtype=torch.float32, device=device)
+            self._outgrown += [] if self._proj is None else [self._proj]
+            self._proj = torch.zeros(max(size, reserve), dtype=torch.float32, device=device)
         return self._counters, self._proj[:size]
 
 
@@ -418,7 +423,7 @@ def glued_gemv_two_four(
     y = torch.empty(tokens, d_out, dtype=x2.dtype, device=x2.device)
     if tokens == 0:  # no row program would be left to zero the scratch
         return y
-    counters, proj = (scratch or GluedScratch()).take(x2.device, tokens * rank)
+    counters, proj = (scratch or GluedScratch()).take(x2.device, tokens * rank, GEMV_MAX_TOKENS * rank)
 
     def grid(m: dict) -> tuple[int]:
         return (triton.cdiv(d_in, m["BLOCK_P"]) + triton.cdiv(d_out, m["BLOCK_N"]) * tokens,)

@@ -127,7 +127,7 @@ def glued_reference(w, x, a, b, scale, bias) -> torch.Tensor:
     ("d_out", "d_in", "rank", "tokens", "factors", "dtype"),
     [
         (33, 128, 5, 1, torch.float16, torch.float16),  # rank and rows below one tile
-        (16, 64, 70, 16, torch.float16, torch.float16),  # rank over two 64-wide tiles; a batch of 16
+        (16, 64, 70, 16, torch.float16, torch.float16),  # rank over two RANK_TILE-wide tiles; a batch of 16
         (17, 160, 64, 3, torch.bfloat16, torch.float16),  # rank of exactly one tile; 160 inputs
         (24, 96, 9, 2, torch.int8, torch.float16),  # int8 factors, dequantised in the kernel
         (40, 64, 12, 4, torch.bfloat16, torch.bfloat16),  # a bfloat16 model

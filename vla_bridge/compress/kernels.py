@@ -51,6 +51,8 @@ GEMV_MAX_TOKENS = 4
 SLOTS_PER_WORD = 16  # 2-bit positions per int32 metadata word
 #: chunk of the input dimension one program step reads (its divisors are tried, largest first)
 BLOCK_K_CHOICES = (512, 256, 128, 64, 32)
+#: columns of a low-rank factor one step of the kernels reads (a rank need not be a multiple of it)
+RANK_TILE = 64
 
 
 def triton_available(device: torch.device) -> bool:
@@ -223,7 +225,7 @@ if triton is not None:
                 tl.atomic_add(proj + token * rank + rr, part, mask=r_ok, sem="relaxed")
 
     @triton.jit
-    def _finish(counters, proj, size, jobs, BLOCK_R: tl.constexpr):
+    def _finish(counters, proj, size, jobs, N_COUNTERS: tl.constexpr, BLOCK_R: tl.constexpr):
         """Counts a finished row program; the last of the launch zeroes the projection and the counters,
         so that the next launch finds its scratch zeroed without a memset of its own."""
         tl.debug_barrier()  # every thread of this program has read the projection
@@ -231,7 +233,7 @@ if triton is not None:
             for i in range(0, size, BLOCK_R):
                 idx = i + tl.arange(0, BLOCK_R)
                 tl.store(proj + idx, tl.zeros((BLOCK_R,), dtype=tl.float32), mask=idx < size)
-            tl.store(counters + tl.arange(0, 4), tl.zeros((4,), dtype=tl.int32))
+            tl.store(counters + tl.arange(0, N_COUNTERS), tl.zeros((N_COUNTERS,), dtype=tl.int32))
 
     @triton.autotune(
         configs=_configs({"GROUPED": (1, 0), "BLOCK_N": (8, 4, 16, 32), "BLOCK_P": (128, 64)}, (4, 8)),
@@ -242,7 +244,7 @@ if triton is not None:
         values, meta, x, a, b, scale, bias, y, proj, counters,
         d_out, d_in, rank, tokens,
         stride_v, stride_m, stride_x, stride_a, stride_b, stride_y,
-        HAS_SCALE: tl.constexpr, HAS_BIAS: tl.constexpr, GROUPED: tl.constexpr,
+        HAS_SCALE: tl.constexpr, HAS_BIAS: tl.constexpr, GROUPED: tl.constexpr, N_COUNTERS: tl.constexpr,
         BLOCK_N: tl.constexpr, BLOCK_K: tl.constexpr, BLOCK_P: tl.constexpr, BLOCK_R: tl.constexpr,
     ):  # fmt: skip
         """W_p x + A diag(scale) B^T x + bias in one launch. Each program takes a ticket (counters[0]):
@@ -277,7 +279,7 @@ if triton is not None:
             if HAS_BIAS:
                 acc += tl.load(bias + rows, mask=row_ok, other=0.0).to(tl.float32)
             tl.store(y + token * stride_y + rows, acc.to(y.dtype.element_ty), mask=row_ok)
-            _finish(counters, proj, tokens * rank, blocks * tokens, BLOCK_R)
+            _finish(counters, proj, tokens * rank, blocks * tokens, N_COUNTERS, BLOCK_R)
 
     @triton.autotune(
         configs=_configs({"GROUPED": (1, 0), "BLOCK_N": (16, 8, 32)}, (4, 8)),
@@ -351,7 +353,7 @@ def gemv_two_four(
         d_out, d_in, rank,
         values.stride(0), meta.stride(0), x2.stride(0),
         a.stride(0) if has_a else 0, t.stride(0) if has_a else 0, y.stride(0),
-        HAS_A=has_a, HAS_BIAS=bias is not None, BLOCK_K=_block_k(d_in), BLOCK_R=64,
+        HAS_A=has_a, HAS_BIAS=bias is not None, BLOCK_K=_block_k(d_in), BLOCK_R=RANK_TILE,
     )  # fmt: skip
     return y
 
@@ -363,7 +365,7 @@ class GluedScratch:
     at once (on two streams) would mix their counts. Memory it outgrows is kept, not freed: a CUDA graph
     captured on it may still be replayed."""
 
-    COUNTERS = 4  # three used, padded to a power of two for the kernel's reset store
+    COUNTERS = 4  # three used, padded to a power of two for the kernel's reset store (N_COUNTERS)
 
     def __init__(self) -> None:
         self._counters: torch.Tensor | None = None
@@ -433,7 +435,8 @@ def glued_gemv_two_four(
         proj, counters,
         d_out, d_in, rank, tokens,
         values.stride(0), meta.stride(0), x2.stride(0), a.stride(0), b.stride(0), y.stride(0),
-        HAS_SCALE=scale is not None, HAS_BIAS=bias is not None, BLOCK_K=_block_k(d_in), BLOCK_R=64,
+        HAS_SCALE=scale is not None, HAS_BIAS=bias is not None, N_COUNTERS=GluedScratch.COUNTERS,
+        BLOCK_K=_block_k(d_in), BLOCK_R=RANK_TILE,
     )  # fmt: skip
     return y
 

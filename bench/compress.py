@@ -319,9 +319,9 @@ def glued_row(layer: CompressedLinear, tokens: int, time_us: Callable[[Callable]
         glued_gemv_two_four, layer.values, layer.meta, x, layer.a, layer.b,
         scale=layer.scale, scratch=GluedScratch(),
     )  # fmt: skip
-    layer.fused_decode = False
+    was, layer.fused_decode = layer.fused_decode, False
     unfused_y, unfused_us = layer(x), time_us(functools.partial(layer, x))
-    layer.fused_decode = True
+    layer.fused_decode = was
     fused_y = fused()
     return {
         "d_in": layer.in_features,
@@ -537,6 +537,7 @@ def run(
             layers = variants[name]
             if form != "masked":
                 use_sparse_kernel(layers, form)
+            use_fused_decode(layers, form == "triton")  # the glued headline is the fused kernel's
             key = name if name == "dense" else f"{name} {form}"
             timings[key] = _timed(key, stack, layers, device, reps)
         for name in GLUED_VARIANTS if form == "triton" else ():

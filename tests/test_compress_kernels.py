@@ -254,7 +254,7 @@ def test_triton_form_agrees_with_the_masked_form(factors, tokens):
 @needs_triton
 @pytest.mark.parametrize("factors", ["+gluestick-8", "+gluestick-8:int8"])
 def test_fused_decode_is_each_glued_linears_maths(factors):
-    """Fused (the default) or not, q/k/v (sharing one B) and the MLP decode to their float32 maths, and
+    """Fused (opt-in) or not, q/k/v (sharing one B) and the MLP decode to their float32 maths, and
     to each other, within 1e-3 in fp16."""
     torch.manual_seed(0)
     fused = Block().half().to(DEVICE)
@@ -262,7 +262,7 @@ def test_fused_decode_is_each_glued_linears_maths(factors):
     share_low_rank_inputs(fused)
     use_sparse_kernel(fused, "triton")
     unfused = copy.deepcopy(fused)
-    assert use_fused_decode(unfused, False) == 4 and not unfused.up.fused_decode and fused.up.fused_decode
+    assert use_fused_decode(fused) == 4 and fused.up.fused_decode and not unfused.up.fused_decode
     x = torch.randn(1, 64, dtype=torch.float16, device=DEVICE)
     with torch.no_grad():
         for name in ("q_proj", "k_proj", "v_proj", "up"):
@@ -286,4 +286,4 @@ def test_benchmarks_glued_row_times_both_paths_and_checks_them_against_the_maths
     assert (row["tokens"], row["rank"], row["factors"], row["fused_us"]) == (2, 12, stored, 1.0)
     errors = ("fused_max_rel_err", "unfused_max_rel_err", "fused_vs_unfused_max_rel_err")
     assert max(row[key] for key in errors) <= 1e-3
-    assert layer.fused_decode  # left as the module runs
+    assert not layer.fused_decode  # left as the module runs (unfused by default)

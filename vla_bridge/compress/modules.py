@@ -165,9 +165,9 @@ class CompressedLinear(nn.Module):
         self.shared: SharedLowRankInput | None = None
         self.shared_cols: slice | None = None
         self.alg_ids: dict[int, int] = {}  # padded token count -> cuSPARSELt algorithm id
-        #: decode in our form runs the correction inside the GEMV (kernels.glued_gemv_two_four); False
-        #: computes t = x B first, as prefill does (use_fused_decode; bench.compress times both)
-        self.fused_decode = True
+        #: True: decode in our form runs the correction inside the GEMV (kernels.glued_gemv_two_four),
+        #: opt-in (use_fused_decode) until timed on a GPU; False computes t = x B first, as prefill does
+        self.fused_decode = False
         self._scratch = GluedScratch()  # the fused kernel's, zero between calls
         self._rank = 0  # the correction's rank; the stored factors have zero columns beyond it
 
@@ -427,9 +427,9 @@ def use_sparse_kernel(model: nn.Module, kernel: str = "triton") -> int:
 
 
 def use_fused_decode(model: nn.Module, fused: bool = True) -> int:
-    """Run the glued CompressedLinears of `model` at decode with their correction fused into our GEMV
-    (the default), or with t = x B as its own matmul first (`fused=False`, the path it is measured
-    against); the number of glued layers set. Only layers in our 2:4 form ("triton") decode this way."""
+    """Run the glued CompressedLinears of `model` at decode with their correction fused into our GEMV,
+    or with t = x B as its own matmul first (`fused=False`, the default, which it is measured against);
+    the number of glued layers set. Only layers in our 2:4 form ("triton") decode this way."""
     layers = [m for m in model.modules() if isinstance(m, CompressedLinear) and m.rank > 0]
     for layer in layers:
         layer.fused_decode = fused

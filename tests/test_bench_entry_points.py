@@ -105,6 +105,10 @@ QUICKEST = {
     ),
     "bench.quant": (["--quick"], {"device", "dtype", "ratios", "shape", "threads", "timings"}),
     "bench.video": (["--durations", "5", "--camera-px", "384"], {"camera_px", "episodes", "load_average"}),
+    "bench.fidelity_cost": (
+        ["--episodes", "1", "--workers", "1", "--variants", "dense,wanda-2:4", "--max-steps", "200"],
+        {"episodes_s", "fidelity_stage_s", "ratio", "replayed_queries", "stage_errors"},
+    ),
     "bench.study_throughput": (
         ["--episodes", "1", "--workers", "1", "--variants", "dense", "--navigator-server", "off"]
         + ["--rerun", "off"],
@@ -124,7 +128,7 @@ QUICKEST = {
     ),
 }
 #: the ones that take over about 15 s on the 2-core CI box
-SLOW = {"bench.bridge", "bench.compress", "bench.study_throughput"}
+SLOW = {"bench.bridge", "bench.compress", "bench.fidelity_cost", "bench.study_throughput"}
 
 
 def run_bench(module: str, argv: list[str], cwd: Path) -> dict:

@@ -127,7 +127,7 @@ def test_service_allows_only_the_plugins_listed_at_its_start(tmp_path):
     allowed = ServiceConfig(runs_dir=tmp_path, plugin_navigators=(SPEC,))
     assert to_eval_spec(RunRequest(navigator=SPEC), allowed, tmp_path / "run").navigator == SPEC
     for spec in (f"{SPEC}?width=8", "py:os:system", "plugin:tiny-vila"):
-        with pytest.raises(SpecRejected, match="not in the service's allowed list"):
+        with pytest.raises(SpecRejected, match="the remote and plugin navigators it lists"):
             to_eval_spec(RunRequest(navigator=spec), allowed, tmp_path / "run")
     opened = ServiceConfig(runs_dir=tmp_path, navigators=("oracle", "py", "plugin"))
     with pytest.raises(SpecRejected, match="plugin navigator"):

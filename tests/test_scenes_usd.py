@@ -516,10 +516,11 @@ def test_scenes_info_shows_every_usd_warning_only_with_debug(
 
     monkeypatch.setenv("LEGNAV_CACHE", str(tmp_path / "cache"))
     path = _unapplied_bindings_stage(tmp_path / "scan.usda", boxes=2)
-    try:
-        assert main(["scenes", "info", str(path), *debug]) == 0
-    finally:
-        logging.getLogger(USD_LOGGER).setLevel(logging.NOTSET)
+    # the command's own level (WARNING, DEBUG with --debug), whatever an earlier test left on the root
+    # logger; restored after the test
+    caplog.set_level(logging.WARNING, logger=USD_LOGGER)
+    caplog.handler.setLevel(logging.DEBUG)  # the capture takes whatever the logger passes on
+    assert main(["scenes", "info", str(path), *debug]) == 0
     ours = [r for r in caplog.records if r.name == USD_LOGGER]
     assert [r.levelno for r in ours].count(logging.WARNING) == 1
     assert [r.levelno for r in ours].count(logging.DEBUG) == debug_lines

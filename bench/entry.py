@@ -8,7 +8,7 @@ import os
 import sys
 from collections.abc import Callable
 
-from navsim.navigator_server import NavigatorServerError
+from navsim.run.navigator_server import NavigatorServerError
 from scenes.errors import InputError
 
 

@@ -28,10 +28,10 @@ from locomotion.gl import configure_gl
 configure_gl()  # an entry point: the OpenGL backend, before mujoco is imported
 
 from bench.entry import description  # noqa: E402
-from navsim.argtypes import at_least  # noqa: E402
 from navsim.cli import add_rerun_option, checked_spec, rerun_mode  # noqa: E402
-from navsim.results import EPISODES_FILE, STATUS_OK, read_episodes  # noqa: E402
-from navsim.runner import run_eval  # noqa: E402
+from navsim.run.results import EPISODES_FILE, STATUS_OK, read_episodes  # noqa: E402
+from navsim.run.runner import run_eval  # noqa: E402
+from navsim.support.argtypes import at_least  # noqa: E402
 
 PARTS = ("physics_s", "controller_s", "render_s", "navigator_s", "recording_s")
 BAR_EPISODES_PER_HOUR = 600
@@ -40,7 +40,7 @@ RENDER_FRAMES = 20
 
 def render_ms_per_frame(frame_size_px: int, frames: int = RENDER_FRAMES) -> float:
     """Mean wall time of one head-camera render at `frame_size_px`, at the first val_unseen start."""
-    from navsim.world import World
+    from navsim.engine.world import World
     from scenes.dataset import load_dataset
 
     dataset = load_dataset("builtin", "val_unseen")

@@ -14,7 +14,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from navsim.argtypes import at_least
+from navsim.support.argtypes import at_least
 from vla_bridge.llava_builder import (
     ModelSize,
     action_sentences,

@@ -3,7 +3,7 @@
     python -m bench.study_throughput [--episodes 200] [--workers 15] [--variants all|short|A,B]
                                      [--navigator-server auto] [--rerun save]
 
-Runs `navsim study`'s variants (navsim.study) as `navsim eval --navigator-server` runs them: variant by
+Runs `navsim study`'s variants (navsim.run.study) as `navsim eval --navigator-server` runs them: variant by
 variant, each built once in its own server process, every worker's queries batched there. Wall time is the
 whole run as a user starts it (worker start-up, each server's start and variant build, the run folder).
 `full_study_s` scales it to the full study (11 variants x 200 episodes) when fewer were run. The GPU's
@@ -32,12 +32,12 @@ configure_gl()  # an entry point: the OpenGL backend, before mujoco is imported
 
 from bench.entry import description  # noqa: E402
 from bench.episodes import PARTS, breakdown  # noqa: E402
-from navsim import study  # noqa: E402
-from navsim.argtypes import at_least  # noqa: E402
 from navsim.cli import add_rerun_option, checked_spec, rerun_mode  # noqa: E402
-from navsim.navigator_server import SERVER_MODES, NavigatorServerError  # noqa: E402
-from navsim.results import EPISODES_FILE, RUN_FILE, read_episodes  # noqa: E402
-from navsim.runner import run_eval  # noqa: E402
+from navsim.run import study  # noqa: E402
+from navsim.run.navigator_server import SERVER_MODES, NavigatorServerError  # noqa: E402
+from navsim.run.results import EPISODES_FILE, RUN_FILE, read_episodes  # noqa: E402
+from navsim.run.runner import run_eval  # noqa: E402
+from navsim.support.argtypes import at_least  # noqa: E402
 
 FULL_STUDY_EPISODES = len(study.STUDY_VARIANTS) * 200
 TARGET_FULL_STUDY_S = 15 * 60

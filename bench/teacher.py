@@ -17,7 +17,7 @@ from locomotion.gl import configure_gl
 configure_gl()  # an entry point: the OpenGL backend, before mujoco is imported
 
 from bench.entry import description  # noqa: E402
-from navsim.argtypes import at_least  # noqa: E402
+from navsim.support.argtypes import at_least  # noqa: E402
 from navsim.train.demos import run_oracle  # noqa: E402
 from navsim.train.kinematic import Footprint  # noqa: E402
 from navsim.train.training import kinematic_success, train_episodes  # noqa: E402

@@ -13,14 +13,15 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from navsim import third_party, viewer
-from navsim.argtypes import check_port_free, port
-from navsim.episode import LoopConfig, rxr_max_steps
-from navsim.navigator_server import NavigatorServerError
-from navsim.rerun_mode import MODES, RerunMode
-from navsim.runner import AUTO_FRAME_SIZE, BACKENDS, EvalSpec, RunFailedError, eval_spec
-from navsim.sources import BUILTIN, DatasetSpec
-from navsim.video_compose import DEFAULT_LAYOUT
+from navsim.engine.episode import LoopConfig, rxr_max_steps
+from navsim.engine.rerun_mode import MODES, RerunMode
+from navsim.report.video_compose import DEFAULT_LAYOUT
+from navsim.run.navigator_server import NavigatorServerError
+from navsim.run.runner import AUTO_FRAME_SIZE, BACKENDS, EvalSpec, RunFailedError, eval_spec
+from navsim.run.sources import BUILTIN, DatasetSpec
+from navsim.support import third_party
+from navsim.support.argtypes import check_port_free, port
+from navsim.view import viewer
 from scenes.errors import InputError
 from scenes.frames import UP_AXES
 from scenes.rxr import LANGUAGES, RXR_SUCCESS_DISTANCE_M
@@ -88,8 +89,8 @@ def _frame_size_arg(text: str) -> int | str:
 
 
 def _eval(args) -> int:
-    from navsim.report import write_report
-    from navsim.runner import run_eval
+    from navsim.report.tables import write_report
+    from navsim.run.runner import run_eval
 
     spec = checked_spec(
         navigator=args.navigator,
@@ -161,8 +162,8 @@ def _dataset_spec(args) -> DatasetSpec:
 
 
 def _first_error(out: str) -> str:
-    from navsim.results import load_run
-    from navsim.runner import first_error
+    from navsim.run.results import load_run
+    from navsim.run.runner import first_error
 
     return first_error(load_run(out)[1])
 
@@ -173,7 +174,7 @@ def _pct(estimate: dict) -> str:
 
 
 def _report(args) -> int:
-    from navsim.report import write_report
+    from navsim.report.tables import write_report
 
     files = write_report(args.runs, args.out)
     print(files.markdown.read_text())
@@ -184,8 +185,8 @@ def _report(args) -> int:
 def _view(args) -> int:
     """Open a run's recordings in the rerun viewer, or with --web serve them to a browser (a box without
     a display); with --compare, one episode across variants."""
-    from navsim import webview
-    from navsim.results import RECORDINGS_DIR, load_run
+    from navsim.run.results import RECORDINGS_DIR, load_run
+    from navsim.view import webview
 
     run = load_run(args.run)  # a missing or damaged run folder is the first thing said
     if not args.web:
@@ -201,8 +202,8 @@ def _view(args) -> int:
 
 def _view_files(args, loaded: tuple[dict, list[dict]]) -> list[Path]:
     """The recordings `navsim view` opens: the run's, one episode's, or that episode's comparison."""
-    from navsim.results import RECORDINGS_DIR
-    from navsim.runner import recording_path
+    from navsim.run.results import RECORDINGS_DIR
+    from navsim.run.runner import recording_path
 
     run = Path(args.run)
     body, records = loaded
@@ -226,7 +227,7 @@ def _view_files(args, loaded: tuple[dict, list[dict]]) -> list[Path]:
 
 def _episode_recordings(recordings: Path, variants: list[str]) -> list[Path]:
     """The run's episode recordings (`VARIANT__EPISODE.rrd`), not other files kept beside them."""
-    from navsim.results import file_stem
+    from navsim.run.results import file_stem
 
     prefixes = tuple(file_stem(f"{v}__") for v in variants)
     return sorted(f for f in recordings.glob("*.rrd") if f.name.startswith(prefixes))
@@ -235,10 +236,10 @@ def _episode_recordings(recordings: Path, variants: list[str]) -> list[Path]:
 def _comparison(args, loaded: tuple[dict, list[dict]]) -> Path:
     """One episode's finished variants overlaid in one recording, written to the run's comparisons folder
     (where `navsim view` does not take it for an episode's recording, and it can be opened again)."""
-    from navsim.recorder import record_comparison
-    from navsim.results import COMPARISONS_DIR
-    from navsim.runner import results_of
-    from navsim.sources import load_episodes, load_scene
+    from navsim.engine.recorder import record_comparison
+    from navsim.run.results import COMPARISONS_DIR
+    from navsim.run.runner import results_of
+    from navsim.run.sources import load_episodes, load_scene
 
     run = Path(args.run)
     body, records = loaded
@@ -263,7 +264,7 @@ def _comparison(args, loaded: tuple[dict, list[dict]]) -> Path:
 
 def _recorded(records: list[dict], recordings: Path) -> str:
     """The episode ids that have a recording, for the error about one that has none."""
-    from navsim.runner import recording_path
+    from navsim.run.runner import recording_path
 
     ids = {
         str(r["episode_id"])
@@ -290,8 +291,8 @@ def _first_ids(ids: set[str], shown: int = 5) -> str:
 def _video(args) -> int:
     """MP4s of a run's finished episodes (or of those named), one per variant or, with --compare, one per
     episode with its variants side by side."""
-    from navsim.video import write_run_videos
-    from navsim.video_compose import Layout
+    from navsim.report.video import write_run_videos
+    from navsim.report.video_compose import Layout
 
     try:
         layout = Layout(camera_px=args.camera_px)
@@ -334,7 +335,7 @@ def _scene_view(args) -> int:
     browser (--web, for a box without a display)."""
     import tempfile
 
-    from navsim import webview
+    from navsim.view import webview
 
     if args.save and not args.web:
         print(f"{args.scene_id}: {_record_scene(args, args.save)} free grid cells, saved {args.save}")
@@ -357,8 +358,8 @@ def _record_scene(args, save: str | Path) -> int:
     import numpy as np
     import rerun as rr
 
-    from navsim.recorder import APPLICATION_ID, log_static_scene
-    from navsim.sources import load_scene
+    from navsim.engine.recorder import APPLICATION_ID, log_static_scene
+    from navsim.run.sources import load_scene
     from scenes.commands import is_scene_file
     from scenes.dataset import SCENE_SUFFIXES, cache_root, load_scene_file
 
@@ -419,9 +420,9 @@ def _check_navigator_binding(host: str, protocol: str, token: str | None) -> Non
 
 def _main_job(args) -> int:
     """The short study and its two bounds on the first MAIN_EPISODES of built-in val_unseen, one report."""
-    from navsim import study
-    from navsim.report import write_report
-    from navsim.runner import run_eval
+    from navsim.report.tables import write_report
+    from navsim.run import study
+    from navsim.run.runner import run_eval
 
     out = Path(args.out)
     specs = [  # all three checked before the first runs
@@ -460,7 +461,7 @@ def _main_job(args) -> int:
 
 def _study(args) -> int:
     """The reference VLA, dense and compressed, on the same episodes: the full study or its short version."""
-    from navsim import study
+    from navsim.run import study
 
     variants = study.SHORT_VARIANTS if args.short else study.STUDY_VARIANTS
     episodes = args.episodes if args.episodes is not None else (study.SHORT_EPISODES if args.short else None)
@@ -512,7 +513,7 @@ def _add_data_options(p: argparse.ArgumentParser) -> None:
 
 
 def _add_navigator_server(parser: argparse.ArgumentParser) -> None:
-    from navsim.navigator_server import OFF, SERVER_MODES
+    from navsim.run.navigator_server import OFF, SERVER_MODES
 
     parser.add_argument(
         "--navigator-server",
@@ -523,8 +524,8 @@ def _add_navigator_server(parser: argparse.ArgumentParser) -> None:
 
 
 def _add_web_options(parser: argparse.ArgumentParser) -> None:
-    from navsim.viewer import LOOPBACK_HOST
-    from navsim.webview import DEFAULT_PORT
+    from navsim.view.viewer import LOOPBACK_HOST
+    from navsim.view.webview import DEFAULT_PORT
 
     parser.add_argument(
         "--web",
@@ -688,7 +689,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_serve_parser(sub)
 
-    st = sub.add_parser("study", help="the reference VLA: dense vs pruned vs glued (navsim.study)")
+    st = sub.add_parser("study", help="the reference VLA: dense vs pruned vs glued (navsim.run.study)")
     st.add_argument("--short", action="store_true", help="the main job's subset of variants and episodes")
     st.add_argument("--episodes", type=int, default=None, help="default: all (short: 20)")
     st.add_argument("--split", default="val_unseen", help=SPLIT_HELP)

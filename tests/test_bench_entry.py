@@ -4,7 +4,7 @@ print a failed navigator server without a traceback (exit status 1)."""
 import pytest
 
 from bench.entry import description, run_main
-from navsim.navigator_server import NavigatorServerError
+from navsim.run.navigator_server import NavigatorServerError
 from scenes.errors import InputError
 
 
@@ -129,7 +129,7 @@ def test_a_bad_rerun_mode_or_no_variant_is_an_input_error(module, argv, says):
 
 def test_study_throughput_refuses_an_out_that_holds_a_run(tmp_path, capsys):
     from bench import study_throughput
-    from navsim.results import RUN_FILE
+    from navsim.run.results import RUN_FILE
 
     (tmp_path / RUN_FILE).write_text("{}")
     with pytest.raises(SystemExit) as exit_:

@@ -13,9 +13,9 @@ import torch
 from PIL import Image
 
 import navsim  # noqa: F401  (headless GL before mujoco loads)
-from navsim import variants
 from navsim.cli import main
-from navsim.results import EPISODES_FILE, read_episodes
+from navsim.run import variants
+from navsim.run.results import EPISODES_FILE, read_episodes
 from navsim.service.config import ServiceConfig
 from navsim.service.spec import RunRequest, SpecRejected, to_eval_spec
 from tests.family_checkpoints import BUILDERS

@@ -7,9 +7,9 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from navsim.episode import LoopConfig
-from navsim.runner import EvalSpec, run_eval
-from navsim.variants import load_navigator, model_of, prepare_variants
+from navsim.engine.episode import LoopConfig
+from navsim.run.runner import EvalSpec, run_eval
+from navsim.run.variants import load_navigator, model_of, prepare_variants
 from vla_bridge import make_navigator
 from vla_bridge.compress import CompressedLinear, compress_
 from vla_bridge.observation import Observation

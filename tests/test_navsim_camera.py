@@ -15,12 +15,12 @@ from transformers.models.smolvlm.image_processing_pil_smolvlm import SmolVLMImag
 import navsim  # noqa: F401  (headless GL before mujoco loads)
 from locomotion.config import DEFAULT_PREFIX, HEAD_CAM, vertical_fov_deg
 from navsim.cli import build_parser, main
-from navsim.results import EPISODES_FILE, RUN_FILE
-from navsim.runner import EvalSpec
+from navsim.engine.world import FRAME_SIZE_PX, World
+from navsim.run.results import EPISODES_FILE, RUN_FILE
+from navsim.run.runner import EvalSpec
 from navsim.service.config import ServiceConfig
 from navsim.service.spec import RunRequest, to_eval_spec
 from navsim.train.camera import RENDER_SIZE_PX
-from navsim.world import FRAME_SIZE_PX, World
 from tests.navsim_fixtures import episode, room_scene
 from vla_bridge.llava_builder import TINY_SIZE, build_llava
 from vla_bridge.specs import preferred_frame_size_px, processor_image_size_px

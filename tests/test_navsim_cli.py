@@ -8,10 +8,10 @@ from types import SimpleNamespace
 
 import pytest
 
-from navsim import viewer
 from navsim.cli import _progress_bar, build_parser, main
-from navsim.report import REPORT_CSV, REPORT_MD
-from navsim.results import COMPARISONS_DIR, EPISODES_FILE, RECORDINGS_DIR, SUMMARY_FILE, read_episodes
+from navsim.report.tables import REPORT_CSV, REPORT_MD
+from navsim.run.results import COMPARISONS_DIR, EPISODES_FILE, RECORDINGS_DIR, SUMMARY_FILE, read_episodes
+from navsim.view import viewer
 
 
 def test_eval_writes_records_summary_recordings_and_report(tmp_path, capsys):

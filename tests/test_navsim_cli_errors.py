@@ -153,7 +153,7 @@ def test_eval_refuses_no_steps_and_a_malformed_viewer_url_before_creating_the_ru
 
 
 def test_a_well_formed_viewer_url_is_accepted():
-    from navsim.rerun_mode import RerunMode
+    from navsim.engine.rerun_mode import RerunMode
 
     for url in ("rerun+http://127.0.0.1:9876/proxy", "rerun://viewer:9876/proxy", "rerun+https://h:1/proxy"):
         assert RerunMode.parse(f"connect {url}").url == url

@@ -6,10 +6,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from navsim.episode import LoopConfig, run_episode
-from navsim.metrics import TIMING_METRICS
-from navsim.trace import END_MAX_STEPS, END_STOP, END_STUCK
-from navsim.world import World
+from navsim.engine.episode import LoopConfig, run_episode
+from navsim.engine.metrics import TIMING_METRICS
+from navsim.engine.trace import END_MAX_STEPS, END_STOP, END_STUCK
+from navsim.engine.world import World
 from tests.navsim_fixtures import episode, room_scene
 from vla_bridge.actions import STOP, forward, parse_action, turn
 from vla_bridge.navigator import Navigator

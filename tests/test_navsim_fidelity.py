@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from navsim import fidelity, metrics
+from navsim.engine import fidelity, metrics
 
 FWD_75 = fidelity.Answer("forward", 75, True)
 

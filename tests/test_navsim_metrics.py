@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from navsim import metrics as m
+from navsim.engine import metrics as m
 
 
 class _StraightLineGeodesic:
@@ -132,7 +132,7 @@ def test_paired_difference_uses_only_shared_episodes():
 
 
 def test_every_metric_the_report_shows_is_one_an_episode_has():
-    from navsim import report
+    from navsim.report import tables as report
 
     derived = {"memory_mb"}  # the report's: the GPU peak, else the RSS peak
     shown = {metric for _, metric, _, _ in report._COLUMNS} | {metric for _, metric, _ in report._DELTAS}

@@ -15,13 +15,13 @@ import pytest
 import torch
 
 import navsim  # noqa: F401  (headless GL before mujoco loads)
-from navsim import navigator_server as served
 from navsim.cli import build_parser, main
-from navsim.episode import LoopConfig
-from navsim.metrics import TIMING_METRICS
-from navsim.results import EPISODES_FILE, read_episodes
-from navsim.runner import EvalSpec, run_eval
-from navsim.variants import VARIANTS_DIR, load_navigator, model_of, prepare_variants
+from navsim.engine.episode import LoopConfig
+from navsim.engine.metrics import TIMING_METRICS
+from navsim.run import navigator_server as served
+from navsim.run.results import EPISODES_FILE, read_episodes
+from navsim.run.runner import EvalSpec, run_eval
+from navsim.run.variants import VARIANTS_DIR, load_navigator, model_of, prepare_variants
 from vla_bridge.llava_builder import TINY_SIZE, build_llava
 from vla_bridge.observation import Observation
 
@@ -43,7 +43,7 @@ def _servers_mentioning(text: str) -> list[int]:
             cmdline = (proc / "cmdline").read_bytes().decode(errors="replace")
         except OSError:
             continue
-        if "navsim.navigator_server" in cmdline and text in cmdline:
+        if "navsim.run.navigator_server" in cmdline and text in cmdline:
             pids.append(int(proc.name))
     return pids
 
@@ -130,7 +130,7 @@ def test_the_server_exits_when_its_runner_is_killed(tmp_path):
     script = textwrap.dedent(f"""
         import sys, time
         from pathlib import Path
-        from navsim import navigator_server as served
+        from navsim.run import navigator_server as served
         config = served.ServerConfig("forward", "dense", {str(tmp_path)!r}, 32, "cpu", 2)
         server = served.NavigatorServer(config, Path({str(tmp_path / "dense.log")!r})).__enter__()
         print(server.pid, flush=True)
@@ -173,7 +173,7 @@ def test_the_command_prints_a_failed_server_as_its_log_tail_without_its_own_trac
     assert main([*args, "--rerun", "off", "--out", str(tmp_path / "run")]) == 1
     err = capsys.readouterr().err
     assert err.startswith("navsim: error: navigator server for variant 'dense' exited"), err
-    assert "no file named model.safetensors" in err and "navsim/runner.py" not in err
+    assert "no file named model.safetensors" in err and "navsim/run/runner.py" not in err
 
 
 @pytest.mark.parametrize(

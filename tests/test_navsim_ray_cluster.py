@@ -20,15 +20,15 @@ from pathlib import Path
 import pytest
 
 import navsim  # noqa: F401  (headless GL before mujoco loads)
-from navsim import ray_files
-from navsim.episode import LoopConfig
-from navsim.metrics import TIMING_METRICS
-from navsim.preflight import check_ray_address
-from navsim.ray_auth import TOKEN_FIX, token_source
-from navsim.results import EPISODES_FILE, RECORDINGS_DIR, read_episodes
-from navsim.runner import EpisodeTask, EvalSpec, run_eval
-from navsim.sources import DatasetSpec
-from navsim.variants import VARIANTS_DIR
+from navsim.engine.episode import LoopConfig
+from navsim.engine.metrics import TIMING_METRICS
+from navsim.run import ray_files
+from navsim.run.preflight import check_ray_address
+from navsim.run.ray_auth import TOKEN_FIX, token_source
+from navsim.run.results import EPISODES_FILE, RECORDINGS_DIR, read_episodes
+from navsim.run.runner import EpisodeTask, EvalSpec, run_eval
+from navsim.run.sources import DatasetSpec
+from navsim.run.variants import VARIANTS_DIR
 from scenes.dataset import load_dataset
 from scenes.errors import InputError
 from scenes.vlnce import write_episodes

@@ -10,9 +10,9 @@ import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
 
-from navsim.recorder import record_comparison, record_episode
-from navsim.rerun_mode import RerunMode
-from navsim.trace import ActionRecord, CollisionEvent, EpisodeResult, EpisodeTrace
+from navsim.engine.recorder import record_comparison, record_episode
+from navsim.engine.rerun_mode import RerunMode
+from navsim.engine.trace import ActionRecord, CollisionEvent, EpisodeResult, EpisodeTrace
 from tests.navsim_fixtures import episode
 
 STEPS = 100
@@ -94,7 +94,7 @@ def test_a_run_without_recording_never_imports_rerun(tmp_path):
     neither the engine, its CLI nor an episode imports it."""
     code = (
         "import sys, navsim.cli\n"
-        "from navsim.runner import eval_spec, run_eval\n"
+        "from navsim.run.runner import eval_spec, run_eval\n"
         "spec = eval_spec(navigator='forward', episodes=1, max_steps=20, rerun='off', "
         f"out={str(tmp_path / 'run')!r})\n"
         "assert run_eval(spec).errors == 0\n"

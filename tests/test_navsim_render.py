@@ -8,9 +8,9 @@ import pytest
 
 import navsim  # noqa: F401  (headless GL before mujoco loads)
 from locomotion.config import DEFAULT_PREFIX, HEAD_CAM
-from navsim.render import CameraRenderer
-from navsim.sources import DatasetSpec, load_episodes, load_scene
-from navsim.world import World
+from navsim.engine.render import CameraRenderer
+from navsim.engine.world import World
+from navsim.run.sources import DatasetSpec, load_episodes, load_scene
 
 CAMERA = DEFAULT_PREFIX + HEAD_CAM
 

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import torch
 
-from navsim import fidelity
-from navsim.episode import LoopConfig, run_episode
-from navsim.replay import replay_episode, replay_observations
-from navsim.world import World
+from navsim.engine import fidelity
+from navsim.engine.episode import LoopConfig, run_episode
+from navsim.engine.world import World
+from navsim.run.replay import replay_episode, replay_observations
 from tests.navsim_fixtures import episode, room_scene
 from vla_bridge.specs import make_navigator
 

@@ -5,8 +5,15 @@ import json
 
 import pytest
 
-from navsim.report import PLOT_DISTRIBUTIONS, PLOT_MEMORY, REPORT_CSV, REPORT_MD, point_styles, write_report
-from navsim.results import STATUS_ERROR, STATUS_OK, RunStore, episode_key
+from navsim.report.tables import (
+    PLOT_DISTRIBUTIONS,
+    PLOT_MEMORY,
+    REPORT_CSV,
+    REPORT_MD,
+    point_styles,
+    write_report,
+)
+from navsim.run.results import STATUS_ERROR, STATUS_OK, RunStore, episode_key
 
 
 def _metrics(success, unsafe, rss_mb, path_m):
@@ -120,8 +127,8 @@ def _varied_run(folder):
 def test_shuffled_records_give_identical_summaries_and_reports(tmp_path):
     import random
 
-    from navsim.results import load_run
-    from navsim.runner import summarize
+    from navsim.run.results import load_run
+    from navsim.run.runner import summarize
 
     run = _varied_run(tmp_path / "run")
     files = write_report([run])
@@ -194,7 +201,7 @@ def test_an_r2r_run_has_no_language_table_and_no_language_column(tmp_path):
 def _fidelity_run(folder):
     """Dense and one variant on two episodes with straight-line trajectories, its replayed queries (3 of 4
     agree) and dense's floor run, which walks dense's path exactly."""
-    from navsim.results import FIDELITY_FILE, RecordLog
+    from navsim.run.results import FIDELITY_FILE, RecordLog
 
     store = RunStore(folder)
     store.open({"navigator": "reference", "variants": ["dense", "wanda-2:4"]})
@@ -221,7 +228,7 @@ def _fidelity_run(folder):
 
 
 def test_report_has_fidelity_to_dense_beside_the_navigation_columns(tmp_path):
-    from navsim.report import PLOT_FIDELITY
+    from navsim.report.tables import PLOT_FIDELITY
 
     files = write_report([_fidelity_run(tmp_path / "run")])
     rows = _csv_rows(files.csv)

@@ -9,7 +9,7 @@ from contextlib import contextmanager
 
 import pytest
 
-from navsim.results import (
+from navsim.run.results import (
     EPISODES_FILE,
     INFRASTRUCTURE,
     RUN_FILE,
@@ -146,7 +146,7 @@ def test_load_run_reads_without_writing(tmp_path):
 def held_by_another_process(folder):
     """A child process that holds the folder's lock until its stdin closes; yields its pid."""
     code = (
-        "import sys\nfrom navsim.results import run_lock\n"
+        "import sys\nfrom navsim.run.results import run_lock\n"
         "with run_lock(sys.argv[1]):\n    print('held', flush=True)\n    sys.stdin.read()"
     )
     child = subprocess.Popen(

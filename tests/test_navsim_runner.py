@@ -11,12 +11,12 @@ from pathlib import Path
 
 import pytest
 
-from navsim import runner
-from navsim.episode import LoopConfig
-from navsim.metrics import RATE_METRICS, TIMING_METRICS
-from navsim.results import EPISODES_FILE, SUMMARY_FILE, ConfigMismatchError, read_episodes
-from navsim.runner import EvalSpec, RunFailedError, run_eval
-from navsim.sources import DatasetSpec, load_episodes
+from navsim.engine.episode import LoopConfig
+from navsim.engine.metrics import RATE_METRICS, TIMING_METRICS
+from navsim.run import runner
+from navsim.run.results import EPISODES_FILE, SUMMARY_FILE, ConfigMismatchError, read_episodes
+from navsim.run.runner import EvalSpec, RunFailedError, run_eval
+from navsim.run.sources import DatasetSpec, load_episodes
 from scenes.errors import InputError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -69,8 +69,8 @@ def test_navigator_errors_are_recorded_apart_and_a_run_where_all_failed_raises(t
 def test_the_python_api_renders_headless_without_the_callers_opengl_choice(tmp_path):
     """The documented call, in a process that chose no OpenGL backend and has no display."""
     code = (
-        "from navsim.episode import LoopConfig\n"
-        "from navsim.runner import EvalSpec, run_eval\n"
+        "from navsim.engine.episode import LoopConfig\n"
+        "from navsim.run.runner import EvalSpec, run_eval\n"
         "spec = EvalSpec(navigator='forward', episodes=1, rerun='off', loop=LoopConfig(max_steps=20),\n"
         f"    out={str(tmp_path)!r})\n"
         "summary = run_eval(spec)\n"
@@ -173,7 +173,7 @@ def test_a_model_navigator_after_a_rendered_run_in_the_same_process(tmp_path):
     code = (
         "from locomotion.gl import configure_gl\n"
         "configure_gl()\n"
-        "from navsim.runner import eval_spec, run_eval\n"
+        "from navsim.run.runner import eval_spec, run_eval\n"
         "spec = eval_spec(navigator='forward', episodes=1, max_steps=20, rerun='off', "
         f"out={str(tmp_path)!r})\n"
         "run_eval(spec)\n"
@@ -209,8 +209,8 @@ def test_a_dense_run_prepares_its_episodes_without_importing_torch_or_trimesh(tm
         "import sys\n"
         "from pathlib import Path\n"
         "from navsim import runner\n"
-        "from navsim.preflight import check_start\n"
-        "from navsim.variants import prepare_variants\n"
+        "from navsim.run.preflight import check_start\n"
+        "from navsim.run.variants import prepare_variants\n"
         f"spec = runner.EvalSpec(navigator='oracle', episodes=2, out={str(tmp_path / 'run')!r})\n"
         "check_start(spec)\n"
         "assert prepare_variants('oracle', ('dense',), Path(spec.out), 128) == {'dense': None}\n"
@@ -222,7 +222,7 @@ def test_a_dense_run_prepares_its_episodes_without_importing_torch_or_trimesh(tm
 
 
 def test_asking_for_more_episodes_than_the_split_has_says_so(caplog):
-    from navsim.preflight import chosen_episodes
+    from navsim.run.preflight import chosen_episodes
 
     dataset = DatasetSpec()
     available = len(load_episodes(dataset))

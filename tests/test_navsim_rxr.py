@@ -6,9 +6,9 @@ import json
 import pytest
 
 from navsim.cli import main
-from navsim.report import REPORT_MD
-from navsim.results import read_episodes
-from navsim.runner import eval_spec
+from navsim.report.tables import REPORT_MD
+from navsim.run.results import read_episodes
+from navsim.run.runner import eval_spec
 from tests import rxr_fixtures
 from tests.rxr_fixtures import HINDI, TELUGU, rxr_records, write_guide
 
@@ -70,7 +70,7 @@ def test_languages_are_in_the_identity_only_when_chosen():
 
 
 def test_an_rxr_dataset_runs_under_rxr_habitats_limits_unless_told_otherwise(guide):
-    from navsim.episode import LoopConfig, rxr_max_steps
+    from navsim.engine.episode import LoopConfig, rxr_max_steps
     from scenes.rxr import RXR_SUCCESS_DISTANCE_M
 
     rxr = eval_spec(navigator="forward", dataset=str(guide), convention="habitat")

@@ -10,7 +10,7 @@ import uuid
 import pytest
 from transformers.utils import logging as hf_logging
 
-from navsim import third_party
+from navsim.support import third_party
 
 
 @pytest.fixture

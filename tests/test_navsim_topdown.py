@@ -5,10 +5,9 @@ from dataclasses import asdict
 import numpy as np
 from PIL import Image
 
-from navsim.report import write_report
-from navsim.results import STATUS_OK, RunStore, episode_key
-from navsim.sources import DatasetSpec, load_episodes
-from navsim.topdown import (
+from navsim.engine.trace import END_MAX_STEPS, END_STOP, CollisionEvent, EpisodeResult, FallEvent
+from navsim.report.tables import write_report
+from navsim.report.topdown import (
     CAPTION_FAILURE,
     CAPTION_NOTHING_HELPS,
     CAPTION_PRUNED_FAILS,
@@ -19,7 +18,8 @@ from navsim.topdown import (
     draw_map,
     select_episodes,
 )
-from navsim.trace import END_MAX_STEPS, END_STOP, CollisionEvent, EpisodeResult, FallEvent
+from navsim.run.results import STATUS_OK, RunStore, episode_key
+from navsim.run.sources import DatasetSpec, load_episodes
 from tests.navsim_fixtures import episode, room_scene
 
 KINDS = RowKinds("dense", pruned=("wanda-2:4",), corrected=("wanda-2:4+gluestick-16", "wanda-2:4+eora-48"))

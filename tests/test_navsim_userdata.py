@@ -8,7 +8,7 @@ import pytest
 import navsim  # noqa: F401  (headless GL before mujoco loads)
 import scenes
 from navsim.cli import NO_USABLE_EPISODE_STATUS, main
-from navsim.results import EPISODES_FILE, RUN_FILE
+from navsim.run.results import EPISODES_FILE, RUN_FILE
 from tests.userdata_fixtures import (
     dataset_missing_scenes,
     habitat_record,
@@ -231,8 +231,8 @@ def test_load_mesh_scene_is_exported_from_scenes(tmp_path):
 
 
 def test_the_up_axis_is_part_of_a_runs_identity_only_when_set():
-    from navsim.runner import EvalSpec
-    from navsim.sources import DatasetSpec
+    from navsim.run.runner import EvalSpec
+    from navsim.run.sources import DatasetSpec
 
     assert "up_axis" not in EvalSpec().identity()["dataset"]
     assert EvalSpec(dataset=DatasetSpec("f.json", up_axis="z")).identity()["dataset"]["up_axis"] == "z"

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from navsim import variants
-from navsim.episode import LoopConfig
-from navsim.results import EPISODES_FILE, read_episodes
-from navsim.runner import EvalSpec, run_eval
+from navsim.engine.episode import LoopConfig
+from navsim.run import variants
+from navsim.run.results import EPISODES_FILE, read_episodes
+from navsim.run.runner import EvalSpec, run_eval
 from scenes.errors import InputError
 from vla_bridge.llava_builder import build_llava
 

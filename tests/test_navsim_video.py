@@ -10,10 +10,8 @@ import numpy as np
 import pytest
 
 from navsim.cli import main
-from navsim.results import VIDEOS_DIR, comparison_video_path, load_run, video_path
-from navsim.runner import results_of
-from navsim.trace import ActionRecord
-from navsim.video_compose import (
+from navsim.engine.trace import ActionRecord
+from navsim.report.video_compose import (
     DEFAULT_LAYOUT,
     END_CARD_S,
     VIDEO_FPS,
@@ -23,6 +21,8 @@ from navsim.video_compose import (
     pose_at,
     video_frames,
 )
+from navsim.run.results import VIDEOS_DIR, comparison_video_path, load_run, video_path
+from navsim.run.runner import results_of
 
 MAX_STEPS = 60  # 1.2 s of simulated time: three kept frames an episode
 

@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 import rerun as rr
 
-from navsim import viewer
 from navsim.cli import main
-from navsim.results import RECORDINGS_DIR, RUN_FILE
+from navsim.run.results import RECORDINGS_DIR, RUN_FILE
+from navsim.view import viewer
 from tests.ports import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -266,7 +266,7 @@ def _raw(port: int, request: bytes) -> bytes:
 def test_odd_requests_get_a_4xx_and_a_stalled_client_is_dropped(tmp_path, monkeypatch):
     """Names outside Latin-1, control characters, raw non-ASCII bytes and long names are answered, never
     dropped with a traceback; a client that stops mid-request is closed after the request timeout."""
-    from navsim import webview
+    from navsim.view import webview
 
     monkeypatch.setattr(webview, "REQUEST_TIMEOUT_S", 0.5)
     recordings = webview.Recordings.of([tmp_path / "a.rrd"], tmp_path)

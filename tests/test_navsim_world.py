@@ -5,7 +5,7 @@ import pytest
 
 from locomotion.command import VelocityCommand
 from locomotion.config import CONTROL_DT_S
-from navsim.world import FRAME_SIZE_PX, StartPoseError, World, tilt_rad, yaw_rad
+from navsim.engine.world import FRAME_SIZE_PX, StartPoseError, World, tilt_rad, yaw_rad
 from tests.navsim_fixtures import ROOM_HALF_M, episode, room_scene
 
 
@@ -53,7 +53,7 @@ def test_pose_helpers():
 def test_a_start_pose_the_robot_cannot_stand_at_is_an_episode_error_not_a_fall():
     import dataclasses
 
-    from navsim.sources import DatasetSpec, load_episodes, load_scene
+    from navsim.run.sources import DatasetSpec, load_episodes, load_scene
 
     dataset = DatasetSpec()
     ep = next(e for e in load_episodes(dataset) if e.episode_id == "190")

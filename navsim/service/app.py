@@ -22,7 +22,7 @@ from pydantic import BaseModel, Field
 from starlette.datastructures import Headers
 from starlette.routing import Match
 
-from navsim.results import (
+from navsim.run.results import (
     EPISODES_FILE,
     RUN_FILE,
     STATUS_OK,
@@ -31,6 +31,7 @@ from navsim.results import (
     read_episodes,
     video_path,
 )
+from navsim.run.variants import DENSE
 from navsim.service import jobs
 from navsim.service.config import ServiceConfig
 from navsim.service.openapi import (
@@ -45,7 +46,6 @@ from navsim.service.openapi import (
 )
 from navsim.service.scheduler import Scheduler
 from navsim.service.spec import RunRequest, SpecRejected, to_eval_spec
-from navsim.variants import DENSE
 from vla_bridge.remote.validate import (
     MAX_PATH_CHARS,
     NO_CONTROL_PATTERN,
@@ -140,7 +140,7 @@ def _current_report(job: jobs.Job, run_dir: Path, kept: Path) -> Path:
     """The folder with the run's report as of its latest episode: the run folder once the job wrote its
     own (done), else `kept`, outside the run folder (so it never writes beside the job's final report),
     regenerated only when the episodes or the state changed since it was last written."""
-    from navsim.report import REPORT_MD, write_report
+    from navsim.report.tables import REPORT_MD, write_report
 
     if job.state == jobs.DONE and (run_dir / REPORT_MD).is_file():
         shutil.rmtree(kept, ignore_errors=True)  # a report of the running job, no longer needed
@@ -473,7 +473,7 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
         path = video_path(run_dir / VIDEOS_DIR, variant, episode_id)
         with video_lock:
             if not path.is_file():
-                from navsim.video import write_run_videos
+                from navsim.report.video import write_run_videos
 
                 write_run_videos(run_dir, [episode_id], variants=[variant])
         served = _servable(run_dir, str(path.relative_to(run_dir)))

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from navsim.argtypes import at_least, check_port_free, navigator_kinds, port, simple_navigator_kinds
 from navsim.service.config import DEFAULT_PORT, SAFE_NAVIGATORS, ServiceConfig
+from navsim.support.argtypes import at_least, check_port_free, navigator_kinds, port, simple_navigator_kinds
 
 
 def _serve(args) -> int:

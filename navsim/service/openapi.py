@@ -8,9 +8,9 @@ from fastapi import Depends
 from fastapi.security import HTTPBearer
 from pydantic import BaseModel
 
+from navsim.run.sources import BUILTIN
 from navsim.service.config import ServiceConfig
 from navsim.service.spec import navigator_pattern
-from navsim.sources import BUILTIN
 
 #: the media type each kind of run file is served as (the download route serves no other kind)
 FILE_MEDIA_TYPES = {

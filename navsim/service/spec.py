@@ -1,5 +1,5 @@
 """The body of `POST /runs`: the options of `navsim eval`, checked against what the service allows, and
-turned into an `EvalSpec` by the command line's path (navsim.runner.eval_spec)."""
+turned into an `EvalSpec` by the command line's path (navsim.run.runner.eval_spec)."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt, field_validator
 
-from navsim.runner import AUTO_FRAME_SIZE, FRAME_SIZE_RANGE_PX, HFOV_RANGE_DEG, EvalSpec, eval_spec
+from navsim.run.runner import AUTO_FRAME_SIZE, FRAME_SIZE_RANGE_PX, HFOV_RANGE_DEG, EvalSpec, eval_spec
+from navsim.run.sources import BUILTIN
+from navsim.run.variants import DENSE
 from navsim.service.config import ServiceConfig, inside
-from navsim.sources import BUILTIN
-from navsim.variants import DENSE
 from scenes.errors import InputError
 from scenes.rxr import LANGUAGES, select_languages
 from vla_bridge.compress import SpecError, parse_variant
@@ -125,10 +125,10 @@ def _check_navigator(spec: str, variants: list[str], config: ServiceConfig) -> N
 
 
 def _check_builds(spec: str, variants: list[str]) -> None:
-    """The run's own navigator check (navsim.preflight): the allowed kinds need no file or network, so
+    """The run's own navigator check (navsim.run.preflight): the allowed kinds need no file or network, so
     they are built at submission (a checkpoint checked without loading its weights), and a bad argument,
     option or variant is refused."""
-    from navsim.preflight import check_navigator
+    from navsim.run.preflight import check_navigator
 
     try:
         check_navigator(spec, tuple(variants))
@@ -141,9 +141,9 @@ def _check_builds(spec: str, variants: list[str]) -> None:
 
 
 def _check_episodes(spec: EvalSpec) -> None:
-    """The dataset loads with episodes to run (the run's own check, navsim.preflight) and every requested
+    """The dataset loads with episodes to run (the run's own check, navsim.run.preflight) and every requested
     episode is in it, else the job would fail after it started."""
-    from navsim.preflight import chosen_episodes
+    from navsim.run.preflight import chosen_episodes
 
     try:
         episodes = chosen_episodes(spec.dataset, None, ())

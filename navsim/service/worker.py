@@ -8,7 +8,7 @@ import os
 import time
 import traceback
 
-from navsim.results import run_lock
+from navsim.run.results import run_lock
 from navsim.service import jobs
 from navsim.service.config import ServiceConfig
 from navsim.service.spec import RunRequest, SpecRejected
@@ -22,10 +22,10 @@ _STOP_POLL_S = 0.5
 def run_job(config: ServiceConfig, job_id: str, parent_pid: int, shutdown) -> None:
     """`shutdown` (an Event) is set when the service stops: the job ends after its episodes in flight and
     stays `running`, so the next start resumes it; so it does when the service is killed (`parent_pid`)."""
-    from navsim.report import write_report
-    from navsim.runner import run_eval
+    from navsim.report.tables import write_report
+    from navsim.run.runner import run_eval
+    from navsim.run.sources import load_episodes
     from navsim.service.spec import to_eval_spec
-    from navsim.sources import load_episodes
 
     store = jobs.JobStore(config.runs_dir)
     job = store.get(job_id)
@@ -77,7 +77,7 @@ def failure_text(exc: Exception) -> str:
     """A job's error: one line for input a user can fix (a file, a record, an option the run's checks
     refused), a navigator that failed while the run prepared it, and a run whose every episode failed
     (its first error); the exception with its last frames for anything else (a bug to report)."""
-    from navsim.runner import RunFailedError
+    from navsim.run.runner import RunFailedError
 
     if isinstance(exc, (InputError, SpecRejected, RunFailedError, NavigatorError)):
         return " ".join(str(exc).split())

@@ -17,7 +17,7 @@ import numpy as np
 
 from locomotion.config import CONTROL_DT_S
 from locomotion.robot import HEAD_CAM_POS_M
-from navsim.episode import LoopConfig
+from navsim.engine.episode import LoopConfig
 from vla_bridge.actions import ActionKind, NavAction
 from vla_bridge.history import FRAME_PERIOD_S
 

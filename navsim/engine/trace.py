@@ -77,7 +77,7 @@ class EpisodeResult:
     timings: dict[str, float]  # physics_s, controller_s, render_s, navigator_s, recording_s, world_s
     trace: EpisodeTrace | None = field(default=None, repr=False)
     #: (control step, MuJoCo qpos) at each stored frame, when kept: rendering is deterministic, so these
-    #: give back the frames the navigator saw (navsim.replay), at a fraction of the frames' bytes
+    #: give back the frames the navigator saw (navsim.run.replay), at a fraction of the frames' bytes
     frame_states: list[tuple[int, list[float]]] | None = None
 
     def to_json(self) -> dict:

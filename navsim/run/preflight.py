@@ -10,9 +10,9 @@ import os
 import socket
 from pathlib import Path
 
-from navsim.navigator_server import OFF
-from navsim.ray_auth import check_ray_token
-from navsim.sources import BUILTIN, DatasetSpec, load_episodes, load_scene
+from navsim.run.navigator_server import OFF
+from navsim.run.ray_auth import check_ray_token
+from navsim.run.sources import BUILTIN, DatasetSpec, load_episodes, load_scene
 from scenes.episode import Episode
 from scenes.errors import Fix, InputError
 from scenes.rxr import select_languages
@@ -85,7 +85,7 @@ def chosen_episodes(
     """The episodes a run will use (of `languages` only, when given); rejected records are logged, one
     line per reason (every episode of a missing scene on one; the first LISTED_REJECTIONS, the rest
     counted); none loadable, or none in a language asked for, is an error."""
-    from navsim.sources import dataset as load
+    from navsim.run.sources import dataset as load
 
     loaded = load(dataset)
     episodes = load_episodes(dataset)
@@ -136,7 +136,7 @@ def check_navigator(navigator: str, variants: tuple[str, ...], *, served: bool =
     without loading their weights: options, processor, model class), every compressed variant has a model
     to compress and selects some of its linears, and a navigator to be served (one navigator server per
     variant) needs no privileged state."""
-    from navsim.variants import check_selections, is_dense, model_of
+    from navsim.run.variants import check_selections, is_dense, model_of
     from vla_bridge import make_navigator
     from vla_bridge.specs import check_model_spec
 

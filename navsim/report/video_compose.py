@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from navsim.trace import ActionRecord
+from navsim.engine.trace import ActionRecord
 
 VIDEO_FPS = 10
 #: seconds the metrics card is held after the episode's last step

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 
 from locomotion.config import HEAD_CAM_HFOV_DEG
-from navsim import third_party
-from navsim.results import VARIANTS_DIR, file_stem  # noqa: F401 - the cache's folder, named by results
+from navsim.run.results import VARIANTS_DIR, file_stem  # noqa: F401 - the cache's folder, named by results
+from navsim.support import third_party
 from scenes.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -51,7 +51,7 @@ def calibration_observations(
     """Observations along the reference paths of `n_episodes` train-split episodes: the head-camera view
     at `views_per_episode` points of each path, facing along it, each with the views before it as its
     history, as a navigator sees them during an episode."""
-    from navsim.world import World
+    from navsim.engine.world import World
     from scenes.dataset import build_train_split
     from vla_bridge.observation import Observation
 

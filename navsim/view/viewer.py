@@ -1,6 +1,6 @@
 """rerun's viewer as a process, bound to loopback unless asked otherwise: the native viewer on a run's
 files or receiving episodes live (`--rerun spawn`; the SDK's own `spawn` binds every interface), and the
-process handling that `navsim.webview`'s web-viewer server shares."""
+process handling that `navsim.view.webview`'s web-viewer server shares."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from navsim import lifetime
+from navsim.support import lifetime
 from scenes.errors import InputError
 
 LOOPBACK_HOST = "127.0.0.1"

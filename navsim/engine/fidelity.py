@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from navsim import metrics
+from navsim.engine import metrics
 
 #: per-query fields of a replay record, each a bool, or a float (KL) where the navigator exposes logits
 QUERY_AGREE = "agree"

@@ -15,11 +15,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from navsim import fidelity
-from navsim.results import STATUS_OK
-from navsim.sources import DatasetSpec, load_episodes, load_scene
-from navsim.trace import ActionRecord, EpisodeResult
-from navsim.variants import load_navigator
+from navsim.engine import fidelity
+from navsim.engine.trace import ActionRecord, EpisodeResult
+from navsim.run.results import STATUS_OK
+from navsim.run.sources import DatasetSpec, load_episodes, load_scene
+from navsim.run.variants import load_navigator
 from vla_bridge.actions import NavAction
 from vla_bridge.navigator import Navigator
 from vla_bridge.observation import Observation
@@ -133,7 +133,7 @@ def _navigator(spec: str, weights_path: str | None) -> Navigator:
 
 def replay_task(task: ReplayTask) -> dict:
     """The replay record of one episode for `fidelity.jsonl` (errors are the runner's to record)."""
-    from navsim.world import World
+    from navsim.engine.world import World
 
     t0 = time.perf_counter()
     # the models before the renderer's GL context: torch may import Triton, whose LLVM crashes a process

@@ -17,7 +17,7 @@ import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from navsim.sources import BUILTIN
+from navsim.run.sources import BUILTIN
 from vla_bridge.specs import hf_path
 
 #: the record key carrying a recording's bytes from a task back to the driver
@@ -139,7 +139,7 @@ def localise(task, shipment: Shipment, recording_dir: Path):
 def evaluate_shipped(task, shipment: Shipment) -> dict:
     """A Ray task: `runner.evaluate_task` on this node's copy of the files; the recording and the video
     come back."""
-    from navsim.runner import evaluate_task
+    from navsim.run.runner import evaluate_task
 
     with tempfile.TemporaryDirectory(prefix="legnav_rec_") as recordings:
         record = evaluate_task(localise(task, shipment, Path(recordings)))

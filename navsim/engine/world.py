@@ -37,8 +37,8 @@ from locomotion.config import (
 )
 from locomotion.controller import VelocityController
 from locomotion.robot import attach_robot, reset_standing, robot_geom_ids
-from navsim.render import CameraRenderer
-from navsim.trace import CollisionEvent, FallEvent
+from navsim.engine.render import CameraRenderer
+from navsim.engine.trace import CollisionEvent, FallEvent
 from scenes.episode import Episode
 
 #: a pair back in contact within this time is the same collision (a trotting leg brushing a wall

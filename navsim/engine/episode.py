@@ -18,8 +18,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from locomotion.config import CONTROL_DT_S, SETTLE_S
-from navsim import metrics
-from navsim.trace import (
+from navsim.engine import metrics
+from navsim.engine.trace import (
     END_FALL,
     END_MAX_STEPS,
     END_STOP,
@@ -38,7 +38,7 @@ from vla_bridge.navigator import Navigator
 from vla_bridge.observation import GeodesicOracle, Observation, PrivilegedState
 
 if TYPE_CHECKING:  # the world imports MuJoCo, which reads its OpenGL choice when first imported
-    from navsim.world import World
+    from navsim.engine.world import World
 
 #: guards int(duration / dt) against 1.5 / 0.02 = 74.99999...
 _STEP_EPS = 1e-9

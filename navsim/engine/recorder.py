@@ -20,9 +20,9 @@ import rerun.blueprint as rrb
 from PIL import Image
 from rerun.chunk import RrdReader
 
-from navsim import viewer
-from navsim.rerun_mode import RerunMode
-from navsim.trace import EpisodeResult, EpisodeTrace
+from navsim.engine.rerun_mode import RerunMode
+from navsim.engine.trace import EpisodeResult, EpisodeTrace
+from navsim.view import viewer
 from scenes.episode import Episode
 
 APPLICATION_ID = "navsim"

@@ -1,8 +1,8 @@
-"""Episode videos of a run (`RUN/videos`, named by `navsim.results.video_path`; the variants side by side
+"""Episode videos of a run (`RUN/videos`, named by `navsim.run.results.video_path`; the variants side by side
 in `videos/comparisons`): from the frames the episode kept in memory (`eval --video`), else those of its
 recording (`--rerun save`), else re-rendered by placing the robot along its stored trajectory (`--rerun
-off`), which the video then says. The pictures are `navsim.video_compose`'s, the file
-`navsim.video_encode`'s."""
+off`), which the video then says. The pictures are `navsim.report.video_compose`'s, the file
+`navsim.report.video_encode`'s."""
 
 from __future__ import annotations
 
@@ -14,11 +14,19 @@ from pathlib import Path
 import numpy as np
 
 from locomotion.config import HEAD_CAM_HFOV_DEG
-from navsim.results import VIDEOS_DIR, comparison_video_path, load_run, video_path
-from navsim.sources import DatasetSpec, load_episodes, load_scene
-from navsim.trace import EpisodeResult
-from navsim.video_compose import DEFAULT_LAYOUT, VIDEO_FPS, FloorMap, Footage, Layout, pose_at, video_frames
-from navsim.video_encode import Encoded, encode_mp4
+from navsim.engine.trace import EpisodeResult
+from navsim.report.video_compose import (
+    DEFAULT_LAYOUT,
+    VIDEO_FPS,
+    FloorMap,
+    Footage,
+    Layout,
+    pose_at,
+    video_frames,
+)
+from navsim.report.video_encode import Encoded, encode_mp4
+from navsim.run.results import VIDEOS_DIR, comparison_video_path, load_run, video_path
+from navsim.run.sources import DatasetSpec, load_episodes, load_scene
 from scenes.episode import Episode
 from scenes.errors import InputError
 
@@ -99,7 +107,7 @@ def rerender(
     scene, episode: Episode, result: EpisodeResult, camera: RunCamera
 ) -> list[tuple[float, np.ndarray]]:
     """Head-camera frames at the run's frame times, the standing robot placed at the trajectory's pose."""
-    from navsim.world import World
+    from navsim.engine.world import World
 
     trajectory = np.asarray(result.trajectory, dtype=float).reshape(-1, 5)
     end_s = float(result.metrics.get("sim_time_s", trajectory[-1, 0]))
@@ -119,13 +127,13 @@ def rerender(
 
 
 def _kept_frames(run: Path, variant: str, episode_id: str) -> Frames | None:
-    from navsim.results import RECORDINGS_DIR
-    from navsim.runner import recording_path
+    from navsim.run.results import RECORDINGS_DIR
+    from navsim.run.runner import recording_path
 
     path = recording_path(run / RECORDINGS_DIR, variant, episode_id)
     if not path.exists():
         return None
-    from navsim.recorder import read_frames  # rerun: only for runs that saved recordings
+    from navsim.engine.recorder import read_frames  # rerun: only for runs that saved recordings
 
     frames = [(time_s, frame) for _, time_s, frame in read_frames(path)]
     return frames or None
@@ -159,7 +167,7 @@ def write_run_videos(
 ) -> list[Written]:
     """Videos of a run's finished episodes (all, or `episode_ids`; of all its variants, or `variants`):
     one per variant and episode, or with `compare` one per episode with its variants side by side."""
-    from navsim.runner import results_of
+    from navsim.run.runner import results_of
 
     run = Path(run)
     body, records = load_run(run, required=("variants", "dataset", "frame_size_px"))

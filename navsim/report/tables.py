@@ -26,10 +26,11 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from navsim import fidelity, metrics, topdown  # noqa: E402
-from navsim.results import STATUS_OK, RunStore, load_fidelity, load_run, split_by_status  # noqa: E402
-from navsim.sources import DatasetSpec, load_episodes, load_scene  # noqa: E402
-from navsim.variants import VARIANTS_DIR, is_dense  # noqa: E402
+from navsim.engine import fidelity, metrics  # noqa: E402
+from navsim.report import topdown  # noqa: E402
+from navsim.run.results import STATUS_OK, RunStore, load_fidelity, load_run, split_by_status  # noqa: E402
+from navsim.run.sources import DatasetSpec, load_episodes, load_scene  # noqa: E402
+from navsim.run.variants import VARIANTS_DIR, is_dense  # noqa: E402
 from scenes.rxr import language_counts  # noqa: E402
 
 REPORT_MD = "report.md"

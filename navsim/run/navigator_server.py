@@ -7,7 +7,7 @@ builds the variant (compressed once, cached in the run folder as without a serve
 in-process). The process is stopped with the variant's episodes, on error and Ctrl-C too; if the run is
 killed outright it sees its stdin close and exits, so it never outlives the run.
 
-    python -m navsim.navigator_server CONFIG_JSON   (started by the runner; prints {"port": N} when ready)
+    python -m navsim.run.navigator_server CONFIG_JSON   (started by the runner; prints {"port": N} when ready)
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from locomotion.config import HEAD_CAM_HFOV_DEG
-from navsim.results import file_stem
+from navsim.run.results import file_stem
 
 SERVER_MODES = ("off", "auto", "cpu", "cuda")
 OFF = "off"
@@ -90,7 +90,7 @@ def _resolve_device(device: str, navigator: str) -> dict:
 def _serve(config: ServerConfig) -> None:
     """Build the variant as a worker would (cached weights installed on the dense model), serve it on
     loopback, print the port, and serve until stdin closes."""
-    from navsim.variants import load_navigator, prepare_variants
+    from navsim.run.variants import load_navigator, prepare_variants
     from vla_bridge.remote.http_server import BackgroundHTTPServer, ServerLimits
 
     options = _resolve_device(config.device, config.navigator)
@@ -129,7 +129,7 @@ class NavigatorServer:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         with open(self.log_path, "ab") as log:
             self._process = subprocess.Popen(
-                [sys.executable, "-m", "navsim.navigator_server", json.dumps(asdict(self.config))],
+                [sys.executable, "-m", "navsim.run.navigator_server", json.dumps(asdict(self.config))],
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
                 stderr=log,

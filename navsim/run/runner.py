@@ -32,12 +32,13 @@ import numpy as np
 
 from locomotion.config import FRAME_SIZE_PX, HEAD_CAM_HFOV_DEG
 from locomotion.gl import configure_gl, gl_env, renders_in_process
-from navsim import lifetime, metrics, third_party
-from navsim import navigator_server as served
-from navsim.episode import LoopConfig, loop_config
-from navsim.preflight import check_start
-from navsim.rerun_mode import RerunMode
-from navsim.results import (
+from navsim.engine import metrics
+from navsim.engine.episode import LoopConfig, loop_config
+from navsim.engine.rerun_mode import RerunMode
+from navsim.engine.trace import EpisodeResult
+from navsim.run import navigator_server as served
+from navsim.run.preflight import check_start
+from navsim.run.results import (
     INFRASTRUCTURE,
     STATUS_ERROR,
     STATUS_OK,
@@ -48,9 +49,9 @@ from navsim.results import (
     split_by_status,
     video_path,
 )
-from navsim.sources import BUILTIN, DatasetSpec, load_episodes
-from navsim.trace import EpisodeResult
-from navsim.variants import DENSE, VARIANTS_DIR, is_dense, load_navigator, prepare_variants, variant_path
+from navsim.run.sources import BUILTIN, DatasetSpec, load_episodes
+from navsim.run.variants import DENSE, VARIANTS_DIR, is_dense, load_navigator, prepare_variants, variant_path
+from navsim.support import lifetime, third_party
 from scenes.episode import Episode
 from scenes.errors import InputError
 from scenes.rxr import is_rxr, parse_languages
@@ -131,7 +132,7 @@ class EvalSpec:
     hfov_deg: float = HEAD_CAM_HFOV_DEG
     navigator_server: str = served.OFF  # or auto | cpu | cuda: one navigator process per variant
     retry_errors: bool = False  # on resume, run the episodes recorded as errors again
-    video: bool = False  # write each episode's MP4 as it finishes (navsim.video)
+    video: bool = False  # write each episode's MP4 as it finishes (navsim.report.video)
     fidelity: bool = True  # with dense and other variants: the fidelity stage after the episodes
 
     def __post_init__(self):
@@ -343,9 +344,9 @@ def _navigator(task: EpisodeTask):
 
 def evaluate_task(task: EpisodeTask) -> dict:
     """Run one episode and return its record for `episodes.jsonl`; any exception becomes an error record."""
-    from navsim.episode import run_episode, with_timings
-    from navsim.sources import load_scene
-    from navsim.world import World
+    from navsim.engine.episode import run_episode, with_timings
+    from navsim.engine.world import World
+    from navsim.run.sources import load_scene
 
     base = {"key": task.key, "variant": task.variant, "seed": task.seed}
     episode = None
@@ -385,7 +386,7 @@ def evaluate_task(task: EpisodeTask) -> dict:
         finally:
             world.close()
         if mode.kind != "off":
-            from navsim import recorder  # rerun: only for runs that record
+            from navsim.engine import recorder  # rerun: only for runs that record
 
             t0 = time.perf_counter()
             path = Path(task.recording_path) if task.recording_path else None
@@ -394,7 +395,7 @@ def evaluate_task(task: EpisodeTask) -> dict:
             )
             result = with_timings(result, recording_s=time.perf_counter() - t0)
         if task.video_path is not None:
-            from navsim.video import write_from_trace
+            from navsim.report.video import write_from_trace
 
             t0 = time.perf_counter()
             write_from_trace(Path(task.video_path), task.variant, episode, result, scene.grid)
@@ -557,7 +558,7 @@ def _run_ray(tasks: list[EpisodeTask], address: str | None, workers: int, should
         import ray
     except ImportError as exc:
         raise RuntimeError("--backend ray needs the ray extra: pip install 'legnav-bench[ray]'") from exc
-    from navsim import ray_files
+    from navsim.run import ray_files
 
     started = not ray.is_initialized()
     if started:
@@ -672,7 +673,7 @@ def floor_key(episode_id: str) -> str:
 def _fidelity_tasks(spec: EvalSpec, store: RunStore, weights: dict[str, str | None], chosen: list[Episode]):
     """Each chosen episode dense finished: its replay to the other variants and, for the first
     FLOOR_EPISODES, its floor run, unless recorded (errors are run again only when retried)."""
-    from navsim.replay import ReplayTask, replay_key
+    from navsim.run.replay import ReplayTask, replay_key
 
     dense = dense_variant(spec)
     cache = Path(spec.out) / VARIANTS_DIR
@@ -731,7 +732,7 @@ def fidelity_task(task) -> dict:
     """A worker's fidelity-stage task: a floor episode, or an episode's replay (any exception its error)."""
     if isinstance(task, EpisodeTask):
         return evaluate_task(task)
-    from navsim.replay import replay_task
+    from navsim.run.replay import replay_task
 
     try:
         return replay_task(task)

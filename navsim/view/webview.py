@@ -23,8 +23,8 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from urllib.parse import quote, unquote, urlencode
 
-from navsim.argtypes import bind_error
-from navsim.viewer import LOOPBACK_HOST, rerun_binary, start, stop, wait_until_listening
+from navsim.support.argtypes import bind_error
+from navsim.view.viewer import LOOPBACK_HOST, rerun_binary, start, stop, wait_until_listening
 
 #: rerun's own default web-viewer port
 DEFAULT_PORT = 9090

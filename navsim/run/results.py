@@ -28,7 +28,7 @@ log = logging.getLogger(__name__)
 
 RUN_FILE = "run.json"
 EPISODES_FILE = "episodes.jsonl"
-#: the fidelity stage's records (navsim.replay): one line per replayed episode and per floor episode
+#: the fidelity stage's records (navsim.run.replay): one line per replayed episode and per floor episode
 FIDELITY_FILE = "fidelity.jsonl"
 SUMMARY_FILE = "summary.json"
 RECORDINGS_DIR = "recordings"

@@ -18,8 +18,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from navsim.results import file_stem  # noqa: E402
-from navsim.trace import END_STOP, EpisodeResult  # noqa: E402
+from navsim.engine.trace import END_STOP, EpisodeResult  # noqa: E402
+from navsim.run.results import file_stem  # noqa: E402
 
 log = logging.getLogger(__name__)
 

@@ -13,11 +13,12 @@ import pytest
 import torch
 
 from navsim.train.collect import collect
+from navsim.train.config import TrainConfig
 from navsim.train.dataset import TrainingSet, build_training_set
 from navsim.train.demos import EpisodeRecord
 from navsim.train.evaluate import frame_ablation
 from navsim.train.fitting import fit, teacher_forced
-from navsim.train.training import TrainConfig, scene_jobs, train_episodes
+from navsim.train.training import scene_jobs, train_episodes
 from vla_bridge.actions import forward, turn
 from vla_bridge.llava_builder import (
     TINY_SIZE,

@@ -9,10 +9,8 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:
-    from navsim.train.training import TrainConfig
+from navsim.train.config import TrainConfig
 
 FIT_MARGIN = 0.1  # of the time left for fitting, kept back for checkpoint writes and estimate errors
 #: a learner roll-out's seconds per wave over a demonstration's, used until the first learner roll-out of

@@ -26,10 +26,10 @@ if __name__ == "__main__":  # an entry point: the OpenGL backend, before mujoco 
     configure_gl()
 
 from navsim.train.collect import collect  # noqa: E402
+from navsim.train.config import TrainConfig  # noqa: E402
 from navsim.train.dataset import TrainingSet, build_training_set  # noqa: E402
 from navsim.train.fitting import teacher_forced  # noqa: E402
 from navsim.train.training import (  # noqa: E402
-    TrainConfig,
     kinematic_success,
     rollout_learner,
     scene_jobs,

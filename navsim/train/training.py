@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
-import os
 import platform
 import time
 from collections.abc import Sequence
@@ -37,6 +35,7 @@ from transformers import LlavaProcessor
 
 from navsim.train.budget import Budget
 from navsim.train.collect import SceneJob, collect
+from navsim.train.config import TrainConfig
 from navsim.train.dataset import TrainingSet, build_training_set
 from navsim.train.demos import EpisodeRecord
 from navsim.train.fitting import autocast, fit
@@ -54,40 +53,13 @@ from vla_bridge.llava_builder import (
     build_tokenizer,
     navila_corpus,
 )
-from vla_bridge.reference.configuration import CARD_NAME, REFERENCE_SIZE
+from vla_bridge.reference.configuration import CARD_NAME
 from vla_bridge.reference.modeling import generate_texts, load_reference
 from vla_bridge.teacher import TeacherConfig, label_shares
 
 PROG = "python -m navsim.train"  # the entry point, as the help shows it
 
 MAX_SHARD = "14MB"  # repository rule: shards under 15 MiB
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    out: Path
-    seed: int = 0
-    train_scenes: int = 300  # EPISODES_PER_SCENE episodes each
-    dagger_rounds: int = 2
-    dagger_scenes: int = 100  # fresh train scenes per DAgger round
-    dagger_betas: tuple[float, ...] = (0.5, 0.2)  # oracle-execution probability per round
-    steps: tuple[int, ...] = (3000, 1500, 1500)  # optimiser steps after demos and after each round
-    batch_size: int = 128
-    lr: float = 5e-4
-    warmup_steps: int = 200
-    weight_decay: float = 0.05
-    val_split: str = "val_unseen"
-    val_scenes: int = 20  # the built-in split has 20
-    val_episodes_per_scene: int = EPISODES_PER_SCENE
-    heldout_fraction: float = 0.05  # of the demo records, for teacher-forced loss / accuracy curves
-    eval_every: int = 250
-    heldout_samples: int = 1024  # the curve's held-out points use the first this many samples
-    workers: int = max(1, (os.cpu_count() or 1))
-    device: str = "cuda" if torch.cuda.is_available() else "cpu"
-    size: ModelSize = REFERENCE_SIZE
-    time_limit_s: float = math.inf  # stop optimising early (recorded in the card) if the wall clock runs out
-    init: Path | None = None  # a checkpoint to start from (its size and tokenizer are kept)
-    pool: Path | None = None  # a folder of records: fitted with this run's, which are added to it
 
 
 # ---- episodes -----------------------------------------------------------------------------------------

@@ -21,6 +21,7 @@ import rerun as rr
 
 from navsim.cli import main
 from navsim.run.results import RECORDINGS_DIR, RUN_FILE
+from navsim.support import rerun_process
 from navsim.view import viewer
 from tests.ports import free_port
 
@@ -212,20 +213,20 @@ def test_a_spawned_viewer_listens_on_loopback_and_is_shared(monkeypatch):
     once for all workers. With no display here the native window cannot open, so its command runs with
     --serve-grpc: rerun's gRPC server alone, bound as the viewer's would be."""
     port, started, logs = free_port(), [], []
-    live = viewer._live_command(port)
+    live = rerun_process._live_command(port)
     assert live[1:5] == ["--bind", "127.0.0.1", "--port", str(port)]
-    monkeypatch.setattr(viewer, "_live_command", lambda port: [live[0], "--serve-grpc", *live[1:]])
-    start = viewer.start
+    monkeypatch.setattr(rerun_process, "_live_command", lambda port: [live[0], "--serve-grpc", *live[1:]])
+    start = rerun_process.start
 
     def counted(cmd, log):
         logs.append(log)
         started.append(start(cmd, log))
         return started[-1]
 
-    monkeypatch.setattr(viewer, "start", counted)
+    monkeypatch.setattr(rerun_process, "start", counted)
     try:
-        url = viewer.spawn_live(port)
-        assert viewer.spawn_live(port) == url == f"rerun+http://127.0.0.1:{port}/proxy"
+        url = rerun_process.spawn_live(port)
+        assert rerun_process.spawn_live(port) == url == f"rerun+http://127.0.0.1:{port}/proxy"
         assert len(started) == 1
         listening = subprocess.run(["ss", "-ltnH"], capture_output=True, text=True).stdout
         assert f"127.0.0.1:{port}" in listening and f"0.0.0.0:{port}" not in listening
@@ -236,7 +237,7 @@ def test_a_spawned_viewer_listens_on_loopback_and_is_shared(monkeypatch):
         rec.disconnect()
     finally:
         for proc in started:
-            viewer.stop(proc)
+            rerun_process.stop(proc)
         for log in logs:
             log.unlink(missing_ok=True)
 

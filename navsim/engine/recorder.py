@@ -22,7 +22,7 @@ from rerun.chunk import RrdReader
 
 from navsim.engine.rerun_mode import RerunMode
 from navsim.engine.trace import EpisodeResult, EpisodeTrace
-from navsim.view import viewer
+from navsim.support import rerun_process
 from scenes.episode import Episode
 
 APPLICATION_ID = "navsim"
@@ -68,7 +68,7 @@ def open_stream(
         path.parent.mkdir(parents=True, exist_ok=True)
         rec.save(path, default_blueprint=bp)
     elif mode.kind == "spawn":
-        rec.connect_grpc(viewer.spawn_live(), default_blueprint=bp)
+        rec.connect_grpc(rerun_process.spawn_live(), default_blueprint=bp)
     elif mode.kind == "connect":
         rec.connect_grpc(mode.url, default_blueprint=bp)
     else:

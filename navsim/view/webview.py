@@ -24,7 +24,7 @@ from pathlib import Path
 from urllib.parse import quote, unquote, urlencode
 
 from navsim.support.argtypes import bind_error
-from navsim.view.viewer import LOOPBACK_HOST, rerun_binary, start, stop, wait_until_listening
+from navsim.support.rerun_process import LOOPBACK_HOST, rerun_binary, start, stop, wait_until_listening
 
 #: rerun's own default web-viewer port
 DEFAULT_PORT = 9090

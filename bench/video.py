@@ -27,10 +27,15 @@ configure_gl()  # an entry point: the OpenGL backend, before mujoco is imported
 import av  # noqa: E402
 
 from bench.entry import description, run_main  # noqa: E402
+from navsim.engine.video_compose import Layout  # noqa: E402
 from navsim.report.video import write_run_videos  # noqa: E402
-from navsim.report.video_compose import Layout  # noqa: E402
-from navsim.run.results import RECORDINGS_DIR, load_run  # noqa: E402
-from navsim.run.runner import eval_spec, results_of, run_eval  # noqa: E402
+from navsim.run.results import (  # noqa: E402
+    RECORDINGS_DIR,
+    load_run,
+    results_of,  # noqa: E402
+)
+from navsim.run.runner import run_eval  # noqa: E402
+from navsim.run.spec import eval_spec  # noqa: E402
 from vla_bridge.actions import forward, turn  # noqa: E402
 from vla_bridge.navigator import Navigator  # noqa: E402
 

@@ -11,7 +11,7 @@ import pytest
 
 from navsim.cli import main
 from navsim.engine.trace import ActionRecord
-from navsim.report.video_compose import (
+from navsim.engine.video_compose import (
     DEFAULT_LAYOUT,
     END_CARD_S,
     VIDEO_FPS,
@@ -21,8 +21,7 @@ from navsim.report.video_compose import (
     pose_at,
     video_frames,
 )
-from navsim.run.results import VIDEOS_DIR, comparison_video_path, load_run, video_path
-from navsim.run.runner import results_of
+from navsim.run.results import VIDEOS_DIR, comparison_video_path, load_run, results_of, video_path
 
 MAX_STEPS = 60  # 1.2 s of simulated time: three kept frames an episode
 

@@ -1,8 +1,8 @@
 """Episode videos of a run (`RUN/videos`, named by `navsim.run.results.video_path`; the variants side by side
 in `videos/comparisons`): from the frames the episode kept in memory (`eval --video`), else those of its
 recording (`--rerun save`), else re-rendered by placing the robot along its stored trajectory (`--rerun
-off`), which the video then says. The pictures are `navsim.report.video_compose`'s, the file
-`navsim.report.video_encode`'s."""
+off`), which the video then says. The pictures are `navsim.engine.video_compose`'s, the file
+`navsim.engine.video_encode`'s."""
 
 from __future__ import annotations
 
@@ -14,23 +14,18 @@ from pathlib import Path
 import numpy as np
 
 from locomotion.config import HEAD_CAM_HFOV_DEG
+from navsim.engine.episode_video import Frames, footage, write_video
 from navsim.engine.trace import EpisodeResult
-from navsim.report.video_compose import (
+from navsim.engine.video_compose import (
     DEFAULT_LAYOUT,
-    VIDEO_FPS,
-    FloorMap,
-    Footage,
     Layout,
     pose_at,
-    video_frames,
 )
-from navsim.report.video_encode import Encoded, encode_mp4
+from navsim.engine.video_encode import Encoded
 from navsim.run.results import VIDEOS_DIR, comparison_video_path, load_run, video_path
 from navsim.run.sources import DatasetSpec, load_episodes, load_scene
 from scenes.episode import Episode
 from scenes.errors import InputError
-
-Frames = Sequence[tuple[float, np.ndarray]]
 
 
 @dataclass(frozen=True)
@@ -42,45 +37,6 @@ class Written:
     variants: tuple[str, ...]
     rerendered: bool
     write_s: float
-
-
-def floor_map(grid) -> FloorMap:
-    return FloorMap(np.asarray(grid.walkable), tuple(map(float, grid.origin_xy)), float(grid.resolution_m))
-
-
-def footage(label: str, episode: Episode, result: EpisodeResult, frames: Frames, rerendered: bool) -> Footage:
-    """What a video shows of one variant's episode."""
-    return Footage(
-        label=label,
-        instruction=episode.instruction,
-        goal_xy=tuple(map(float, np.asarray(episode.goal.position)[:2])),
-        goal_radius_m=float(episode.goal.radius_m),
-        reference_xy=np.asarray(episode.reference_path, dtype=float)[:, :2],
-        trajectory=np.asarray(result.trajectory, dtype=float).reshape(-1, 5),
-        actions=result.actions,
-        frames=frames,
-        metrics=result.metrics,
-        end_reason=result.end_reason,
-        sim_time_s=float(result.metrics.get("sim_time_s", result.trajectory[-1][0])),
-        rerendered=rerendered,
-    )
-
-
-def write_video(path: Path, shots: Sequence[Footage], grid, layout: Layout = DEFAULT_LAYOUT) -> Encoded:
-    return encode_mp4(video_frames(shots, floor_map(grid), layout), path, VIDEO_FPS)
-
-
-def write_from_trace(
-    path: Path, label: str, episode: Episode, result: EpisodeResult, grid, layout: Layout = DEFAULT_LAYOUT
-) -> Encoded:
-    """An episode that has just run, from the frames its trace kept (`eval --video`)."""
-    if result.trace is None or not result.trace.frames:
-        raise ValueError(f"episode {episode.episode_id}: its trace kept no frames for a video")
-    frames = [(time_s, frame) for _, time_s, frame in result.trace.frames]
-    return write_video(path, [footage(label, episode, result, frames, False)], grid, layout)
-
-
-# ---- a finished run's videos ---------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
@@ -127,8 +83,7 @@ def rerender(
 
 
 def _kept_frames(run: Path, variant: str, episode_id: str) -> Frames | None:
-    from navsim.run.results import RECORDINGS_DIR
-    from navsim.run.runner import recording_path
+    from navsim.run.results import RECORDINGS_DIR, recording_path
 
     path = recording_path(run / RECORDINGS_DIR, variant, episode_id)
     if not path.exists():
@@ -167,7 +122,7 @@ def write_run_videos(
 ) -> list[Written]:
     """Videos of a run's finished episodes (all, or `episode_ids`; of all its variants, or `variants`):
     one per variant and episode, or with `compare` one per episode with its variants side by side."""
-    from navsim.run.runner import results_of
+    from navsim.run.results import results_of
 
     run = Path(run)
     body, records = load_run(run, required=("variants", "dataset", "frame_size_px"))

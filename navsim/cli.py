@@ -15,10 +15,11 @@ from pathlib import Path
 
 from navsim.engine.episode import LoopConfig, rxr_max_steps
 from navsim.engine.rerun_mode import MODES, RerunMode
-from navsim.report.video_compose import DEFAULT_LAYOUT
+from navsim.engine.video_compose import DEFAULT_LAYOUT
 from navsim.run.navigator_server import NavigatorServerError
-from navsim.run.runner import AUTO_FRAME_SIZE, BACKENDS, EvalSpec, RunFailedError, eval_spec
+from navsim.run.runner import RunFailedError
 from navsim.run.sources import BUILTIN, DatasetSpec
+from navsim.run.spec import AUTO_FRAME_SIZE, BACKENDS, EvalSpec, eval_spec
 from navsim.support import third_party
 from navsim.support.argtypes import check_port_free, port
 from navsim.view import viewer
@@ -202,8 +203,7 @@ def _view(args) -> int:
 
 def _view_files(args, loaded: tuple[dict, list[dict]]) -> list[Path]:
     """The recordings `navsim view` opens: the run's, one episode's, or that episode's comparison."""
-    from navsim.run.results import RECORDINGS_DIR
-    from navsim.run.runner import recording_path
+    from navsim.run.results import RECORDINGS_DIR, recording_path
 
     run = Path(args.run)
     body, records = loaded
@@ -237,8 +237,7 @@ def _comparison(args, loaded: tuple[dict, list[dict]]) -> Path:
     """One episode's finished variants overlaid in one recording, written to the run's comparisons folder
     (where `navsim view` does not take it for an episode's recording, and it can be opened again)."""
     from navsim.engine.recorder import record_comparison
-    from navsim.run.results import COMPARISONS_DIR
-    from navsim.run.runner import results_of
+    from navsim.run.results import COMPARISONS_DIR, results_of
     from navsim.run.sources import load_episodes, load_scene
 
     run = Path(args.run)
@@ -264,7 +263,7 @@ def _comparison(args, loaded: tuple[dict, list[dict]]) -> Path:
 
 def _recorded(records: list[dict], recordings: Path) -> str:
     """The episode ids that have a recording, for the error about one that has none."""
-    from navsim.run.runner import recording_path
+    from navsim.run.results import recording_path
 
     ids = {
         str(r["episode_id"])
@@ -291,8 +290,8 @@ def _first_ids(ids: set[str], shown: int = 5) -> str:
 def _video(args) -> int:
     """MP4s of a run's finished episodes (or of those named), one per variant or, with --compare, one per
     episode with its variants side by side."""
+    from navsim.engine.video_compose import Layout
     from navsim.report.video import write_run_videos
-    from navsim.report.video_compose import Layout
 
     try:
         layout = Layout(camera_px=args.camera_px)
@@ -524,7 +523,7 @@ def _add_navigator_server(parser: argparse.ArgumentParser) -> None:
 
 
 def _add_web_options(parser: argparse.ArgumentParser) -> None:
-    from navsim.view.viewer import LOOPBACK_HOST
+    from navsim.support.rerun_process import LOOPBACK_HOST
     from navsim.view.webview import DEFAULT_PORT
 
     parser.add_argument(

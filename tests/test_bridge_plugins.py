@@ -14,7 +14,8 @@ import navsim  # noqa: F401  (headless GL before mujoco loads)
 from navsim.engine.episode import LoopConfig
 from navsim.run import variants
 from navsim.run.results import EPISODES_FILE, read_episodes
-from navsim.run.runner import EvalSpec, run_eval
+from navsim.run.runner import run_eval
+from navsim.run.spec import EvalSpec
 from navsim.service.config import ServiceConfig
 from navsim.service.spec import RunRequest, SpecRejected, to_eval_spec
 from tests.plugin_navigator import ACTIONS, TinyVilaNavigator, build

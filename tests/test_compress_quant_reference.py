@@ -8,7 +8,8 @@ import torch
 import torch.nn.functional as F
 
 from navsim.engine.episode import LoopConfig
-from navsim.run.runner import EvalSpec, run_eval
+from navsim.run.runner import run_eval
+from navsim.run.spec import EvalSpec
 from navsim.run.variants import load_navigator, model_of, prepare_variants
 from vla_bridge import make_navigator
 from vla_bridge.compress import CompressedLinear, compress_

@@ -17,7 +17,7 @@ from locomotion.config import DEFAULT_PREFIX, HEAD_CAM, vertical_fov_deg
 from navsim.cli import build_parser, main
 from navsim.engine.world import FRAME_SIZE_PX, World
 from navsim.run.results import EPISODES_FILE, RUN_FILE
-from navsim.run.runner import EvalSpec
+from navsim.run.spec import EvalSpec
 from navsim.service.config import ServiceConfig
 from navsim.service.spec import RunRequest, to_eval_spec
 from navsim.train.camera import RENDER_SIZE_PX

@@ -20,7 +20,8 @@ from navsim.engine.episode import LoopConfig
 from navsim.engine.metrics import TIMING_METRICS
 from navsim.run import navigator_server as served
 from navsim.run.results import EPISODES_FILE, read_episodes
-from navsim.run.runner import EvalSpec, run_eval
+from navsim.run.runner import run_eval
+from navsim.run.spec import EvalSpec
 from navsim.run.variants import VARIANTS_DIR, load_navigator, model_of, prepare_variants
 from vla_bridge.llava_builder import TINY_SIZE, build_llava
 from vla_bridge.observation import Observation
@@ -173,7 +174,7 @@ def test_the_command_prints_a_failed_server_as_its_log_tail_without_its_own_trac
     assert main([*args, "--rerun", "off", "--out", str(tmp_path / "run")]) == 1
     err = capsys.readouterr().err
     assert err.startswith("navsim: error: navigator server for variant 'dense' exited"), err
-    assert "no file named model.safetensors" in err and "navsim/run/runner.py" not in err
+    assert "no file named model.safetensors" in err and "navsim/run/" not in err
 
 
 @pytest.mark.parametrize(

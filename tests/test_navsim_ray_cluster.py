@@ -26,8 +26,10 @@ from navsim.run import ray_files
 from navsim.run.preflight import check_ray_address
 from navsim.run.ray_auth import TOKEN_FIX, token_source
 from navsim.run.results import EPISODES_FILE, RECORDINGS_DIR, read_episodes
-from navsim.run.runner import EpisodeTask, EvalSpec, run_eval
+from navsim.run.runner import run_eval
 from navsim.run.sources import DatasetSpec
+from navsim.run.spec import EvalSpec
+from navsim.run.task import EpisodeTask
 from navsim.run.variants import VARIANTS_DIR
 from scenes.dataset import load_dataset
 from scenes.errors import InputError

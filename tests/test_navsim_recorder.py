@@ -94,7 +94,7 @@ def test_a_run_without_recording_never_imports_rerun(tmp_path):
     neither the engine, its CLI nor an episode imports it."""
     code = (
         "import sys, navsim.cli\n"
-        "from navsim.run.runner import eval_spec, run_eval\n"
+        "from navsim.run.runner import run_eval\nfrom navsim.run.spec import eval_spec\n"
         "spec = eval_spec(navigator='forward', episodes=1, max_steps=20, rerun='off', "
         f"out={str(tmp_path / 'run')!r})\n"
         "assert run_eval(spec).errors == 0\n"

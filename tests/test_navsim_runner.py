@@ -13,10 +13,12 @@ import pytest
 
 from navsim.engine.episode import LoopConfig
 from navsim.engine.metrics import RATE_METRICS, TIMING_METRICS
-from navsim.run import runner
+from navsim.run import spec as run_spec
+from navsim.run import task as run_task
 from navsim.run.results import EPISODES_FILE, SUMMARY_FILE, ConfigMismatchError, read_episodes
-from navsim.run.runner import EvalSpec, RunFailedError, run_eval
+from navsim.run.runner import RunFailedError, run_eval
 from navsim.run.sources import DatasetSpec, load_episodes
+from navsim.run.spec import EvalSpec
 from scenes.errors import InputError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -70,7 +72,7 @@ def test_the_python_api_renders_headless_without_the_callers_opengl_choice(tmp_p
     """The documented call, in a process that chose no OpenGL backend and has no display."""
     code = (
         "from navsim.engine.episode import LoopConfig\n"
-        "from navsim.run.runner import EvalSpec, run_eval\n"
+        "from navsim.run.runner import run_eval\nfrom navsim.run.spec import EvalSpec\n"
         "spec = EvalSpec(navigator='forward', episodes=1, rerun='off', loop=LoopConfig(max_steps=20),\n"
         f"    out={str(tmp_path)!r})\n"
         "summary = run_eval(spec)\n"
@@ -143,28 +145,28 @@ def test_ray_backend_runs_the_same_episode_function(tmp_path):
 def test_a_worker_holds_one_navigator_at_a_time(monkeypatch):
     """Another variant's model left in the worker would count in the next episodes' measured memory."""
     loaded = []
-    monkeypatch.setattr(runner, "load_navigator", lambda spec, weights: loaded.append(weights) or weights)
-    monkeypatch.setattr(runner, "_worker_cache", {})
-    task = runner.EpisodeTask(
+    monkeypatch.setattr(run_task, "load_navigator", lambda spec, weights: loaded.append(weights) or weights)
+    monkeypatch.setattr(run_task, "_worker_cache", {})
+    task = run_task.EpisodeTask(
         key="k", variant="dense", episode_index=0, navigator="reference", dataset=None, loop=SHORT,
         frame_size_px=64, seed=0, rerun="off", recording_path=None, recording_id="r", weights_path=None,
     )  # fmt: skip
     glued = dataclasses.replace(task, variant="wanda-2:4", weights_path="variants/w24.safetensors")
-    assert runner._navigator(task) is None and runner._navigator(task) is None  # cached, loaded once
-    assert runner._navigator(glued) == "variants/w24.safetensors"
-    assert list(runner._worker_cache) == [("navigator", "reference", "variants/w24.safetensors")]
+    assert run_task._navigator(task) is None and run_task._navigator(task) is None  # cached, loaded once
+    assert run_task._navigator(glued) == "variants/w24.safetensors"
+    assert list(run_task._worker_cache) == [("navigator", "reference", "variants/w24.safetensors")]
     assert loaded == [None, "variants/w24.safetensors"]
 
 
 def test_variants_compared_in_one_run_each_get_a_fresh_process_even_with_one_worker(tmp_path, monkeypatch):
     """Their peak memory is compared: none may count another's model, nor what this process holds."""
-    monkeypatch.setattr(runner, "_worker_cache", {})
+    monkeypatch.setattr(run_task, "_worker_cache", {})
     spec = _spec(tmp_path, navigator="py:tests.plugin_navigator:build", variants=("dense", "magnitude-2:4"))
     summary = run_eval(dataclasses.replace(spec, episodes=1))
     assert summary.errors == 0 and summary.ran == 2
-    assert runner._worker_cache == {}, "no episode ran in this process"
+    assert run_task._worker_cache == {}, "no episode ran in this process"
     run_eval(_spec(tmp_path / "single", episodes=1))
-    assert list(runner._worker_cache) == [("navigator", "forward", None)], "one variant runs here"
+    assert list(run_task._worker_cache) == [("navigator", "forward", None)], "one variant runs here"
 
 
 def test_a_model_navigator_after_a_rendered_run_in_the_same_process(tmp_path):
@@ -173,7 +175,7 @@ def test_a_model_navigator_after_a_rendered_run_in_the_same_process(tmp_path):
     code = (
         "from locomotion.gl import configure_gl\n"
         "configure_gl()\n"
-        "from navsim.run.runner import eval_spec, run_eval\n"
+        "from navsim.run.runner import run_eval\nfrom navsim.run.spec import eval_spec\n"
         "spec = eval_spec(navigator='forward', episodes=1, max_steps=20, rerun='off', "
         f"out={str(tmp_path)!r})\n"
         "run_eval(spec)\n"
@@ -190,13 +192,13 @@ def test_flags_and_an_http_body_become_the_same_spec_by_one_path(tmp_path):
     from navsim.service.spec import RunRequest, to_eval_spec
 
     a, b = (e.episode_id for e in load_episodes(DatasetSpec())[:2])  # the service checks that they exist
-    flags = runner.eval_spec(
+    flags = run_spec.eval_spec(
         navigator=" reference ", variants="dense, ,wanda-2:4", episode_ids=f"{a},{b}", max_steps=150, out="x"
     )
     assert flags.navigator == "reference" and flags.variants == ("dense", "wanda-2:4")
     assert flags.episode_ids == (a, b) and flags.loop == LoopConfig(max_steps=150)
-    assert runner.eval_spec(navigator="forward", episode_ids=None).episode_ids == ()
-    assert runner.eval_spec(navigator="forward").loop == LoopConfig()
+    assert run_spec.eval_spec(navigator="forward", episode_ids=None).episode_ids == ()
+    assert run_spec.eval_spec(navigator="forward").loop == LoopConfig()
     body = RunRequest(navigator="reference", variants=["dense", "wanda-2:4"], episode_ids=[a, b])
     served = to_eval_spec(body, ServiceConfig(runs_dir=tmp_path), tmp_path / "run")
     assert served.identity() == dataclasses.replace(flags, loop=LoopConfig()).identity()
@@ -208,10 +210,10 @@ def test_a_dense_run_prepares_its_episodes_without_importing_torch_or_trimesh(tm
     code = (
         "import sys\n"
         "from pathlib import Path\n"
-        "from navsim import runner\n"
+        "from navsim.run.spec import EvalSpec\n"
         "from navsim.run.preflight import check_start\n"
         "from navsim.run.variants import prepare_variants\n"
-        f"spec = runner.EvalSpec(navigator='oracle', episodes=2, out={str(tmp_path / 'run')!r})\n"
+        f"spec = EvalSpec(navigator='oracle', episodes=2, out={str(tmp_path / 'run')!r})\n"
         "check_start(spec)\n"
         "assert prepare_variants('oracle', ('dense',), Path(spec.out), 128) == {'dense': None}\n"
         "print(sorted(m for m in ('torch', 'trimesh', 'transformers') if m in sys.modules))\n"

@@ -8,7 +8,7 @@ import pytest
 from navsim.cli import main
 from navsim.report.tables import REPORT_MD
 from navsim.run.results import read_episodes
-from navsim.run.runner import eval_spec
+from navsim.run.spec import eval_spec
 from tests import rxr_fixtures
 from tests.rxr_fixtures import HINDI, TELUGU, rxr_records, write_guide
 

@@ -231,8 +231,8 @@ def test_load_mesh_scene_is_exported_from_scenes(tmp_path):
 
 
 def test_the_up_axis_is_part_of_a_runs_identity_only_when_set():
-    from navsim.run.runner import EvalSpec
     from navsim.run.sources import DatasetSpec
+    from navsim.run.spec import EvalSpec
 
     assert "up_axis" not in EvalSpec().identity()["dataset"]
     assert EvalSpec(dataset=DatasetSpec("f.json", up_axis="z")).identity()["dataset"]["up_axis"] == "z"

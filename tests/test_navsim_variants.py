@@ -6,7 +6,8 @@ import pytest
 from navsim.engine.episode import LoopConfig
 from navsim.run import variants
 from navsim.run.results import EPISODES_FILE, read_episodes
-from navsim.run.runner import EvalSpec, run_eval
+from navsim.run.runner import run_eval
+from navsim.run.spec import EvalSpec
 from scenes.errors import InputError
 from vla_bridge.llava_builder import build_llava
 

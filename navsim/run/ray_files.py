@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from navsim.run.sources import BUILTIN
+from navsim.run.task import evaluate_task
 from vla_bridge.specs import hf_path
 
 #: the record key carrying a recording's bytes from a task back to the driver
@@ -137,10 +138,8 @@ def localise(task, shipment: Shipment, recording_dir: Path):
 
 
 def evaluate_shipped(task, shipment: Shipment) -> dict:
-    """A Ray task: `runner.evaluate_task` on this node's copy of the files; the recording and the video
+    """A Ray task: `task.evaluate_task` on this node's copy of the files; the recording and the video
     come back."""
-    from navsim.run.runner import evaluate_task
-
     with tempfile.TemporaryDirectory(prefix="legnav_rec_") as recordings:
         record = evaluate_task(localise(task, shipment, Path(recordings)))
         for key, name in _RETURNED:

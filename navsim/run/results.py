@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 
+from navsim.engine.trace import EpisodeResult
 from scenes.errors import InputError
 from scenes.files import write_atomic
 
@@ -361,3 +362,17 @@ def split_by_status(records: Iterable[Mapping]) -> tuple[list[Mapping], list[Map
     for r in records:
         (ok if r["status"] == STATUS_OK else errors).append(r)
     return ok, errors
+
+
+def recording_path(recordings_dir: Path, variant: str, episode_id: str) -> Path:
+    return recordings_dir / f"{file_stem(f'{variant}__{episode_id}')}.rrd"
+
+
+
+def results_of(records: list[dict]) -> dict[str, dict[str, EpisodeResult]]:
+    """variant -> episode id -> result, for the finished (non-error) records."""
+    out: dict[str, dict[str, EpisodeResult]] = {}
+    for r in records:
+        if r["status"] == STATUS_OK:
+            out.setdefault(r["variant"], {})[r["episode_id"]] = EpisodeResult.from_json(r["result"])
+    return out

@@ -1,5 +1,5 @@
 """The body of `POST /runs`: the options of `navsim eval`, checked against what the service allows, and
-turned into an `EvalSpec` by the command line's path (navsim.run.runner.eval_spec)."""
+turned into an `EvalSpec` by the command line's path (navsim.run.spec.eval_spec)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt, field_validator
 
-from navsim.run.runner import AUTO_FRAME_SIZE, FRAME_SIZE_RANGE_PX, HFOV_RANGE_DEG, EvalSpec, eval_spec
 from navsim.run.sources import BUILTIN
+from navsim.run.spec import AUTO_FRAME_SIZE, FRAME_SIZE_RANGE_PX, HFOV_RANGE_DEG, EvalSpec, eval_spec
 from navsim.run.variants import DENSE
 from navsim.service.config import ServiceConfig, inside
 from scenes.errors import InputError

@@ -1,0 +1,184 @@
+"""Where the tasks run: in this process, in spawned worker processes (a fresh pool per variant), as Ray
+tasks, or beside one navigator server per variant. Each backend yields the records as they finish; only
+the caller writes them."""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import importlib
+import importlib.util
+import itertools
+import multiprocessing
+import os
+import signal
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from locomotion.gl import gl_env, renders_in_process
+from navsim.run import navigator_server as served
+from navsim.run.spec import EvalSpec
+from navsim.run.task import EpisodeTask, evaluate_task
+from navsim.run.variants import VARIANTS_DIR
+from navsim.support import lifetime
+from scenes.errors import InputError
+
+#: BLAS/OpenMP thread pools of a worker: one each, the workers are the parallelism
+_SINGLE_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+
+def _run_inline(tasks: list[EpisodeTask], should_stop) -> Iterator[dict]:
+    if importlib.util.find_spec("triton") is not None:
+        # before this process's first GL context: Triton's bundled LLVM crashes a process where Mesa's
+        # llvmpipe already has one, and a later run in this process may load a model (torch imports Triton)
+        importlib.import_module("triton")
+    for task in tasks:
+        if should_stop():
+            return
+        yield evaluate_task(task)
+
+
+def _run_local(tasks: list[EpisodeTask], workers: int, should_stop) -> Iterator[dict]:
+    """Spawned processes (never fork: MuJoCo's GL context and rerun's recording id must not be inherited),
+    a fresh pool for each variant: pages of a freed model stay with the process that loaded it, so a reused
+    worker would add an earlier variant's load to this one's measured peak memory. At most two tasks per
+    worker in flight, so a stop request takes effect quickly."""
+    for var in _SINGLE_THREAD_ENV:  # children inherit it: two 1-thread workers, not two 2-thread ones
+        os.environ.setdefault(var, "1")
+    for _, group in itertools.groupby(tasks, key=lambda t: t.variant):  # tasks come variant by variant
+        yield from run_pool(list(group), workers, should_stop)
+
+
+@contextmanager
+def _ctrl_c_held():
+    """Ctrl-C held back while worker processes are started (they inherit the held signal): one that
+    reaches a worker while its interpreter starts up makes it print a fatal error. The worker takes it in
+    `_worker_started`, this process when the block ends."""
+    held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, held)
+
+
+def _worker_started(runner_pid: int) -> None:
+    """A worker ends with its runner, also one killed outright (SIGKILL, the OOM killer): an idle worker
+    would otherwise wait for tasks for ever, holding its model (Linux; elsewhere it is left to the user)."""
+    if lifetime.SUPPORTED:
+        lifetime.end_with_parent(runner_pid, signal.SIGTERM)
+    try:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    except KeyboardInterrupt:  # a Ctrl-C came while it started: the run is stopping, quietly
+        os._exit(1)
+
+
+def run_pool(tasks: list, workers: int, should_stop, function: Callable = evaluate_task) -> Iterator[dict]:
+    """`function` (evaluate_task, or the fidelity stage's) run on each task in spawned worker processes.
+    Once every record is in, the pool is shut down without waiting for its processes to exit (a
+    spawned worker's interpreter takes a few tenths of a second to finalise): the run goes on to its
+    summary meanwhile. Closed early (an error, a stop), it waits for the episodes in flight."""
+    context = multiprocessing.get_context("spawn")
+    pending = iter(tasks)
+    pool = cf.ProcessPoolExecutor(
+        max_workers=workers, mp_context=context, initializer=_worker_started, initargs=(os.getpid(),)
+    )
+    in_flight: set[cf.Future] = set()
+    try:
+
+        def fill():
+            while len(in_flight) < 2 * workers and not should_stop():
+                task = next(pending, None)
+                if task is None:
+                    return
+                with _ctrl_c_held():  # a submit may start a worker
+                    in_flight.add(pool.submit(function, task))
+
+        fill()
+        while in_flight:
+            done, _ = cf.wait(in_flight, return_when=cf.FIRST_COMPLETED)
+            for future in done:
+                in_flight.remove(future)
+                yield future.result()
+            fill()
+    finally:
+        pool.shutdown(wait=bool(in_flight))
+
+
+def _run_ray(tasks: list[EpisodeTask], address: str | None, workers: int, should_stop) -> Iterator[dict]:
+    """The same episode function as Ray tasks, on a local instance or the cluster at `address`."""
+    try:
+        import ray
+    except ImportError as exc:
+        raise RuntimeError("--backend ray needs the ray extra: pip install 'legnav-bench[ray]'") from exc
+    from navsim.run import ray_files
+
+    started = not ray.is_initialized()
+    if started:
+        # a cluster's workers do not inherit this process's environment: hand them its OpenGL choice
+        env = {"env_vars": gl_env()}
+        ray.init(address=address, include_dashboard=False, log_to_driver=False, runtime_env=env)
+    try:
+        shipment = ray.put(ray_files.pack(tasks))  # nodes need not see the driver's files
+        remote = ray.remote(num_cpus=1)(ray_files.evaluate_shipped)
+        pending = iter(tasks)
+        in_flight: dict = {}
+        limit = max(2 * workers, 2)
+        while True:
+            while len(in_flight) < limit and not should_stop():
+                task = next(pending, None)
+                if task is None:
+                    break
+                in_flight[remote.remote(task, shipment)] = task
+            if not in_flight:
+                return
+            done, _ = ray.wait(list(in_flight), num_returns=1)
+            yield ray_files.store_recording(ray.get(done[0]), in_flight.pop(done[0]))
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def run_tasks(spec: EvalSpec, tasks: list[EpisodeTask], should_stop) -> Iterator[dict]:
+    if spec.navigator_server != served.OFF:
+        base = served.ServerConfig(
+            navigator=spec.navigator,
+            variant="",
+            cache_dir=str(Path(spec.out) / VARIANTS_DIR),
+            frame_size_px=spec.frame_size_px,
+            hfov_deg=spec.hfov_deg,
+            device=spec.navigator_server,
+            max_batch=spec.workers,
+        )
+        return served.run_with_servers(
+            tasks,
+            base=base,
+            run_dir=Path(spec.out),
+            run_group=lambda group: _run_backend(spec, group, should_stop),
+            should_stop=should_stop,
+        )
+    return _run_backend(spec, tasks, should_stop)
+
+
+def runs_inline(spec: EvalSpec) -> bool:
+    """One worker and one variant: the episodes run in this process. Variants compared in one run each get
+    a fresh process, so that none's measured memory counts another's model."""
+    return spec.backend == "local" and spec.workers == 1 and len(spec.variants) == 1
+
+
+def check_inline_gl(spec: EvalSpec) -> None:
+    """Episodes run in this process need MuJoCo to have been imported after the OpenGL choice."""
+    if runs_inline(spec) and not renders_in_process():
+        raise InputError(
+            "MuJoCo was imported in this process before the run chose a headless OpenGL backend, and "
+            "cannot render without a display: set MUJOCO_GL=egl (or osmesa) before importing it, or call "
+            "locomotion.gl.configure_gl() first"
+        )
+
+
+def _run_backend(spec: EvalSpec, tasks: list[EpisodeTask], should_stop) -> Iterator[dict]:
+    if spec.backend == "ray":
+        return _run_ray(tasks, spec.ray_address, spec.workers, should_stop)
+    if runs_inline(spec):
+        return _run_inline(tasks, should_stop)
+    return _run_local(tasks, spec.workers, should_stop)

@@ -1,2 +1,2 @@
-"""What every room may use and which imports nothing of navsim: child-process lifetime, third-party
-output, command-line argument types."""
+"""What every room may use and which imports nothing else of navsim: child-process lifetime, third-party
+output, rerun as a child process, command-line argument types."""

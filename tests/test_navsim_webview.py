@@ -19,9 +19,10 @@ import numpy as np
 import pytest
 import rerun as rr
 
-from navsim import viewer
 from navsim.cli import main
-from navsim.results import RECORDINGS_DIR, RUN_FILE
+from navsim.run.results import RECORDINGS_DIR, RUN_FILE
+from navsim.support import rerun_process
+from navsim.view import viewer
 from tests.ports import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -212,20 +213,20 @@ def test_a_spawned_viewer_listens_on_loopback_and_is_shared(monkeypatch):
     once for all workers. With no display here the native window cannot open, so its command runs with
     --serve-grpc: rerun's gRPC server alone, bound as the viewer's would be."""
     port, started, logs = free_port(), [], []
-    live = viewer._live_command(port)
+    live = rerun_process._live_command(port)
     assert live[1:5] == ["--bind", "127.0.0.1", "--port", str(port)]
-    monkeypatch.setattr(viewer, "_live_command", lambda port: [live[0], "--serve-grpc", *live[1:]])
-    start = viewer.start
+    monkeypatch.setattr(rerun_process, "_live_command", lambda port: [live[0], "--serve-grpc", *live[1:]])
+    start = rerun_process.start
 
     def counted(cmd, log):
         logs.append(log)
         started.append(start(cmd, log))
         return started[-1]
 
-    monkeypatch.setattr(viewer, "start", counted)
+    monkeypatch.setattr(rerun_process, "start", counted)
     try:
-        url = viewer.spawn_live(port)
-        assert viewer.spawn_live(port) == url == f"rerun+http://127.0.0.1:{port}/proxy"
+        url = rerun_process.spawn_live(port)
+        assert rerun_process.spawn_live(port) == url == f"rerun+http://127.0.0.1:{port}/proxy"
         assert len(started) == 1
         listening = subprocess.run(["ss", "-ltnH"], capture_output=True, text=True).stdout
         assert f"127.0.0.1:{port}" in listening and f"0.0.0.0:{port}" not in listening
@@ -236,7 +237,7 @@ def test_a_spawned_viewer_listens_on_loopback_and_is_shared(monkeypatch):
         rec.disconnect()
     finally:
         for proc in started:
-            viewer.stop(proc)
+            rerun_process.stop(proc)
         for log in logs:
             log.unlink(missing_ok=True)
 
@@ -266,7 +267,7 @@ def _raw(port: int, request: bytes) -> bytes:
 def test_odd_requests_get_a_4xx_and_a_stalled_client_is_dropped(tmp_path, monkeypatch):
     """Names outside Latin-1, control characters, raw non-ASCII bytes and long names are answered, never
     dropped with a traceback; a client that stops mid-request is closed after the request timeout."""
-    from navsim import webview
+    from navsim.view import webview
 
     monkeypatch.setattr(webview, "REQUEST_TIMEOUT_S", 0.5)
     recordings = webview.Recordings.of([tmp_path / "a.rrd"], tmp_path)

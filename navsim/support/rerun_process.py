@@ -1,6 +1,6 @@
-"""rerun's viewer as a process, bound to loopback unless asked otherwise: the native viewer on a run's
-files or receiving episodes live (`--rerun spawn`; the SDK's own `spawn` binds every interface), and the
-process handling that `navsim.webview`'s web-viewer server shares."""
+"""rerun as a child process, bound to loopback: the native viewer that `--rerun spawn` streams episodes
+to, and the start, wait and stop that `navsim.view`'s viewers share. rerun's SDK `spawn` binds every
+interface; these bind 127.0.0.1 unless asked otherwise."""
 
 from __future__ import annotations
 
@@ -13,48 +13,20 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
 
-from navsim import lifetime
+from navsim.support import lifetime
 from scenes.errors import InputError
 
 LOOPBACK_HOST = "127.0.0.1"
 #: rerun's own default gRPC port, where a native viewer receives recordings
 GRPC_PORT = 9876
 START_TIMEOUT_S = 30.0
-#: the exit status of a command stopped with Ctrl-C
-INTERRUPTED_STATUS = 130
-
-
-def has_display() -> bool:
-    """Whether a native window can open: X11 or Wayland on Linux; macOS and Windows always have one."""
-    if not sys.platform.startswith("linux"):
-        return True
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
-
-
-def no_display_error(advice: str) -> InputError:
-    return InputError(f"no display (neither DISPLAY nor WAYLAND_DISPLAY is set): {advice}")
-
-
-def require_display(command: str) -> None:
-    """InputError pointing to `command --web` where no native window can open."""
-    if not has_display():
-        raise no_display_error(f"use `{command} --web` and open the URL it prints through an SSH tunnel")
 
 
 def rerun_binary() -> str:
     return shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
-
-
-def open_files(files: Sequence[Path], host: str) -> int:
-    """rerun's native viewer on these recordings, its gRPC server on `host`, until the window is closed
-    (or Ctrl-C); its exit status. The caller has checked for a display (`require_display`)."""
-    try:
-        return subprocess.call([rerun_binary(), "--bind", host, *map(str, files)])
-    except KeyboardInterrupt:  # subprocess.call has stopped the viewer
-        return INTERRUPTED_STATUS
 
 
 def _live_command(port: int) -> list[str]:

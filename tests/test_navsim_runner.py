@@ -137,9 +137,22 @@ def test_sigkill_mid_batch_then_rerun_records_every_episode_exactly_once(tmp_pat
 
 @pytest.mark.slow
 def test_ray_backend_runs_the_same_episode_function(tmp_path):
+    """In a process and a home of its own: Ray keeps its token and auth mode for the process, and this
+    machine's home may hold another token (token and disabled modes are the cluster tests')."""
     pytest.importorskip("ray")
-    summary = run_eval(_spec(tmp_path, backend="ray", workers=2))
-    assert summary.episodes == 2 and summary.errors == 0
+    code = (
+        "import sys, pathlib; from tests.test_navsim_runner import _spec; from navsim.api import run_eval; "
+        "s = run_eval(_spec(pathlib.Path(sys.argv[1]), backend='ray', workers=2)); "
+        "assert s.episodes == 2 and s.errors == 0, s"
+    )
+    env = {**os.environ, "HOME": str(tmp_path / "home")}
+    for name in ("RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH", "RAY_ADDRESS", "RAY_AUTH_MODE"):
+        env.pop(name, None)
+    done = subprocess.run(
+        [sys.executable, "-c", code, str(tmp_path / "run")],
+        env=env, cwd=ROOT, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
 
 
 def test_a_worker_holds_one_navigator_at_a_time(monkeypatch):

@@ -1,6 +1,9 @@
 """USD scenes: stages built here with pxr, read into the mesh pipeline; same room as glTF and as USD."""
 
 import logging
+import os
+import subprocess
+import sys
 import warnings
 
 import numpy as np
@@ -509,22 +512,20 @@ def test_usd_cores_warnings_are_one_line_per_kind_with_count_and_first_prim(tmp_
 
 
 @pytest.mark.parametrize(("debug", "debug_lines"), [((), 0), (("--debug",), 2)])
-def test_scenes_info_shows_every_usd_warning_only_with_debug(
-    tmp_path, monkeypatch, capsys, caplog, debug, debug_lines
-):
-    from navsim.cli import main
-
-    monkeypatch.setenv("LEGNAV_CACHE", str(tmp_path / "cache"))
+def test_scenes_info_shows_every_usd_warning_only_with_debug(tmp_path, debug, debug_lines):
+    """As a user runs it (its own process: no logging state left by other tests)."""
     path = _unapplied_bindings_stage(tmp_path / "scan.usda", boxes=2)
-    # the command's own level (WARNING, DEBUG with --debug), whatever an earlier test left on the root
-    # logger; restored after the test
-    caplog.set_level(logging.WARNING, logger=USD_LOGGER)
-    caplog.handler.setLevel(logging.DEBUG)  # the capture takes whatever the logger passes on
-    assert main(["scenes", "info", str(path), *debug]) == 0
-    ours = [r for r in caplog.records if r.name == USD_LOGGER]
-    assert [r.levelno for r in ours].count(logging.WARNING) == 1
-    assert [r.levelno for r in ours].count(logging.DEBUG) == debug_lines
-    assert "floor height: 0.000 m" in capsys.readouterr().out
+    env = {**os.environ, "LEGNAV_CACHE": str(tmp_path / "cache")}
+    env.pop("NAVSIM_DEBUG", None)
+    done = subprocess.run(
+        [sys.executable, "-m", "navsim", "scenes", "info", str(path), *debug],
+        env=env, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    summaries = [line for line in done.stderr.splitlines() if "usd-core warned 2 times" in line]
+    each = [line for line in done.stderr.splitlines() if "usd-core (" in line]
+    assert len(summaries) == 1 and len(each) == debug_lines, done.stderr
+    assert "floor height: 0.000 m" in done.stdout
 
 
 def _kitchen_block(path):

@@ -115,6 +115,7 @@ def _eval(args) -> int:
         frame_size_px=args.frame_size_px,
         hfov_deg=args.hfov_deg,
         navigator_server=args.navigator_server,
+        gpus=args.gpus,
         retry_errors=args.retry_errors,
         video=args.video,
         fidelity=args.fidelity == "on",
@@ -478,6 +479,8 @@ def _study(args) -> int:
         args.out,
         "--navigator-server",
         args.navigator_server,
+        "--gpus",
+        args.gpus,
         "--backend",
         args.backend,
         "--rerun",
@@ -519,6 +522,12 @@ def _add_navigator_server(parser: argparse.ArgumentParser) -> None:
         choices=SERVER_MODES,
         default=OFF,
         help="one navigator process per variant, batching all workers' queries (auto: on the GPU if any)",
+    )
+    parser.add_argument(
+        "--gpus",
+        default="",
+        metavar="0,1,...",
+        help="the GPUs (PyTorch's numbers) the navigator servers are placed on (default: every GPU)",
     )
 
 

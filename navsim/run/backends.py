@@ -17,6 +17,7 @@ from pathlib import Path
 
 from locomotion.gl import gl_env, renders_in_process
 from navsim.run import navigator_server as served
+from navsim.run.devices import ServerPlan
 from navsim.run.spec import EvalSpec
 from navsim.run.task import EpisodeTask, evaluate_task
 from navsim.run.variants import VARIANTS_DIR
@@ -42,10 +43,14 @@ def _run_inline(tasks: list[EpisodeTask], should_stop) -> Iterator[dict]:
 def _run_local(tasks: list[EpisodeTask], workers: int, should_stop) -> Iterator[dict]:
     """Spawned processes (never fork: MuJoCo's GL context and rerun's recording id must not be inherited),
     a fresh pool for each variant: pages of a freed model stay with the process that loaded it, so a reused
-    worker would add an earlier variant's load to this one's measured peak memory. At most two tasks per
-    worker in flight, so a stop request takes effect quickly."""
+    worker would add an earlier variant's load to this one's measured peak memory (served tasks, whose
+    models are in their servers, share one pool). At most two tasks per worker in flight, so a stop
+    request takes effect quickly."""
     for var in _SINGLE_THREAD_ENV:  # children inherit it: two 1-thread workers, not two 2-thread ones
         os.environ.setdefault(var, "1")
+    if tasks and tasks[0].navigator_url is not None:  # served: the models are in the servers, one pool
+        yield from run_pool(tasks, workers, should_stop)
+        return
     for _, group in itertools.groupby(tasks, key=lambda t: t.variant):  # tasks come variant by variant
         yield from run_pool(list(group), workers, should_stop)
 
@@ -139,7 +144,8 @@ def _run_ray(tasks: list[EpisodeTask], address: str | None, workers: int, should
             ray.shutdown()
 
 
-def run_tasks(spec: EvalSpec, tasks: list[EpisodeTask], should_stop) -> Iterator[dict]:
+def run_tasks(spec: EvalSpec, tasks: list[EpisodeTask], should_stop, plan: ServerPlan) -> Iterator[dict]:
+    """The tasks' records as they finish; with navigator servers, beside the servers of `plan`."""
     if spec.navigator_server != served.OFF:
         base = served.ServerConfig(
             navigator=spec.navigator,
@@ -153,6 +159,7 @@ def run_tasks(spec: EvalSpec, tasks: list[EpisodeTask], should_stop) -> Iterator
         return served.run_with_servers(
             tasks,
             base=base,
+            plan=plan,
             run_dir=Path(spec.out),
             run_group=lambda group: _run_backend(spec, group, should_stop),
             should_stop=should_stop,

@@ -1,11 +1,13 @@
 """One navigator process per variant, shared by all simulation workers of a batch run.
 
-With ``navigator_server`` other than ``off``, the runner starts, for each variant in turn, a process that
-builds the variant (compressed once, cached in the run folder as without a server) and serves it with
+With ``navigator_server`` other than ``off``, the runner starts, for each variant, a process that builds the
+variant (compressed once, cached in the run folder as without a server) and serves it with
 `vla_bridge.remote.http_server` on loopback, where concurrent queries of the workers are answered in one
-``act_batch``. Workers get an HTTP navigator (lossless PNG frames, so the model sees what it would see
-in-process). The process is stopped with the variant's episodes, on error and Ctrl-C too; if the run is
-killed outright it sees its stdin close and exits, so it never outlives the run.
+``act_batch``. On the CPU the variants are served in turn; on GPUs as `navsim.run.devices` plans them, a
+round of servers at once, each on its GPU (the only one its process sees). Workers get an HTTP navigator
+(lossless PNG frames, so the model sees what it would see in-process). A process is stopped with its
+round's episodes, on error and Ctrl-C too; if the run is killed outright it sees its stdin close and
+exits, so it never outlives the run.
 
     python -m navsim.run.navigator_server CONFIG_JSON   (started by the runner; prints {"port": N} when ready)
 """
@@ -15,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 import json
+import os
 import subprocess
 import sys
 from collections.abc import Callable, Iterator, Sequence
@@ -22,6 +25,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from locomotion.config import HEAD_CAM_HFOV_DEG
+from navsim.run.devices import Slot
 from navsim.run.results import file_stem
 
 SERVER_MODES = ("off", "auto", "cpu", "cuda")
@@ -53,6 +57,7 @@ class ServerConfig:
     device: str  # auto | cpu | cuda
     max_batch: int
     hfov_deg: float = HEAD_CAM_HFOV_DEG
+    visible_devices: str | None = None  # the process's CUDA_VISIBLE_DEVICES (its GPU); None: inherited
 
 
 def check_server_mode(mode: str, navigator: str, backend: str) -> None:
@@ -126,6 +131,15 @@ class NavigatorServer:
         self._process: subprocess.Popen | None = None
 
     def __enter__(self) -> NavigatorServer:
+        self.start()
+        self.wait_ready()
+        return self
+
+    def start(self) -> None:
+        """Start the process, which builds its variant meanwhile (servers of a round build together)."""
+        env = dict(os.environ)
+        if self.config.visible_devices is not None:
+            env["CUDA_VISIBLE_DEVICES"] = self.config.visible_devices
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         with open(self.log_path, "ab") as log:
             self._process = subprocess.Popen(
@@ -134,8 +148,12 @@ class NavigatorServer:
                 stdout=subprocess.PIPE,
                 stderr=log,
                 text=True,
+                env=env,
                 start_new_session=True,  # Ctrl-C reaches the runner, which stops this process
             )
+
+    def wait_ready(self) -> None:
+        """Wait for the process to serve; NavigatorServerError, naming its log, if it ends first."""
         try:
             line = self._process.stdout.readline()  # EOF if it fails while building
             if not line:
@@ -147,7 +165,6 @@ class NavigatorServer:
         except BaseException:
             self.stop()
             raise
-        return self
 
     def __exit__(self, *exc_info: object) -> None:
         self.stop()
@@ -209,18 +226,42 @@ def run_with_servers(
     tasks: Sequence,
     *,
     base: ServerConfig,
+    plan: Sequence[Sequence[Slot]],
     run_dir: Path,
     run_group: Callable[[list], Iterator[dict]],
     should_stop: Callable[[], bool],
 ) -> Iterator[dict]:
-    """Each variant's tasks (they come variant by variant) run by `run_group` while that variant's server
-    is up, the tasks pointed at it; the records are yielded as they come."""
-    for variant, group in itertools.groupby(tasks, key=lambda t: t.variant):
+    """Round by round of `plan`, the servers of the round's variants that have tasks up together, then
+    their tasks, pointed at them and interleaved so that every server has work, run by `run_group`; the
+    records are yielded as they come. The round's servers stop when its tasks are done."""
+    by_variant: dict[str, list] = {}
+    for task in tasks:
+        by_variant.setdefault(task.variant, []).append(task)
+    for servers in plan:
+        slots = [s for s in servers if s.variant in by_variant]
+        if not slots:
+            continue
         if should_stop():
             return
-        config = replace(base, variant=variant)
-        with NavigatorServer(config, log_path(run_dir, variant)) as server:
-            yield from run_group([replace(t, navigator_url=server.url) for t in group])
+        with contextlib.ExitStack() as stack:
+            up = []
+            for slot in slots:
+                config = replace(
+                    base, variant=slot.variant, device=slot.device, visible_devices=slot.visible_devices
+                )
+                up.append(NavigatorServer(config, log_path(run_dir, slot.variant)))
+                stack.callback(up[-1].stop)
+                up[-1].start()
+            for server in up:
+                server.wait_ready()
+            groups = [[replace(t, navigator_url=s.url) for t in by_variant[s.config.variant]] for s in up]
+            yield from run_group(interleaved(groups))
+
+
+def interleaved(groups: Sequence[Sequence]) -> list:
+    """The groups' items taken in turn, one of each group, until all are taken."""
+    rounds = itertools.zip_longest(*groups)
+    return [item for items in rounds for item in items if item is not None]
 
 
 def main(argv: list[str] | None = None) -> int:

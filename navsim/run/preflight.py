@@ -1,6 +1,6 @@
 """What a run checks before it creates or touches its folder: the dataset loads and has episodes to run,
-every scene they need resolves and reads, the navigator spec and the variants parse, a navigator server's
-device exists, a Ray cluster's address answers and takes this machine's token, the output folder can be
+every scene they need resolves and reads, the navigator spec and the variants parse, a Ray cluster's
+address answers and takes this machine's token, the output folder can be
 written. A refused start leaves nothing behind, so the corrected command into the same folder runs."""
 
 from __future__ import annotations
@@ -32,7 +32,6 @@ def check_start(spec) -> list[Episode]:
     episodes = chosen_episodes(spec.dataset, spec.episodes, spec.episode_ids, spec.languages)
     check_scenes(spec.dataset, episodes)
     check_navigator(spec.navigator, spec.variants, served=spec.navigator_server != OFF)
-    check_server_device(spec.navigator_server)
     check_ray_address(spec.ray_address)
     check_writable(Path(spec.out))
     return episodes
@@ -64,19 +63,6 @@ def check_ray_address(address: str | None) -> None:
             "(ray start --head), and is this its address?"
         ) from exc
     check_ray_token(address)
-
-
-def check_server_device(mode: str) -> None:
-    """A navigator server on CUDA where PyTorch sees no GPU: refused here, not as the server's traceback."""
-    if mode != "cuda":
-        return
-    import torch
-
-    if not torch.cuda.is_available():
-        raise InputError(
-            "a navigator server on CUDA was asked for, but PyTorch sees no CUDA device here",
-            Fix("navigator_server", ("auto", "cpu")),
-        )
 
 
 def chosen_episodes(

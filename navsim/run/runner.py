@@ -22,6 +22,7 @@ from navsim.engine import metrics
 from navsim.engine.rerun_mode import RerunMode
 from navsim.run import navigator_server as served
 from navsim.run.backends import check_inline_gl, run_pool, run_tasks, runs_inline
+from navsim.run.devices import ServerPlan, describe, server_plan
 from navsim.run.preflight import check_start
 from navsim.run.results import (
     STATUS_ERROR,
@@ -259,14 +260,25 @@ def run_eval(
     configure_gl()  # an entry point: headless OpenGL as the navsim command chooses it, workers inherit it
     third_party.choose_output()
     episodes = check_start(spec)
+    plan = _server_plan(spec)
     check_inline_gl(spec)  # before the folder is made or touched: a refused start leaves nothing
     with run_lock(spec.out):
-        return _run_eval(spec, episodes, progress, should_stop)
+        return _run_eval(spec, episodes, plan, progress, should_stop)
+
+
+def _server_plan(spec: EvalSpec) -> ServerPlan:
+    """Where each variant's navigator server runs (none without servers), logged in one line."""
+    if spec.navigator_server == served.OFF:
+        return ()
+    plan = server_plan(spec.navigator_server, spec.navigator, spec.variants, spec.gpus)
+    log.info("navigator servers: %s", describe(plan))
+    return plan
 
 
 def _run_eval(
     spec: EvalSpec,
     episodes: list[Episode],
+    plan: ServerPlan,
     progress: Callable[[Progress], None] | None,
     should_stop: Callable[[], bool] | None,
 ) -> RunSummary:
@@ -284,7 +296,8 @@ def _run_eval(
     if tasks and not runs_inline(spec):  # this process only waits for records
         _import_in_background(metrics.STATISTICS_MODULE)
     successes = finished_ok = done = 0
-    with closing(run_tasks(spec, tasks, should_stop)) as stream:  # closed on error: servers stop with it
+    # closed on error: the servers stop with it
+    with closing(run_tasks(spec, tasks, should_stop, plan)) as stream:
         for record in stream:
             store.append(record)
             done += 1

@@ -34,6 +34,7 @@ _NOT_IDENTITY = (
     "rerun",
     "out",
     "navigator_server",
+    "gpus",
     "retry_errors",
     "video",
     "fidelity",
@@ -86,6 +87,7 @@ class EvalSpec:
     frame_size_px: int | str = AUTO_FRAME_SIZE  # resolved to a number when the spec is made
     hfov_deg: float = HEAD_CAM_HFOV_DEG
     navigator_server: str = served.OFF  # or auto | cpu | cuda: one navigator process per variant
+    gpus: tuple[int, ...] = ()  # the GPUs (PyTorch's numbers) the servers are placed on; none: all
     retry_errors: bool = False  # on resume, run the episodes recorded as errors again
     video: bool = False  # write each episode's MP4 as it finishes (navsim.report.video)
     fidelity: bool = True  # with dense and other variants: the fidelity stage after the episodes
@@ -120,6 +122,7 @@ class EvalSpec:
             raise ValueError(f"a Ray address ({self.ray_address}) needs backend ray, not {self.backend!r}")
         RerunMode.parse(self.rerun)
         served.check_server_mode(self.navigator_server, self.navigator, self.backend)
+        check_gpus(self.gpus, self.navigator_server)
         for variant in self.variants:
             is_dense(variant)  # a bad variant spec fails here, naming its bad part, before any episode runs
 
@@ -141,6 +144,33 @@ class EvalSpec:
         return body
 
 
+def check_gpus(gpus: tuple[int, ...], navigator_server: str) -> None:
+    """ValueError for GPU numbers that cannot be: negative, repeated, or without servers to place."""
+    if not gpus:
+        return
+    listed = ",".join(map(str, gpus))
+    if any(not isinstance(g, int) or isinstance(g, bool) or g < 0 for g in gpus):
+        raise ValueError(f"gpus {listed}: GPU numbers are integers >= 0 (PyTorch's, e.g. 0,1)")
+    if len(set(gpus)) != len(gpus):
+        raise ValueError(f"gpus {listed}: a GPU is named twice")
+    if navigator_server not in ("auto", "cuda"):
+        raise ValueError(
+            f"gpus {listed} places navigator servers: it needs navigator_server cuda or auto, "
+            f"not {navigator_server!r}"
+        )
+
+
+def parse_gpus(gpus: str | Sequence[int] | None) -> tuple[int, ...]:
+    """`gpus` as a tuple: a comma-separated string (``0,1``) or a sequence of integers."""
+    if not isinstance(gpus, str):
+        return tuple(gpus or ())
+    parts = [p.strip() for p in gpus.split(",") if p.strip()]
+    bad = [p for p in parts if not p.isdigit()]
+    if bad:
+        raise ValueError(f"gpus {gpus!r}: {bad[0]!r} is not a GPU number (expected e.g. 0,1)")
+    return tuple(int(p) for p in parts)
+
+
 def eval_spec(
     *,
     navigator: str,
@@ -154,10 +184,11 @@ def eval_spec(
     languages: str | Sequence[str] | None = (),
     max_steps: int | None = None,
     success_distance_m: float | None = None,
+    gpus: str | Sequence[int] | None = (),
     **run,
 ) -> EvalSpec:
     """The one way a request (the command line's flags, an HTTP body, the main job) becomes an EvalSpec:
-    variants, episode ids and languages as a comma-separated string or a sequence, the dataset and the
+    variants, episode ids, languages and GPUs as a comma-separated string or a sequence, the dataset and the
     loop built here (max_steps and success_distance_m left out: the dataset's own, RxR-Habitat's for an
     RxR dataset); `run` takes EvalSpec's other fields (episodes, workers, backend, ray_address, rerun,
     seed, out, frame_size_px, hfov_deg)."""
@@ -178,6 +209,7 @@ def eval_spec(
         episode_ids=tuple(episode_ids or ()),
         languages=parse_languages(languages),
         loop=loop_config(rxr, max_steps, success_distance_m),
+        gpus=parse_gpus(gpus),
         **run,
     )
 

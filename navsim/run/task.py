@@ -81,14 +81,15 @@ def _cached(key, build):
 def _navigator(task: EpisodeTask):
     """The worker holds one navigator at a time: another variant's model left resident would count in this
     episode's measured peak memory (tasks come variant by variant, so each worker loads each variant once)."""
-    key = ("navigator", task.navigator_url or task.navigator, task.weights_path)
+    if task.navigator_url is not None:  # the variant's server: a client, kept beside other servers' clients
+        key = ("client", task.navigator_url)
+        return _cached(key, lambda: served.served_navigator(task.navigator_url))
+    key = ("navigator", task.navigator, task.weights_path)
     stale = [k for k in _worker_cache if k[0] == "navigator" and k != key]
     for k in stale:
         del _worker_cache[k]
     if stale:
         gc.collect()
-    if task.navigator_url is not None:  # the variant's server: a client, the model is there
-        return _cached(key, lambda: served.served_navigator(task.navigator_url))
     return _cached(key, lambda: load_navigator(task.navigator, task.weights_path))
 
 

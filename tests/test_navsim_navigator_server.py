@@ -19,6 +19,7 @@ from navsim.cli import build_parser, main
 from navsim.engine.episode import LoopConfig
 from navsim.engine.metrics import TIMING_METRICS
 from navsim.run import navigator_server as served
+from navsim.run.devices import FAKE_GPUS_ENV
 from navsim.run.results import EPISODES_FILE, read_episodes
 from navsim.run.runner import run_eval
 from navsim.run.spec import EvalSpec
@@ -80,6 +81,37 @@ def test_a_served_model_gives_the_same_episodes_as_in_process(tmp_path):
     assert _servers_mentioning(str(tmp_path)) == []
 
 
+def _visible_devices(pid: int) -> str | None:
+    """CUDA_VISIBLE_DEVICES of a live process, None if it has none or has ended."""
+    try:
+        environ = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+    except OSError:
+        return None
+    values = [e.split(b"=", 1)[1].decode() for e in environ if e.startswith(b"CUDA_VISIBLE_DEVICES=")]
+    return values[0] if values else None
+
+
+@pytest.mark.slow
+def test_two_variants_on_two_gpus_are_served_at_once_one_per_gpu(tmp_path, monkeypatch):
+    """Two fake GPUs (their servers compute on the CPU): the run starts both variants' servers together,
+    each seeing only its GPU, and every episode of both runs through them."""
+    monkeypatch.setenv(FAKE_GPUS_ENV, f"{8 * 2**30},{8 * 2**30}")
+    monkeypatch.delenv("CUDA_VISIBLE_DEVICES", raising=False)
+    seen: list[dict[int, str | None]] = []
+
+    def look(_progress):
+        seen.append({pid: _visible_devices(pid) for pid in _servers_mentioning(str(tmp_path))})
+
+    kw = {"navigator": "reference", "variants": ("dense", "magnitude-2:4"), "workers": 2}
+    summary = run_eval(_spec(tmp_path / "run", navigator_server="cuda", **kw), progress=look)
+    assert summary.errors == 0 and summary.ran == 4
+    assert len(seen) == 4 and all(sorted(up.values()) == ["0", "1"] for up in seen), seen
+    assert len({pid for up in seen for pid in up}) == 2, "the same two servers throughout"
+    records = read_episodes(tmp_path / "run" / EPISODES_FILE).records
+    assert {r["variant"] for r in records} == set(kw["variants"])
+    assert _servers_mentioning(str(tmp_path)) == []
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
 def test_on_a_gpu_a_glued_variant_is_built_with_packed_2_4_weights_and_served(tmp_path):
     """What a GPU box's study runs: the server builds the variant on the GPU (bfloat16), its 2:4 layers
@@ -132,6 +164,7 @@ def test_the_server_exits_when_its_runner_is_killed(tmp_path):
         import sys, time
         from pathlib import Path
         from navsim.run import navigator_server as served
+from navsim.run.devices import FAKE_GPUS_ENV
         config = served.ServerConfig("forward", "dense", {str(tmp_path)!r}, 32, "cpu", 2)
         server = served.NavigatorServer(config, Path({str(tmp_path / "dense.log")!r})).__enter__()
         print(server.pid, flush=True)
@@ -204,10 +237,11 @@ def test_eval_and_study_take_the_option(monkeypatch):
     monkeypatch.setattr("navsim.cli.main", lambda argv: seen.append(argv) or 0)
     from navsim import cli
 
-    study = build_parser().parse_args(["study", "--short", "--navigator-server", "cuda"])
+    study = build_parser().parse_args(["study", "--short", "--navigator-server", "cuda", "--gpus", "0,1"])
     study.rerun = "off"
     cli._study(study)
     assert seen[0][seen[0].index("--navigator-server") + 1] == "cuda"
+    assert seen[0][seen[0].index("--gpus") + 1] == "0,1"
 
 
 def test_ctrl_c_twice_while_a_server_builds_its_variant_leaves_no_server(tmp_path):

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from navsim.run.placement import Device, PlacementError, place
 from scenes.errors import Fix, InputError
 
-#: comma-separated free bytes of GPUs to pretend exist, e.g. 8000000000,8000000000 (tests only)
+#: comma-separated free bytes of GPUs to pretend exist, e.g. 8000000000,8000000000; empty: none (tests only)
 FAKE_GPUS_ENV = "LEGNAV_FAKE_GPUS"
 #: what a server needs beyond its weights, counted per server: its CUDA context and the activations of
 #: one batch of queries; a server that needs more fails the run with its log, out of memory
@@ -52,7 +52,7 @@ def fake_gpus() -> tuple[Device, ...] | None:
     if text is None:
         return None
     try:
-        free = [int(part) for part in text.split(",")]
+        free = [int(part) for part in text.split(",") if part.strip()]
     except ValueError:
         expected = "expected comma-separated free bytes, e.g. 8000000000,8000000000"
         raise InputError(f"{FAKE_GPUS_ENV}={text!r}: {expected}") from None

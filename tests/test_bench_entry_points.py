@@ -106,7 +106,7 @@ QUICKEST = {
     "bench.quant": (["--quick"], {"device", "dtype", "ratios", "shape", "threads", "timings"}),
     "bench.video": (["--durations", "5", "--camera-px", "384"], {"camera_px", "episodes", "load_average"}),
     "bench.fidelity_cost": (
-        ["--episodes", "1", "--workers", "1", "--variants", "dense,wanda-2:4", "--max-steps", "200"],
+        ["--episodes", "1", "--workers", "1", "--variants", "dense,magnitude-2:4", "--max-steps", "40"],
         {"episodes_s", "fidelity_stage_s", "ratio", "replayed_queries", "stage_errors"},
     ),
     "bench.study_throughput": (

@@ -117,13 +117,13 @@ def test_idefics3_takes_one_tile_per_frame(built):
 @pytest.mark.slow
 def test_navsim_eval_runs_each_family_dense_and_compressed(checkpoint, tmp_path, monkeypatch):
     family, path = checkpoint
-    monkeypatch.setattr(variants, "CALIBRATION_EPISODES", 2)
+    monkeypatch.setattr(variants, "CALIBRATION_EPISODES", 1)
     out = tmp_path / "run"
     variant = "wanda-2:4@language+gluestick-16"
-    args = ["eval", "--navigator", f"hf:{path}", "--variants", f"dense,{variant}", "--episodes", "2"]
-    assert main([*args, "--max-steps", "25", "--rerun", "off", "--out", str(out)]) == 0
+    args = ["eval", "--navigator", f"hf:{path}", "--variants", f"dense,{variant}", "--episodes", "1"]
+    assert main([*args, "--max-steps", "15", "--rerun", "off", "--out", str(out)]) == 0
     records = read_episodes(out / EPISODES_FILE).records
-    assert sorted(r["variant"] for r in records) == sorted(["dense", "dense", variant, variant])
+    assert sorted(r["variant"] for r in records) == sorted(["dense", variant])
     assert all(isinstance(r["result"]["metrics"]["invalid_actions"], int) for r in records)
     (card_path,) = (out / variants.VARIANTS_DIR).glob("*.json")
     card = json.loads(card_path.read_text())

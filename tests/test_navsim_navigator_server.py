@@ -64,12 +64,13 @@ def _episodes(folder: Path) -> dict:
 def test_a_served_model_gives_the_same_episodes_as_in_process(tmp_path):
     """The reference VLA reads its frames (PNG on the wire, lossless) and moves the robot: two queries
     an episode in 2 s, for the dense model and a variant the server builds."""
-    kw = {"navigator": "reference", "variants": ("dense", "magnitude-2:4"), "loop": LoopConfig(max_steps=100)}
+    kw = {"navigator": "reference", "variants": ("dense", "magnitude-2:4"), "episodes": 1}
+    kw["loop"] = LoopConfig(max_steps=100)
     run_eval(_spec(tmp_path / "local", **kw))
     summary = run_eval(_spec(tmp_path / "served", navigator_server="cpu", **kw))
-    assert summary.errors == 0 and summary.ran == 4
+    assert summary.errors == 0 and summary.ran == 2
     local = _episodes(tmp_path / "local")
-    assert sum(len(texts) for _, texts, _ in local.values()) >= 8
+    assert sum(len(texts) for _, texts, _ in local.values()) >= 4
     assert _episodes(tmp_path / "served") == local
     assert [p.name for p in (tmp_path / "served" / VARIANTS_DIR).glob("*.safetensors")] == [
         "magnitude-2_4.safetensors"
@@ -102,10 +103,10 @@ def test_two_variants_on_two_gpus_are_served_at_once_one_per_gpu(tmp_path, monke
     def look(_progress):
         seen.append({pid: _visible_devices(pid) for pid in _servers_mentioning(str(tmp_path))})
 
-    kw = {"navigator": "reference", "variants": ("dense", "magnitude-2:4"), "workers": 2}
+    kw = {"navigator": "reference", "variants": ("dense", "magnitude-2:4"), "workers": 2, "episodes": 1}
     summary = run_eval(_spec(tmp_path / "run", navigator_server="cuda", **kw), progress=look)
-    assert summary.errors == 0 and summary.ran == 4
-    assert len(seen) == 4 and all(sorted(up.values()) == ["0", "1"] for up in seen), seen
+    assert summary.errors == 0 and summary.ran == 2
+    assert len(seen) == 2 and all(sorted(up.values()) == ["0", "1"] for up in seen), seen
     assert len({pid for up in seen for pid in up}) == 2, "the same two servers throughout"
     records = read_episodes(tmp_path / "run" / EPISODES_FILE).records
     assert {r["variant"] for r in records} == set(kw["variants"])

@@ -13,6 +13,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+from navsim.engine import latency
 from navsim.engine.episode import LoopConfig, rxr_max_steps
 from navsim.engine.rerun_mode import MODES, RerunMode
 from navsim.engine.video_compose import DEFAULT_LAYOUT
@@ -112,6 +113,8 @@ def _eval(args) -> int:
         out=args.out,
         max_steps=args.max_steps,
         success_distance_m=args.success_distance,
+        latency=args.latency,
+        while_thinking=args.while_thinking,
         frame_size_px=args.frame_size_px,
         hfov_deg=args.hfov_deg,
         navigator_server=args.navigator_server,
@@ -491,7 +494,7 @@ def _study(args) -> int:
         argv += ["--languages", args.languages]
     if args.retry_errors:
         argv.append("--retry-errors")
-    argv += ["--fidelity", args.fidelity]
+    argv += ["--fidelity", args.fidelity, "--latency", args.latency, "--while-thinking", args.while_thinking]
     return main(argv)
 
 
@@ -562,6 +565,21 @@ def _add_fidelity(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_latency(parser: argparse.ArgumentParser) -> None:
+    """--latency and --while-thinking, in the words navsim.engine.latency.parse_latency reads."""
+    parser.add_argument(
+        "--latency",
+        default=latency.OFF,
+        help=f"simulated thinking time per query: {latency.FORMS}; off: the world waits for the navigator",
+    )
+    parser.add_argument(
+        "--while-thinking",
+        choices=latency.WHILE_THINKING,
+        default=latency.CONTINUE,
+        help="with a latency, the robot goes on with its last command or stands until the answer arrives",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="navsim", description=__doc__)
     parser.add_argument(
@@ -619,6 +637,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument("--out", required=True, help="run folder: created, or resumed if it holds the same run")
     ev.add_argument("--video", action="store_true", help="write an MP4 of each episode as it finishes")
+    _add_latency(ev)
     _add_navigator_server(ev)
     ev.set_defaults(func=_eval)
 
@@ -700,6 +719,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_backend(st)
     _add_retry_errors(st)
     _add_fidelity(st)
+    _add_latency(st)
     st.set_defaults(func=_study)
 
     mj = sub.add_parser(

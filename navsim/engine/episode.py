@@ -17,8 +17,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from locomotion.command import VelocityCommand
 from locomotion.config import CONTROL_DT_S, SETTLE_S
 from navsim.engine import metrics
+from navsim.engine.latency import NO_LATENCY, STANDING, Latency
 from navsim.engine.trace import (
     END_FALL,
     END_MAX_STEPS,
@@ -58,6 +60,8 @@ class LoopConfig:
     sample_every_steps: int = 10
     #: SR and OS count a stop within this distance of the goal (None: each goal's own radius)
     success_distance_m: float | None = None
+    #: the navigator's thinking time in simulated time (default off: the world waits for it)
+    latency: Latency = NO_LATENCY
 
     def __post_init__(self):
         if self.max_steps < 1:
@@ -75,7 +79,10 @@ def rxr_max_steps(control_dt_s: float = CONTROL_DT_S) -> int:
 
 
 def loop_config(
-    rxr: bool, max_steps: int | None = None, success_distance_m: float | None = None
+    rxr: bool,
+    max_steps: int | None = None,
+    success_distance_m: float | None = None,
+    latency: Latency = NO_LATENCY,
 ) -> LoopConfig:
     """The loop of a run: the given limits, each left out (None) the dataset's own: RxR-Habitat's step limit
     and success distance for an RxR dataset, the legged benchmark's step limit and each goal's radius else."""
@@ -83,7 +90,7 @@ def loop_config(
         max_steps = rxr_max_steps() if rxr else LoopConfig.max_steps
     if success_distance_m is None and rxr:
         success_distance_m = RXR_SUCCESS_DISTANCE_M
-    return LoopConfig(max_steps=max_steps, success_distance_m=success_distance_m)
+    return LoopConfig(max_steps=max_steps, success_distance_m=success_distance_m, latency=latency)
 
 
 _PROC_STATUS = Path("/proc/self/status")
@@ -255,6 +262,38 @@ class _StuckWatch:
         return step - self.anchor_step >= self.config.stuck_steps
 
 
+@dataclass
+class _Execution:
+    """Executes commands at 50 Hz, keeping the record and watching for the episode's ends."""
+
+    world: World
+    config: LoopConfig
+    rec: _Recorder
+    out: _Outcome
+
+    def __post_init__(self):
+        self.watch = _StuckWatch(self.world, self.config)
+        self.frame_every = max(1, round(self.config.frame_interval_s / self.world.control_dt_s))
+
+    def run(self, command: VelocityCommand, steps: int) -> bool:
+        """Execute `command` for `steps` control steps; True when the episode ended on the way."""
+        world, out = self.world, self.out
+        for _ in range(steps):
+            out.collisions.extend(world.control_step(command, out.steps))
+            out.steps += 1
+            self.rec.after_step(out.steps, self.config, self.frame_every)
+            out.fall = world.check_fall(out.steps, self.rec.now_s(out.steps))
+            if out.fall is not None:
+                out.end_reason = END_FALL
+                return True
+            if self.watch.stuck(world.base_position()[:2], out.steps):
+                out.end_reason = END_STUCK
+                return True
+            if out.steps >= self.config.max_steps:
+                return True
+        return False
+
+
 def _control_loop(
     world: World,
     navigator: Navigator,
@@ -263,33 +302,30 @@ def _control_loop(
     config: LoopConfig,
     rec: _Recorder,
 ) -> _Outcome:
-    """Query, execute the command at 50 Hz, repeat, until stop, a fall, being stuck or the step limit."""
-    frame_every = max(1, round(config.frame_interval_s / world.control_dt_s))
+    """Query, execute the command at 50 Hz, repeat, until stop, a fall, being stuck or the step limit.
+    With a latency the navigator answers from the frames of the moment it was asked, and its action starts
+    once the thinking time has passed, the robot holding its last command (or standing) meanwhile."""
     out = _Outcome()
-    watch = _StuckWatch(world, config)
+    execution = _Execution(world, config, rec, out)
+    latency, held = config.latency, STANDING
     while out.end_reason == END_MAX_STEPS and out.steps < config.max_steps:
         privileged = _privileged(world, episode, geodesic, config) if navigator.needs_privileged else None
         observation = Observation(tuple(rec.frames), episode.instruction, rec.now_s(out.steps), privileged)
         distance = metrics.distance_to_goal_m(world.base_position(), geodesic)
         action, command, record = _query(navigator, observation, out.steps, distance)
+        thinking_steps = latency.steps(record.latency_s, world.control_dt_s)
+        if latency.on:
+            record = replace(record, latency_applied_s=round(thinking_steps * world.control_dt_s, 6))
         out.navigator_s += record.latency_s
         out.actions.append(record)
+        if execution.run(latency.held(held), thinking_steps):
+            break
         if action.parsed and action.kind is ActionKind.STOP:
             out.stopped, out.end_reason = True, END_STOP
             break
-        for _ in range(_steps_for(command.duration_s, world.control_dt_s)):
-            out.collisions.extend(world.control_step(command, out.steps))
-            out.steps += 1
-            rec.after_step(out.steps, config, frame_every)
-            out.fall = world.check_fall(out.steps, rec.now_s(out.steps))
-            if out.fall is not None:
-                out.end_reason = END_FALL
-                break
-            if watch.stuck(world.base_position()[:2], out.steps):
-                out.end_reason = END_STUCK
-                break
-            if out.steps >= config.max_steps:
-                break
+        if execution.run(command, _steps_for(command.duration_s, world.control_dt_s)):
+            break
+        held = command
     rec.finish(out.steps)
     return out
 
@@ -377,6 +413,8 @@ def run_episode(
         sim_time_s=rec.now_s(out.steps),
         usage=ResourceUse(time.perf_counter() - wall_start, _peak_rss_mb(), _peak_gpu_mb()),
     )
+    if config.latency.on:  # only then: a run without one keeps the metrics it always had
+        values.update(metrics.latency_percentiles([a.latency_applied_s for a in out.actions]))
     return EpisodeResult(
         episode_id=episode.episode_id,
         scene_id=episode.scene_id,

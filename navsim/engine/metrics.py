@@ -70,6 +70,8 @@ TIMING_METRICS = (
     "peak_rss_mb",
     "peak_gpu_mb",
 )
+#: a run with a latency: percentiles of the thinking time applied to its queries (per episode, per variant)
+LATENCY_PERCENTILES = {"latency_applied_p50_s": 50.0, "latency_applied_p90_s": 90.0}
 
 
 # ---- per episode ---------------------------------------------------------------------------------
@@ -105,6 +107,14 @@ def spl(succeeded: bool, geodesic_start_m: float, path_length: float) -> float:
         return 0.0
     denominator = max(geodesic_start_m, path_length)
     return 1.0 if denominator <= 0.0 else float(geodesic_start_m / denominator)
+
+
+def latency_percentiles(applied_s: Sequence[float]) -> dict[str, float]:
+    """p50 and p90 of the thinking times applied to queries, seconds (NaN without a query)."""
+    v = np.asarray(applied_s, dtype=np.float64)
+    return {
+        name: float(np.percentile(v, q)) if v.size else math.nan for name, q in LATENCY_PERCENTILES.items()
+    }
 
 
 def resample_path(points: np.ndarray, spacing_m: float = NDTW_SPACING_M) -> np.ndarray:

@@ -47,8 +47,10 @@ class ActionRecord:
     amount: int
     parsed: bool
     command: tuple[float, float, float, float]  # vx m/s, vy m/s, wz rad/s, duration s
-    latency_s: float
+    latency_s: float  # the call's measured wall time
     distance_to_goal_m: float
+    #: the simulated time that passed before the action started (a run with a latency; None: off)
+    latency_applied_s: float | None = None
 
 
 @dataclass
@@ -86,6 +88,9 @@ class EpisodeResult:
         body.pop("trace")
         if body["frame_states"] is None:
             body.pop("frame_states")
+        for action in body["actions"]:
+            if action["latency_applied_s"] is None:  # a run without a latency stores what it always did
+                del action["latency_applied_s"]
         return body
 
     @classmethod

@@ -9,6 +9,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt, field_validator
 
+from navsim.engine.latency import CONTINUE, FORMS, OFF, WHILE_THINKING
 from navsim.run.sources import BUILTIN
 from navsim.run.spec import AUTO_FRAME_SIZE, FRAME_SIZE_RANGE_PX, HFOV_RANGE_DEG, EvalSpec, eval_spec
 from navsim.run.variants import DENSE
@@ -75,6 +76,8 @@ class RunRequest(BaseModel):
     success_distance_m: StrictFloat | None = Field(
         default=None, gt=0, le=100, description="default: each goal's radius; RxR's 3 m for an RxR dataset"
     )
+    latency: str = Field(default=OFF, max_length=32, examples=["250"], description=f"thinking time: {FORMS}")
+    while_thinking: Literal[WHILE_THINKING] = CONTINUE
 
     @field_validator("navigator", "dataset", "scenes_dir", "variants", "episode_ids")
     @classmethod
@@ -207,6 +210,8 @@ def to_eval_spec(request: RunRequest, config: ServiceConfig, out: Path) -> EvalS
             hfov_deg=request.hfov_deg,
             max_steps=request.max_steps,
             success_distance_m=request.success_distance_m,
+            latency=request.latency,
+            while_thinking=request.while_thinking,
             out=str(out),
         )
     except NavigatorSpecError as exc:  # the navigator's stated frame size cannot be read

@@ -73,6 +73,11 @@ _TRAJECTORY_COLUMNS = (
 )
 #: the paired change of the deviation against dense's own (a second dense run with another seed)
 _FLOOR_DELTA = ("Δdev vs floor m", fidelity.DEVIATION_M)
+#: a run with a latency: the thinking time applied, pooled over the variant's queries, (column, metric)
+_LATENCY_COLUMNS = (
+    ("latency p50 ms", "latency_applied_p50_s"),
+    ("latency p90 ms", "latency_applied_p90_s"),
+)
 #: the paired changes shown, as in the paper's table
 _DELTAS = (("ΔSR", "success", 100.0), ("Δunsafe", "unsafe", 100.0), ("Δmemory MB", "memory_mb", 1.0))
 
@@ -90,6 +95,7 @@ class Row:
     queries: dict[str, list[dict]] | None = None  # episode id -> its replayed queries' fidelity records
     deviation: dict[str, dict[str, float]] | None = None  # episode id -> trajectory fidelity to dense
     floor: dict[str, dict[str, float]] | None = None  # episode id -> dense's own (second seed) deviation
+    latencies_s: tuple[float, ...] = ()  # the thinking time applied to each query (a run with a latency)
 
 
 @dataclass(frozen=True)
@@ -128,13 +134,14 @@ def load_rows(runs: list[Path]) -> list[Row]:
         queries, deviations, floor = _fidelity_of(config["variants"], records, load_fidelity(run))
         for variant in config["variants"]:
             ok, errors = split_by_status(r for r in records if r["variant"] == variant)
-            per_episode, results = {}, {}
+            per_episode, results, latencies = {}, {}, []
             for r in sorted(ok, key=lambda r: str(r["episode_id"])):  # the resampling sees episode order
                 m = dict(r["result"]["metrics"])
                 m["memory_mb"] = _memory_mb(m)
                 per_episode[r["episode_id"]] = m
                 if "trajectory" in r["result"]:
                     results[r["episode_id"]] = r["result"]
+                latencies += _applied_latencies(r["result"])
             label = f"{config['navigator']}:{variant}" if len(navigators) > 1 else variant
             mb = model_mb.get("dense" if is_dense(variant) else variant)
             languages = {r["episode_id"]: r["language"] for r in (*ok, *errors) if "language" in r}
@@ -151,9 +158,15 @@ def load_rows(runs: list[Path]) -> list[Row]:
                     queries=queries.get(variant),
                     deviation=deviations.get(variant),
                     floor=floor,
+                    latencies_s=tuple(latencies),
                 )
             )
     return rows
+
+
+def _applied_latencies(result: dict) -> list[float]:
+    """The thinking time applied to each of an episode's queries (none: a run without a latency)."""
+    return [a["latency_applied_s"] for a in result.get("actions", ()) if "latency_applied_s" in a]
 
 
 def _path_xy(result: dict) -> list:
@@ -239,6 +252,8 @@ def table(rows: list[Row], seed: int = 0) -> tuple[list[str], list[list[str]], l
     header += [_DELTAS[2][0], "model MB", "Δmodel MB"]
     header += [c[0] for c in _ACTION_COLUMNS + _TRAJECTORY_COLUMNS] + [_FLOOR_DELTA[0]]
     header += [c[0] for c in tail]
+    with_latency = any(row.latencies_s for row in rows)
+    header += [c[0] for c in _LATENCY_COLUMNS] if with_latency else []
     columns = [*_COLUMNS, *(c for c in lead if c not in _COLUMNS)]
     base = rows[0] if rows else None
     cells, values = [], []
@@ -261,6 +276,8 @@ def table(rows: list[Row], seed: int = 0) -> tuple[list[str], list[list[str]], l
         fidelity_cells, fidelity_values = _fidelity_cells(fidelity_estimates(row, seed))
         line += fidelity_cells
         line += [_fmt(est[c[1]], c[3]) for c in tail]
+        percentiles = metrics.latency_percentiles(row.latencies_s)
+        line += [_ms(percentiles[metric]) for _, metric in _LATENCY_COLUMNS] if with_latency else []
         cells.append(line)
         value = {"variant": row.label, "episodes": row.episodes, "errors": row.errors}
         value.update(model_mb=row.model_mb, delta_model_mb=model_delta)
@@ -272,8 +289,13 @@ def table(rows: list[Row], seed: int = 0) -> tuple[list[str], list[list[str]], l
             )
             value[f"delta_{metric}_pairs"] = d.n
         value.update(fidelity_values)
+        value.update(percentiles if with_latency else {})
         values.append(value)
     return header, cells, values
+
+
+def _ms(seconds: float) -> str:
+    return "–" if math.isnan(seconds) else f"{seconds * 1e3:.0f}"
 
 
 def _estimate_values(est: dict[str, metrics.Estimate]) -> dict:
@@ -386,12 +408,23 @@ def markdown(
         "DTW-aligned points of the variant's walked path and dense's, nDTW→dense the nDTW against "
         "dense's path, and Δdev vs floor the paired difference from dense's own deviation in a second "
         "run with another seed (the dense row's DTW dev).",
+        *_latency_note(header),
         "",
         *_markdown_table(header, cells),
     ]
     if by_language and by_language[1]:
         lines += ["", "## By language", "", *_markdown_table(*by_language)]
     return "\n".join(lines) + "\n"
+
+
+def _latency_note(header: list[str]) -> list[str]:
+    if _LATENCY_COLUMNS[0][0] not in header:
+        return []
+    return [
+        "",
+        "Latency p50 / p90: the simulated thinking time applied to the variant's queries (--latency), "
+        "pooled over its episodes, in whole control steps.",
+    ]
 
 
 def plot_distributions(rows: list[Row], path: Path) -> Path:

@@ -158,6 +158,13 @@ def test_a_method_a_path_does_not_answer_is_405_listing_those_it_does(service):
         ({"navigator": "oracle", "episode_ids": ["1", "no-such-episode"]}, ("body", "episode_ids[1]")),
         ({"navigator": "oracle", "episode_ids": ["a\x00b"]}, ("body", "episode_ids")),
         ({"navigator": "oracle", "dataset": "/" + "d" * 300 + ".json"}, ("body", "dataset")),
+        ({"navigator": "oracle", "latency": "-5"}, ("body", "latency")),
+        ({"navigator": "oracle", "latency": -5}, ("body", "latency")),
+        ({"navigator": "oracle", "latency": "0x"}, ("body", "latency")),
+        ({"navigator": "oracle", "latency": "soon"}, ("body", "latency")),
+        ({"navigator": "oracle", "while_thinking": "stand"}, ("body", "while_thinking")),
+        ({"navigator": "oracle", "latency": "off", "while_thinking": "stand"}, ("body", "while_thinking")),
+        ({"navigator": "oracle", "latency": 250, "while_thinking": "sit"}, ("body", "while_thinking")),
     ],
 )
 def test_malformed_specs_are_422_naming_the_field(service, body, field):

@@ -76,7 +76,9 @@ class RunRequest(BaseModel):
     success_distance_m: StrictFloat | None = Field(
         default=None, gt=0, le=100, description="default: each goal's radius; RxR's 3 m for an RxR dataset"
     )
-    latency: str = Field(default=OFF, max_length=32, examples=["250"], description=f"thinking time: {FORMS}")
+    latency: StrictInt | StrictFloat | Annotated[str, Field(max_length=32)] = Field(
+        default=OFF, examples=["250", "2x"], description=f"simulated thinking time per query: {FORMS}"
+    )
     while_thinking: Literal[WHILE_THINKING] = CONTINUE
 
     @field_validator("navigator", "dataset", "scenes_dir", "variants", "episode_ids")

@@ -13,7 +13,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 BENCH_TIMEOUT_S = 600
 
-#: module -> (its quickest flags, keys its final JSON line must have)
+#: module -> (its quickest flags, keys its final JSON line must have); {tmp} is the test's own folder
 QUICKEST = {
     "bench.reference": (
         ["--queries", "1"],
@@ -109,6 +109,11 @@ QUICKEST = {
         ["--episodes", "1", "--workers", "1", "--variants", "dense,wanda-2:4", "--max-steps", "200"],
         {"episodes_s", "fidelity_stage_s", "ratio", "replayed_queries", "stage_errors"},
     ),
+    "bench.latency_sweep": (
+        ["--navigator", "forward", "--variants", "dense", "--latencies", "0,200", "--episodes", "1"]
+        + ["--workers", "1", "--max-steps", "50", "--out", "{tmp}/sweep"],
+        {"navigator", "while_thinking", "episodes", "latencies_ms", "variants", "plot"},
+    ),
     "bench.study_throughput": (
         ["--episodes", "1", "--workers", "1", "--variants", "dense", "--navigator-server", "off"]
         + ["--rerun", "off"],
@@ -136,7 +141,7 @@ def run_bench(module: str, argv: list[str], cwd: Path) -> dict:
     env = {**os.environ, "PYTHONPATH": str(REPO), "LEGNAV_CACHE": str(cwd / "cache")}
     env.pop("NAVSIM_DEBUG", None)
     result = subprocess.run(
-        [sys.executable, "-m", module, *argv],
+        [sys.executable, "-m", module, *(a.replace("{tmp}", str(cwd)) for a in argv)],
         cwd=REPO,
         env=env,
         capture_output=True,

@@ -191,3 +191,11 @@ def test_a_latency_in_an_http_body_makes_the_spec_the_flags_make(tmp_path):
     body = RunRequest(navigator="oracle", latency="1.5x", while_thinking="stand")
     served = to_eval_spec(body, ServiceConfig(runs_dir=tmp_path), tmp_path / "run")
     assert served.identity() == flags.identity()
+
+
+def test_a_sweeps_points_are_each_variants_runs_in_latency_order():
+    from navsim.report.latency_sweep import sweep_points
+
+    a, b, c = ({"success": {"value": v}} for v in (0.5, 0.4, 0.3))
+    points = sweep_points({500.0: {"dense": b}, 0.0: {"dense": a, "wanda": c}})
+    assert points == {"dense": [(0.0, a), (500.0, b)], "wanda": [(0.0, c)]}

@@ -1,4 +1,4 @@
-"""Where the tasks run: in this process, in spawned worker processes (a fresh pool per variant), as Ray
+"""Where the tasks run: in this process, in worker processes (a fresh pool per variant), as Ray
 tasks, or beside one navigator server per variant. Each backend yields the records as they finish; only
 the caller writes them."""
 
@@ -41,11 +41,11 @@ def _run_inline(tasks: list[EpisodeTask], should_stop) -> Iterator[dict]:
 
 
 def _run_local(tasks: list[EpisodeTask], workers: int, should_stop) -> Iterator[dict]:
-    """Spawned processes (never fork: MuJoCo's GL context and rerun's recording id must not be inherited),
-    a fresh pool for each variant: pages of a freed model stay with the process that loaded it, so a reused
-    worker would add an earlier variant's load to this one's measured peak memory (served tasks, whose
-    models are in their servers, share one pool). At most two tasks per worker in flight, so a stop
-    request takes effect quickly."""
+    """Worker processes (forked from a fork server, never from this process: MuJoCo's GL context and
+    rerun's recording id must not be inherited), a fresh pool for each variant: pages of a freed model
+    stay with the process that loaded it, so a reused worker would add an earlier variant's load to this
+    one's measured peak memory (served tasks, whose models are in their servers, share one pool). At most
+    two tasks per worker in flight, so a stop request takes effect quickly."""
     for var in _SINGLE_THREAD_ENV:  # children inherit it: two 1-thread workers, not two 2-thread ones
         os.environ.setdefault(var, "1")
     if tasks and tasks[0].navigator_url is not None:  # served: the models are in the servers, one pool
@@ -67,26 +67,55 @@ def _ctrl_c_held():
         signal.pthread_sigmask(signal.SIG_SETMASK, held)
 
 
-def _worker_started(runner_pid: int) -> None:
+def _worker_started(runner_pid: int, environ: dict[str, str]) -> None:
     """A worker ends with its runner, also one killed outright (SIGKILL, the OOM killer): an idle worker
-    would otherwise wait for tasks for ever, holding its model (Linux; elsewhere it is left to the user)."""
+    would otherwise wait for tasks for ever, holding its model (Linux; elsewhere it is left to the user).
+    Forked by the fork server, its parent is that server, which ends when the runner does; and it takes
+    the runner's environment as it is now, not as it was when the server started."""
     if lifetime.SUPPORTED:
-        lifetime.end_with_parent(runner_pid, signal.SIGTERM)
+        lifetime.end_with_parent(os.getppid(), signal.SIGTERM)
+        try:
+            os.kill(runner_pid, 0)
+        except ProcessLookupError:  # the runner ended before the call: no signal would come
+            os._exit(1)
+    os.environ.clear()
+    os.environ.update(environ)
     try:
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     except KeyboardInterrupt:  # a Ctrl-C came while it started: the run is stopping, quietly
         os._exit(1)
 
 
+#: what the fork server imports once, so that a worker forked from it starts without importing them again
+#: (PyTorch, transformers' LLaVA, MuJoCo: seconds of CPU a worker, a fresh pool for every variant)
+WORKER_PRELOAD = (
+    "torch",
+    "vla_bridge.compress.kernels",
+    "transformers.models.llava.modeling_llava",
+    "navsim.run.task",
+)
+
+
+def _worker_context() -> multiprocessing.context.BaseContext:
+    """Workers forked from a fork server: it is a fresh process that imports WORKER_PRELOAD and opens no
+    GL context nor recording, so its children inherit neither (plain fork would); the server is started
+    with the first pool of this process and serves every later one."""
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(list(WORKER_PRELOAD))
+    return context
+
+
 def run_pool(tasks: list, workers: int, should_stop, function: Callable = evaluate_task) -> Iterator[dict]:
-    """`function` (evaluate_task, or the fidelity stage's) run on each task in spawned worker processes.
+    """`function` (evaluate_task, or the fidelity stage's) run on each task in worker processes.
     Once every record is in, the pool is shut down without waiting for its processes to exit (a
-    spawned worker's interpreter takes a few tenths of a second to finalise): the run goes on to its
+    worker's interpreter takes a few tenths of a second to finalise): the run goes on to its
     summary meanwhile. Closed early (an error, a stop), it waits for the episodes in flight."""
-    context = multiprocessing.get_context("spawn")
     pending = iter(tasks)
     pool = cf.ProcessPoolExecutor(
-        max_workers=workers, mp_context=context, initializer=_worker_started, initargs=(os.getpid(),)
+        max_workers=workers,
+        mp_context=_worker_context(),
+        initializer=_worker_started,
+        initargs=(os.getpid(), dict(os.environ)),
     )
     in_flight: set[cf.Future] = set()
     try:

@@ -1,6 +1,6 @@
 """Batch evaluation: one function, `run_eval(spec)`, used by the command line and by an HTTP service.
 
-Episodes run in spawned worker processes (each with its own MuJoCo model and renderer), or as Ray tasks
+Episodes run in worker processes (each with its own MuJoCo model and renderer), or as Ray tasks
 running the same episode function. Only the parent writes the run folder, one fsynced line per finished
 episode, so a killed batch resumes where it stopped. Workers write their own rerun files.
 """

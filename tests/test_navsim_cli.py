@@ -10,6 +10,7 @@ import pytest
 
 from navsim.cli import _progress_bar, build_parser, main
 from navsim.report.tables import REPORT_CSV, REPORT_MD
+from navsim.run import variants
 from navsim.run.results import COMPARISONS_DIR, EPISODES_FILE, RECORDINGS_DIR, SUMMARY_FILE, read_episodes
 from navsim.view import viewer
 
@@ -89,7 +90,8 @@ def test_bad_rerun_mode_and_backend_fail_before_running(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_main_job_compares_the_reference_dense_pruned_and_glued_with_both_bounds(tmp_path, capsys):
+def test_main_job_compares_the_reference_dense_pruned_and_glued_with_both_bounds(tmp_path, monkeypatch):
+    monkeypatch.setattr(variants, "CALIBRATION_EPISODES", 2)  # the statistics' size is not under test
     out = tmp_path / "main"
     args = ["main", "--episodes", "1", "--workers", "1", "--rerun", "off", "--max-steps", "20"]
     assert main([*args, "--out", str(out)]) == 0  # episodes cut at 20 steps still give every variant its row

@@ -13,7 +13,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from navsim.engine import latency
+from navsim.engine import embodiment, latency
 from navsim.engine.episode import LoopConfig, rxr_max_steps
 from navsim.engine.rerun_mode import MODES, RerunMode
 from navsim.engine.video_compose import DEFAULT_LAYOUT
@@ -115,6 +115,7 @@ def _eval(args) -> int:
         success_distance_m=args.success_distance,
         latency=args.latency,
         while_thinking=args.while_thinking,
+        embodiment=args.embodiment,
         frame_size_px=args.frame_size_px,
         hfov_deg=args.hfov_deg,
         navigator_server=args.navigator_server,
@@ -498,6 +499,7 @@ def _study(args) -> int:
     if args.retry_errors:
         argv.append("--retry-errors")
     argv += ["--fidelity", args.fidelity, "--latency", args.latency, "--while-thinking", args.while_thinking]
+    argv += ["--embodiment", args.embodiment]
     return main(argv)
 
 
@@ -589,6 +591,15 @@ def _add_latency(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_embodiment(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--embodiment",
+        default=embodiment.WALKING,
+        help=f"{' or '.join(embodiment.EMBODIMENTS)}: the robot with its learned controller, or each action "
+        "executed exactly, as the reference VLA's training world does (its footprint test, no falls)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="navsim", description=__doc__)
     parser.add_argument(
@@ -647,6 +658,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", required=True, help="run folder: created, or resumed if it holds the same run")
     ev.add_argument("--video", action="store_true", help="write an MP4 of each episode as it finishes")
     _add_latency(ev)
+    _add_embodiment(ev)
     _add_navigator_server(ev)
     ev.set_defaults(func=_eval)
 
@@ -729,6 +741,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_retry_errors(st)
     _add_fidelity(st)
     _add_latency(st)
+    _add_embodiment(st)
     st.set_defaults(func=_study)
 
     mj = sub.add_parser(

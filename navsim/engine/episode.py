@@ -20,6 +20,7 @@ import numpy as np
 from locomotion.command import VelocityCommand
 from locomotion.config import CONTROL_DT_S, SETTLE_S
 from navsim.engine import metrics
+from navsim.engine.embodiment import WALKING, check_embodiment
 from navsim.engine.latency import NO_LATENCY, STANDING, Latency
 from navsim.engine.trace import (
     END_FALL,
@@ -62,8 +63,11 @@ class LoopConfig:
     success_distance_m: float | None = None
     #: the navigator's thinking time in simulated time (default off: the world waits for it)
     latency: Latency = NO_LATENCY
+    #: how commands are carried out (navsim.engine.embodiment): the walking robot, or kinematically
+    embodiment: str = WALKING
 
     def __post_init__(self):
+        check_embodiment(self.embodiment)
         if self.max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
         if self.success_distance_m is not None and not 0 < self.success_distance_m < math.inf:
@@ -83,6 +87,7 @@ def loop_config(
     max_steps: int | None = None,
     success_distance_m: float | None = None,
     latency: Latency = NO_LATENCY,
+    embodiment: str = WALKING,
 ) -> LoopConfig:
     """The loop of a run: the given limits, each left out (None) the dataset's own: RxR-Habitat's step limit
     and success distance for an RxR dataset, the legged benchmark's step limit and each goal's radius else."""
@@ -90,7 +95,9 @@ def loop_config(
         max_steps = rxr_max_steps() if rxr else LoopConfig.max_steps
     if success_distance_m is None and rxr:
         success_distance_m = RXR_SUCCESS_DISTANCE_M
-    return LoopConfig(max_steps=max_steps, success_distance_m=success_distance_m, latency=latency)
+    return LoopConfig(
+        max_steps=max_steps, success_distance_m=success_distance_m, latency=latency, embodiment=embodiment
+    )
 
 
 _PROC_STATUS = Path("/proc/self/status")
@@ -276,10 +283,11 @@ class _Execution:
         self.frame_every = max(1, round(self.config.frame_interval_s / self.world.control_dt_s))
 
     def run(self, command: VelocityCommand, steps: int) -> bool:
-        """Execute `command` for `steps` control steps; True when the episode ended on the way."""
+        """Execute `command` for up to `steps` control steps (a kinematic bump ends it sooner); True when
+        the episode ended on the way."""
         world, out = self.world, self.out
-        for _ in range(steps):
-            out.collisions.extend(world.control_step(command, out.steps))
+        for collisions in world.run_command(command, steps, out.steps):
+            out.collisions.extend(collisions)
             out.steps += 1
             self.rec.after_step(out.steps, self.config, self.frame_every)
             out.fall = world.check_fall(out.steps, self.rec.now_s(out.steps))
@@ -292,6 +300,12 @@ class _Execution:
             if out.steps >= self.config.max_steps:
                 return True
         return False
+
+    def think(self, held: VelocityCommand, steps: int) -> bool:
+        """The navigator's thinking time, exactly `steps` control steps: the robot executes `held`, then
+        stands for any part a bump cut short; True when the episode ended on the way."""
+        start = self.out.steps
+        return self.run(held, steps) or self.run(STANDING, steps - (self.out.steps - start))
 
 
 def _control_loop(
@@ -318,7 +332,7 @@ def _control_loop(
             record = replace(record, latency_applied_s=round(thinking_steps * world.control_dt_s, 6))
         out.navigator_s += record.latency_s
         out.actions.append(record)
-        if execution.run(latency.held(held), thinking_steps):
+        if execution.think(latency.held(held), thinking_steps):
             break
         if action.parsed and action.kind is ActionKind.STOP:
             out.stopped, out.end_reason = True, END_STOP

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Iterator
 
 import mujoco
 import numpy as np
@@ -209,6 +210,14 @@ class World:
             )
         return events
 
+    def run_command(
+        self, command: VelocityCommand, steps: int, first_step: int
+    ) -> Iterator[list[CollisionEvent]]:
+        """Execute `command` for `steps` control steps from `first_step`, yielding each step's collision
+        onsets as it is taken (the episode loop stops early on a fall)."""
+        for step in range(first_step, first_step + steps):
+            yield self.control_step(command, step)
+
     # ---- state ----------------------------------------------------------------------------------
 
     def base_position(self) -> np.ndarray:
@@ -230,7 +239,7 @@ class World:
 
     def place_base(self, xy: np.ndarray, yaw_rad: float) -> None:
         """Move the standing robot kinematically (no physics) to `xy` facing `yaw_rad`: for views along a
-        path, such as calibration frames, never inside an episode."""
+        path, such as calibration frames, and the kinematic embodiment's steps."""
         adr = self.controller.index.root_qpos_adr
         self.data.qpos[adr : adr + 2] = xy
         self.data.qpos[adr + 3 : adr + 7] = (math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2))

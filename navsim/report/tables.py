@@ -27,7 +27,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from navsim.engine import fidelity, metrics  # noqa: E402
-from navsim.report import topdown  # noqa: E402
+from navsim.engine.embodiment import WALKING  # noqa: E402
+from navsim.report import locomotion_gap, topdown  # noqa: E402
 from navsim.run.results import STATUS_OK, RunStore, load_fidelity, load_run, split_by_status  # noqa: E402
 from navsim.run.sources import DatasetSpec, load_episodes, load_scene  # noqa: E402
 from navsim.run.variants import VARIANTS_DIR, is_dense  # noqa: E402
@@ -35,6 +36,7 @@ from scenes.rxr import language_counts  # noqa: E402
 
 REPORT_MD = "report.md"
 REPORT_CSV = "report.csv"
+GAP_CSV = "locomotion_gap.csv"
 PLOT_DISTRIBUTIONS = "trajectory_quality.png"
 PLOT_MEMORY = "success_vs_memory.png"
 PLOT_FIDELITY = "fidelity_vs_memory.png"
@@ -96,6 +98,8 @@ class Row:
     deviation: dict[str, dict[str, float]] | None = None  # episode id -> trajectory fidelity to dense
     floor: dict[str, dict[str, float]] | None = None  # episode id -> dense's own (second seed) deviation
     latencies_s: tuple[float, ...] = ()  # the thinking time applied to each query (a run with a latency)
+    navigator: str = ""
+    embodiment: str = WALKING  # how the run carried out commands (navsim.engine.embodiment)
 
 
 @dataclass(frozen=True)
@@ -124,9 +128,11 @@ def model_mb_by_variant(run: Path) -> dict[str, float]:
 
 
 def load_rows(runs: list[Path]) -> list[Row]:
-    """One row per (run, variant); labelled by variant, prefixed by the navigator when runs differ in it."""
+    """One row per (run, variant); labelled by variant, prefixed by the navigator when runs differ in it
+    and followed by the embodiment when they differ in that."""
     loaded = [(run, *load_run(run, ("navigator", "variants"))) for run in runs]
     navigators = {body["config"]["navigator"] for _, body, _ in loaded}
+    embodiments = {_embodiment(body["config"]) for _, body, _ in loaded}
     rows = []
     for run, body, records in loaded:
         config = body["config"]
@@ -143,6 +149,7 @@ def load_rows(runs: list[Path]) -> list[Row]:
                     results[r["episode_id"]] = r["result"]
                 latencies += _applied_latencies(r["result"])
             label = f"{config['navigator']}:{variant}" if len(navigators) > 1 else variant
+            label += f" [{_embodiment(config)}]" if len(embodiments) > 1 else ""
             mb = model_mb.get("dense" if is_dense(variant) else variant)
             languages = {r["episode_id"]: r["language"] for r in (*ok, *errors) if "language" in r}
             rows.append(
@@ -159,9 +166,16 @@ def load_rows(runs: list[Path]) -> list[Row]:
                     deviation=deviations.get(variant),
                     floor=floor,
                     latencies_s=tuple(latencies),
+                    navigator=config["navigator"],
+                    embodiment=_embodiment(config),
                 )
             )
     return rows
+
+
+def _embodiment(config: dict) -> str:
+    """A run's embodiment: its run.json stores one only where it is not the default."""
+    return config.get("loop", {}).get("embodiment", WALKING)
 
 
 def _applied_latencies(result: dict) -> list[float]:
@@ -389,9 +403,14 @@ def _markdown_table(header: list[str], cells: list[list[str]]) -> list[str]:
 
 
 def markdown(
-    header: list[str], cells: list[list[str]], runs: list[Path], by_language: tuple | None = None
+    header: list[str],
+    cells: list[list[str]],
+    runs: list[Path],
+    by_language: tuple | None = None,
+    gaps: list[locomotion_gap.Gap] | None = None,
 ) -> str:
-    """The report's text; `by_language` (language_table's header and cells) adds its section."""
+    """The report's text; `by_language` (language_table's header and cells) and `gaps` (walking against
+    kinematic runs) add their sections."""
     lines = [
         "# Navigation results",
         "",
@@ -414,7 +433,29 @@ def markdown(
     ]
     if by_language and by_language[1]:
         lines += ["", "## By language", "", *_markdown_table(*by_language)]
+    lines += _gap_section(gaps or [])
     return "\n".join(lines) + "\n"
+
+
+def _gap_section(gaps: list[locomotion_gap.Gap]) -> list[str]:
+    if not gaps:
+        return []
+    header = ["navigator", "variant", "pairs", *(c[0] for c in locomotion_gap.GAP_COLUMNS)]
+    cells = [
+        [g.navigator, g.variant, str(g.estimates["success"].n)]
+        + [_fmt(g.estimates[metric], scale) for _, metric, scale in locomotion_gap.GAP_COLUMNS]
+        for g in gaps
+    ]
+    return [
+        "",
+        "## Locomotion gap",
+        "",
+        "Per variant, the walking robot's SR, unsafe rate and DG minus the kinematic robot's (each action "
+        "executed exactly, as the training world does), paired on the episodes both runs finished: the part "
+        "of a variant's result that is the legs rather than the model.",
+        "",
+        *_markdown_table(header, cells),
+    ]
 
 
 def _latency_note(header: list[str]) -> list[str]:
@@ -514,6 +555,13 @@ def plot_fidelity_vs_memory(rows: list[Row], path: Path, seed: int = 0) -> Path:
     return path
 
 
+def _write_csv(path: Path, values: list[dict]) -> None:
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(values[0]))
+        writer.writeheader()
+        writer.writerows(values)
+
+
 def write_report(runs: list[str | Path], out: str | Path | None = None, seed: int = 0) -> ReportFiles:
     """Write report.md, report.csv and the plots into `out` (default: the first run's folder)."""
     runs = [Path(r) for r in runs]
@@ -530,7 +578,10 @@ def write_report(runs: list[str | Path], out: str | Path | None = None, seed: in
         maps = topdown.write_maps(success, results, row_kinds(rows), load_episode, out)
     md = out / REPORT_MD
     by_language = (language_header, language_cells)
-    md.write_text(markdown(header, cells, runs, by_language) + "\n".join(maps_markdown(maps, out)))
+    gaps = locomotion_gap.gaps(rows, seed)
+    md.write_text(markdown(header, cells, runs, by_language, gaps) + "\n".join(maps_markdown(maps, out)))
+    if gaps:
+        _write_csv(out / GAP_CSV, [locomotion_gap.gap_values(g) for g in gaps])
     csv_path = out / REPORT_CSV
     fieldnames = list(values[0]) if values else ["variant"]
     if language_values:  # the by-language rows follow the variants', their language in its own column

@@ -8,6 +8,7 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 
 from locomotion.config import FRAME_SIZE_PX, HEAD_CAM_HFOV_DEG
+from navsim.engine.embodiment import WALKING, check_embodiment
 from navsim.engine.episode import LoopConfig, loop_config
 from navsim.engine.latency import CONTINUE, NO_LATENCY, OFF, parse_latency
 from navsim.engine.rerun_mode import RerunMode
@@ -130,8 +131,8 @@ class EvalSpec:
     def identity(self) -> dict:
         """The configuration stored in run.json and compared on resume: where and how fast it runs
         (workers, backend, rerun sink, output folder) does not change the results, so it is left out. The
-        field of view, the languages, the success distance and the latency are stored only where they are
-        not the default, so folders written before they existed still resume."""
+        field of view, the languages, the success distance, the latency and the embodiment are stored only
+        where they are not the default, so folders written before they existed still resume."""
         body = asdict(self)
         for key in _NOT_IDENTITY:
             body.pop(key)
@@ -143,6 +144,8 @@ class EvalSpec:
             del body["loop"]["success_distance_m"]
         if self.loop.latency == NO_LATENCY:
             del body["loop"]["latency"]
+        if self.loop.embodiment == WALKING:
+            del body["loop"]["embodiment"]
         body["dataset"] = self.dataset.identity()
         return body
 
@@ -190,13 +193,15 @@ def eval_spec(
     gpus: str | Sequence[int] | None = (),
     latency: str = OFF,
     while_thinking: str = CONTINUE,
+    embodiment: str = WALKING,
     **run,
 ) -> EvalSpec:
     """The one way a request (the command line's flags, an HTTP body, the main job) becomes an EvalSpec:
     variants, episode ids, languages and GPUs as a comma-separated string or a sequence, the dataset and the
     loop built here (max_steps and success_distance_m left out: the dataset's own, RxR-Habitat's for an
-    RxR dataset; latency and while_thinking in parse_latency's words); `run` takes EvalSpec's other
-    fields (episodes, workers, backend, ray_address, rerun, seed, out, frame_size_px, hfov_deg)."""
+    RxR dataset; latency and while_thinking in parse_latency's words; embodiment walking or kinematic);
+    `run` takes EvalSpec's other fields (episodes, workers, backend, ray_address, rerun, seed, out,
+    frame_size_px, hfov_deg)."""
     if isinstance(variants, str):
         variants = [v.strip() for v in variants.split(",") if v.strip()]
     if isinstance(episode_ids, str):
@@ -206,6 +211,7 @@ def eval_spec(
             f"episode ids: an empty id in {','.join(map(str, episode_ids))!r} (expected e.g. 1,2,3)"
         )
     thinking = parse_latency(latency, while_thinking)  # refused before the dataset is read
+    check_embodiment(embodiment)
     source = DatasetSpec(dataset, split, scenes_dir, convention, up_axis)
     rxr = (max_steps is None or success_distance_m is None) and _is_rxr(source)
     return EvalSpec(
@@ -214,7 +220,7 @@ def eval_spec(
         dataset=source,
         episode_ids=tuple(episode_ids or ()),
         languages=parse_languages(languages),
-        loop=loop_config(rxr, max_steps, success_distance_m, thinking),
+        loop=loop_config(rxr, max_steps, success_distance_m, thinking, embodiment),
         gpus=parse_gpus(gpus),
         **run,
     )

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from locomotion.config import HEAD_CAM_HFOV_DEG
+from navsim.engine.embodiment import KINEMATIC
 from navsim.engine.episode import LoopConfig
 from navsim.engine.rerun_mode import RerunMode
 from navsim.run import navigator_server as served
@@ -93,10 +94,20 @@ def _navigator(task: EpisodeTask):
     return _cached(key, lambda: load_navigator(task.navigator, task.weights_path))
 
 
+def world_class(embodiment: str) -> type:
+    """The world that carries out commands as the run's embodiment does (imported here: MuJoCo)."""
+    if embodiment == KINEMATIC:
+        from navsim.train.kinematic_world import KinematicWorld
+
+        return KinematicWorld
+    from navsim.engine.world import World
+
+    return World
+
+
 def evaluate_task(task: EpisodeTask) -> dict:
     """Run one episode and return its record for `episodes.jsonl`; any exception becomes an error record."""
     from navsim.engine.episode import run_episode, with_timings
-    from navsim.engine.world import World
     from navsim.run.sources import load_scene
 
     base = {"key": task.key, "variant": task.variant, "seed": task.seed}
@@ -110,7 +121,7 @@ def evaluate_task(task: EpisodeTask) -> dict:
         navigator = _navigator(task)
         _seed_everything(task.seed)
         t0 = time.perf_counter()
-        world = World(
+        world = world_class(task.loop.embodiment)(
             scene,
             episode,
             settle_s=task.loop.settle_s,

@@ -9,6 +9,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt, field_validator
 
+from navsim.engine.embodiment import EMBODIMENTS, WALKING
 from navsim.engine.latency import CONTINUE, FORMS, OFF, WHILE_THINKING
 from navsim.run.sources import BUILTIN
 from navsim.run.spec import AUTO_FRAME_SIZE, FRAME_SIZE_RANGE_PX, HFOV_RANGE_DEG, EvalSpec, eval_spec
@@ -80,6 +81,9 @@ class RunRequest(BaseModel):
         default=OFF, examples=["250", "2x"], description=f"simulated thinking time per query: {FORMS}"
     )
     while_thinking: Literal[WHILE_THINKING] = CONTINUE
+    embodiment: Literal[EMBODIMENTS] = Field(
+        default=WALKING, description="walking: the learned controller; kinematic: each action exactly"
+    )
 
     @field_validator("navigator", "dataset", "scenes_dir", "variants", "episode_ids")
     @classmethod
@@ -214,6 +218,7 @@ def to_eval_spec(request: RunRequest, config: ServiceConfig, out: Path) -> EvalS
             success_distance_m=request.success_distance_m,
             latency=request.latency,
             while_thinking=request.while_thinking,
+            embodiment=request.embodiment,
             out=str(out),
         )
     except NavigatorSpecError as exc:  # the navigator's stated frame size cannot be read

@@ -15,6 +15,7 @@ from typing import Protocol
 
 import numpy as np
 
+from locomotion.command import VelocityCommand
 from locomotion.config import CONTROL_DT_S
 from locomotion.robot import HEAD_CAM_POS_M
 from navsim.engine.episode import LoopConfig
@@ -71,6 +72,16 @@ class StepResult:
     elapsed_s: float
 
 
+def moved(pose: Pose2D, command: VelocityCommand, duration_s: float) -> Pose2D:
+    """The pose after `duration_s` of `command` integrated exactly (NaVILA's commands go straight or turn
+    in place, never both, so heading held over the slice is exact)."""
+    heading = np.array([math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)])
+    return Pose2D(
+        pose.xy + command.vx_mps * duration_s * heading,
+        math.remainder(pose.yaw_rad + command.wz_radps * duration_s, math.tau),
+    )
+
+
 def execute(footprint: Footprint, pose: Pose2D, action: NavAction) -> StepResult:
     """Apply one action kinematically (unparsed text moves as the legged benchmark's default). Turns are
     checked too: in place, the head sweeps an arc that can meet a wall beside the robot."""
@@ -81,11 +92,7 @@ def execute(footprint: Footprint, pose: Pose2D, action: NavAction) -> StepResult
     poses: list[Pose2D] = []
     current = Pose2D(np.asarray(pose.xy, dtype=float), float(pose.yaw_rad))
     for _ in range(slices):
-        heading = np.array([math.cos(current.yaw_rad), math.sin(current.yaw_rad)])
-        nxt = Pose2D(
-            current.xy + command.vx_mps * FRAME_PERIOD_S * heading,
-            math.remainder(current.yaw_rad + command.wz_radps * FRAME_PERIOD_S, math.tau),
-        )
+        nxt = moved(current, command, FRAME_PERIOD_S)
         if not footprint.can_move(current, nxt):
             return StepResult(tuple(poses), True, False, FRAME_PERIOD_S * len(poses))
         current = nxt

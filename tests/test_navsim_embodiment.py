@@ -6,7 +6,6 @@ kinematic run shows each variant's locomotion gap."""
 import numpy as np
 import pytest
 
-from locomotion.gl import configure_gl
 from navsim.cli import main
 from navsim.engine.episode import LoopConfig, run_episode
 from navsim.engine.latency import NO_LATENCY, parse_latency
@@ -22,11 +21,6 @@ from vla_bridge.actions import forward, turn
 GOAL = (2.0, 0.0)
 #: into the wall at x = 3 m, one metre and a half a step: the fourth forward is blocked in its last slice
 ACTIONS = [forward(50), turn(30, left=True), forward(75), forward(75), forward(75), forward(75)]
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _gl():
-    configure_gl()
 
 
 def _kinematic(actions, latency=NO_LATENCY):

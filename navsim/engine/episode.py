@@ -328,11 +328,13 @@ def _control_loop(
         distance = metrics.distance_to_goal_m(world.base_position(), geodesic)
         action, command, record = _query(navigator, observation, out.steps, distance)
         thinking_steps = latency.steps(record.latency_s, world.control_dt_s)
+        thinking = latency.held(held)
         if latency.on:
-            record = replace(record, latency_applied_s=round(thinking_steps * world.control_dt_s, 6))
+            applied_s = round(thinking_steps * world.control_dt_s, 6)
+            record = replace(record, latency_applied_s=applied_s, thinking_command=thinking.as_tuple())
         out.navigator_s += record.latency_s
         out.actions.append(record)
-        if execution.think(latency.held(held), thinking_steps):
+        if execution.think(thinking, thinking_steps):
             break
         if action.parsed and action.kind is ActionKind.STOP:
             out.stopped, out.end_reason = True, END_STOP

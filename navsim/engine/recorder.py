@@ -5,7 +5,8 @@ each under its own entity prefix and colour.
 
 Entities: `world/scene` (static mesh), `world/<prefix>/{robot,trajectory,reference_path,goal,collisions}`,
 `camera/<prefix>` (JPEG frames), `actions/<prefix>` (text log), `plots/<prefix>/...` (commands and
-distance to goal). Timelines: `sim_time` (seconds) and `step` (control steps).
+distance to goal; with a latency, `executing/...`: the command carried out while the navigator thinks,
+then the answer's). Timelines: `sim_time` (seconds) and `step` (control steps).
 """
 
 from __future__ import annotations
@@ -20,8 +21,9 @@ import rerun.blueprint as rrb
 from PIL import Image
 from rerun.chunk import RrdReader
 
+from locomotion.config import CONTROL_DT_S
 from navsim.engine.rerun_mode import RerunMode
-from navsim.engine.trace import EpisodeResult, EpisodeTrace
+from navsim.engine.trace import ActionRecord, EpisodeResult, EpisodeTrace
 from navsim.support import rerun_process
 from scenes.episode import Episode
 
@@ -221,6 +223,36 @@ def _log_actions(rec: rr.RecordingStream, prefix: str, result: EpisodeResult) ->
         rec.send_columns(
             f"plots/{prefix}/{name}", indexes=indexes, columns=rr.Scalars.columns(scalars=values)
         )
+    _log_thinking(rec, prefix, result.actions)
+
+
+def _log_thinking(rec: rr.RecordingStream, prefix: str, actions: Sequence[ActionRecord]) -> None:
+    """A run with a latency: at each query, what the robot executes while the navigator thinks (a text
+    line and `plots/<prefix>/executing/...`), and from the answer's arrival the answer's command."""
+    thinking = [a for a in actions if a.thinking_command is not None]
+    if not thinking:
+        return
+    steps, times, executed = [], [], []
+    for a in thinking:
+        _times(rec, a.step, a.time_s)
+        rec.log(f"actions/{prefix}", rr.TextLog(thinking_line(a), level=rr.TextLogLevel.DEBUG))
+        answered_step = a.step + round(a.latency_applied_s / CONTROL_DT_S)
+        steps += [a.step, answered_step]
+        times += [a.time_s, a.time_s + a.latency_applied_s]
+        executed += [a.thinking_command, a.command[:3]]
+    indexes = [rr.TimeColumn("step", sequence=steps), rr.TimeColumn("sim_time", duration=times)]
+    for name, axis in (("executing/vx_mps", 0), ("executing/wz_radps", 2)):
+        values = [command[axis] for command in executed]
+        rec.send_columns(
+            f"plots/{prefix}/{name}", indexes=indexes, columns=rr.Scalars.columns(scalars=values)
+        )
+
+
+def thinking_line(action: ActionRecord) -> str:
+    """The action log's line at a query of a run with a latency: how long, and what the robot does."""
+    vx, _, wz = action.thinking_command
+    doing = "standing" if vx == 0.0 and wz == 0.0 else f"executing vx {vx:.2f} m/s, wz {wz:.2f} rad/s"
+    return f"thinking {action.latency_applied_s * 1e3:.0f} ms, {doing}"
 
 
 def record_episode(

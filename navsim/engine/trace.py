@@ -51,6 +51,18 @@ class ActionRecord:
     distance_to_goal_m: float
     #: the simulated time that passed before the action started (a run with a latency; None: off)
     latency_applied_s: float | None = None
+    #: (vx m/s, vy m/s, wz rad/s) the robot executed while the navigator thought (a run with a latency)
+    thinking_command: tuple[float, float, float] | None = None
+
+
+#: the records' fields a run without a latency leaves out of its JSON
+_LATENCY_FIELDS = ("latency_applied_s", "thinking_command")
+
+
+def _action(body: dict) -> ActionRecord:
+    thinking = body.get("thinking_command")
+    thinking = None if thinking is None else tuple(thinking)
+    return ActionRecord(**{**body, "command": tuple(body["command"]), "thinking_command": thinking})
 
 
 @dataclass
@@ -89,8 +101,9 @@ class EpisodeResult:
         if body["frame_states"] is None:
             body.pop("frame_states")
         for action in body["actions"]:
-            if action["latency_applied_s"] is None:  # a run without a latency stores what it always did
-                del action["latency_applied_s"]
+            for key in _LATENCY_FIELDS:
+                if action[key] is None:  # a run without a latency stores what it always did
+                    del action[key]
         return body
 
     @classmethod
@@ -101,7 +114,7 @@ class EpisodeResult:
             metrics=body["metrics"],
             end_reason=body["end_reason"],
             trajectory=[tuple(p) for p in body["trajectory"]],
-            actions=[ActionRecord(**{**a, "command": tuple(a["command"])}) for a in body["actions"]],
+            actions=[_action(a) for a in body["actions"]],
             collisions=[
                 CollisionEvent(**{**c, "position": tuple(c["position"])}) for c in body["collisions"]
             ],

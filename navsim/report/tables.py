@@ -384,7 +384,7 @@ def maps_markdown(maps: list[tuple[topdown.Selection, Path]], out: Path) -> list
         "## Episode maps",
         "",
         "Floor plan from the scene's grid; dashed: the reference path; dotted circle: the goal; "
-        "squares: stops; crosses: collisions; red stars: falls.",
+        "dots: where the navigator was queried; squares: stops; crosses: collisions; red stars: falls.",
         "",
     ]
     for selection, path in maps:

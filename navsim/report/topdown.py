@@ -1,6 +1,6 @@
 """Top-down episode maps for a report: what happened in an episode, not only how often. The floor plan is
 the scene's navigation grid; over it the reference path, the goal circle and each row's trajectory in its
-own colour, with its stop, collisions and fall marked.
+own colour, with the points where the navigator was queried, its stop, collisions and fall marked.
 
 `select_episodes` picks the episodes worth a picture from the rows' successes alone (a pure function);
 `write_maps` loads the scenes and draws them beside the report."""
@@ -87,7 +87,19 @@ def _extent(grid) -> tuple[float, float, float, float]:
     return (x0, x0 + w * grid.resolution_m, y0, y0 + h * grid.resolution_m)
 
 
+def query_points(result: EpisodeResult) -> np.ndarray:
+    """Where the robot was at each navigator query (N x 2), interpolated in time along the stored
+    trajectory: with a latency the robot goes on moving between these points and the answers' starts."""
+    traj = np.asarray(result.trajectory, dtype=float).reshape(-1, 5)
+    times = np.asarray([a.time_s for a in result.actions], dtype=float)
+    if not len(traj) or not len(times):
+        return np.empty((0, 2))
+    return np.stack([np.interp(times, traj[:, 0], traj[:, 1]), np.interp(times, traj[:, 0], traj[:, 2])], 1)
+
+
 def _mark_events(ax, result: EpisodeResult, xy: np.ndarray, colour) -> None:
+    queries = query_points(result)
+    ax.plot(queries[:, 0], queries[:, 1], ".", color=colour, ms=5, mec="black", mew=0.5)
     if result.end_reason == END_STOP:
         ax.plot(*xy[-1], "s", color=colour, ms=7, mec="black")
     for c in result.collisions:
@@ -99,8 +111,8 @@ def _mark_events(ax, result: EpisodeResult, xy: np.ndarray, colour) -> None:
 
 
 def draw_map(grid, episode, results: Mapping[str, EpisodeResult], path: Path, title: str) -> Path:
-    """One episode's map: free floor light, obstacles dark; squares are stops, crosses collisions, red
-    stars falls. The view holds the whole grid and whatever left it."""
+    """One episode's map: free floor light, obstacles dark; dots are queries, squares stops, crosses
+    collisions, red stars falls. The view holds the whole grid and whatever left it."""
     fig, ax = plt.subplots(figsize=(7.5, 6))
     ax.imshow(
         np.where(grid.walkable, 0.95, 0.35),

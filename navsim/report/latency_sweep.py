@@ -1,14 +1,18 @@
 """A latency sweep's figure: SR, unsafe rate and DG against the navigator's thinking time, one line per
-variant with its 95% intervals (`sr_vs_latency.png`), from the run-level metrics of one run per latency."""
+variant with its 95% intervals (`sr_vs_latency.png`), from the run-level metrics of one run per latency;
+and the comparison of variants each at its own latency (`--latency Fx`), paired against dense."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+
+from navsim.engine import metrics  # noqa: E402
 
 PLOT_SWEEP = "sr_vs_latency.png"
 #: (metric, axis label, scale) of the sweep's panels
@@ -45,3 +49,25 @@ def plot_sweep(points: dict[str, list[tuple[float, dict]]], path: Path, while_th
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def paired_against_baseline(
+    per_episode: Mapping[str, Mapping[str, Mapping[str, float]]], baseline: str, seed: int = 0
+) -> dict[str, dict[str, metrics.Estimate]]:
+    """variant -> episode id -> metrics, as variant -> panel metric -> its value minus the baseline
+    variant's, paired on the episodes both finished (each variant at its own thinking time against
+    dense at its own)."""
+    base = per_episode[baseline]
+    out = {}
+    for variant, episodes in per_episode.items():
+        if variant == baseline:
+            continue
+        out[variant] = {
+            metric: metrics.paired_difference(
+                {e: float(m[metric]) for e, m in episodes.items()},
+                {e: float(m[metric]) for e, m in base.items()},
+                seed,
+            )
+            for metric, _, _ in SWEEP_PANELS
+        }
+    return out

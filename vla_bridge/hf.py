@@ -23,6 +23,7 @@ from PIL import Image
 from transformers import AutoConfig, AutoModelForImageTextToText, AutoProcessor
 
 from vla_bridge.actions import NavAction, parse_action
+from vla_bridge.constrain import Trie, answer_trie, prefix_allowed_tokens_fn
 from vla_bridge.errors import NavigatorError
 from vla_bridge.history import NUM_FRAMES, select_frames
 from vla_bridge.navigator import Navigator
@@ -188,6 +189,7 @@ def check_checkpoint(
     max_new_tokens: int = DEFAULT_MAX_NEW_TOKENS,
     prompt_template: str = NAVILA_PROMPT_TEMPLATE,
     num_frames: int = NUM_FRAMES,
+    constrain_actions: bool = False,
 ) -> torch.nn.Module:
     """What `HFNavigator` would refuse for these arguments, found without loading the weights: its
     options, its processor, its model class. The model's `model_skeleton`."""
@@ -197,7 +199,8 @@ def check_checkpoint(
 
 
 class HFNavigator(Navigator):
-    """A local image-text-to-text model driven with NaVILA's prompt and frame-history rule."""
+    """A local image-text-to-text model driven with NaVILA's prompt and frame-history rule. With
+    ``constrain_actions`` its generation may only write NaVILA's answers (`vla_bridge.constrain`)."""
 
     def __init__(
         self,
@@ -207,17 +210,52 @@ class HFNavigator(Navigator):
         max_new_tokens: int = DEFAULT_MAX_NEW_TOKENS,
         prompt_template: str = NAVILA_PROMPT_TEMPLATE,
         num_frames: int = NUM_FRAMES,
+        constrain_actions: bool = False,
     ):
         path = Path(path)
         if not (path / "config.json").is_file():
             raise NavigatorError(f"hf:{path}: no config.json there; expected a local checkpoint directory")
         check_options(device, dtype, max_new_tokens, prompt_template)
         self.path = path
+        model = _load_model(path, resolve_dtype(dtype, device))
+        self._attach(load_processor(path), model, device, max_new_tokens, prompt_template, num_frames)
+        if constrain_actions:
+            self._constrain()
+
+    @classmethod
+    def from_model(
+        cls,
+        processor,
+        model: torch.nn.Module,
+        *,
+        device: str = "cpu",
+        max_new_tokens: int = DEFAULT_MAX_NEW_TOKENS,
+        answers: Sequence[str] | None = None,
+    ) -> HFNavigator:
+        """A navigator of a model built in memory (`vla_bridge.shaped`), with NaVILA's prompt; its
+        generation constrained to `answers` where given."""
+        check_options(device, model.dtype, max_new_tokens, NAVILA_PROMPT_TEMPLATE)
+        navigator = cls.__new__(cls)
+        navigator.path = None
+        navigator._attach(processor, model, device, max_new_tokens, NAVILA_PROMPT_TEMPLATE, NUM_FRAMES)
+        if answers is not None:
+            navigator._constrain(answers)
+        return navigator
+
+    def _attach(
+        self,
+        processor,
+        model: torch.nn.Module,
+        device: str,
+        max_new_tokens: int,
+        prompt_template: str,
+        num_frames: int,
+    ) -> None:
         self.device = torch.device(device)
         self.max_new_tokens = max_new_tokens
         self.prompt_template = prompt_template
         self.num_frames = num_frames
-        self.processor = load_processor(path)
+        self.processor = processor
         self._tokenizer = getattr(self.processor, "tokenizer", self.processor)
         # decoder-only models continue the prompt, so batched prompts must be padded on the left
         self._tokenizer.padding_side = "left"
@@ -225,8 +263,20 @@ class HFNavigator(Navigator):
         self._special_tokens = sorted(
             {*self._tokenizer.all_special_tokens, self._image_token}, key=len, reverse=True
         )
-        self.model = _load_model(path, resolve_dtype(dtype, device)).to(self.device).eval()
+        self.model = model.to(self.device).eval()
         self.image_inputs = IMAGE_INPUTS.get(self.model.config.model_type, ImageInputs())
+        self._answers: Trie | None = None
+
+    def _constrain(self, answers: Sequence[str] = ()) -> None:
+        """Generation limited to `answers` (NaVILA's, where none are given), each then end of sequence."""
+        eos = self._tokenizer.eos_token_id
+        if eos is None:
+            raise NavigatorError(f"{self.path}: constraining answers needs an end-of-sequence token")
+
+        def encode(text: str) -> list[int]:
+            return self._tokenizer(text, add_special_tokens=False)["input_ids"]
+
+        self._answers = answer_trie(encode, eos, answers)
 
     def prompt(self, instruction: str) -> str:
         """The text the processor gets for one query: the template, rendered by the chat template."""
@@ -275,6 +325,10 @@ class HFNavigator(Navigator):
         pad_id = self._tokenizer.pad_token_id
         if pad_id is None:
             pad_id = self._tokenizer.eos_token_id
+        constrained = {}
+        if self._answers is not None:
+            prompt_len, eos = inputs["input_ids"].shape[1], self._tokenizer.eos_token_id
+            constrained["prefix_allowed_tokens_fn"] = prefix_allowed_tokens_fn(self._answers, prompt_len, eos)
         with torch.inference_mode():
             out = self.model.generate(
                 **inputs,
@@ -282,6 +336,7 @@ class HFNavigator(Navigator):
                 do_sample=False,
                 num_beams=1,
                 pad_token_id=pad_id,
+                **constrained,
             )
         new_tokens = out[:, inputs["input_ids"].shape[1] :]
         return [t.strip() for t in self._tokenizer.batch_decode(new_tokens, skip_special_tokens=True)]

@@ -147,8 +147,13 @@ def build_processor(tokenizer: PreTrainedTokenizerFast, size: ModelSize) -> Llav
     )
 
 
-def build_config(size: ModelSize, tokenizer: PreTrainedTokenizerBase) -> LlavaConfig:
-    """The LLaVA configuration of `size`, with the vocabulary and special tokens of `tokenizer`."""
+def build_config(
+    size: ModelSize, tokenizer: PreTrainedTokenizerBase, vocab_size: int | None = None
+) -> LlavaConfig:
+    """The LLaVA configuration of `size`, with the special tokens of `tokenizer` and its vocabulary, or
+    `vocab_size` embedding rows where a model is to have the embeddings and LM head of a larger one."""
+    if vocab_size is not None and vocab_size < len(tokenizer):
+        raise ValueError(f"vocab_size {vocab_size} is smaller than the tokenizer's {len(tokenizer)} tokens")
     vision = SiglipVisionConfig(
         hidden_size=size.vision_width,
         intermediate_size=size.vision_mlp_width,
@@ -159,7 +164,7 @@ def build_config(size: ModelSize, tokenizer: PreTrainedTokenizerBase) -> LlavaCo
         vision_use_head=False,
     )
     text = LlamaConfig(
-        vocab_size=len(tokenizer),
+        vocab_size=vocab_size or len(tokenizer),
         hidden_size=size.text_width,
         intermediate_size=size.text_mlp_width,
         num_hidden_layers=size.text_layers,
@@ -182,10 +187,15 @@ def build_config(size: ModelSize, tokenizer: PreTrainedTokenizerBase) -> LlavaCo
     )
 
 
-def build_model(config: LlavaConfig, seed: int) -> LlavaForConditionalGeneration:
-    """A randomly initialised model whose greedy generation pads and stops with the tokenizer's ids."""
+def build_model(
+    config: LlavaConfig, seed: int, device: str = "cpu", dtype: torch.dtype = torch.float32
+) -> LlavaForConditionalGeneration:
+    """A randomly initialised model whose greedy generation pads and stops with the tokenizer's ids,
+    initialised where it is to run, in its dtype (a 7B model is never held in float32 on the CPU). The
+    same seed, device kind and dtype give the same weights."""
     torch.manual_seed(seed)
-    model = LlavaForConditionalGeneration(config)
+    with torch.device(device):
+        model = LlavaForConditionalGeneration._from_config(config, dtype=dtype)
     model.generation_config.pad_token_id = config.text_config.pad_token_id
     model.generation_config.eos_token_id = config.text_config.eos_token_id
     model.generation_config.bos_token_id = config.text_config.bos_token_id

@@ -92,6 +92,19 @@ def shaped_skeleton(name: str) -> torch.nn.Module:
     return build_model(config, 0, "meta")
 
 
+def check_shaped(
+    name: str,
+    device: str = "cpu",
+    dtype: str | None = None,
+    max_new_tokens: int = DEFAULT_MAX_NEW_TOKENS,
+    seed: int = 0,
+) -> torch.nn.Module:
+    """What `shaped_navigator` would refuse for these arguments (ValueError naming the option), found
+    without making any weights; the shape's `shaped_skeleton`."""
+    check_options(device, dtype, max_new_tokens, NAVILA_PROMPT_TEMPLATE)
+    return shaped_skeleton(name)
+
+
 def shaped_navigator(
     name: str,
     device: str = "cpu",

@@ -7,6 +7,8 @@ serve`` accept)::
     random[:SEED]           uniform over NaVILA's actions, seeded (0 by default)
     hf:PATH[?K=V&...]       a local Hugging Face image-text-to-text checkpoint
     reference[?K=V&...]     the reference VLA shipped in vla_bridge/reference/checkpoint
+    shaped:NAME[?K=V&...]   a random-weight LLaVA of a named shape (llava-8b: NaVILA's), built in memory,
+                            answering NaVILA's moves and turns: for throughput studies (vla_bridge.shaped)
     http://HOST:PORT        our HTTP navigator server (https:// too)
     navila-tcp://HOST:PORT  a NaVILA-Bench VLM server (or ours speaking its protocol)
     py:MODULE:FACTORY[?K=V&...]  a plugin: ``FACTORY(**options)`` from an importable module
@@ -48,12 +50,16 @@ SPEC_FORMS = (
     "random[:SEED]",
     "hf:PATH[?K=V&...]",
     "reference[?K=V&...]",
+    "shaped:NAME[?K=V&...]",
     "http://HOST:PORT",
     "navila-tcp://HOST:PORT",
     "py:MODULE:FACTORY[?K=V&...]",
     "plugin:NAME[?K=V&...]",
 )
 
+#: the kinds that are a torch model this process builds: they take a ``device`` and can be compressed
+MODEL_KINDS = ("hf", "reference", "shaped")
+SHAPED = "shaped"
 #: the kinds written alone (`oracle`, not `oracle:1`)
 NO_ARGUMENT_KINDS = ("oracle", "teacher", "reference")
 
@@ -295,6 +301,10 @@ def preferred_frame_size_px(spec: str) -> int | None:
     path = hf_path(spec)
     if path is not None:
         return _checkpoint_frame_size_px(path) if (path / "config.json").is_file() else None
+    if kind == SHAPED:
+        from vla_bridge.shaped import SHAPES
+
+        return SHAPES[arg].size.image_size_px if arg in SHAPES else None
     if kind in PLUGIN_KINDS and arg:
         target = arg.partition("?")[0]
         try:
@@ -346,9 +356,51 @@ def model_spec(spec: str) -> tuple[Path, dict[str, object]] | None:
     return path, spec_options(spec, query, HFNavigator)
 
 
+def _shaped(spec: str) -> tuple[str, dict[str, object]] | None:
+    """For ``shaped:NAME[?K=V&...]``: the shape's name (checked) and the options, typed by
+    `shaped_navigator`'s signature; None for the other kinds."""
+    head, _, query = spec.strip().partition("?")
+    kind, _, name = head.partition(":")
+    if kind != SHAPED:
+        return None
+    from vla_bridge.shaped import shape_of, shaped_navigator
+
+    shape_of(name)
+    return name, spec_options(spec, query, shaped_navigator)
+
+
+def model_skeleton_of(spec: str) -> tuple[object, object] | None:
+    """A model spec's model on the meta device (its module tree and sizes) and its ``dtype`` option,
+    without loading or making any weights; None for the kinds that are no model."""
+    shaped = _shaped(spec)
+    if shaped is not None:
+        from vla_bridge.shaped import shaped_skeleton
+
+        name, options = shaped
+        return shaped_skeleton(name), options.get("dtype")
+    target = model_spec(spec)
+    if target is None:
+        return None
+    from vla_bridge.hf import model_skeleton
+
+    path, options = target
+    return model_skeleton(path), options.get("dtype")
+
+
 def check_model_spec(spec: str):
-    """What building an ``hf:`` or ``reference`` navigator would refuse, found without loading its
-    weights (options, processor, model class); its module tree on the meta device, None for other kinds."""
+    """What building a model navigator (``hf:``, ``reference``, ``shaped:``) would refuse, found without
+    loading its weights (options, processor, model class); its module tree on the meta device, None for
+    other kinds."""
+    shaped = _shaped(spec)
+    if shaped is not None:
+        from vla_bridge.shaped import check_shaped, shaped_navigator
+
+        name, options = shaped
+        _bind(spec, SHAPED, shaped_navigator, name, **options)
+        try:
+            return check_shaped(name, **options)
+        except ValueError as exc:  # an option
+            raise NavigatorSpecError(f"{spec!r}: {exc}") from None
     target = model_spec(spec)
     if target is None:
         return None
@@ -376,6 +428,12 @@ def make_navigator(spec: str, **options) -> Navigator:
 
         path, spec_opts = model
         return _build(spec, spec_kind(spec), HFNavigator, path, **{**spec_opts, **options})
+    shaped = _shaped(spec)
+    if shaped is not None:
+        from vla_bridge.shaped import shaped_navigator
+
+        name, spec_opts = shaped
+        return _build(spec, SHAPED, shaped_navigator, name, **{**spec_opts, **options})
     kind, _, arg = spec.partition(":")
     if kind == "oracle" and not arg:
         from vla_bridge.oracle import OracleConfig, OracleNavigator

@@ -93,16 +93,15 @@ def server_bytes(navigator: str) -> int:
     weights in the dtype it runs in on a GPU (a server loads the dense model, then installs or builds the
     variant on it) and SERVER_RESERVE_BYTES. Navigators without a model (the baselines, plugins) count
     the reserve alone."""
-    from vla_bridge.specs import model_spec
+    from vla_bridge.specs import model_skeleton_of
 
-    target = model_spec(navigator)
+    target = model_skeleton_of(navigator)
     if target is None:
         return SERVER_RESERVE_BYTES
-    from vla_bridge.hf import model_skeleton, resolve_dtype
+    from vla_bridge.hf import resolve_dtype
 
-    path, options = target
-    element = resolve_dtype(options.get("dtype"), "cuda").itemsize
-    skeleton = model_skeleton(path)
+    skeleton, dtype = target
+    element = resolve_dtype(dtype, "cuda").itemsize
     weights = sum(p.numel() * element for p in skeleton.parameters())
     weights += sum(b.numel() * b.element_size() for b in skeleton.buffers())
     return weights + SERVER_RESERVE_BYTES
@@ -120,10 +119,10 @@ def server_plan(mode: str, navigator: str, variants: Sequence[str], gpus: Sequen
     """The rounds of servers of a run (`mode` auto, cpu or cuda): on the GPUs for `cuda`, and for `auto`
     with a model navigator where there are GPUs (a baseline's server computes nothing on one). InputError,
     in one line, where the GPUs asked for are not here or a variant fits on none of them."""
-    from vla_bridge.specs import spec_kind
+    from vla_bridge.specs import MODEL_KINDS, spec_kind
 
     on_cpu = tuple((Slot(v, "cpu"),) for v in variants)
-    if mode == "cpu" or (mode == "auto" and spec_kind(navigator) not in ("hf", "reference")):
+    if mode == "cpu" or (mode == "auto" and spec_kind(navigator) not in MODEL_KINDS):
         return on_cpu
     devices = visible_gpus()
     if not devices and mode == "auto":

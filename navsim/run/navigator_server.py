@@ -80,10 +80,10 @@ def check_server_mode(mode: str, navigator: str, backend: str) -> None:
 
 
 def _resolve_device(device: str, navigator: str) -> dict:
-    """The navigator's device option: only model navigators (hf:PATH, reference) take one."""
-    from vla_bridge.specs import spec_kind
+    """The navigator's device option: only model navigators (hf:PATH, reference, shaped:NAME) take one."""
+    from vla_bridge.specs import MODEL_KINDS, spec_kind
 
-    if spec_kind(navigator) not in ("hf", "reference"):
+    if spec_kind(navigator) not in MODEL_KINDS:
         return {}
     if device == "auto":
         import torch

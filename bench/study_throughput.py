@@ -320,14 +320,10 @@ def scaling_efficiency(per_hour: dict[int, float]) -> dict[int, float]:
 
 def _slot(navigator: str, variant: str, mode: str, gpu: int) -> Slot:
     """Where `variant`'s server runs when its run is given GPU `gpu` alone; InputError, in one line,
-    where there is no such GPU or the variant does not fit on it."""
-    plan = server_plan(mode, navigator, (variant,), (gpu,))
-    slot = plan[0][0]
+    where the variant does not fit on it or the servers are not to run on GPUs."""
+    slot = server_plan(mode, navigator, (variant,), (gpu,))[0][0]
     if slot.gpu is None:
-        raise InputError(
-            "the GPU scaling study needs GPUs, and PyTorch sees none here "
-            f"(on a CPU, {FAKE_GPUS_ENV} declares fake ones, e.g. {FAKE_GPUS_ENV}=8000000000,8000000000)"
-        )
+        raise InputError(f"--navigator-server {mode}: the GPU scaling study serves on GPUs (cuda or auto)")
     return slot
 
 
@@ -431,6 +427,11 @@ def scaling_study(args: argparse.Namespace) -> dict:
     except ValueError as exc:
         raise InputError(f"--gpus {args.gpus}: {exc}") from exc
     gpus = chosen_gpus(visible_gpus(), asked)
+    if not gpus:
+        raise InputError(
+            "the GPU scaling study needs GPUs, and PyTorch sees none here "
+            f"(on a CPU, {FAKE_GPUS_ENV} declares fake ones, e.g. {FAKE_GPUS_ENV}=8000000000,8000000000)"
+        )
     mode = "cuda" if args.navigator_server == "auto" else args.navigator_server
     slots = {v: _slot(navigator, v, mode, gpus[0]) for v in variants}
     counts = args.gpu_counts or default_counts(len(gpus))

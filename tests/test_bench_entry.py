@@ -157,3 +157,54 @@ def test_a_failed_servers_log_outlives_the_temporary_run_folder(monkeypatch):
         study_throughput.main(argv)
     assert logs[0].read_text() == "why it failed"
     shutil.rmtree(logs[0].parent)
+
+
+def test_gpu_counts_default_to_powers_of_two_and_all_of_them():
+    from bench.study_throughput import default_counts
+
+    assert [default_counts(n) for n in (1, 2, 6, 8)] == [(1,), (1, 2), (1, 2, 4, 6), (1, 2, 4, 8)]
+
+
+def test_scaling_efficiency_is_throughput_over_linear_from_the_smallest_count():
+    from bench.study_throughput import scaling_efficiency
+
+    assert scaling_efficiency({1: 100.0, 2: 190.0, 8: 680.0}) == pytest.approx({1: 1.0, 2: 0.95, 8: 0.85})
+    assert scaling_efficiency({2: 200.0, 4: 300.0}) == pytest.approx({2: 1.0, 4: 0.75})
+
+
+@pytest.mark.parametrize(
+    ("env", "argv", "message"),
+    [
+        ("", [], "needs GPUs, and PyTorch sees none"),
+        ("8000000000,8000000000", ["--gpus", "0,2"], "no GPU 2 here"),
+        ("8000000000,8000000000", ["--gpu-counts", "1,4"], "only 2 GPUs to use"),
+        ("8000000000", ["--model", "llava-8b-shaped"], r"dense needs 17\.\d\d GiB"),
+    ],
+)
+def test_the_gpu_scaling_study_refuses_what_it_cannot_run_in_one_line(env, argv, message, monkeypatch):
+    from bench import study_throughput
+    from navsim.run.devices import FAKE_GPUS_ENV
+
+    if env:
+        monkeypatch.setenv(FAKE_GPUS_ENV, env)
+    else:
+        monkeypatch.delenv(FAKE_GPUS_ENV, raising=False)
+    with pytest.raises(InputError, match=message):
+        study_throughput.main(["--model", "llava-tiny-shaped", "--variants", "dense", *argv])
+
+
+def test_gpu_counts_must_be_distinct_and_positive(capsys):
+    from bench import study_throughput
+
+    with pytest.raises(SystemExit):
+        study_throughput.main(["--model", "llava-tiny-shaped", "--gpu-counts", "1,1"])
+    assert "expected distinct GPU counts >= 1" in capsys.readouterr().err
+
+
+def test_the_gpu_scaling_study_refuses_servers_on_the_cpu(monkeypatch):
+    from bench import study_throughput
+    from navsim.run.devices import FAKE_GPUS_ENV
+
+    monkeypatch.setenv(FAKE_GPUS_ENV, "8000000000")
+    with pytest.raises(InputError, match="serves on GPUs"):
+        study_throughput.main(["--model", "llava-tiny-shaped", "--navigator-server", "cpu"])

@@ -13,7 +13,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 BENCH_TIMEOUT_S = 600
 
-#: module -> (its quickest flags, keys its final JSON line must have); {tmp} is the test's own folder
+#: module[:form] -> (its quickest flags, keys its final JSON line must have); {tmp} is the test's own folder
 QUICKEST = {
     "bench.reference": (
         ["--queries", "1"],
@@ -131,14 +131,28 @@ QUICKEST = {
             "gpu_util_mean_pct",
         },
     ),
+    # the GPU scaling study's process layout on two fake GPUs (FORM_ENV), a tiny model on the CPU
+    "bench.study_throughput:llava-tiny-shaped": (
+        ["--model", "llava-tiny-shaped", "--variants", "dense", "--episodes", "2", "--workers", "1"]
+        + ["--max-steps", "40", "--rerun", "off"],
+        {"gpu_counts", "runs", "scaling_efficiency", "scaling_efficiency_by_count", "errors"},
+    ),
 }
+#: a form's environment beyond the test's own
+FORM_ENV = {"bench.study_throughput:llava-tiny-shaped": {"LEGNAV_FAKE_GPUS": "8000000000,8000000000"}}
 #: the ones that take over about 15 s on the 2-core CI box
-SLOW = {"bench.bridge", "bench.compress", "bench.fidelity_cost", "bench.study_throughput"}
+SLOW = {
+    "bench.bridge",
+    "bench.compress",
+    "bench.fidelity_cost",
+    "bench.study_throughput",
+    "bench.study_throughput:llava-tiny-shaped",
+}
 
 
-def run_bench(module: str, argv: list[str], cwd: Path) -> dict:
+def run_bench(module: str, argv: list[str], cwd: Path, extra_env: dict | None = None) -> dict:
     """`python -m MODULE ARGV` from the repository's root (bench is not installed); its final JSON line."""
-    env = {**os.environ, "PYTHONPATH": str(REPO), "LEGNAV_CACHE": str(cwd / "cache")}
+    env = {**os.environ, "PYTHONPATH": str(REPO), "LEGNAV_CACHE": str(cwd / "cache"), **(extra_env or {})}
     env.pop("NAVSIM_DEBUG", None)
     result = subprocess.run(
         [sys.executable, "-m", module, *(a.replace("{tmp}", str(cwd)) for a in argv)],
@@ -155,15 +169,15 @@ def run_bench(module: str, argv: list[str], cwd: Path) -> dict:
 
 def test_every_benchmark_module_has_a_quickest_form():
     modules = {f"bench.{p.stem}" for p in (REPO / "bench").glob("*.py")} - {"bench.__init__", "bench.entry"}
-    assert modules == set(QUICKEST)
+    assert modules == {form.partition(":")[0] for form in QUICKEST}
 
 
 @pytest.mark.parametrize(
-    "module",
+    "form",
     [pytest.param(m, marks=pytest.mark.slow) if m in SLOW else m for m in QUICKEST],
 )
-def test_benchmark_runs_as_python_m_and_ends_with_its_json_line(module, tmp_path):
-    argv, keys = QUICKEST[module]
-    figures = run_bench(module, argv, tmp_path)
+def test_benchmark_runs_as_python_m_and_ends_with_its_json_line(form, tmp_path):
+    argv, keys = QUICKEST[form]
+    figures = run_bench(form.partition(":")[0], argv, tmp_path, FORM_ENV.get(form))
     assert keys <= set(figures), keys - set(figures)
     assert figures.get("errors", 0) == 0, "an episode of the benchmark's run ended in an error"

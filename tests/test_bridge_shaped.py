@@ -108,3 +108,13 @@ def test_two_8b_variants_go_one_to_each_of_two_gpus(monkeypatch):
     assert [[(s.variant, s.gpu) for s in servers] for servers in plan] == [
         [("dense", "cuda:0"), ("wanda-2:4+gluestick-500", "cuda:1")]
     ]
+
+
+def test_an_hf_checkpoint_constrained_to_navilas_answers_writes_only_them(tmp_path):
+    from vla_bridge.llava_builder import build_llava
+
+    path = build_llava(tmp_path / "ckpt", seed=2)
+    with make_navigator(f"hf:{path}?constrain_actions=true") as navigator:
+        texts = navigator.generate_text(observations(3))
+    sentences = {s.lower() for s in action_sentences()}
+    assert texts and all(t in sentences for t in texts)

@@ -11,6 +11,12 @@ utilisation and memory are sampled through NVML while the run lasts (absent with
 breakdown is the mean over episodes of the time each part took inside its worker. The last line is JSON.
 `--out` keeps the run folder; one that holds a run already is refused (it would resume, not be timed). The
 temporary default is removed after the run, but kept when a navigator server failed: its log is in there.
+
+    python -m bench.study_throughput --model llava-8b-shaped [--gpus 0,1,...] [--gpu-counts 1,2,4,8]
+
+is the GPU scaling study (`scaling_study`): a random-weight navigator of NaVILA's 8B shape
+(vla_bridge.shaped), each variant's episodes split over k GPUs for each count k, one run a GPU, all at
+once; episodes an hour, each GPU's utilisation, and the scaling efficiency in the last line.
 """
 
 from __future__ import annotations

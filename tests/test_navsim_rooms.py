@@ -23,6 +23,7 @@ ALLOWED = {
     "train": {"support", "engine"},
     "service": {"support", "engine", "run", "report"},
     "api": {"run"},
+    "runner": {"api"},
     "cli": {"support", "engine", "run", "report", "view", "service"},
     "__main__": {"cli"},
     "__init__": set(),

@@ -256,3 +256,42 @@ def test_a_processor_that_cannot_be_built_is_one_line_naming_the_checkpoint(chec
         check_model_spec(f"hf:{broken}")
     message = str(caught.value)
     assert "its processor cannot be built" in message and str(broken) in message and "\n" not in message
+
+
+#: RxR-long: about 4,000 characters of words the tiny tokenizer knows, far past its 512 positions
+LONG_INSTRUCTION = " ".join(["walk straight down the hall and turn to the left at the sofa"] * 66)
+
+
+def _prompt_tokens(nav: HFNavigator, observation: Observation) -> int:
+    return int(nav.encode_fitted([observation])[0]["attention_mask"].sum())
+
+
+def test_a_long_instruction_is_cut_to_fit_the_context_and_the_cut_is_counted(navigator):
+    assert len(LONG_INSTRUCTION) > 4000
+    assert navigator.prompt_budget_tokens == 512 - 12  # the model's positions, less the answer's tokens
+    observation = Observation(frames(3, seed=2), LONG_INSTRUCTION, 1.0)
+    tokenizer = navigator.processor.tokenizer
+    instruction_tokens = len(tokenizer(LONG_INSTRUCTION, add_special_tokens=False)["input_ids"])
+    # a one-word instruction (an empty one would leave its quotes as one token)
+    without_instruction = _prompt_tokens(navigator, Observation(observation.frames, "walk", 1.0)) - 1
+    inputs, dropped = navigator.encode_fitted([observation])
+    # the word-level tokenizer cuts exactly what does not fit, and the prompt fills the budget
+    assert dropped == [without_instruction + instruction_tokens - navigator.prompt_budget_tokens]
+    assert int(inputs["attention_mask"].sum()) == navigator.prompt_budget_tokens
+    text = tokenizer.decode(inputs["input_ids"][0])
+    kept = instruction_tokens - dropped[0]
+    assert " ".join(LONG_INSTRUCTION.split()[:kept]) in text  # the instruction's head, the frames whole
+    assert text.count("<image>") == 8 * 16
+    action = navigator.act(observation)
+    assert action.instruction_tokens_dropped == dropped[0]
+
+
+def test_an_instruction_that_fits_is_untouched_and_counts_no_cut(navigator):
+    short = Observation(frames(3, seed=2), "turn to the left at the sofa", 1.0)
+    long = Observation(frames(3, seed=2), LONG_INSTRUCTION, 1.0)
+    batch = navigator.act_batch([short, long])
+    assert batch[0].instruction_tokens_dropped == 0 and batch[1].instruction_tokens_dropped > 0
+    assert (batch[0].kind, batch[0].amount) == EXPECTED["turn to the left at the sofa"]
+    inputs, dropped = navigator.encode_fitted([short])
+    assert dropped == [0]
+    assert navigator.processor.tokenizer.decode(inputs["input_ids"][0]).count("turn to the left") == 1

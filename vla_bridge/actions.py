@@ -79,8 +79,12 @@ class NavAction:
     amount: int = 0  # cm for forward, degrees for turns, 0 for stop
     raw_text: str = ""
     parsed: bool = True
+    #: the instruction's tokens the navigator cut from its prompt to fit its context (vla_bridge.prompt_fit)
+    instruction_tokens_dropped: int = 0
 
     def __post_init__(self) -> None:
+        if self.instruction_tokens_dropped < 0:
+            raise ValueError(f"NavAction: instruction_tokens_dropped {self.instruction_tokens_dropped} < 0")
         if self.parsed and (self.kind, self.amount) not in ACTION_COMMANDS:
             raise ValueError(f"NavAction: {self.kind.value} {self.amount} is not a NaVILA action")
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import importlib.util
 import re
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import MappingProxyType
 
@@ -28,6 +28,7 @@ from vla_bridge.history import NUM_FRAMES, select_frames
 from vla_bridge.navigator import Navigator
 from vla_bridge.observation import Observation
 from vla_bridge.prompt import NAVILA_PROMPT_TEMPLATE, prompt_parts, prompt_text, validate_template
+from vla_bridge.prompt_fit import context_tokens, fit_instructions
 
 #: NaVILA's Habitat evaluator generates at most 32 new tokens
 DEFAULT_MAX_NEW_TOKENS = 32
@@ -227,11 +228,20 @@ class HFNavigator(Navigator):
         )
         self.model = _load_model(path, resolve_dtype(dtype, device)).to(self.device).eval()
         self.image_inputs = IMAGE_INPUTS.get(self.model.config.model_type, ImageInputs())
+        context = context_tokens(self._tokenizer, self.model.config.get_text_config())
+        #: the most prompt tokens a query may have, leaving room for its answer (None: no bound)
+        self.prompt_budget_tokens = None if context is None else context - max_new_tokens
 
-    def prompt(self, instruction: str) -> str:
-        """The text the processor gets for one query: the template, rendered by the chat template."""
-        for token in self._special_tokens:  # an instruction must not smuggle in image slots or turn ends
+    def clean(self, instruction: str) -> str:
+        """The instruction with the tokenizer's special tokens blanked: an instruction must not smuggle in
+        image slots or turn ends."""
+        for token in self._special_tokens:
             instruction = instruction.replace(token, " ")
+        return instruction
+
+    def render(self, instruction: str) -> str:
+        """The text the processor gets for a cleaned instruction: the template, rendered by the chat
+        template."""
         parts = prompt_parts(instruction, self.prompt_template, self.num_frames - 1)
         if not self.image_inputs.in_text:  # the slots' line breaks go with them
             text = "".join(p["text"] for p in parts if p["type"] == "text")
@@ -241,9 +251,11 @@ class HFNavigator(Navigator):
             return self.processor.apply_chat_template(messages, add_generation_prompt=True, tokenize=False)
         return prompt_text(parts, self._image_token)
 
-    def encode_batch(self, observations: Sequence[Observation]) -> dict:
-        """The processor's output for these observations, on the model's device and dtype."""
-        texts = [self.prompt(o.instruction) for o in observations]
+    def prompt(self, instruction: str) -> str:
+        """The text the processor gets for one query, before any cut to fit the context."""
+        return self.render(self.clean(instruction))
+
+    def _frames(self, observations: Sequence[Observation]) -> list:
         per_prompt = [
             [
                 Image.fromarray(np.ascontiguousarray(f, dtype=np.uint8))
@@ -251,17 +263,38 @@ class HFNavigator(Navigator):
             ]
             for o in observations
         ]
-        images = per_prompt if self.image_inputs.per_prompt else [i for group in per_prompt for i in group]
-        inputs = self.processor(
-            text=texts,
-            images=images,
-            return_tensors="pt",
-            padding=True,
-            **self.image_inputs.processor_options,
+        return per_prompt if self.image_inputs.per_prompt else [i for group in per_prompt for i in group]
+
+    def encode_fitted(self, observations: Sequence[Observation]) -> tuple[dict, list[int]]:
+        """The processor's output for these observations, on the model's device and dtype, each
+        instruction cut to fit the context (vla_bridge.prompt_fit); and the tokens cut from each."""
+        images = self._frames(observations)
+        last: dict = {}
+
+        def prompt_lengths(instructions: list[str]) -> list[int]:
+            last["inputs"] = self.processor(
+                text=[self.render(i) for i in instructions],
+                images=images,
+                return_tensors="pt",
+                padding=True,
+                **self.image_inputs.processor_options,
+            )
+            return last["inputs"]["attention_mask"].sum(dim=1).tolist()
+
+        _, dropped = fit_instructions(
+            [self.clean(o.instruction) for o in observations],
+            prompt_lengths,
+            tokenizer=self._tokenizer,
+            budget_tokens=self.prompt_budget_tokens,
         )
+        inputs = last["inputs"]
         for key in NOT_MODEL_INPUTS:
             inputs.pop(key, None)
-        return inputs.to(self.device, dtype=self.model.dtype)
+        return inputs.to(self.device, dtype=self.model.dtype), dropped
+
+    def encode_batch(self, observations: Sequence[Observation]) -> dict:
+        """The processor's output for these observations, on the model's device and dtype."""
+        return self.encode_fitted(observations)[0]
 
     def encode(self, observation: Observation) -> dict:
         """One observation as the model's inputs (what compression calibrates on)."""
@@ -269,9 +302,13 @@ class HFNavigator(Navigator):
 
     def generate_text(self, observations: Sequence[Observation]) -> list[str]:
         """Greedy answers, one per observation, generated as one batch."""
+        return self._generate(observations)[0]
+
+    def _generate(self, observations: Sequence[Observation]) -> tuple[list[str], list[int]]:
+        """The answers and the instruction tokens cut from each query's prompt."""
         if not observations:
-            return []
-        inputs = self.encode_batch(observations)
+            return [], []
+        inputs, dropped = self.encode_fitted(observations)
         pad_id = self._tokenizer.pad_token_id
         if pad_id is None:
             pad_id = self._tokenizer.eos_token_id
@@ -284,7 +321,8 @@ class HFNavigator(Navigator):
                 pad_token_id=pad_id,
             )
         new_tokens = out[:, inputs["input_ids"].shape[1] :]
-        return [t.strip() for t in self._tokenizer.batch_decode(new_tokens, skip_special_tokens=True)]
+        texts = [t.strip() for t in self._tokenizer.batch_decode(new_tokens, skip_special_tokens=True)]
+        return texts, dropped
 
     def answer_tokens(self, text: str) -> list[int]:
         """An answer's token ids as the model would generate them: its text, then end of sequence."""
@@ -320,7 +358,11 @@ class HFNavigator(Navigator):
         return self.act_batch([observation])[0]
 
     def act_batch(self, observations: Sequence[Observation]) -> list[NavAction]:
-        return [parse_action(text) for text in self.generate_text(observations)]
+        texts, dropped = self._generate(observations)
+        return [
+            replace(parse_action(text), instruction_tokens_dropped=n)
+            for text, n in zip(texts, dropped, strict=True)
+        ]
 
     def close(self) -> None:
         self.model = None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 
 import httpx
 
@@ -52,7 +53,10 @@ class HTTPNavigator(Navigator):
         text = answer.get("text")
         if not isinstance(text, str):
             raise NavigatorError(f"{self.url}: answer without a 'text' string: {answer!r}")
-        return parse_action(text)
+        dropped = answer.get("instruction_tokens_dropped", 0)  # servers of NaVILA-Bench's shape send none
+        if not isinstance(dropped, int) or isinstance(dropped, bool) or dropped < 0:
+            raise NavigatorError(f"{self.url}: 'instruction_tokens_dropped' is not a count: {dropped!r}")
+        return replace(parse_action(text), instruction_tokens_dropped=dropped)
 
     def act_batch(self, observations: Sequence[Observation]) -> list[NavAction]:
         """Sent concurrently, so that the server answers them in one batch."""

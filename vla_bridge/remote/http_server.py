@@ -2,9 +2,10 @@
 
 ``POST /act`` takes ``{"instruction": str, "frames": [8 base64 JPEG/PNG], "elapsed_s": float}`` (the 8
 frames already chosen by NaVILA's history rule, current last) and answers ``{"text", "kind", "amount",
-"parsed", "batch_size"}``; ``GET /health`` answers ``{"status": "ok", ...}``. Malformed requests get a 4xx
-whose ``detail`` names the field; a failing navigator gets a 500; neither stops the server. A request whose
-client disconnects before its answer is dropped and, if still queued, never computed.
+"parsed", "instruction_tokens_dropped", "batch_size"}``; ``GET /health`` answers ``{"status": "ok",
+...}``. Malformed requests get a 4xx whose ``detail`` names the field; a failing navigator gets a 500;
+neither stops the server. A request whose client disconnects before its answer is dropped and, if still
+queued, never computed.
 """
 
 from __future__ import annotations
@@ -81,6 +82,7 @@ def action_json(action: NavAction, batch_size: int | None = None) -> dict:
         "kind": action.kind.value,
         "amount": action.amount,
         "parsed": action.parsed,
+        "instruction_tokens_dropped": action.instruction_tokens_dropped,
     }
     if batch_size is not None:
         out["batch_size"] = batch_size

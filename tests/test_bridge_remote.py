@@ -269,6 +269,31 @@ def test_binding_beyond_loopback_requires_a_token():
         BackgroundHTTPServer(EchoNavigator(), host="0.0.0.0")
 
 
+class CuttingNavigator(Navigator):
+    """Cuts one instruction token per word past the tenth, as a navigator with a short context would."""
+
+    def act(self, observation):
+        return NavAction(
+            ActionKind.STOP, instruction_tokens_dropped=max(0, len(observation.instruction.split()) - 10)
+        )
+
+
+def test_http_the_instruction_tokens_a_navigator_cut_reach_the_client():
+    with BackgroundHTTPServer(CuttingNavigator()) as server, HTTPNavigator(server.url) as client:
+        long, short = Observation(frames(1), "go " * 25, 0.0), Observation(frames(1), "stop", 0.0)
+        assert [a.instruction_tokens_dropped for a in client.act_batch([long, short])] == [15, 0]
+
+
+def test_http_an_answer_with_a_bad_cut_count_is_a_navigator_error(monkeypatch):
+    monkeypatch.setattr(
+        "vla_bridge.remote.http_server.action_json",
+        lambda a, n=None: {"text": "stop", "instruction_tokens_dropped": -1},
+    )
+    refused = pytest.raises(NavigatorError, match="'instruction_tokens_dropped' is not a count: -1")
+    with BackgroundHTTPServer(CuttingNavigator()) as server, HTTPNavigator(server.url) as client, refused:
+        client.act(Observation(frames(1), "stop", 0.0))
+
+
 def test_http_failing_navigator_is_a_500_then_the_server_still_answers():
     with BackgroundHTTPServer(FailingNavigator()) as server, HTTPNavigator(server.url) as client:
         with pytest.raises(NavigatorError, match="500.*CUDA out of memory"):

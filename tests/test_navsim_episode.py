@@ -1,6 +1,8 @@
 """The legged benchmark loop on the real robot and controller: step accounting, frames, invalid actions,
 ends, determinism, and the oracle reaching a goal."""
 
+import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -8,7 +10,7 @@ import pytest
 
 from navsim.engine.episode import LoopConfig, run_episode
 from navsim.engine.metrics import TIMING_METRICS
-from navsim.engine.trace import END_MAX_STEPS, END_STOP, END_STUCK
+from navsim.engine.trace import END_MAX_STEPS, END_STOP, END_STUCK, EpisodeResult
 from navsim.engine.world import World
 from tests.navsim_fixtures import episode, room_scene
 from vla_bridge.actions import STOP, forward, parse_action, turn
@@ -63,6 +65,20 @@ def test_steps_frames_and_invalid_actions_follow_the_benchmark():
     assert len(result.trace.frames) == 7 and len(result.trace.steps) == 151
     assert [a.parsed for a in result.actions] == [True, False, True, True]
     assert result.actions[1].command == (0.5, 0.0, 0.0, 0.5)
+
+
+def test_each_query_records_the_instruction_tokens_its_navigator_cut_and_the_episode_sums_them():
+    nav = Scripted(
+        [
+            replace(forward(25), instruction_tokens_dropped=7),
+            forward(25),
+            replace(STOP, instruction_tokens_dropped=5),
+        ]
+    )
+    result = _run(nav)
+    assert [a.instruction_tokens_dropped for a in result.actions] == [7, 0, 5]
+    assert result.metrics["instruction_tokens_dropped"] == 12
+    assert EpisodeResult.from_json(json.loads(json.dumps(result.to_json()))).actions == result.actions
 
 
 def test_stop_at_once_inside_the_radius_is_a_success_with_no_path():

@@ -191,6 +191,34 @@ def test_an_rxr_run_leads_with_ndtw_and_sdtw_and_breaks_results_down_by_language
     assert float(by_language[("dense", "en-US")]["success"]) == 1.0
 
 
+def test_the_instruction_tokens_cut_are_summed_per_variant_and_given_per_query(tmp_path):
+    store = RunStore(tmp_path / "run")
+    store.open({"navigator": "reference", "variants": ["dense", "wanda-2:4"]})
+    cut = {"dense": [0, 0], "wanda-2:4": [90, 30]}  # over 10 and 20 queries
+    for variant, per_episode in cut.items():
+        for i, dropped in enumerate(per_episode):
+            metrics = {**_metrics(True, False, 900.0, 6.0), "actions": 10 * (i + 1)}
+            metrics["instruction_tokens_dropped"] = dropped
+            store.append({
+                "key": episode_key(variant, str(i)), "variant": variant, "episode_id": str(i),
+                "status": STATUS_OK, "result": {"metrics": metrics},
+            })  # fmt: skip
+    files = write_report([tmp_path / "run"])
+    text = files.markdown.read_text()
+    assert "| cut tokens | cut/query |" in text
+    assert text.count(" | 0 | 0.0 |") == 1 and " | 120 | 4.0 |" in text  # 120 tokens over 30 queries
+    rows = _csv_rows(files.csv)
+    assert int(rows["wanda-2:4"]["instruction_tokens_dropped_sum"]) == 120
+    assert float(rows["wanda-2:4"]["instruction_tokens_dropped_per_query"]) == pytest.approx(4.0)
+
+
+def test_an_rxr_run_always_shows_the_cut_tokens_and_an_r2r_run_without_cuts_never(tmp_path):
+    assert "| cut tokens | cut/query |" in write_report([_rxr_run(tmp_path / "rxr")]).markdown.read_text()
+    r2r = write_report([_run(tmp_path / "r2r", "reference", {"dense": [(True, False)] * 2})])
+    assert "cut tokens" not in r2r.markdown.read_text()
+    assert "instruction_tokens_dropped_sum" not in _csv_rows(r2r.csv)["dense"]
+
+
 def test_an_r2r_run_has_no_language_table_and_no_language_column(tmp_path):
     run = _run(tmp_path / "run", "reference", {"dense": [(True, False)] * 2})
     files = write_report([run])

@@ -236,6 +236,7 @@ def _query(navigator: Navigator, observation: Observation, step: int, distance_m
         command=(command.vx_mps, command.vy_mps, command.wz_radps, command.duration_s),
         latency_s=latency,
         distance_to_goal_m=distance_m,
+        instruction_tokens_dropped=int(action.instruction_tokens_dropped),
     )
     return action, command, record
 
@@ -334,6 +335,7 @@ def episode_metrics(
             unsafe=bool(collisions) or fell,
             invalid_actions=sum(not a.parsed for a in actions),
             actions=len(actions),
+            instruction_tokens_dropped=sum(a.instruction_tokens_dropped for a in actions),
             steps=steps,
             sim_time_s=sim_time_s,
             wall_time_s=usage.wall_time_s,

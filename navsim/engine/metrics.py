@@ -48,6 +48,7 @@ class EpisodeMetrics:
     unsafe: bool  # collided or fell
     invalid_actions: int
     actions: int
+    instruction_tokens_dropped: int  # over the episode's queries: what the navigator cut to fit its context
     steps: int
     sim_time_s: float
     wall_time_s: float

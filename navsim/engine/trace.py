@@ -49,6 +49,8 @@ class ActionRecord:
     command: tuple[float, float, float, float]  # vx m/s, vy m/s, wz rad/s, duration s
     latency_s: float
     distance_to_goal_m: float
+    #: the instruction's tokens the navigator cut from this query's prompt to fit its context
+    instruction_tokens_dropped: int = 0
 
 
 @dataclass

@@ -59,6 +59,9 @@ _BY_METRIC = {c[1]: c for c in (*_COLUMNS, _SDTW)}
 _RXR_LEAD = ("ndtw", "sdtw")
 #: the metrics of the by-language table
 _LANGUAGE_METRICS = ("success", "spl", "ndtw", "sdtw")
+#: the instruction tokens navigators cut to fit their context: the sum over a row's queries, and per query
+_DROPPED = "instruction_tokens_dropped"
+_DROPPED_COLUMNS = ("cut tokens", "cut/query")
 #: fidelity to dense, (column, metric, scale): action fidelity (teacher-forced on dense's queries, cluster
 #: bootstrap over episodes), then trajectory fidelity (closed loop, against dense's walked path)
 _ACTION_COLUMNS = (
@@ -200,6 +203,22 @@ def _estimate(row: Row, metric: str, kind: str, seed: int) -> metrics.Estimate:
 def is_rxr(rows: list[Row]) -> bool:
     """The runs are of an RxR dataset: their records carry languages."""
     return any(row.languages for row in rows)
+
+
+def dropped_tokens(row: Row) -> tuple[int, float]:
+    """The instruction tokens the row's navigator cut over all its queries, and their mean per query
+    (NaN without queries); records written before the count existed count none."""
+    total = sum(int(m.get(_DROPPED, 0)) for m in row.per_episode.values())
+    queries = sum(int(m.get("actions", 0)) for m in row.per_episode.values())
+    return total, total / queries if queries else math.nan
+
+
+def shows_dropped(rows: list[Row]) -> bool:
+    """The table has the cut-token columns: an RxR run's (long instructions) always, any other's where a
+    navigator cut something."""
+    return is_rxr(rows) or any(dropped_tokens(row)[0] for row in rows)
+
+
 _NO_ESTIMATE = metrics.Estimate(math.nan, math.nan, math.nan, 0)
 
 
@@ -239,6 +258,8 @@ def table(rows: list[Row], seed: int = 0) -> tuple[list[str], list[list[str]], l
     header += [_DELTAS[2][0], "model MB", "Δmodel MB"]
     header += [c[0] for c in _ACTION_COLUMNS + _TRAJECTORY_COLUMNS] + [_FLOOR_DELTA[0]]
     header += [c[0] for c in tail]
+    show_dropped = shows_dropped(rows)
+    header += list(_DROPPED_COLUMNS) if show_dropped else []
     columns = [*_COLUMNS, *(c for c in lead if c not in _COLUMNS)]
     base = rows[0] if rows else None
     cells, values = [], []
@@ -261,8 +282,9 @@ def table(rows: list[Row], seed: int = 0) -> tuple[list[str], list[list[str]], l
         fidelity_cells, fidelity_values = _fidelity_cells(fidelity_estimates(row, seed))
         line += fidelity_cells
         line += [_fmt(est[c[1]], c[3]) for c in tail]
-        cells.append(line)
-        value = {"variant": row.label, "episodes": row.episodes, "errors": row.errors}
+        dropped_cells, dropped_values = _dropped_cells(row) if show_dropped else ([], {})
+        cells.append(line + dropped_cells)
+        value = {"variant": row.label, "episodes": row.episodes, "errors": row.errors, **dropped_values}
         value.update(model_mb=row.model_mb, delta_model_mb=model_delta)
         value.update(_estimate_values(est))
         for name, metric, _scale in _DELTAS:
@@ -274,6 +296,12 @@ def table(rows: list[Row], seed: int = 0) -> tuple[list[str], list[list[str]], l
         value.update(fidelity_values)
         values.append(value)
     return header, cells, values
+
+
+def _dropped_cells(row: Row) -> tuple[list[str], dict]:
+    total, per_query = dropped_tokens(row)
+    cells = [str(total), "–" if math.isnan(per_query) else f"{per_query:.1f}"]
+    return cells, {f"{_DROPPED}_sum": total, f"{_DROPPED}_per_query": per_query}
 
 
 def _estimate_values(est: dict[str, metrics.Estimate]) -> dict:

@@ -75,3 +75,26 @@ class _Echo(Navigator):
 def echo() -> Navigator:
     """`py:tests.rxr_fixtures:echo`."""
     return _Echo()
+
+
+class _Recorder(Navigator):
+    """Writes each instruction it is given as the hex of its UTF-8 bytes, one a line, and stops at once:
+    what a navigator in another process (a service's worker) received, byte for byte."""
+
+    def __init__(self, path: str):
+        self.path = Path(path)
+
+    def act(self, observation: Observation) -> NavAction:
+        with self.path.open("a", encoding="ascii") as f:
+            f.write(observation.instruction.encode("utf-8").hex() + "\n")
+        return STOP
+
+
+def recorder(path: str) -> Navigator:
+    """`py:tests.rxr_fixtures:recorder?path=FILE`."""
+    return _Recorder(path)
+
+
+def received(path: Path) -> list[str]:
+    """The instructions a `recorder` wrote, decoded."""
+    return [bytes.fromhex(line).decode("utf-8") for line in path.read_text(encoding="ascii").split()]

@@ -117,6 +117,26 @@ def test_a_finished_run_cannot_be_cancelled(service):
         assert r.status_code == 409 and "done" in r.json()["detail"]
 
 
+def test_submit_describes_its_rules_across_fields_and_its_example_is_accepted(secured):
+    import httpx
+
+    schema = httpx.get(f"{secured.url}/openapi.json", timeout=10).json()
+    submit = schema["paths"]["/runs"]["post"]
+    for field in ("episode_ids", "languages", "variants", "scenes_dir"):
+        assert f"`{field}`" in submit["description"], field
+    refusal = submit["responses"]["422"]
+    assert refusal["content"]["application/json"]["schema"]["$ref"].endswith("/FieldErrors")
+    request = schema["components"]["schemas"]["RunRequest"]
+    # without dataset roots, only the built-in dataset: the languages it holds, each at most once
+    languages = request["properties"]["languages"]
+    assert languages["items"]["enum"] == ["en-US"] and languages["uniqueItems"] and languages["maxItems"] == 1
+    with secured.client() as c:
+        (example,) = request["examples"]
+        assert c.post("/runs", json=example).status_code == 201
+        refused = c.post("/runs", json={**example, "split": "val_unseen"})  # R2R-style: no languages
+        assert refused.status_code == 422 and _field_of(refused) == [("body", "languages")]
+
+
 def test_security_is_declared_exactly_when_a_token_is_checked(service, secured):
     import httpx
 
@@ -219,16 +239,16 @@ def test_binding_beyond_loopback_needs_a_token(tmp_path, monkeypatch):
     assert ServiceConfig(runs_dir=tmp_path, host="::1").token is None
 
 
-#: POST /runs refuses bodies by what JSON Schema cannot say (episode ids a dataset holds, compressed
-#: variants of a navigator without a model): its schema-valid bodies may be 422, so that check is left out
-FUZZ_EXCLUDED_CHECKS = "positive_data_acceptance"
+#: every check on every operation; the one thing it configures: POST /runs may refuse a schema-valid body
+#: with 422 for a rule across fields, which its OpenAPI operation describes
+FUZZ_CONFIG = Path(__file__).parent / "fixtures" / "schemathesis.toml"
 
 
 @pytest.mark.slow
 def test_fuzzing_the_openapi_description_with_every_check_finds_no_failure(secured, tmp_path):
     st = shutil.which("st") or str(Path(sys.executable).with_name("st"))
-    command = [st, "run", f"{secured.url}/openapi.json", "--checks", "all"]
-    command += ["--exclude-checks", FUZZ_EXCLUDED_CHECKS, "-H", f"Authorization: Bearer {TOKEN}"]
+    command = [st, "--config-file", str(FUZZ_CONFIG), "run", f"{secured.url}/openapi.json", "--checks", "all"]
+    command += ["-H", f"Authorization: Bearer {TOKEN}"]
     command += ["--max-examples", "10", "--generation-allow-x00", "true", "--seed", "1"]
     command += ["--no-color", "--workers", "1"]
     result = subprocess.run(command, capture_output=True, text=True, timeout=600, cwd=tmp_path)
@@ -464,6 +484,7 @@ def test_a_finished_episodes_video_is_served_under_the_run_files_rules(service, 
         assert c.get(f"/runs/{run_id}/episodes/2/video").status_code == 404, "never ran"
         assert c.get(f"{route}?variant=wanda").status_code == 404
         assert c.get(f"/runs/{run_id}/episodes/a%00b/video").status_code == 422
+        assert c.get(f"/runs/{run_id}/episodes/{'9' * 300}/video").status_code == 404, "too long to be one"
         assert c.get(f"{route}?variant=a%00b").status_code == 422
         outside = tmp_path / "elsewhere.mp4"
         outside.write_bytes(video.content)

@@ -39,6 +39,8 @@ from navsim.service.openapi import (
     FILE_CONTENT,
     FILE_MEDIA_TYPES,
     REPORT_CONTENT,
+    SUBMIT_DESCRIPTION,
+    SUBMIT_REFUSAL,
     VIDEO_CONTENT,
     responses,
     security,
@@ -72,7 +74,11 @@ FileName = Annotated[
 ]
 EpisodeId = Annotated[
     str,
-    PathParam(pattern=NO_CONTROL_PATTERN, max_length=MAX_PATH_CHARS, description="an episode id of the run"),
+    PathParam(
+        pattern=NO_CONTROL_PATTERN,
+        max_length=MAX_PATH_CHARS,
+        description="an episode id of the run; one with a component over 255 bytes names none (404)",
+    ),
 ]
 #: the longest variant name a video request may carry (a request's variants are checked as long)
 MAX_VARIANT_CHARS = 512
@@ -161,13 +167,6 @@ def _clamp_note(job: jobs.Job) -> str | None:
     if asked is None or job.planned is None or job.planned >= asked * variants:
         return None
     return f"episodes: {asked} asked, the split has {job.planned // variants}: running all of them"
-
-
-def _check_name(where: str, name: str, text: str | None) -> None:
-    """422 naming the parameter (`where`: path or query) whose text cannot name a file."""
-    problem = None if text is None else path_text_problem(text)
-    if problem is not None:
-        raise HTTPException(422, [{"loc": [where, name], "msg": problem, "type": "value_error"}])
 
 
 def _finished(run_dir: Path, variant: str, episode_id: str) -> bool:
@@ -335,7 +334,8 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
         status_code=201,
         response_model=RunStatus,
         dependencies=auth,
-        responses=responses(config, *BODY_STATUSES),
+        description=SUBMIT_DESCRIPTION,
+        responses=responses(config, *BODY_STATUSES, words={422: SUBMIT_REFUSAL}),
     )
     def submit(request: RunRequest) -> RunStatus:
         try:
@@ -463,7 +463,8 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
         """A finished episode's MP4 (of the run's first variant unless `variant` names one), written on
         first request if the run did not write it, then served as the run's files are."""
         job = job_or_404(run_id)
-        _check_name("path", "episode_id", episode_id)
+        if path_text_problem(episode_id) is not None:  # what the schema cannot say: too long to be recorded
+            raise HTTPException(404, f"run {run_id} has no episode {episode_id[:64]!r}...")
         run_dir = (config.runs_dir / run_id).resolve()
         if not (run_dir / RUN_FILE).exists():
             raise HTTPException(409, _not_started(job))

@@ -4,13 +4,18 @@ that a client generated from the description (or a fuzzer reading it) expects wh
 
 from __future__ import annotations
 
+import contextlib
+import functools
+
 from fastapi import Depends
 from fastapi.security import HTTPBearer
 from pydantic import BaseModel
 
-from navsim.run.sources import BUILTIN
+from navsim.run.sources import BUILTIN, DatasetSpec, load_episodes
 from navsim.service.config import ServiceConfig
 from navsim.service.spec import navigator_pattern
+from scenes.errors import InputError
+from scenes.rxr import language_counts
 
 #: the media type each kind of run file is served as (the download route serves no other kind)
 FILE_MEDIA_TYPES = {
@@ -116,14 +121,47 @@ FILE_CONTENT = {
 VIDEO_CONTENT = {200: {"description": "the episode's MP4", "content": _content({"video/mp4": _BYTES})}}
 
 
+#: what a `POST /runs` body must also meet, which JSON Schema does not say across its fields: checked at
+#: submission, a body that breaks one is a 422 whose `loc` names the field
+SUBMIT_RULES = (
+    "`episode_ids` must be episodes of the dataset's split",
+    "`languages` must be languages the dataset's split holds, and not given with `episode_ids`",
+    "`variants` other than dense must follow the compression toolkit's grammar (docs/compression.md) and "
+    "need a navigator with a model (reference, hf:, plugins with a model)",
+    "a navigator's options must be ones its kind takes",
+    "`dataset` and `scenes_dir` must lie inside the service's dataset roots, `scenes_dir` only with a file",
+)
+SUBMIT_REFUSAL = (
+    "a field is invalid, alone or with the others (the route's description lists how); `loc` names it"
+)
+SUBMIT_DESCRIPTION = (
+    "Queues a run. Besides what the body's schema says, these rules across its fields are checked, a body "
+    "breaking one refused with 422: " + "; ".join(SUBMIT_RULES) + "."
+)
+
+
+@functools.cache
+def _builtin_languages(splits: tuple[str, ...]) -> list[str]:
+    """The languages the built-in dataset's shipped splits hold, in LANGUAGES' order (read once a process;
+    the train split, built on demand, is R2R-style)."""
+    held: list[str | None] = []
+    for split in splits:
+        with contextlib.suppress(InputError):
+            held += [e.language for e in load_episodes(DatasetSpec(BUILTIN, split))]
+    return list(language_counts(code for code in held if code is not None))
+
+
 def with_service_limits(schema: dict, config: ServiceConfig) -> dict:
     """The OpenAPI description with what this service's configuration allows in a `POST /runs` body (in
     place, idempotent): the navigators it runs, its workers per job, and, without dataset roots, only the
-    built-in dataset (so no scenes_dir)."""
+    built-in dataset (so no scenes_dir, and only the languages it holds)."""
     fields = schema["components"]["schemas"]["RunRequest"]["properties"]
     fields["navigator"]["pattern"] = navigator_pattern(config)
     fields["workers"]["maximum"] = min(fields["workers"]["maximum"], config.max_workers_per_job)
     if not config.dataset_roots:
         fields["dataset"]["enum"] = [BUILTIN]
         fields["scenes_dir"] = {"type": "null", "default": None, "description": "only with a VLN-CE file"}
+        languages = _builtin_languages(tuple(fields["split"]["enum"]))
+        fields["languages"]["items"] = {"enum": languages, "type": "string"}
+        fields["languages"]["maxItems"] = len(languages)
     return schema

@@ -51,8 +51,12 @@ def navigator_pattern(config: ServiceConfig) -> str:
 FrameSize = Annotated[StrictInt, Field(ge=FRAME_SIZE_RANGE_PX[0], le=FRAME_SIZE_RANGE_PX[1])]
 
 
+#: a body the built-in dataset runs, whatever the service's roots: the OpenAPI description's example
+RUN_EXAMPLE = {"navigator": "oracle", "split": "rxr_val_unseen", "languages": ["en-US"], "episodes": 2}
+
+
 class RunRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [RUN_EXAMPLE]})
 
     navigator: str = Field(min_length=1, max_length=512, examples=["oracle"])
     variants: list[str] = Field(default=[DENSE], min_length=1, max_length=32)
@@ -61,7 +65,12 @@ class RunRequest(BaseModel):
     scenes_dir: str | None = Field(default=None, max_length=1024)
     episodes: StrictInt | None = Field(default=None, ge=1, le=100_000)
     episode_ids: list[str] = Field(default=[], max_length=MAX_EPISODE_IDS)
-    languages: list[Literal[LANGUAGES]] = Field(default=[], max_length=len(LANGUAGES), examples=[["hi-IN"]])
+    languages: list[Literal[LANGUAGES]] = Field(
+        default=[],
+        max_length=len(LANGUAGES),
+        description="only with a dataset holding them; not with episode_ids",
+        json_schema_extra={"uniqueItems": True},  # a language given twice is refused
+    )
     workers: StrictInt = Field(default=1, ge=1, le=256)
     rerun: Literal["off", "save"] = "save"
     seed: StrictInt = Field(default=0, ge=0, le=2**31 - 1)

@@ -87,3 +87,8 @@ def test_checkpoint_loads_through_the_hf_adapter_and_answers_alike(toy, tmp_path
     reloaded = navigator.model
     direct = generate_texts(reloaded, navigator.processor, [list(frames)], [INSTRUCTION])[0]
     assert via_adapter == direct.strip()
+    # a prompt past the model's context is cut alike on both paths
+    long = " ".join([INSTRUCTION] * 200)
+    assert navigator.act(Observation(frames, long, 2.0)).instruction_tokens_dropped > 0
+    via_adapter = navigator.generate_text([Observation(frames, long, 2.0)])[0]
+    assert via_adapter == generate_texts(reloaded, navigator.processor, [list(frames)], [long])[0].strip()

@@ -176,7 +176,7 @@ def test_a_method_a_path_does_not_answer_is_405_listing_those_it_does(service):
         ({"navigator": "hf:/models\x00/x"}, ("body", "navigator")),
         ({"navigator": "oracle", "dataset": "/data\x00.json"}, ("body", "dataset")),
         ({"navigator": "oracle", "episode_ids": ["1", "no-such-episode"]}, ("body", "episode_ids[1]")),
-        ({"navigator": "oracle", "episode_ids": ["a\x00b"]}, ("body", "episode_ids")),
+        ({"navigator": "oracle", "episode_ids": ["a\x00b"]}, ("body", "episode_ids", 0)),  # the item named
         ({"navigator": "oracle", "dataset": "/" + "d" * 300 + ".json"}, ("body", "dataset")),
     ],
 )

@@ -154,12 +154,14 @@ def _builtin_languages(splits: tuple[str, ...]) -> list[str]:
 def with_service_limits(schema: dict, config: ServiceConfig) -> dict:
     """The OpenAPI description with what this service's configuration allows in a `POST /runs` body (in
     place, idempotent): the navigators it runs, its workers per job, and, without dataset roots, only the
-    built-in dataset (so no scenes_dir, and only the languages it holds)."""
+    built-in dataset (so no scenes_dir, its shipped splits and the languages they hold)."""
     fields = schema["components"]["schemas"]["RunRequest"]["properties"]
     fields["navigator"]["pattern"] = navigator_pattern(config)
     fields["workers"]["maximum"] = min(fields["workers"]["maximum"], config.max_workers_per_job)
     if not config.dataset_roots:
         fields["dataset"]["enum"] = [BUILTIN]
+        # the built-in train split is built on demand (scenes.build_train_split), not served
+        fields["split"]["enum"] = [split for split in fields["split"]["enum"] if split != "train"]
         fields["scenes_dir"] = {"type": "null", "default": None, "description": "only with a VLN-CE file"}
         languages = _builtin_languages(tuple(fields["split"]["enum"]))
         fields["languages"]["items"] = {"enum": languages, "type": "string"}

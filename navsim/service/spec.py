@@ -17,7 +17,7 @@ from scenes.errors import InputError
 from scenes.rxr import LANGUAGES, select_languages
 from vla_bridge.compress import SpecError, parse_variant
 from vla_bridge.errors import NavigatorSpecError
-from vla_bridge.remote.validate import path_text_problem
+from vla_bridge.remote.validate import NAME_PATTERN, path_text_problem
 from vla_bridge.specs import PLUGIN_KINDS, SPEC_FORMS, hf_path, spec_kind
 
 MAX_EPISODE_IDS = 10_000
@@ -48,6 +48,8 @@ def navigator_pattern(config: ServiceConfig) -> str:
     return f"^({'|'.join(alternatives)})$"
 
 
+#: a variant or an episode id: it names files, so it is not blank and holds no control character
+Name = Annotated[str, Field(pattern=NAME_PATTERN)]
 FrameSize = Annotated[StrictInt, Field(ge=FRAME_SIZE_RANGE_PX[0], le=FRAME_SIZE_RANGE_PX[1])]
 
 
@@ -59,12 +61,12 @@ class RunRequest(BaseModel):
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [RUN_EXAMPLE]})
 
     navigator: str = Field(min_length=1, max_length=512, examples=["oracle"])
-    variants: list[str] = Field(default=[DENSE], min_length=1, max_length=32)
+    variants: list[Name] = Field(default=[DENSE], min_length=1, max_length=32)
     dataset: str = Field(default=BUILTIN, max_length=1024, description="'builtin' or a VLN-CE file")
     split: Literal["train", "val_seen", "val_unseen", "rxr_val_unseen"] = "val_unseen"
     scenes_dir: str | None = Field(default=None, max_length=1024)
     episodes: StrictInt | None = Field(default=None, ge=1, le=100_000)
-    episode_ids: list[str] = Field(default=[], max_length=MAX_EPISODE_IDS)
+    episode_ids: list[Name] = Field(default=[], max_length=MAX_EPISODE_IDS)
     languages: list[Literal[LANGUAGES]] = Field(
         default=[],
         max_length=len(LANGUAGES),

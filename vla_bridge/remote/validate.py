@@ -24,6 +24,8 @@ MAX_NAME_BYTES = 255
 _CONTROL_CLASS = r"\x00-\x1f\x7f"
 #: text without control characters, as a JSON Schema (ECMA 262) and Python pattern
 NO_CONTROL_PATTERN = f"^[^{_CONTROL_CLASS}]*$"
+#: such a text with more than white space (a name that is not blank), in both dialects too
+NAME_PATTERN = f"^[^{_CONTROL_CLASS}]*[^\\s{_CONTROL_CLASS}][^{_CONTROL_CLASS}]*$"
 _CONTROL = re.compile(f"[{_CONTROL_CLASS}]")
 #: every byte but brackets and quotes, dropped from a body to measure its nesting
 _NOT_STRUCTURE = bytes(sorted(set(range(256)) - set(b'[]{}"')))

@@ -130,6 +130,8 @@ def test_submit_describes_its_rules_across_fields_and_its_example_is_accepted(se
     # without dataset roots, only the built-in dataset: the languages it holds, each at most once
     languages = request["properties"]["languages"]
     assert languages["items"]["enum"] == ["en-US"] and languages["uniqueItems"] and languages["maxItems"] == 1
+    assert all(request["properties"][f]["uniqueItems"] for f in ("variants", "episode_ids")), "repeats: 422"
+    assert "train" not in request["properties"]["split"]["enum"], "built on demand, not served"
     with secured.client() as c:
         (example,) = request["examples"]
         assert c.post("/runs", json=example).status_code == 201
@@ -240,7 +242,7 @@ def test_binding_beyond_loopback_needs_a_token(tmp_path, monkeypatch):
 
 
 #: every check on every operation; the one thing it configures: POST /runs may refuse a schema-valid body
-#: with 422 for a rule across fields, which its OpenAPI operation describes
+#: with 422 (a rule across fields, which its OpenAPI operation lists) or 413 (over the body limit)
 FUZZ_CONFIG = Path(__file__).parent / "fixtures" / "schemathesis.toml"
 
 

@@ -50,6 +50,8 @@ def navigator_pattern(config: ServiceConfig) -> str:
 
 #: a variant or an episode id: it names files, so it is not blank and holds no control character
 Name = Annotated[str, Field(pattern=NAME_PATTERN)]
+#: lists whose items a run refuses to see twice (navsim.run.spec.EvalSpec)
+UNIQUE = {"uniqueItems": True}
 FrameSize = Annotated[StrictInt, Field(ge=FRAME_SIZE_RANGE_PX[0], le=FRAME_SIZE_RANGE_PX[1])]
 
 
@@ -61,17 +63,17 @@ class RunRequest(BaseModel):
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [RUN_EXAMPLE]})
 
     navigator: str = Field(min_length=1, max_length=512, examples=["oracle"])
-    variants: list[Name] = Field(default=[DENSE], min_length=1, max_length=32)
+    variants: list[Name] = Field(default=[DENSE], min_length=1, max_length=32, json_schema_extra=UNIQUE)
     dataset: str = Field(default=BUILTIN, max_length=1024, description="'builtin' or a VLN-CE file")
     split: Literal["train", "val_seen", "val_unseen", "rxr_val_unseen"] = "val_unseen"
     scenes_dir: str | None = Field(default=None, max_length=1024)
     episodes: StrictInt | None = Field(default=None, ge=1, le=100_000)
-    episode_ids: list[Name] = Field(default=[], max_length=MAX_EPISODE_IDS)
+    episode_ids: list[Name] = Field(default=[], max_length=MAX_EPISODE_IDS, json_schema_extra=UNIQUE)
     languages: list[Literal[LANGUAGES]] = Field(
         default=[],
         max_length=len(LANGUAGES),
         description="only with a dataset holding them; not with episode_ids",
-        json_schema_extra={"uniqueItems": True},  # a language given twice is refused
+        json_schema_extra=UNIQUE,
     )
     workers: StrictInt = Field(default=1, ge=1, le=256)
     rerun: Literal["off", "save"] = "save"

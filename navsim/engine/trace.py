@@ -53,6 +53,8 @@ class ActionRecord:
     latency_applied_s: float | None = None
     #: (vx m/s, vy m/s, wz rad/s) the robot executed while the navigator thought (a run with a latency)
     thinking_command: tuple[float, float, float] | None = None
+    #: the instruction's tokens the navigator cut from this query's prompt to fit its context
+    instruction_tokens_dropped: int = 0
 
 
 #: the records' fields a run without a latency leaves out of its JSON

@@ -8,12 +8,12 @@ import pytest
 
 from navsim.cli import main
 from navsim.engine.episode import LoopConfig, run_episode
+from navsim.engine.kinematic_world import BUMP_BODY, KinematicWorld
 from navsim.engine.latency import NO_LATENCY, parse_latency
 from navsim.report.tables import GAP_CSV, REPORT_MD
 from navsim.run.results import EPISODES_FILE, read_episodes
 from navsim.run.spec import eval_spec
 from navsim.train.kinematic import Footprint, Pose2D, execute
-from navsim.train.kinematic_world import BUMP_BODY, KinematicWorld
 from tests.navsim_fixtures import episode, room_scene
 from tests.test_navsim_latency import Scripted
 from vla_bridge.actions import forward, turn

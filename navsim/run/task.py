@@ -97,7 +97,7 @@ def _navigator(task: EpisodeTask):
 def world_class(embodiment: str) -> type:
     """The world that carries out commands as the run's embodiment does (imported here: MuJoCo)."""
     if embodiment == KINEMATIC:
-        from navsim.train.kinematic_world import KinematicWorld
+        from navsim.engine.kinematic_world import KinematicWorld
 
         return KinematicWorld
     from navsim.engine.world import World

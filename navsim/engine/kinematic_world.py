@@ -12,9 +12,9 @@ from collections.abc import Iterator
 import numpy as np
 
 from locomotion.command import VelocityCommand
+from navsim.engine.footprint import Footprint, Pose2D, moved
 from navsim.engine.trace import CollisionEvent, FallEvent
 from navsim.engine.world import UNKNOWN_CATEGORY, World
-from navsim.train.kinematic import Footprint, Pose2D, moved
 from vla_bridge.history import FRAME_PERIOD_S
 
 #: what a bump's collision event names: the footprint test meets the navigation grid, not a geom

@@ -165,7 +165,6 @@ def test_the_server_exits_when_its_runner_is_killed(tmp_path):
         import sys, time
         from pathlib import Path
         from navsim.run import navigator_server as served
-from navsim.run.devices import FAKE_GPUS_ENV
         config = served.ServerConfig("forward", "dense", {str(tmp_path)!r}, 32, "cpu", 2)
         server = served.NavigatorServer(config, Path({str(tmp_path / "dense.log")!r})).__enter__()
         print(server.pid, flush=True)

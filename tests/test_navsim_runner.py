@@ -252,8 +252,8 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def _workers_of(pid: int) -> list[int]:
-    """Live spawned worker processes whose parent is `pid`."""
+def _children_of(pid: int, marker: bytes) -> list[int]:
+    """Live processes whose parent is `pid` and whose command line holds `marker`."""
     found = []
     for proc in Path("/proc").iterdir():
         try:
@@ -261,9 +261,14 @@ def _workers_of(pid: int) -> list[int]:
             status = (proc / "status").read_text()
         except OSError:
             continue
-        if b"spawn_main" in cmdline and f"\nPPid:\t{pid}\n" in status and _alive(int(proc.name)):
+        if marker in cmdline and f"\nPPid:\t{pid}\n" in status and _alive(int(proc.name)):
             found.append(int(proc.name))
     return found
+
+
+def _workers_of(pid: int) -> list[int]:
+    """The run's worker processes: the children of the fork server that the runner `pid` started."""
+    return [w for server in _children_of(pid, b"forkserver") for w in _children_of(server, b"forkserver")]
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="the parent-death signal is Linux's")
@@ -275,8 +280,8 @@ def test_workers_end_with_a_runner_killed_outright(tmp_path):
         deadline = time.monotonic() + 120
         while len(_workers_of(runner.pid)) < 2 and time.monotonic() < deadline:
             time.sleep(0.1)
-        workers = _workers_of(runner.pid)
-        assert len(workers) == 2, "the run started its workers"
+        workers = _workers_of(runner.pid) + _children_of(runner.pid, b"forkserver")
+        assert len(workers) == 3, "the run started its fork server and two workers"
         runner.kill()  # SIGKILL: no cleanup code runs in the runner
         runner.wait()
         deadline = time.monotonic() + 30

@@ -70,14 +70,10 @@ def _ctrl_c_held():
 def _worker_started(runner_pid: int, environ: dict[str, str]) -> None:
     """A worker ends with its runner, also one killed outright (SIGKILL, the OOM killer): an idle worker
     would otherwise wait for tasks for ever, holding its model (Linux; elsewhere it is left to the user).
-    Forked by the fork server, its parent is that server, which ends when the runner does; and it takes
-    the runner's environment as it is now, not as it was when the server started."""
+    Forked by the fork server, it watches the runner itself (the server lives while its children do); and
+    it takes the runner's environment as it is now, not as it was when the server started."""
     if lifetime.SUPPORTED:
-        lifetime.end_with_parent(os.getppid(), signal.SIGTERM)
-        try:
-            os.kill(runner_pid, 0)
-        except ProcessLookupError:  # the runner ended before the call: no signal would come
-            os._exit(1)
+        lifetime.end_with_process(runner_pid, signal.SIGTERM)
     os.environ.clear()
     os.environ.update(environ)
     try:

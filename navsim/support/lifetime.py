@@ -6,12 +6,14 @@ from __future__ import annotations
 
 import ctypes
 import os
+import select
 import sys
+import threading
 from collections.abc import Callable
 
 #: prctl's option that asks the kernel to signal a process when its parent dies (linux/prctl.h)
 PR_SET_PDEATHSIG = 1
-SUPPORTED = sys.platform.startswith("linux")
+SUPPORTED = sys.platform.startswith("linux") and hasattr(os, "pidfd_open")
 
 
 def libc_prctl() -> Callable[..., int]:
@@ -24,3 +26,19 @@ def end_with_parent(parent_pid: int, signum: int, prctl: Callable[..., int] | No
     (prctl or libc_prctl())(PR_SET_PDEATHSIG, signum)
     if os.getppid() != parent_pid:  # the parent died before the call: no signal would come
         os._exit(1)
+
+
+def end_with_process(pid: int, signum: int) -> None:
+    """Called in a process that `pid` did not start itself (a fork server's child, whose parent-death
+    signal would follow the server): `signum` comes when `pid` ends, seen through a pidfd by a daemon
+    thread; if `pid` has ended already, exit now."""
+    try:
+        pidfd = os.pidfd_open(pid)
+    except ProcessLookupError:
+        os._exit(1)
+
+    def watch() -> None:
+        select.select([pidfd], [], [])  # readable once the process has ended
+        os.kill(os.getpid(), signum)
+
+    threading.Thread(target=watch, name="end-with-runner", daemon=True).start()

@@ -259,7 +259,9 @@ def test_fuzzing_the_openapi_description_with_every_check_finds_no_failure(secur
     command = [st, "--config-file", str(FUZZ_CONFIG), "run", f"{secured.url}/openapi.json", "--checks", "all"]
     command += ["-H", f"Authorization: Bearer {TOKEN}"]
     command += ["--max-examples", "10", "--generation-allow-x00", "true", "--seed", "1"]
-    command += ["--no-color", "--workers", "1"]
+    # the first body naming a model navigator makes the service import PyTorch and transformers to check
+    # it: 7 s on an idle 2-core box, over schemathesis's default 10 s under load
+    command += ["--no-color", "--workers", "1", "--request-timeout", "60"]
     result = subprocess.run(command, capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-2000:]
     # each phase runs once (a --max-time would repeat fuzzing until it is spent): every operation tested

@@ -82,22 +82,28 @@ def _worker_started(runner_pid: int, environ: dict[str, str]) -> None:
         os._exit(1)
 
 
-#: what the fork server imports once, so that a worker forked from it starts without importing them again
-#: (PyTorch, transformers' LLaVA, MuJoCo: seconds of CPU a worker, a fresh pool for every variant)
-WORKER_PRELOAD = (
-    "torch",
-    "vla_bridge.compress.kernels",
-    "transformers.models.llava.modeling_llava",
-    "navsim.run.task",
-)
+#: what the fork server imports once, so that a worker forked from it starts without importing it again:
+#: the episode code, and where the first pool's workers load a model, PyTorch, the kernels and
+#: transformers' LLaVA (seconds of CPU a worker, and a fresh pool for every variant)
+EPISODE_PRELOAD = ("navsim.run.task",)
+MODEL_PRELOAD = ("torch", "vla_bridge.compress.kernels", "transformers.models.llava.modeling_llava")
 
 
-def _worker_context() -> multiprocessing.context.BaseContext:
-    """Workers forked from a fork server: it is a fresh process that imports WORKER_PRELOAD and opens no
-    GL context nor recording, so its children inherit neither (plain fork would); the server is started
-    with the first pool of this process and serves every later one."""
+def _holds_model(task) -> bool:
+    """True where the worker itself loads a model: a model navigator that no navigator server holds."""
+    from vla_bridge.specs import MODEL_KINDS, spec_kind
+
+    return getattr(task, "navigator_url", None) is None and spec_kind(task.navigator) in MODEL_KINDS
+
+
+def _worker_context(tasks: list) -> multiprocessing.context.BaseContext:
+    """Workers forked from a fork server: a fresh process that imports the preload and opens no GL
+    context nor recording, so its children inherit neither (plain fork would). The server starts with this
+    process's first pool and serves every later one, with that pool's preload: the model stack only if its
+    workers load a model (a pool of rule-based navigators would pay for it and use none of it)."""
     context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(list(WORKER_PRELOAD))
+    model = MODEL_PRELOAD if any(_holds_model(t) for t in tasks) else ()
+    context.set_forkserver_preload([*model, *EPISODE_PRELOAD])
     return context
 
 
@@ -109,7 +115,7 @@ def run_pool(tasks: list, workers: int, should_stop, function: Callable = evalua
     pending = iter(tasks)
     pool = cf.ProcessPoolExecutor(
         max_workers=workers,
-        mp_context=_worker_context(),
+        mp_context=_worker_context(tasks),
         initializer=_worker_started,
         initargs=(os.getpid(), dict(os.environ)),
     )

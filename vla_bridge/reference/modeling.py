@@ -42,7 +42,11 @@ def encode_queries(
         last["inputs"] = processor(text=texts, images=images, return_tensors="pt", padding=True)
         return last["inputs"]["attention_mask"].sum(dim=1).tolist()
 
-    fit_instructions(instructions, prompt_lengths, tokenizer=processor.tokenizer, budget_tokens=budget_tokens)
+    fitted, _ = fit_instructions(
+        instructions, prompt_lengths, tokenizer=processor.tokenizer, budget_tokens=budget_tokens
+    )
+    if "inputs" not in last:  # no budget: nothing was measured, so nothing encoded yet
+        prompt_lengths(fitted)
     return last["inputs"]
 
 

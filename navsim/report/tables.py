@@ -18,6 +18,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -524,29 +525,33 @@ def point_styles(count: int) -> list[tuple[tuple[float, float, float], str]]:
     return [(colours[i % len(colours)], _MARKERS[(i // len(colours)) % len(_MARKERS)]) for i in range(count)]
 
 
-def plot_success_vs_memory(rows: list[Row], path: Path, seed: int = 0) -> Path:
-    """SR with its interval against memory; the SR axis ends just above the highest interval, so that
-    low rates stay apart, and the legend sits beside the axes, off the points."""
+def _plot_against_memory(
+    rows: list[Row], path: Path, *, seed: int, estimate: Callable[[Row], metrics.Estimate], ylabel: str,
+    fit_top: bool,
+) -> Path:  # fmt: skip
+    """One point a variant: `estimate(row)`, a rate with its interval, in percent against memory (model
+    bytes where known), the legend beside the axes, off the points. `fit_top`: the axis ends just above
+    the highest interval, so that low rates stay apart; else it spans 0 to 100%."""
     fig, ax = plt.subplots(figsize=(8, 4))
     top = 0.0
     for r, (colour, marker) in zip(rows, point_styles(len(rows)), strict=True):
-        sr = _estimate(r, "success", "rate", seed)
-        mem = r.model_mb if r.model_mb is not None else _estimate(r, "memory_mb", "mean", seed).value
-        if math.isnan(sr.value):
+        e = estimate(r)
+        if math.isnan(e.value):
             continue
-        top = max(top, sr.high * 100)
+        mem = r.model_mb if r.model_mb is not None else _estimate(r, "memory_mb", "mean", seed).value
+        top = max(top, e.high * 100)
         ax.errorbar(
             [mem],
-            [sr.value * 100],
-            yerr=[[max(0.0, sr.value - sr.low) * 100], [max(0.0, sr.high - sr.value) * 100]],
+            [e.value * 100],
+            yerr=[[max(0.0, e.value - e.low) * 100], [max(0.0, e.high - e.value) * 100]],
             fmt=marker,
             color=colour,
             capsize=4,
             label=r.label,
         )
     ax.set_xlabel("navigator memory (MB; model bytes where known)")
-    ax.set_ylabel("success rate (%)")
-    ax.set_ylim(-5, min(100.0, top * 1.15) + 5)  # a 0% row stays off the axis
+    ax.set_ylabel(ylabel)
+    ax.set_ylim(-5, (min(100.0, top * 1.15) if fit_top else 100.0) + 5)  # a 0% row stays off the axis
     if ax.get_legend_handles_labels()[0]:  # no row finished an episode: an empty plot, no legend
         ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.02, 1.0))
     fig.tight_layout()
@@ -555,32 +560,20 @@ def plot_success_vs_memory(rows: list[Row], path: Path, seed: int = 0) -> Path:
     return path
 
 
+def plot_success_vs_memory(rows: list[Row], path: Path, seed: int = 0) -> Path:
+    """SR with its interval against memory, its axis fitted to the rates."""
+    return _plot_against_memory(
+        rows, path, seed=seed, estimate=lambda r: _estimate(r, "success", "rate", seed),
+        ylabel="success rate (%)", fit_top=True,
+    )  # fmt: skip
+
+
 def plot_fidelity_vs_memory(rows: list[Row], path: Path, seed: int = 0) -> Path:
     """Exact action agreement with dense, with its interval, against model bytes: one point a variant."""
-    fig, ax = plt.subplots(figsize=(8, 4))
-    for r, (colour, marker) in zip(rows, point_styles(len(rows)), strict=True):
-        agree = fidelity_estimates(r, seed)[fidelity.QUERY_AGREE]
-        mem = r.model_mb if r.model_mb is not None else _estimate(r, "memory_mb", "mean", seed).value
-        if math.isnan(agree.value):
-            continue
-        ax.errorbar(
-            [mem],
-            [agree.value * 100],
-            yerr=[[max(0.0, agree.value - agree.low) * 100], [max(0.0, agree.high - agree.value) * 100]],
-            fmt=marker,
-            color=colour,
-            capsize=4,
-            label=r.label,
-        )
-    ax.set_xlabel("navigator memory (MB; model bytes where known)")
-    ax.set_ylabel("action agreement with dense (%)")
-    ax.set_ylim(-5, 105)
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.02, 1.0))
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _plot_against_memory(
+        rows, path, seed=seed, estimate=lambda r: fidelity_estimates(r, seed)[fidelity.QUERY_AGREE],
+        ylabel="action agreement with dense (%)", fit_top=False,
+    )  # fmt: skip
 
 
 def _write_csv(path: Path, values: list[dict]) -> None:

@@ -47,7 +47,7 @@ from navsim.service.openapi import (
     with_service_limits,
 )
 from navsim.service.scheduler import Scheduler
-from navsim.service.spec import RunRequest, SpecRejected, to_eval_spec
+from navsim.service.spec import RunRequest, SpecRejected, to_eval_spec, warm_checks
 from vla_bridge.remote.validate import (
     MAX_PATH_CHARS,
     NO_CONTROL_PATTERN,
@@ -294,6 +294,7 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI):
+        threading.Thread(target=warm_checks, args=(config,), name="warm-checks", daemon=True).start()
         if start_scheduler:
             scheduler.start()
         yield

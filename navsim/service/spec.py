@@ -240,3 +240,11 @@ def to_eval_spec(request: RunRequest, config: ServiceConfig, out: Path) -> EvalS
         raise SpecRejected(_field_of(str(exc)), str(exc)) from exc
     _check_episodes(spec)
     return spec
+
+
+def warm_checks(config: ServiceConfig) -> None:
+    """Imports what checking a model navigator takes (PyTorch and transformers: seconds on a small CPU),
+    so that the first submission naming one is answered as quickly as later ones. Run in a thread at the
+    service's start; a service that allows no model navigator needs none of it."""
+    if "reference" in config.navigators or config.model_roots:
+        import vla_bridge.hf  # noqa: F401

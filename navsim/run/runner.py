@@ -91,6 +91,18 @@ def first_error(records: list[dict]) -> str | None:
 
 
 
+def _episode_task(spec: EvalSpec, **fields) -> EpisodeTask:
+    """A task of this run: the run's navigator, dataset, loop and camera, and the task's own `fields`."""
+    return EpisodeTask(
+        navigator=spec.navigator,
+        dataset=spec.dataset,
+        loop=spec.loop,
+        frame_size_px=spec.frame_size_px,
+        hfov_deg=spec.hfov_deg,
+        **fields,
+    )
+
+
 def _tasks(
     spec: EvalSpec, store: RunStore, weights: dict[str, str | None], chosen: list[Episode]
 ) -> tuple[list[EpisodeTask], list[str]]:
@@ -110,15 +122,11 @@ def _tasks(
                 skipped.append(key)
                 continue
             tasks.append(
-                EpisodeTask(
+                _episode_task(
+                    spec,
                     key=key,
                     variant=variant,
                     episode_index=i,
-                    navigator=spec.navigator,
-                    dataset=spec.dataset,
-                    loop=spec.loop,
-                    frame_size_px=spec.frame_size_px,
-                    hfov_deg=spec.hfov_deg,
                     seed=episode_seed(spec.seed, variant, episode_id),
                     rerun=spec.rerun,
                     recording_path=str(recording_path(store.recordings_dir, variant, episode_id))
@@ -211,15 +219,11 @@ def _fidelity_tasks(spec: EvalSpec, store: RunStore, weights: dict[str, str | No
             )
         if position < FLOOR_EPISODES and floor_key(episode_id) not in done:
             tasks.append(
-                EpisodeTask(
+                _episode_task(
+                    spec,
                     key=floor_key(episode_id),
                     variant=dense,
                     episode_index=index[episode_id],
-                    navigator=spec.navigator,
-                    dataset=spec.dataset,
-                    loop=spec.loop,
-                    frame_size_px=spec.frame_size_px,
-                    hfov_deg=spec.hfov_deg,
                     seed=episode_seed(spec.seed, FLOOR_PREFIX, episode_id),
                     rerun="off",
                     recording_path=None,

@@ -1,12 +1,13 @@
 """Benchmark of quantized variants on a LLaMA-shaped decoder stack (random weights, no download).
 
-    python -m bench.quant [--device cpu] [--quick] [--json PATH]
+    python -m bench.quant [--device cpu|cuda] [--quick] [--json PATH]
 
 Variants, built through `compress_` layer by layer: dense; int8; int4-g128; 2:4; 2:4 + int8; and
 2:4 + int8 + GLUESTICK-r fitted to what pruning and quantization left (magnitude pruning: the random stack
 has no calibration data). Prefill and decode (KV cache, batch 1) are timed eagerly as in `bench.compress`,
-in bfloat16, where torch's CPU int8 / int4 kernels run (quant_kernels.py); the weight bytes are those of
-the tensors held. The layer widths are multiples of 128, so that int4's groups divide every linear.
+in bfloat16, where torch's int8 / int4 kernels run on CPU and CUDA (quant_kernels.py); the weight bytes
+are those of the tensors held. The layer widths are multiples of 128, so that int4's groups divide every
+linear; on CUDA the layers are LLaMA-7B's (8 of its 32, so that six variants fit one GPU).
 """
 
 from __future__ import annotations
@@ -21,11 +22,14 @@ from torch import nn
 
 from bench.compress import DecoderLayer, Stack, StackShape, time_variant
 from bench.entry import description
+from scenes.errors import InputError
 from vla_bridge.compress import CompressedLinear, compress_, memory_report
 
 SHAPES = {
-    False: StackShape(512, 1536, 4, 8, 256, 8, 64),
-    True: StackShape(256, 768, 2, 4, 64, 4, 32),
+    ("cuda", False): StackShape(4096, 11008, 8, 32, 2048, 32, 500),
+    ("cuda", True): StackShape(4096, 11008, 2, 32, 2048, 32, 500),
+    ("cpu", False): StackShape(512, 1536, 4, 8, 256, 8, 64),
+    ("cpu", True): StackShape(256, 768, 2, 4, 64, 4, 32),
 }
 
 
@@ -61,7 +65,7 @@ def _output(stack: Stack, layers: nn.ModuleList) -> torch.Tensor:
 
 
 def run(device: torch.device, quick: bool, json_path: str | None = None) -> dict:
-    shape = SHAPES[quick]
+    shape = SHAPES[device.type, quick]
     dtype = torch.bfloat16
     print(f"stack {asdict(shape)} dtype={dtype} device={device}", flush=True)
     variants = build(shape, dtype, device)
@@ -95,7 +99,8 @@ def run(device: torch.device, quick: bool, json_path: str | None = None) -> dict
         if spec != "dense"
     }
     result = {
-        "device": "cpu",
+        "device": device.type,
+        "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
         "dtype": str(dtype),
         "threads": torch.get_num_threads(),
         "shape": asdict(shape),
@@ -110,10 +115,12 @@ def run(device: torch.device, quick: bool, json_path: str | None = None) -> dict
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=description(__doc__))
-    parser.add_argument("--device", choices=("cpu",), default="cpu", help="the int8/int4 kernels are CPU's")
+    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     parser.add_argument("--quick", action="store_true", help="fewer, narrower layers (a smoke run)")
     parser.add_argument("--json", help="also write the result here")
     args = parser.parse_args(argv)
+    if args.device == "cuda" and not torch.cuda.is_available():
+        raise InputError("--device cuda: torch sees no CUDA device on this machine; use --device cpu")
     result = run(torch.device(args.device), args.quick, args.json)
     for spec, ratios in result["ratios"].items():
         print(f"{spec}: " + ", ".join(f"{k} {v:.3f}" for k, v in ratios.items()))

@@ -85,6 +85,51 @@ def test_the_int4_kernel_form_gives_back_its_codes_scales_and_zero_points():
     assert torch.equal(unpack_nibbles(pack_nibbles(qw.codes)), qw.codes)
 
 
+def test_a_move_to_another_dtype_forms_the_weight_again_for_its_kernel():
+    qw = quantize_rtn(_weight(), INT4)
+    layer = nn.Sequential(nn.Identity())
+    layer.append(QuantWeight(qw, torch.bfloat16, CPU))
+    held = layer[1]
+    assert held.kernel == "int4pack"
+    layer.float()
+    assert held.kernel == "unpacked" and held.scale.dtype == torch.float32
+    layer.to(torch.bfloat16)
+    assert held.kernel == "int4pack"
+    back = held.quantized()
+    assert torch.equal(back.codes, qw.codes) and torch.equal(back.zero, qw.zero)
+
+
+CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+
+
+@CUDA
+@pytest.mark.parametrize(
+    ("config", "dtype"), [(INT8, torch.bfloat16), (INT8, torch.float16), (INT4, torch.bfloat16)]
+)
+def test_cuda_kernels_match_the_dequantized_weight(config, dtype):
+    cuda = torch.device("cuda")
+    qw = quantize_rtn(_weight(d_out=256, d_in=512), config)
+    held = QuantWeight(qw, dtype, cuda)
+    assert held.kernel == ("int8pack" if config.bits == 8 else "int4pack")
+    for tokens in (1, 4, 64):
+        x = torch.randn(tokens, 512, dtype=dtype, device=cuda)
+        reference = F.linear(x.float(), qw.dequantize(dtype).float().to(cuda))
+        torch.testing.assert_close(held(x).float(), reference, atol=2e-2, rtol=2e-2)
+    back = held.quantized()
+    assert torch.equal(back.codes.cpu(), qw.codes)
+
+
+@CUDA
+def test_a_cpu_int4_weight_moved_to_cuda_runs_in_the_cuda_kernel():
+    qw = quantize_rtn(_weight(d_out=256, d_in=512), INT4)
+    held = QuantWeight(qw, torch.bfloat16, CPU).cuda()
+    assert held.kernel == "int4pack" and held.codes.is_cuda
+    x = torch.randn(3, 512, dtype=torch.bfloat16)
+    torch.testing.assert_close(
+        held(x.cuda()).float().cpu(), F.linear(x.float(), qw.dequantize().float()), atol=2e-2, rtol=2e-2
+    )
+
+
 def test_rounding_error_stays_within_half_a_step():
     w = _weight()
     for config in (INT8, INT4):

@@ -1,18 +1,23 @@
 """`QuantWeight`: a quantized weight in the form a kernel runs it, y = x W^T.
 
-* int8 on CPU: torch's weight-only int8 GEMM, `torch._weight_int8pack_mm(x, codes, scale)` (int8 codes,
-  one scale per output channel in the model's dtype).
+* int8: torch's weight-only int8 GEMM, `torch._weight_int8pack_mm(x, codes, scale)` (int8 codes, one
+  scale per output channel in the model's dtype), on CPU and on CUDA.
 * int4 on CPU: torch's int4 GEMM (the tinygemm layout of torchao), `torch._weight_int4pack_mm_for_cpu`,
   on codes packed by `torch._convert_weight_to_int4pack_for_cpu` (two to a byte) with a (groups, d_out, 2)
   table of scales and float zeros, w = (c - 8) * scale + zero_f. It takes groups of 32, 64, 128 or 256
   and a multiple of 16 outputs.
+* int4 on CUDA: the same maths in tinygemm's tensor-core kernel, `torch._weight_int4pack_mm`, on codes
+  packed by `torch._convert_weight_to_int4pack` (bfloat16 only, compute capability 8.0 and up, outputs
+  a multiple of 8, inputs a multiple of 32).
 * Anywhere else: `unpacked`, the codes as held (int8, or int4 two to a byte) dequantized per call and a
   dense matmul. That is another device, an int4 shape the kernel refuses, and float32 models: torch 2.13's
   CPU kernels are vectorized for bfloat16 and float16 only, and in float32 ran a 1536x384 product 20 to
   60 times slower than the dense float32 matmul on the 2-core AVX2 box they were timed on, while in
   bfloat16 they beat the dense bfloat16 matmul at 16 and 256 tokens.
 
-Scales are held in the model's dtype, as the kernels read them; the bytes held are the bytes counted.
+The kernel form depends on the device and dtype, so moving the module (`.to`, `.cuda()`, `.half()`)
+forms it again from the codes. Scales are held in the model's dtype, as the kernels read them; the
+bytes held are the bytes counted.
 """
 
 from __future__ import annotations
@@ -21,32 +26,57 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from vla_bridge.compress.quantize import INT4_MAX, QuantizedWeight, pack_nibbles, unpack_nibbles
+from vla_bridge.compress.quantize import INT4_MAX, NIBBLE_BITS, QuantizedWeight, pack_nibbles, unpack_nibbles
 
-#: group sizes and output multiple `torch._weight_int4pack_mm_for_cpu` accepts
+#: group sizes the int4 kernels accept, and the multiple of outputs each device's kernel takes
 INT4_KERNEL_GROUPS = (32, 64, 128, 256)
-INT4_KERNEL_ROWS = 16
-#: the int4 kernel's codes are offset by this: w = (c - 8) * scale + zero_f
+INT4_KERNEL_ROWS = {"cpu": 16, "cuda": 8}
+#: the int4 kernels' codes are offset by this: w = (c - 8) * scale + zero_f
 INT4_KERNEL_OFFSET = 8
-#: inner-K tiles argument of `_convert_weight_to_int4pack_for_cpu` (the CPU kernel's only layout)
-INT4_INNER_K_TILES = 1
+#: inner-K tiles of the packed layout: the CPU kernel's only one; on CUDA the largest dividing d_in / 16
+INT4_INNER_K_TILES = {"cpu": (1,), "cuda": (8, 4, 2)}
+INT4_K_TILE = 16
+#: (pack, matmul) ops of the int4 kernel, per device type
+INT4_OPS = {
+    "cpu": ("_convert_weight_to_int4pack_for_cpu", "_weight_int4pack_mm_for_cpu"),
+    "cuda": ("_convert_weight_to_int4pack", "_weight_int4pack_mm"),
+}
+INT8_OP = "_weight_int8pack_mm"
 QUANT_KERNELS = ("int8pack", "int4pack", "unpacked")
-#: model dtypes the CPU kernels serve (float32 runs unpacked, see above)
-KERNEL_DTYPES = (torch.bfloat16, torch.float16)
+#: model dtypes the kernels serve, per device type (float32 runs unpacked on CPU, see above)
+INT8_DTYPES = {"cpu": (torch.bfloat16, torch.float16), "cuda": (torch.bfloat16, torch.float16)}
+INT4_DTYPES = {"cpu": (torch.bfloat16, torch.float16), "cuda": (torch.bfloat16,)}
+#: tinygemm's tensor-core kernel needs this compute capability
+INT4_CUDA_CAPABILITY = (8, 0)
 
 
-def int4_kernel_fits(device: torch.device, dtype: torch.dtype, d_out: int, group_size: int) -> bool:
+def has_kernel(op: str, device: torch.device) -> bool:
+    """True where this torch build registers `aten::op` for the device (CPU wheels have no CUDA ones)."""
+    key = {"cpu": "CPU", "cuda": "CUDA"}.get(device.type)
     return (
-        device.type == "cpu"
-        and dtype in KERNEL_DTYPES
-        and hasattr(torch, "_weight_int4pack_mm_for_cpu")
-        and group_size in INT4_KERNEL_GROUPS
-        and d_out % INT4_KERNEL_ROWS == 0
+        key is not None
+        and hasattr(torch, op)
+        and torch._C._dispatch_has_kernel_for_dispatch_key(f"aten::{op}", key)
     )
 
 
+def int4_inner_k_tiles(device: torch.device, dtype: torch.dtype, shape: tuple[int, int], group_size: int):
+    """The packed layout's inner-K tiles where the int4 kernel runs this weight, else None."""
+    d_out, d_in = shape
+    kind = device.type
+    if (
+        dtype not in INT4_DTYPES.get(kind, ())
+        or group_size not in INT4_KERNEL_GROUPS
+        or d_out % INT4_KERNEL_ROWS[kind]
+        or not all(has_kernel(op, device) for op in INT4_OPS[kind])
+        or (kind == "cuda" and torch.cuda.get_device_capability(device) < INT4_CUDA_CAPABILITY)
+    ):
+        return None
+    return next((t for t in INT4_INNER_K_TILES[kind] if d_in % (t * INT4_K_TILE) == 0), None)
+
+
 def int8_kernel_fits(device: torch.device, dtype: torch.dtype) -> bool:
-    return device.type == "cpu" and dtype in KERNEL_DTYPES and hasattr(torch, "_weight_int8pack_mm")
+    return dtype in INT8_DTYPES.get(device.type, ()) and has_kernel(INT8_OP, device)
 
 
 class QuantWeight(nn.Module):
@@ -56,31 +86,43 @@ class QuantWeight(nn.Module):
         super().__init__()
         self.bits, self.group_size = qw.bits, qw.group_size
         self.out_features, self.in_features = qw.shape
-        scale = qw.scale.to(device=device, dtype=dtype)
         self.register_buffer("codes", None)
         self.register_buffer("scale", None)
         self.register_buffer("zero", None)
         self.register_buffer("scale_zeros", None)  # the int4 kernel's (groups, d_out, 2) table
+        self._form(qw, dtype, torch.device(device))
+
+    def _form(self, qw: QuantizedWeight, dtype: torch.dtype, device: torch.device) -> None:
+        """Hold `qw` in the form of the kernel that runs it on this device and dtype."""
+        self.dtype, self.device = dtype, device
+        scale = qw.scale.to(device=device, dtype=dtype)
+        self.codes = self.scale = self.zero = self.scale_zeros = None
+        tiles = None if self.bits == 8 else int4_inner_k_tiles(device, dtype, qw.shape, self.group_size)
         if self.bits == 8:
             self.kernel = "int8pack" if int8_kernel_fits(device, dtype) else "unpacked"
             self.codes, self.scale = qw.codes.to(device), scale
-        elif int4_kernel_fits(device, dtype, self.out_features, self.group_size):
+        elif tiles is not None:
             self.kernel = "int4pack"
-            self.codes = torch._convert_weight_to_int4pack_for_cpu(
-                qw.codes.to(device=device, dtype=torch.int32), INT4_INNER_K_TILES
-            )
+            self.codes = _int4_pack(qw.codes.to(device), tiles)
             self.scale_zeros = _scale_zeros(scale, qw.zero.to(device))
         else:
             self.kernel = "unpacked"
             self.codes, self.scale, self.zero = pack_nibbles(qw.codes).to(device), scale, qw.zero.to(device)
 
+    def _apply(self, fn, recurse: bool = True):
+        """A move to another device or dtype forms the weight again for that device's kernel."""
+        target = fn(torch.zeros((), dtype=self.dtype, device=self.device))
+        if (target.device, target.dtype) == (self.device, self.dtype):
+            return super()._apply(fn, recurse)
+        qw = self.quantized()
+        self._form(qw, target.dtype, target.device)
+        return self
+
     def forward(self, x2: torch.Tensor) -> torch.Tensor:
         if self.kernel == "int8pack":
             return torch._weight_int8pack_mm(x2, self.codes, self.scale.to(x2.dtype))
         if self.kernel == "int4pack":
-            return torch._weight_int4pack_mm_for_cpu(
-                x2, self.codes, self.group_size, self.scale_zeros.to(x2.dtype)
-            )
+            return _int4_mm(x2, self.codes, self.group_size, self.scale_zeros.to(x2.dtype))
         return F.linear(x2, self.dequantize(x2.dtype))
 
     def quantized(self) -> QuantizedWeight:
@@ -95,7 +137,7 @@ class QuantWeight(nn.Module):
         ones = torch.ones_like(scale.T, dtype=torch.bfloat16)
         unit = torch.stack([ones, INT4_KERNEL_OFFSET * ones], dim=-1)
         eye = torch.eye(self.in_features, device=self.codes.device, dtype=torch.bfloat16)
-        codes = torch._weight_int4pack_mm_for_cpu(eye, self.codes, self.group_size, unit).T
+        codes = _int4_mm(eye, self.codes, self.group_size, unit).T
         return QuantizedWeight(
             torch.round(codes).to(torch.uint8).contiguous(),
             scale,
@@ -110,6 +152,20 @@ class QuantWeight(nn.Module):
     def extra_repr(self) -> str:
         group = "" if self.group_size is None else f", group={self.group_size}"
         return f"int{self.bits}{group}, kernel={self.kernel}"
+
+
+def _int4_pack(codes: torch.Tensor, inner_k_tiles: int) -> torch.Tensor:
+    """uint8 codes (d_out, d_in) in the int4 kernel's packed layout for their device. The CPU packer
+    takes int32 codes; the CUDA one bytes of two codes, the even input in the high nibble."""
+    pack = getattr(torch, INT4_OPS[codes.device.type][0])
+    if codes.device.type == "cpu":
+        return pack(codes.to(torch.int32), inner_k_tiles)
+    c = codes.to(torch.uint8)
+    return pack(((c[:, 0::2] << NIBBLE_BITS) | c[:, 1::2]).contiguous(), inner_k_tiles)
+
+
+def _int4_mm(x2: torch.Tensor, packed: torch.Tensor, group_size: int, scale_zeros: torch.Tensor):
+    return getattr(torch, INT4_OPS[x2.device.type][1])(x2, packed, group_size, scale_zeros)
 
 
 def _scale_zeros(scale: torch.Tensor, zero: torch.Tensor) -> torch.Tensor:

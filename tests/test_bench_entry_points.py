@@ -134,7 +134,7 @@ QUICKEST = {
     # the GPU scaling study's process layout on two fake GPUs (FORM_ENV), a tiny model on the CPU
     "bench.study_throughput:llava-tiny-shaped": (
         ["--model", "llava-tiny-shaped", "--variants", "dense", "--episodes", "2", "--workers", "1"]
-        + ["--max-steps", "10", "--rerun", "off"],
+        + ["--gpu-counts", "2", "--max-steps", "10", "--rerun", "off"],
         {"gpu_counts", "runs", "scaling_efficiency", "scaling_efficiency_by_count", "errors"},
     ),
 }

@@ -28,7 +28,7 @@ from locomotion.gl import configure_gl
 configure_gl()  # an entry point: the OpenGL backend, before mujoco is imported
 
 from bench.entry import description  # noqa: E402
-from navsim.cli import add_rerun_option, checked_spec, rerun_mode  # noqa: E402
+from navsim.cli.options import add_rerun_option, checked_spec, rerun_mode  # noqa: E402
 from navsim.run.results import EPISODES_FILE, STATUS_OK, read_episodes  # noqa: E402
 from navsim.run.runner import run_eval  # noqa: E402
 from navsim.support.argtypes import at_least  # noqa: E402

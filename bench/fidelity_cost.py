@@ -21,7 +21,7 @@ from locomotion.gl import configure_gl
 configure_gl()  # an entry point: the OpenGL backend, before mujoco is imported
 
 from bench.entry import description  # noqa: E402
-from navsim.cli import checked_spec  # noqa: E402
+from navsim.cli.options import checked_spec  # noqa: E402
 from navsim.run import study  # noqa: E402
 from navsim.run.results import load_fidelity  # noqa: E402
 from navsim.run.runner import run_eval  # noqa: E402

@@ -23,7 +23,7 @@ from locomotion.gl import configure_gl
 configure_gl()  # an entry point: the OpenGL backend, before mujoco is imported
 
 from bench.entry import description  # noqa: E402
-from navsim.cli import checked_spec  # noqa: E402
+from navsim.cli.options import checked_spec  # noqa: E402
 from navsim.engine import metrics  # noqa: E402
 from navsim.engine.latency import FACTOR_SUFFIX, WHILE_THINKING, parse_latency  # noqa: E402
 from navsim.report.latency_sweep import (  # noqa: E402

@@ -40,7 +40,7 @@ configure_gl()  # an entry point: the OpenGL backend, before mujoco is imported
 
 from bench.entry import description  # noqa: E402
 from bench.episodes import PARTS, breakdown  # noqa: E402
-from navsim.cli import add_rerun_option, checked_spec, rerun_mode  # noqa: E402
+from navsim.cli.options import add_rerun_option, checked_spec, rerun_mode  # noqa: E402
 from navsim.run import study  # noqa: E402
 from navsim.run.devices import (  # noqa: E402
     FAKE_GPUS_ENV,

@@ -8,6 +8,6 @@
     train/     the reference VLA's training (uses the engine)
     service/   `navsim serve`: runs over HTTP
     api.py     the Python API (`from navsim.api import EvalSpec, run_eval`)
-    cli.py     the `navsim` command
+    cli/       the `navsim` command, one module per command group
 
 tests/test_navsim_rooms.py holds the table of what each room may import. Nothing is imported here."""

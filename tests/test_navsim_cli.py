@@ -8,10 +8,13 @@ from types import SimpleNamespace
 
 import pytest
 
-from navsim.cli import _progress_bar, build_parser, main
+from navsim.cli import build_parser, main
+from navsim.cli.eval import progress_bar
 from navsim.report.tables import REPORT_CSV, REPORT_MD
 from navsim.run import variants
 from navsim.run.results import COMPARISONS_DIR, EPISODES_FILE, RECORDINGS_DIR, SUMMARY_FILE, read_episodes
+from navsim.run.spec import EvalSpec
+from navsim.run.study import NAVIGATOR, SHORT_EPISODES, SHORT_VARIANTS, STUDY_VARIANTS
 from navsim.view import viewer
 
 
@@ -89,6 +92,34 @@ def test_bad_rerun_mode_and_backend_fail_before_running(tmp_path, capsys):
         build_parser().parse_args(["eval", "--navigator", "oracle", "--backend", "slurm", "--out", "x"])
 
 
+def _spec_run_by(argv: list[str], monkeypatch) -> EvalSpec:
+    """The spec a command hands to the run (which is not started)."""
+    seen = []
+    for command in ("eval", "study"):
+        monkeypatch.setattr(f"navsim.cli.{command}.run_and_summarise", lambda spec: seen.append(spec) or 0)
+    assert main(argv) == 0
+    return seen[0]
+
+
+@pytest.mark.parametrize(
+    ("short", "placement"),
+    [
+        (True, ["--navigator-server", "cuda", "--gpus", "0,1"]),
+        (False, ["--backend", "ray", "--address", "127.0.0.1:6379"]),
+    ],
+)
+def test_study_runs_the_reference_as_eval_would_with_the_same_options(short, placement, monkeypatch):
+    options = ["--split", "val_seen", "--languages", "en-US", "--workers", "3", "--rerun", "off",
+               "--out", "x", *placement, "--retry-errors", "--fidelity", "off", "--latency", "1.5x",
+               "--while-thinking", "stand", "--embodiment", "kinematic"]  # fmt: skip
+    variants_, episodes = (SHORT_VARIANTS, SHORT_EPISODES) if short else (STUDY_VARIANTS, None)
+    as_eval = ["eval", "--navigator", NAVIGATOR, "--variants", ",".join(variants_), *options]
+    as_eval += ["--episodes", str(episodes)] if short else []
+    study = _spec_run_by(["study", *(["--short"] if short else []), *options], monkeypatch)
+    assert study == _spec_run_by(as_eval, monkeypatch)
+    assert study.variants == variants_ and study.episodes == episodes
+
+
 @pytest.mark.slow
 def test_main_job_compares_the_reference_dense_pruned_and_glued_with_both_bounds(tmp_path, monkeypatch):
     monkeypatch.setattr(variants, "CALIBRATION_EPISODES", 2)  # the statistics' size is not under test
@@ -112,7 +143,7 @@ def _progress(done, total):
 
 
 def test_the_progress_rate_counts_from_the_start_of_the_run_not_its_first_episode(capsys):
-    with _progress_bar() as update:
+    with progress_bar() as update:
         time.sleep(0.3)  # workers starting: the first episode ends at least 0.3 s after the run began
         update(_progress(1, 2))
         update(_progress(2, 2))
@@ -124,13 +155,13 @@ def test_the_progress_rate_counts_from_the_start_of_the_run_not_its_first_episod
 
 
 def test_a_run_that_finishes_no_episode_prints_no_bar(capsys):
-    with _progress_bar():
+    with progress_bar():
         pass
     assert capsys.readouterr().err == ""
 
 
 def test_an_interrupted_run_closes_its_bar_before_the_next_line(capsys):
-    with pytest.raises(KeyboardInterrupt), _progress_bar() as update:
+    with pytest.raises(KeyboardInterrupt), progress_bar() as update:
         time.sleep(0.15)  # an episode's time: the bar draws at most every 0.1 s
         update(_progress(1, 4))
         raise KeyboardInterrupt

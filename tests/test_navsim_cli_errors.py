@@ -256,11 +256,11 @@ def test_a_served_navigator_that_reads_privileged_state_is_refused_before_runnin
     ("handler", "argv", "line"),
     [
         (
-            "_eval",
+            "eval._eval",
             ["eval", "--navigator", "oracle", "--out", "x"],
             "navsim: interrupted; the same command resumes",
         ),
-        ("_report", ["report", "x"], "navsim: interrupted"),
+        ("report._report", ["report", "x"], "navsim: interrupted"),
     ],
 )
 def test_ctrl_c_is_one_line_and_only_a_run_is_said_to_resume(handler, argv, line, monkeypatch, capsys):

@@ -234,14 +234,9 @@ def test_eval_and_study_take_the_option(monkeypatch):
     )
     assert args.navigator_server == "auto"
     seen = []
-    monkeypatch.setattr("navsim.cli.main", lambda argv: seen.append(argv) or 0)
-    from navsim import cli
-
-    study = build_parser().parse_args(["study", "--short", "--navigator-server", "cuda", "--gpus", "0,1"])
-    study.rerun = "off"
-    cli._study(study)
-    assert seen[0][seen[0].index("--navigator-server") + 1] == "cuda"
-    assert seen[0][seen[0].index("--gpus") + 1] == "0,1"
+    monkeypatch.setattr("navsim.cli.study.run_and_summarise", lambda spec: seen.append(spec) or 0)
+    assert main(["study", "--short", "--rerun", "off", "--navigator-server", "cuda", "--gpus", "0,1"]) == 0
+    assert seen[0].navigator_server == "cuda" and seen[0].gpus == (0, 1)
 
 
 def test_ctrl_c_twice_while_a_server_builds_its_variant_leaves_no_server(tmp_path):

@@ -37,6 +37,16 @@ BACKENDS = {
     "navsim.run.ray_files",
     "navsim.run.ray_auth",
 }
+#: inside the command line: what each command group's module may import of the others; navsim.cli (the
+#: parser and main) imports them all and none imports it
+CLI_MODULES = {
+    "options": set(),
+    "eval": {"options"},
+    "study": {"options", "eval"},
+    "report": {"options"},
+    "scenes": {"options"},
+    "navigator": set(),
+}
 OTHER_PACKAGES = ("scenes", "locomotion", "vla_bridge")
 
 
@@ -95,6 +105,18 @@ def test_reports_and_views_import_no_backend():
         for dep in deps & BACKENDS
     ]
     assert not found, "\n".join(found)
+
+
+def test_the_command_modules_import_only_the_ones_below_them():
+    graph = navsim_graph()
+    assert {m.removeprefix("navsim.cli.") for m in graph if m.startswith("navsim.cli.")} == set(CLI_MODULES)
+    upward = [
+        f"navsim.cli.{module} imports {dep}"
+        for module, allowed in CLI_MODULES.items()
+        for dep in graph[f"navsim.cli.{module}"]
+        if room_of(dep) == "cli" and dep.removeprefix("navsim.cli.") not in allowed
+    ]
+    assert not upward, "\n".join(upward)
 
 
 def _cycle(graph: dict[str, set[str]]) -> list[str] | None:

@@ -7,7 +7,8 @@ import pytest
 
 import navsim  # noqa: F401  (headless GL before mujoco loads)
 import scenes
-from navsim.cli import NO_USABLE_EPISODE_STATUS, main
+from navsim.cli import main
+from navsim.cli.scenes import NO_USABLE_EPISODE_STATUS
 from navsim.run.results import EPISODES_FILE, RUN_FILE
 from tests.userdata_fixtures import (
     dataset_missing_scenes,

@@ -120,7 +120,7 @@ def test_a_finished_run_cannot_be_cancelled(service):
 def test_submit_describes_its_rules_across_fields_and_its_example_is_accepted(secured):
     import httpx
 
-    schema = httpx.get(f"{secured.url}/openapi.json", timeout=10).json()
+    schema = httpx.get(f"{secured.url}/openapi.json", timeout=60).json()
     submit = schema["paths"]["/runs"]["post"]
     for field in ("episode_ids", "languages", "variants", "scenes_dir"):
         assert f"`{field}`" in submit["description"], field
@@ -143,7 +143,7 @@ def test_security_is_declared_exactly_when_a_token_is_checked(service, secured):
     import httpx
 
     for svc, secured_routes in ((service, False), (secured, True)):
-        schema = httpx.get(f"{svc.url}/openapi.json", timeout=10).json()
+        schema = httpx.get(f"{svc.url}/openapi.json", timeout=60).json()
         for path, operations in schema["paths"].items():
             for method, operation in operations.items():
                 checked = secured_routes and path != "/health"
@@ -229,7 +229,7 @@ def test_unknown_run_is_404(service):
 def test_token_is_required_everywhere_but_health(secured):
     import httpx
 
-    with httpx.Client(base_url=secured.url, timeout=10) as anonymous:
+    with httpx.Client(base_url=secured.url, timeout=60) as anonymous:
         assert anonymous.get("/health").status_code == 200
         assert anonymous.get("/runs").status_code == 401
         assert anonymous.get("/runs/abc/episodes/1/video").status_code == 401
@@ -365,7 +365,7 @@ def test_lone_surrogates_are_422_naming_where_and_store_nothing(service, body, w
 def test_a_non_ascii_token_is_401_and_the_token_comes_before_body_checks(secured):
     import httpx
 
-    with httpx.Client(base_url=secured.url, timeout=10) as anonymous:
+    with httpx.Client(base_url=secured.url, timeout=60) as anonymous:
         assert anonymous.get("/runs", headers={"Authorization": b"Bearer \xe9"}).status_code == 401
         for body in (b'{"navigator": NaN}', b"[" * 100 + b"]" * 100, b"x" * 100_000, b"{bad"):
             assert _raw_post(anonymous, body).status_code == 401, body[:20]

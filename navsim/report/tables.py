@@ -276,59 +276,97 @@ def _fidelity_cells(est: dict[str, metrics.Estimate]) -> tuple[list[str], dict]:
     return cells, values
 
 
-def table(rows: list[Row], seed: int = 0) -> tuple[list[str], list[list[str]], list[dict]]:
-    """Header, formatted cells and machine-readable values (for the CSV) of the report table; an RxR
-    run's starts with nDTW and SDTW."""
+@dataclass(frozen=True)
+class _ColumnGroup:
+    """Columns a table shows only for some runs (latencies, cut tokens): their headers, and a row's cells
+    and CSV values."""
+
+    header: tuple[str, ...]
+    cells: Callable[[Row], tuple[list[str], dict]]
+
+
+@dataclass(frozen=True)
+class _Layout:
+    lead: list[tuple]  # RxR's leading columns (nDTW, SDTW)
+    tail: list[tuple]  # _COLUMNS after the memory column, less the lead
+    groups: list[_ColumnGroup]
+
+    @property
+    def columns(self) -> list[tuple]:
+        return [*_COLUMNS, *(c for c in self.lead if c not in _COLUMNS)]
+
+
+def _layout(rows: list[Row]) -> _Layout:
     lead = [_BY_METRIC[m] for m in _RXR_LEAD] if is_rxr(rows) else []
-    tail = [c for c in _COLUMNS[5:] if c not in lead]
-    header = ["variant", "episodes", "errors"] + [c[0] for c in lead]
+    groups = []
+    if any(row.latencies_s for row in rows):
+        groups.append(_ColumnGroup(tuple(c[0] for c in _LATENCY_COLUMNS), _latency_cells))
+    if shows_dropped(rows):
+        groups.append(_ColumnGroup(_DROPPED_COLUMNS, _dropped_cells))
+    return _Layout(lead, [c for c in _COLUMNS[5:] if c not in lead], groups)
+
+
+def _header(layout: _Layout) -> list[str]:
+    header = ["variant", "episodes", "errors"] + [c[0] for c in layout.lead]
     header += [c[0] for c in _COLUMNS[:2]] + [_DELTAS[0][0], _DELTAS[1][0]] + [c[0] for c in _COLUMNS[2:5]]
     header += [_DELTAS[2][0], "model MB", "Δmodel MB"]
     header += [c[0] for c in _ACTION_COLUMNS + _TRAJECTORY_COLUMNS] + [_FLOOR_DELTA[0]]
-    header += [c[0] for c in tail]
-    with_latency = any(row.latencies_s for row in rows)
-    header += [c[0] for c in _LATENCY_COLUMNS] if with_latency else []
-    show_dropped = shows_dropped(rows)
-    header += list(_DROPPED_COLUMNS) if show_dropped else []
-    columns = [*_COLUMNS, *(c for c in lead if c not in _COLUMNS)]
-    base = rows[0] if rows else None
+    header += [c[0] for c in layout.tail]
+    return header + [name for group in layout.groups for name in group.header]
+
+
+def table(rows: list[Row], seed: int = 0) -> tuple[list[str], list[list[str]], list[dict]]:
+    """Header, formatted cells and machine-readable values (for the CSV) of the report table; an RxR
+    run's starts with nDTW and SDTW."""
+    layout = _layout(rows)
     cells, values = [], []
     for row in rows:
-        est = {c[1]: _estimate(row, c[1], c[2], seed) for c in columns}
-        deltas = {}
-        for name, metric, _scale in _DELTAS:
-            a = {k: float(m[metric]) for k, m in row.per_episode.items()}
-            b = {k: float(m[metric]) for k, m in base.per_episode.items()}
-            deltas[name] = metrics.paired_difference(a, b, seed)
-        scale = {c[1]: c[3] for c in columns}
-        line = [row.label, str(row.episodes), str(row.errors)] + [_fmt(est[c[1]], c[3]) for c in lead]
-        line += [_fmt(est["success"], 100.0), _fmt(est["unsafe"], 100.0)]
-        line += [_fmt(deltas["ΔSR"], 100.0), _fmt(deltas["Δunsafe"], 100.0)]
-        line += [_fmt(est[m], scale[m]) for m in ("path_length_m", "distance_to_goal_m", "memory_mb")]
-        line += [_fmt(deltas["Δmemory MB"], 1.0)]
-        model_delta = None if row.model_mb is None or base.model_mb is None else row.model_mb - base.model_mb
-        line += ["–" if row.model_mb is None else f"{row.model_mb:.1f}"]
-        line += ["–" if model_delta is None else f"{model_delta:+.1f}"]
-        fidelity_cells, fidelity_values = _fidelity_cells(fidelity_estimates(row, seed))
-        line += fidelity_cells
-        line += [_fmt(est[c[1]], c[3]) for c in tail]
-        percentiles = metrics.latency_percentiles(row.latencies_s)
-        line += [_ms(percentiles[metric]) for _, metric in _LATENCY_COLUMNS] if with_latency else []
-        dropped_cells, dropped_values = _dropped_cells(row) if show_dropped else ([], {})
-        cells.append(line + dropped_cells)
-        value = {"variant": row.label, "episodes": row.episodes, "errors": row.errors, **dropped_values}
-        value.update(model_mb=row.model_mb, delta_model_mb=model_delta)
-        value.update(_estimate_values(est))
-        for name, metric, _scale in _DELTAS:
-            d = deltas[name]
-            value.update(
-                {f"delta_{metric}": d.value, f"delta_{metric}_low": d.low, f"delta_{metric}_high": d.high}
-            )
-            value[f"delta_{metric}_pairs"] = d.n
-        value.update(fidelity_values)
-        value.update(percentiles if with_latency else {})
+        line, value = _row(row, rows[0], layout, seed)
+        cells.append(line)
         values.append(value)
-    return header, cells, values
+    return _header(layout), cells, values
+
+
+def _row(row: Row, base: Row, layout: _Layout, seed: int) -> tuple[list[str], dict]:
+    """One row's cells, in `_header`'s order, and its CSV values; deltas are paired against `base`."""
+    est = {c[1]: _estimate(row, c[1], c[2], seed) for c in layout.columns}
+    deltas = {}
+    for name, metric, _scale in _DELTAS:
+        a = {k: float(m[metric]) for k, m in row.per_episode.items()}
+        b = {k: float(m[metric]) for k, m in base.per_episode.items()}
+        deltas[name] = metrics.paired_difference(a, b, seed)
+    scale = {c[1]: c[3] for c in layout.columns}
+    line = [row.label, str(row.episodes), str(row.errors)] + [_fmt(est[c[1]], c[3]) for c in layout.lead]
+    line += [_fmt(est["success"], 100.0), _fmt(est["unsafe"], 100.0)]
+    line += [_fmt(deltas["ΔSR"], 100.0), _fmt(deltas["Δunsafe"], 100.0)]
+    line += [_fmt(est[m], scale[m]) for m in ("path_length_m", "distance_to_goal_m", "memory_mb")]
+    line += [_fmt(deltas["Δmemory MB"], 1.0)]
+    model_delta = None if row.model_mb is None or base.model_mb is None else row.model_mb - base.model_mb
+    line += ["–" if row.model_mb is None else f"{row.model_mb:.1f}"]
+    line += ["–" if model_delta is None else f"{model_delta:+.1f}"]
+    fidelity_cells, fidelity_values = _fidelity_cells(fidelity_estimates(row, seed))
+    line += fidelity_cells
+    line += [_fmt(est[c[1]], c[3]) for c in layout.tail]
+    value = {"variant": row.label, "episodes": row.episodes, "errors": row.errors}
+    value.update(model_mb=row.model_mb, delta_model_mb=model_delta)
+    value.update(_estimate_values(est))
+    for name, metric, _scale in _DELTAS:
+        d = deltas[name]
+        value.update(
+            {f"delta_{metric}": d.value, f"delta_{metric}_low": d.low, f"delta_{metric}_high": d.high}
+        )
+        value[f"delta_{metric}_pairs"] = d.n
+    value.update(fidelity_values)
+    for group in layout.groups:
+        group_cells, group_values = group.cells(row)
+        line += group_cells
+        value.update(group_values)
+    return line, value
+
+
+def _latency_cells(row: Row) -> tuple[list[str], dict]:
+    percentiles = metrics.latency_percentiles(row.latencies_s)
+    return [_ms(percentiles[metric]) for _, metric in _LATENCY_COLUMNS], percentiles
 
 
 def _ms(seconds: float) -> str:

@@ -72,7 +72,7 @@ def _worker_started(runner_pid: int, environ: dict[str, str]) -> None:
     would otherwise wait for tasks for ever, holding its model (Linux; elsewhere it is left to the user).
     Forked by the fork server, it watches the runner itself (the server lives while its children do); and
     it takes the runner's environment as it is now, not as it was when the server started."""
-    if lifetime.SUPPORTED:
+    if lifetime.WATCH_SUPPORTED:
         lifetime.end_with_process(runner_pid, signal.SIGTERM)
     os.environ.clear()
     os.environ.update(environ)

@@ -13,7 +13,9 @@ from collections.abc import Callable
 
 #: prctl's option that asks the kernel to signal a process when its parent dies (linux/prctl.h)
 PR_SET_PDEATHSIG = 1
-SUPPORTED = sys.platform.startswith("linux") and hasattr(os, "pidfd_open")
+#: end_with_parent works (Linux's prctl); end_with_process also needs a pidfd (Linux 5.3, Python 3.9)
+SUPPORTED = sys.platform.startswith("linux")
+WATCH_SUPPORTED = SUPPORTED and hasattr(os, "pidfd_open")
 
 
 def libc_prctl() -> Callable[..., int]:

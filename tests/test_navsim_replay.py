@@ -52,7 +52,7 @@ def test_replayed_observations_are_the_frames_dense_saw(dense_episode):
 
 def test_dense_replayed_to_itself_agrees_on_every_query_with_zero_kl(dense_episode):
     dense, result, observations = dense_episode
-    records = replay_episode(dense, {"dense": dense}, observations, result.actions, batch=3)["dense"]
+    records = replay_episode(dense, {"dense": dense}, observations, result.actions, score_batch=3)["dense"]
     assert len(records) == len(result.actions)
     assert all(r[fidelity.QUERY_AGREE] and r[fidelity.QUERY_KIND_AGREE] for r in records)
     assert all(r[fidelity.QUERY_KL] == 0.0 for r in records)
@@ -73,3 +73,46 @@ def test_a_zeroed_model_agrees_at_chance_level(dense_episode):
     records = replay_episode(dense, {"zeroed": zeroed}, observations, result.actions)["zeroed"]
     assert np.mean([r[fidelity.QUERY_AGREE] for r in records]) == pytest.approx(chance)
     assert all(r[fidelity.QUERY_KL] > 0.1 for r in records)
+
+
+@pytest.fixture(scope="module")
+def perturbed():
+    """The reference VLA with seeded noise on every weight: it leaves dense's answer on some queries."""
+    navigator = make_navigator("reference")
+    generator = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        for p in navigator.model.parameters():
+            p.add_(0.3 * p.std().nan_to_num() * torch.randn(p.shape, generator=generator))
+    return navigator
+
+
+def test_a_variant_is_scored_on_dense_s_encoding_with_the_figures_of_its_own(dense_episode, perturbed):
+    dense, result, observations = dense_episode
+    own_encoding = perturbed.encode_batch
+    tokens = [dense.answer_tokens(a.text) for a in result.actions]
+    # each query scored alone on the variant's own encoding: the KL the replay must give
+    expected = [
+        fidelity.kl_divergence_nats(
+            dense.score_answers(dense.encode_batch([o]), [t])[0],
+            perturbed.score_answers(own_encoding([o]), [t])[0],
+        )
+        for o, t in zip(observations, tokens, strict=True)
+    ]
+
+    def refused(_observations):
+        raise AssertionError("the variant encoded the queries again")
+
+    perturbed.encode_batch = refused
+    try:
+        records = replay_episode(dense, {"v": perturbed}, observations, result.actions)["v"]
+    finally:
+        del perturbed.encode_batch
+    assert [r[fidelity.QUERY_KL] for r in records] == expected
+    assert any(r[fidelity.QUERY_KL] > 0 for r in records)
+
+
+def test_a_query_s_figures_do_not_depend_on_the_queries_replayed_beside_it(dense_episode, perturbed):
+    dense, result, observations = dense_episode
+    whole = replay_episode(dense, {"v": perturbed}, observations, result.actions)["v"]
+    tail = replay_episode(dense, {"v": perturbed}, observations[2:], result.actions[2:])["v"]
+    assert tail == whole[2:]

@@ -385,13 +385,13 @@ class HFNavigator(Navigator):
         eos = self._tokenizer.eos_token_id
         return list(ids) + ([] if eos is None else [eos])
 
-    def answer_logprobs(self, observations: Sequence[Observation], answers: Sequence[Sequence[int]]) -> list:
-        """Teacher-forced, one forward pass for the batch: for each observation, the model's next-token
+    def score_answers(self, inputs: Mapping, answers: Sequence[Sequence[int]]) -> list:
+        """Teacher-forced, one forward pass for the batch: for each query, the model's next-token
         log-probabilities (answer tokens x vocabulary, float32 numpy) at each token of the given answer.
-        Positions follow the attention mask as in `generate`, so left padding does not shift them."""
-        if not observations:
-            return []
-        inputs = self.encode_batch(observations)
+        `inputs` are the queries' `encode_batch`, by this navigator or one with the same processor (variants
+        of one model share one encoding), and are left as they were. Positions follow the attention mask
+        as in `generate`, so left padding does not shift them."""
+        inputs = transformers.BatchFeature(dict(inputs)).to(self.device, dtype=self.model.dtype)  # a copy
         prompt_len = inputs["input_ids"].shape[1]
         width = max(len(a) for a in answers)
         pad_id = self._tokenizer.pad_token_id or 0

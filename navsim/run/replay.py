@@ -3,8 +3,9 @@
 Rendering is deterministic, so dense's episode record keeps only the simulator state at each stored frame
 (`EpisodeResult.frame_states`); the replay renders those frames again and rebuilds each query's
 observation (the frames stored up to its step, the instruction, the time). Navigators that expose logits
-(`answer_logprobs`: the reference VLA, `hf:` models) score dense's answer tokens in batched forward passes
-and generate their own answer only where their greedy tokens leave dense's; others answer every query.
+(`score_answers`: the reference VLA, `hf:` models) score dense's answer tokens in forward passes on
+inputs encoded once for every variant, and generate their own answer, in batches, only where their greedy
+tokens leave dense's; others answer every query.
 """
 
 from __future__ import annotations
@@ -24,8 +25,12 @@ from vla_bridge.actions import NavAction
 from vla_bridge.navigator import Navigator
 from vla_bridge.observation import Observation
 
-#: queries per forward pass: enough to amortise a pass's overhead on a CPU, small enough for any GPU
+#: queries per generation, and per teacher-forced pass off a CPU: a generation's token-by-token steps are
+#: bound by per-step overhead, which a batch shares; small enough for any GPU
 BATCH_QUERIES = 8
+#: queries per teacher-forced pass on a CPU: there the pass is compute-bound and a batch's activations
+#: outgrow the caches (the reference VLA scored 21 queries in 2.5 s one by one, 3.3 s in batches of 8)
+CPU_SCORE_BATCH_QUERIES = 1
 REPLAY_PREFIX = "replay"
 
 
@@ -79,13 +84,14 @@ def _acts(navigator: Navigator, observations: Sequence[Observation], batch: int)
     return [_answer(a) for chunk in _batched(observations, batch) for a in navigator.act_batch(chunk)]
 
 
-def _logprobs(
-    navigator, observations: Sequence[Observation], tokens: Sequence[list[int]], batch: int
-) -> list:
-    out = []
-    for start in range(0, len(observations), batch):
-        out += navigator.answer_logprobs(observations[start : start + batch], tokens[start : start + batch])
-    return out
+def score_batch_queries(navigator) -> int:
+    """Queries per teacher-forced pass for `navigator`'s device (a navigator without one runs on the CPU)."""
+    on_cpu = str(getattr(navigator, "device", "cpu")).startswith("cpu")
+    return CPU_SCORE_BATCH_QUERIES if on_cpu else BATCH_QUERIES
+
+
+def _scores(navigator, chunks: Sequence[tuple]) -> list:
+    return [lp for inputs, tokens in chunks for lp in navigator.score_answers(inputs, tokens)]
 
 
 def replay_episode(
@@ -93,24 +99,32 @@ def replay_episode(
     variants: Mapping[str, Navigator],
     observations: Sequence[Observation],
     dense_actions: Sequence[ActionRecord],
-    batch: int = BATCH_QUERIES,
+    *,
+    score_batch: int | None = None,
+    generate_batch: int = BATCH_QUERIES,
 ) -> dict[str, list[dict]]:
-    """variant -> one fidelity.query_fidelity record per dense query, in order."""
+    """variant -> one fidelity.query_fidelity record per dense query, in order. The variants are dense's
+    model compressed, so dense's encoding of the observations (its processor's) is every variant's too.
+    `score_batch`: queries per teacher-forced pass (None: as dense's device wants)."""
     reference = [_recorded(a) for a in dense_actions]
-    scored = all(hasattr(n, "answer_logprobs") for n in (dense, *variants.values()))
+    scored = all(hasattr(n, "score_answers") for n in (dense, *variants.values()))
     if scored:
         tokens = [dense.answer_tokens(a.text) for a in dense_actions]
-        dense_logprobs = _logprobs(dense, observations, tokens, batch)
+        size = score_batch or score_batch_queries(dense)
+        pairs = zip(_batched(observations, size), _batched(tokens, size), strict=True)
+        chunks = [(dense.encode_batch(o), t) for o, t in pairs]  # encoded once, for every variant
+        dense_logprobs = _scores(dense, chunks)
     out = {}
     for name, navigator in variants.items():
         if not scored:
-            answers = _acts(navigator, observations, batch)
+            answers = _acts(navigator, observations, generate_batch)
             out[name] = [fidelity.query_fidelity(a, r, None) for a, r in zip(answers, reference, strict=True)]
             continue
-        logprobs = _logprobs(navigator, observations, tokens, batch)
+        logprobs = _scores(navigator, chunks)
         # greedy decoding follows dense's tokens exactly where each is the variant's argmax: dense's answer
         follows = [np.array_equal(lp.argmax(axis=1), t) for lp, t in zip(logprobs, tokens, strict=True)]
-        own = iter(_acts(navigator, [o for o, f in zip(observations, follows, strict=True) if not f], batch))
+        leaving = [o for o, f in zip(observations, follows, strict=True) if not f]
+        own = iter(_acts(navigator, leaving, generate_batch))
         out[name] = [
             fidelity.query_fidelity(
                 r if f else next(own), r, fidelity.kl_divergence_nats(dense_logprobs[i], logprobs[i])

@@ -181,7 +181,9 @@ def floor_key(episode_id: str) -> str:
 
 def _fidelity_tasks(spec: EvalSpec, store: RunStore, weights: dict[str, str | None], chosen: list[Episode]):
     """Each chosen episode dense finished: its replay to the other variants and, for the first
-    FLOOR_EPISODES, its floor run, unless recorded (errors are run again only when retried)."""
+    FLOOR_EPISODES, its floor run, unless recorded (errors are run again only when retried). The replays
+    come first: each takes several floor episodes' time, and short tasks last keep the workers busy to
+    the end."""
     from navsim.run.replay import ReplayTask, replay_key
 
     dense = dense_variant(spec)
@@ -198,13 +200,14 @@ def _fidelity_tasks(spec: EvalSpec, store: RunStore, weights: dict[str, str | No
         if r["variant"] == dense and r["status"] == STATUS_OK
     }
     index = {e.episode_id: i for i, e in enumerate(load_episodes(spec.dataset))}
-    tasks: list = []
+    replays: list = []
+    floors: list = []
     for position, episode in enumerate(chosen):
         episode_id = episode.episode_id
         if episode_id not in results:  # dense failed on it: nothing to replay or to compare with
             continue
         if replay_key(episode_id) not in done:
-            tasks.append(
+            replays.append(
                 ReplayTask(
                     key=replay_key(episode_id),
                     episode_index=index[episode_id],
@@ -218,7 +221,7 @@ def _fidelity_tasks(spec: EvalSpec, store: RunStore, weights: dict[str, str | No
                 )
             )
         if position < FLOOR_EPISODES and floor_key(episode_id) not in done:
-            tasks.append(
+            floors.append(
                 _episode_task(
                     spec,
                     key=floor_key(episode_id),
@@ -230,7 +233,7 @@ def _fidelity_tasks(spec: EvalSpec, store: RunStore, weights: dict[str, str | No
                     recording_id="",
                 )
             )
-    return tasks
+    return replays + floors
 
 
 

@@ -67,3 +67,44 @@ def test_a_frame_larger_than_the_offscreen_buffer_is_refused():
             CameraRenderer(world.model, 48, world.model.vis.global_.offwidth + 1)
     finally:
         world.close()
+
+
+def _scene_episodes() -> tuple[object, list]:
+    """A scene of the built-in split and two of its episodes, and an episode of another scene."""
+    dataset = DatasetSpec()
+    episodes = load_episodes(dataset)
+    first = episodes[0]
+    same = [e for e in episodes if e.scene_id == first.scene_id][:2]
+    other = next(e for e in episodes if e.scene_id != first.scene_id)
+    return dataset, [*same, other]
+
+
+def test_the_next_world_of_a_scene_draws_with_its_kept_context_what_mujocos_renderer_draws():
+    dataset, (first, second, _) = _scene_episodes()
+    scene = load_scene(dataset, first.scene_id)
+    world = World(scene, first, settle_s=0.1, frame_size_px=48)
+    kept = world._renderer._context
+    world.close()
+    world = World(scene, second, settle_s=0.1, frame_size_px=48)
+    try:
+        assert world._renderer._context is kept, "the scene's context was built again"
+        assert np.array_equal(world.render(), _reference_frame(world))
+    finally:
+        world.close()
+
+
+def test_a_context_in_use_outlives_worlds_of_other_scenes():
+    dataset, (first, second, other) = _scene_episodes()
+    scene = load_scene(dataset, first.scene_id)
+    alive = World(scene, first, settle_s=0.1, frame_size_px=48)
+    try:
+        expected = alive.render()
+        for episode in (other, second):  # another scene's world, then one sharing alive's context
+            world = World(load_scene(dataset, episode.scene_id), episode, settle_s=0.1, frame_size_px=48)
+            try:
+                assert np.array_equal(world.render(), _reference_frame(world))
+            finally:
+                world.close()
+        assert np.array_equal(alive.render(), expected)
+    finally:
+        alive.close()

@@ -93,7 +93,7 @@ class World:
         offscreen = self.model.vis.global_  # MuJoCo's offscreen buffer is 640 x 480 unless made larger
         offscreen.offwidth = max(offscreen.offwidth, frame_size_px)
         offscreen.offheight = max(offscreen.offheight, frame_size_px)
-        self._renderer = CameraRenderer(self.model, frame_size_px, frame_size_px)
+        self._renderer = CameraRenderer(self.model, frame_size_px, frame_size_px, shared_by=scene)
         self._classify_geoms(scene)
         self._last_touch_s: dict[tuple[int, int], float] = {}
         self._force = np.zeros(6)

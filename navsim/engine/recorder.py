@@ -144,10 +144,8 @@ def log_episode(
     if result.fall is not None:
         _times(rec, result.fall.step, result.fall.time_s)
         rec.log(f"actions/{prefix}", rr.TextLog(f"fall ({result.fall.reason})", level=rr.TextLogLevel.ERROR))
-    if trace is not None:
-        for step, time_s, frame in trace.frames:
-            _times(rec, step, time_s)
-            rec.log(f"camera/{prefix}", rr.Image(frame).compress(jpeg_quality=JPEG_QUALITY))
+    if trace is not None and trace.frames:
+        _log_frames(rec, f"camera/{prefix}", trace)
     _times(rec, int(result.metrics.get("steps", 0)), float(result.metrics.get("sim_time_s", 0.0)))
     summary = ", ".join(
         f"{k}={result.metrics[k]}"
@@ -188,31 +186,64 @@ def _log_stored_positions(rec: rr.RecordingStream, entity: str, result: EpisodeR
     )
 
 
+def _time_columns(steps: Sequence[int], times_s: Sequence[float]) -> list[rr.TimeColumn]:
+    return [rr.TimeColumn("step", sequence=steps), rr.TimeColumn("sim_time", duration=times_s)]
+
+
+def _jpeg(frame: np.ndarray) -> bytes:
+    """A frame as rr.Image(frame).compress(jpeg_quality=JPEG_QUALITY) encodes it."""
+    out = io.BytesIO()
+    Image.fromarray(frame).save(out, format="JPEG", quality=JPEG_QUALITY)
+    return out.getvalue()
+
+
+def _log_frames(rec: rr.RecordingStream, entity: str, trace: EpisodeTrace) -> None:
+    """The stored frames, JPEG, in one columnar send (one log call a frame cost more than its encoding)."""
+    steps, times_s, frames = zip(*trace.frames, strict=True)
+    rec.send_columns(
+        entity,
+        indexes=_time_columns(steps, times_s),
+        columns=rr.EncodedImage.columns(
+            blob=[_jpeg(frame) for frame in frames], media_type=["image/jpeg"] * len(frames)
+        ),
+    )
+
+
 def _log_trajectory(rec: rr.RecordingStream, entity: str, result: EpisodeResult, color) -> None:
-    """The path so far, logged at each navigator query so it grows on both timelines."""
+    """The path so far at each navigator query, so it grows on both timelines, and the whole path at the
+    end, in one columnar send."""
     traj = np.asarray(result.trajectory, dtype=np.float64).reshape(-1, 5)
+    steps, times_s, strips = [], [], []
     for action in result.actions:
         upto = traj[traj[:, 0] <= action.time_s + 1e-9, 1:4]
-        if len(upto) < 2:
-            continue
-        _times(rec, action.step, action.time_s)
-        rec.log(entity, rr.LineStrips3D([upto], colors=[color]))
+        if len(upto) >= 2:
+            steps.append(action.step)
+            times_s.append(action.time_s)
+            strips.append(upto)
     if len(traj) >= 2:
-        _times(rec, int(result.metrics.get("steps", 0)), float(traj[-1, 0]))
-        rec.log(entity, rr.LineStrips3D([traj[:, 1:4]], colors=[color]))
+        steps.append(int(result.metrics.get("steps", 0)))
+        times_s.append(float(traj[-1, 0]))
+        strips.append(traj[:, 1:4])
+    if strips:
+        rec.send_columns(
+            entity,
+            indexes=_time_columns(steps, times_s),
+            columns=rr.LineStrips3D.columns(strips=strips, colors=[color] * len(strips)),
+        )
 
 
 def _log_actions(rec: rr.RecordingStream, prefix: str, result: EpisodeResult) -> None:
     if not result.actions:
         return
-    steps = [a.step for a in result.actions]
-    times = [a.time_s for a in result.actions]
-    for action in result.actions:
-        _times(rec, action.step, action.time_s)
-        level = rr.TextLogLevel.INFO if action.parsed else rr.TextLogLevel.WARN
-        label = action.text if action.parsed else f"invalid: {action.text!r}"
-        rec.log(f"actions/{prefix}", rr.TextLog(label, level=level))
-    indexes = [rr.TimeColumn("step", sequence=steps), rr.TimeColumn("sim_time", duration=times)]
+    indexes = _time_columns([a.step for a in result.actions], [a.time_s for a in result.actions])
+    rec.send_columns(
+        f"actions/{prefix}",
+        indexes=indexes,
+        columns=rr.TextLog.columns(
+            text=[a.text if a.parsed else f"invalid: {a.text!r}" for a in result.actions],
+            level=[rr.TextLogLevel.INFO if a.parsed else rr.TextLogLevel.WARN for a in result.actions],
+        ),
+    )
     series = {
         "command/vx_mps": [a.command[0] for a in result.actions],
         "command/wz_radps": [a.command[2] for a in result.actions],
@@ -240,7 +271,7 @@ def _log_thinking(rec: rr.RecordingStream, prefix: str, actions: Sequence[Action
         steps += [a.step, answered_step]
         times += [a.time_s, a.time_s + a.latency_applied_s]
         executed += [a.thinking_command, a.command[:3]]
-    indexes = [rr.TimeColumn("step", sequence=steps), rr.TimeColumn("sim_time", duration=times)]
+    indexes = _time_columns(steps, times)
     for name, axis in (("executing/vx_mps", 0), ("executing/wz_radps", 2)):
         values = [command[axis] for command in executed]
         rec.send_columns(

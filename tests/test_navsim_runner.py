@@ -236,6 +236,19 @@ def test_a_dense_run_prepares_its_episodes_without_importing_torch_or_trimesh(tm
     assert out.stdout.strip() == "[]"
 
 
+def test_workers_start_with_the_episode_code_imported_by_a_fork_server_started_before_the_checks(tmp_path):
+    """The fork server imports MuJoCo, the world and the dataset loaders once, beginning before the run's
+    start checks; rerun, whose import starts threads, is left to the workers that record."""
+    from navsim.run import backends
+    from tests.worker_probe import Probe, imported
+
+    backends.start_workers_early(_spec(tmp_path, workers=2))
+    probe = Probe(("mujoco", "navsim.engine.world", "scenes.dataset", "rerun"))
+    records = list(backends.run_pool([probe, probe], 2, lambda: False, imported))
+    preloaded = {"mujoco": True, "navsim.engine.world": True, "scenes.dataset": True, "rerun": False}
+    assert records == [preloaded] * 2
+
+
 def test_asking_for_more_episodes_than_the_split_has_says_so(caplog):
     from navsim.run.preflight import chosen_episodes
 

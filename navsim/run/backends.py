@@ -9,6 +9,7 @@ import importlib
 import importlib.util
 import itertools
 import multiprocessing
+import multiprocessing.forkserver
 import os
 import signal
 from collections.abc import Callable, Iterator
@@ -46,13 +47,19 @@ def _run_local(tasks: list[EpisodeTask], workers: int, should_stop) -> Iterator[
     stay with the process that loaded it, so a reused worker would add an earlier variant's load to this
     one's measured peak memory (served tasks, whose models are in their servers, share one pool). At most
     two tasks per worker in flight, so a stop request takes effect quickly."""
-    for var in _SINGLE_THREAD_ENV:  # children inherit it: two 1-thread workers, not two 2-thread ones
-        os.environ.setdefault(var, "1")
+    _single_threaded()
     if tasks and tasks[0].navigator_url is not None:  # served: the models are in the servers, one pool
         yield from run_pool(tasks, workers, should_stop)
         return
     for _, group in itertools.groupby(tasks, key=lambda t: t.variant):  # tasks come variant by variant
         yield from run_pool(list(group), workers, should_stop)
+
+
+def _single_threaded() -> None:
+    """Workers and their fork server inherit it: two 1-thread workers, not two 2-thread ones, and a
+    server whose imports start no BLAS threads (a process is forked safely only without threads)."""
+    for var in _SINGLE_THREAD_ENV:
+        os.environ.setdefault(var, "1")
 
 
 @contextmanager
@@ -83,28 +90,43 @@ def _worker_started(runner_pid: int, environ: dict[str, str]) -> None:
 
 
 #: what the fork server imports once, so that a worker forked from it starts without importing it again:
-#: the episode code, and where the first pool's workers load a model, PyTorch, the kernels and
-#: transformers' LLaVA (seconds of CPU a worker, and a fresh pool for every variant)
-EPISODE_PRELOAD = ("navsim.run.task",)
+#: the episode code with MuJoCo and the world, the dataset loaders (SciPy), and where the first pool's
+#: workers load a model, PyTorch, the kernels and transformers' LLaVA (seconds of CPU a worker, and a
+#: fresh pool for every variant). Not rerun: importing it starts threads, and a process with threads is
+#: not safely forked; workers that record import it themselves.
+EPISODE_PRELOAD = ("navsim.run.task", "navsim.engine.world", "scenes.dataset")
 MODEL_PRELOAD = ("torch", "vla_bridge.compress.kernels", "transformers.models.llava.modeling_llava")
 
 
-def _holds_model(task) -> bool:
+def _loads_model(navigator: str, navigator_url: str | None) -> bool:
     """True where the worker itself loads a model: a model navigator that no navigator server holds."""
     from vla_bridge.specs import MODEL_KINDS, spec_kind
 
-    return getattr(task, "navigator_url", None) is None and spec_kind(task.navigator) in MODEL_KINDS
+    return navigator_url is None and spec_kind(navigator) in MODEL_KINDS
 
 
-def _worker_context(tasks: list) -> multiprocessing.context.BaseContext:
+def _worker_context(holds_model: bool) -> multiprocessing.context.BaseContext:
     """Workers forked from a fork server: a fresh process that imports the preload and opens no GL
     context nor recording, so its children inherit neither (plain fork would). The server starts with this
-    process's first pool and serves every later one, with that pool's preload: the model stack only if its
-    workers load a model (a pool of rule-based navigators would pay for it and use none of it)."""
+    process's first pool (or `start_workers_early`) and serves every later one, with the preload of the
+    first: the model stack only if its workers load a model (a pool of rule-based navigators would pay
+    for it and use none of it)."""
     context = multiprocessing.get_context("forkserver")
-    model = MODEL_PRELOAD if any(_holds_model(t) for t in tasks) else ()
+    model = MODEL_PRELOAD if holds_model else ()
     context.set_forkserver_preload([*model, *EPISODE_PRELOAD])
     return context
+
+
+def start_workers_early(spec: EvalSpec) -> None:
+    """Start the fork server of a run on local worker processes now, before the run's start checks, so
+    that its imports (seconds) overlap them instead of following them; the first pool then forks its
+    workers at once. Nothing for runs in this process or on Ray."""
+    if spec.backend != "local" or runs_inline(spec):
+        return
+    _single_threaded()
+    served_run = spec.navigator_server != served.OFF
+    _worker_context(holds_model=not served_run and _loads_model(spec.navigator, None))
+    multiprocessing.forkserver.ensure_running()
 
 
 def run_pool(tasks: list, workers: int, should_stop, function: Callable = evaluate_task) -> Iterator[dict]:
@@ -115,7 +137,9 @@ def run_pool(tasks: list, workers: int, should_stop, function: Callable = evalua
     pending = iter(tasks)
     pool = cf.ProcessPoolExecutor(
         max_workers=workers,
-        mp_context=_worker_context(tasks),
+        mp_context=_worker_context(
+            any(_loads_model(t.navigator, getattr(t, "navigator_url", None)) for t in tasks)
+        ),
         initializer=_worker_started,
         initargs=(os.getpid(), dict(os.environ)),
     )

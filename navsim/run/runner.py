@@ -21,7 +21,7 @@ from locomotion.gl import configure_gl
 from navsim.engine import metrics
 from navsim.engine.rerun_mode import RerunMode
 from navsim.run import navigator_server as served
-from navsim.run.backends import check_inline_gl, run_pool, run_tasks, runs_inline
+from navsim.run.backends import check_inline_gl, run_pool, run_tasks, runs_inline, start_workers_early
 from navsim.run.devices import ServerPlan, describe, server_plan
 from navsim.run.preflight import check_start
 from navsim.run.results import (
@@ -263,6 +263,7 @@ def run_eval(
     every recorded episode failed."""
     configure_gl()  # an entry point: headless OpenGL as the navsim command chooses it, workers inherit it
     third_party.choose_output()
+    start_workers_early(spec)
     episodes = check_start(spec)
     plan = _server_plan(spec)
     check_inline_gl(spec)  # before the folder is made or touched: a refused start leaves nothing

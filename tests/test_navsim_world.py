@@ -64,3 +64,9 @@ def test_a_start_pose_the_robot_cannot_stand_at_is_an_episode_error_not_a_fall()
     blocked = dataclasses.replace(ep, start_position=start, start_yaw_rad=np.pi)
     with pytest.raises(StartPoseError, match=r"episode 190 in apt_\d+: the robot fell .* while settling"):
         World(scene, blocked)
+    kept = []  # the failed world gave its render context back: the scene's next worlds share one
+    for _ in range(2):
+        world = World(scene, ep, settle_s=0.0)
+        kept.append(world._renderer._context)
+        world.close()
+    assert kept[0] is kept[1]

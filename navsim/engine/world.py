@@ -101,13 +101,21 @@ class World:
         self.max_contact_force_n = 0.0
         self._physics_s = self._controller_s = self._render_s = 0.0
         self._posed_qpos = self.data.qpos.copy()
+        try:
+            self._settle(settle_s, scene.scene_id, episode, start)
+        except BaseException:  # the render context goes back (it may be the scene's, kept for the next)
+            self.close()
+            raise
+
+    def _settle(self, settle_s: float, scene_id: str, episode: Episode, start: np.ndarray) -> None:
+        """Stand at the start pose for `settle_s` under the zero command, then start the counts afresh."""
         touched = set()
         for _ in range(int(round(settle_s / CONTROL_DT_S))):
             touched.update(self._geom_info[onset[1]][1] for onset in self._advance(_ZERO_COMMAND))
         fall = self.check_fall(0, 0.0)
         if fall is not None:
             raise StartPoseError(
-                f"episode {episode.episode_id} in {scene.scene_id}: the robot fell ({fall.reason}) while "
+                f"episode {episode.episode_id} in {scene_id}: the robot fell ({fall.reason}) while "
                 f"settling at its start pose {start.round(2).tolist()}, yaw {episode.start_yaw_rad:.2f} rad, "
                 f"touching {', '.join(sorted(touched)) or 'nothing'}: the start is too close to an obstacle"
             )

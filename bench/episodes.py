@@ -7,7 +7,8 @@ folder, the rerun files), so episodes_per_hour is what `navsim eval` delivers. T
 is the mean over episodes of the time each part took inside its worker; overhead_s is the rest of a
 worker's time per episode (worker start, dataset load, world assembly and settling, scheduling):
 wall_s x workers / episodes - episode_loop_s - recording_s, of which world_s is the world's assembly and
-settling, measured in the worker. The rendering cost of one
+settling, measured in the worker. loop_bound_episodes_per_hour is what the loop alone would allow
+(workers x 3600 / episode_loop_s); of_loop_bound, the share of it reached. The rendering cost of one
 head-camera frame is measured apart, at each of `--frame-sizes` (a real VLA's processor takes 384 px,
 NaVILA-Bench renders 512 px); the episodes render at the navigator's stated size, 128 px for the oracle.
 The last line is JSON.
@@ -71,7 +72,13 @@ def breakdown(records: list[dict], *, wall_s: float, workers: int, episodes: int
         "world_s": mean(r["timings"]["world_s"] for r in ok),
     }
     loop_and_recording_s = figures["episode_loop_s"] + figures["recording_s"]
-    return {**figures, "overhead_s": wall_s * workers / episodes - loop_and_recording_s}
+    bound = workers * 3600.0 / figures["episode_loop_s"]
+    return {
+        **figures,
+        "overhead_s": wall_s * workers / episodes - loop_and_recording_s,
+        "loop_bound_episodes_per_hour": bound,
+        "of_loop_bound": 3600.0 * episodes / wall_s / bound,
+    }
 
 
 def _frame_sizes(text: str) -> tuple[int, ...]:
@@ -123,7 +130,10 @@ def main(argv: list[str] | None = None) -> dict:
         f"{n} episodes, {args.workers} workers, rerun {args.rerun}, {spec.frame_size_px} px frames: "
         f"{wall_s:.1f} s wall"
     )
-    print(f"throughput {figures['episodes_per_hour']:.0f} episodes/hour (bar {BAR_EPISODES_PER_HOUR})")
+    print(
+        f"throughput {figures['episodes_per_hour']:.0f} episodes/hour (bar {BAR_EPISODES_PER_HOUR}), "
+        f"{parts['of_loop_bound']:.0%} of the {parts['loop_bound_episodes_per_hour']:.0f} its loop allows"
+    )
     print(
         f"per episode: {parts['sim_time_s']:.1f} s simulated, loop {parts['episode_loop_s']:.2f} s; "
         + ", ".join(f"{p} {parts[p]:.3f}" for p in PARTS)

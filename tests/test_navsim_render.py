@@ -79,15 +79,16 @@ def _scene_episodes() -> tuple[object, list]:
     return dataset, [*same, other]
 
 
-def test_the_next_world_of_a_scene_draws_with_its_kept_context_what_mujocos_renderer_draws():
+def test_the_next_world_of_a_scene_draws_with_its_kept_drawing_what_mujocos_renderer_draws():
     dataset, (first, second, _) = _scene_episodes()
     scene = load_scene(dataset, first.scene_id)
     world = World(scene, first, settle_s=0.1, frame_size_px=48)
-    kept = world._renderer._context
+    kept = (world._renderer._context, world._renderer._scene)
     world.close()
     world = World(scene, second, settle_s=0.1, frame_size_px=48)
     try:
-        assert world._renderer._context is kept, "the scene's context was built again"
+        drawing = (world._renderer._context, world._renderer._scene)
+        assert all(a is b for a, b in zip(drawing, kept, strict=True)), "the scene's drawing was made again"
         assert np.array_equal(world.render(), _reference_frame(world))
     finally:
         world.close()

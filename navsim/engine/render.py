@@ -1,16 +1,16 @@
-"""Offscreen rendering that keeps one OpenGL context per thread across worlds, and one render context
-per scene across the worlds built from it.
+"""Offscreen rendering that keeps one OpenGL context per thread across worlds, and one drawing (render
+context and scene of geoms) per scene across the worlds built from it.
 
 `mujoco.Renderer` opens a fresh GL context for each model; with Mesa the first MuJoCo render context in
 a new GL context costs about a second (shader compilation), which made world assembly the largest
 per-episode cost outside the episode loop. This renderer draws what `mujoco.Renderer` draws (the same
 scene, option and camera calls, offscreen buffer, vertical flip) into a GL context created once per
-thread. A render context (`mujoco.MjrContext`: the model's meshes, textures and offscreen buffers
-uploaded to GL) holds nothing of the robot's pose, so the worlds of one scene's episodes, the same robot
-attached at another start, draw with one: a worker's next episode in the scene uploads nothing (tens of
-milliseconds a world with Mesa). A context is shared only where the caller names what the models were
-built from (`shared_by`) and the model settings the context reads (`_context_settings`) are the same.
-"""
+thread. Neither a render context (`mujoco.MjrContext`: the model's meshes, textures and offscreen
+buffers uploaded to GL) nor a scene of geoms (`mujoco.MjvScene`, refilled at every frame) holds anything
+of the robot's pose, so the worlds of one scene's episodes, the same robot attached at another start,
+draw with one of each: a worker's next episode in the scene makes neither (together about 70 ms a world
+with Mesa). A drawing is shared only where the caller names what the models were built from
+(`shared_by`) and the model settings it was made from (`_context_settings`) are the same."""
 
 from __future__ import annotations
 
@@ -36,8 +36,9 @@ def _gl_context() -> mujoco.GLContext:
 
 
 def _context_settings(model: mujoco.MjModel) -> tuple:
-    """What mjr_makeContext reads from a model besides its assets: the offscreen buffer, the shadow and
-    fog settings (scaled by the model's extent) and the tessellation of the built-in shapes."""
+    """What mjr_makeContext reads from a model besides its assets (the offscreen buffer, the shadow and
+    fog settings scaled by the model's extent, the tessellation of the built-in shapes), and the sizes
+    mjv_makeScene allocates its buffers for."""
     vis = model.vis
     return (
         vis.global_.offwidth,
@@ -54,53 +55,71 @@ def _context_settings(model: mujoco.MjModel) -> tuple:
         vis.map.fogend,
         tuple(vis.rgba.fog),
         float(model.stat.extent),
+        model.ngeom,
+        model.nskin,
+        model.nskinvert,
+        model.nflex,
+        model.nflexvert,
     )
 
 
 @dataclass
-class _SharedContext:
-    """This thread's render context kept for the next world of the same scene; `users`: live renderers."""
+class _Drawing:
+    """What a model is drawn with: its render context and the scene of geoms each frame refills (making
+    either takes tens of milliseconds with Mesa)."""
+
+    context: mujoco.MjrContext
+    scene: mujoco.MjvScene
+
+    @classmethod
+    def make(cls, model: mujoco.MjModel) -> _Drawing:
+        return cls(mujoco.MjrContext(model, _FONT_SCALE), mujoco.MjvScene(model=model, maxgeom=MAX_GEOM))
+
+    def free(self) -> None:
+        _gl_context()
+        self.context.free()
+
+
+@dataclass
+class _SharedDrawing:
+    """This thread's drawing kept for the next world of the same scene; `users`: live renderers."""
 
     owner: object
     settings: tuple
-    context: mujoco.MjrContext
+    drawing: _Drawing
     users: int = 0
 
 
-def _free(context: mujoco.MjrContext) -> None:
+def _acquire_drawing(model: mujoco.MjModel, shared_by: object | None) -> tuple[_Drawing, bool]:
+    """A drawing for `model` (this thread's GL context current); True when it is the shared one. The kept
+    drawing of another scene is freed once no renderer uses it; while one does, a world of a third scene
+    gets a drawing of its own."""
     _gl_context()
-    context.free()
-
-
-def _acquire_context(model: mujoco.MjModel, shared_by: object | None) -> tuple[mujoco.MjrContext, bool]:
-    """A render context for `model` (this thread's GL context current); True when it is the shared one.
-    The kept context of another scene is freed once no renderer uses it; while one does, a world of a
-    third scene gets a context of its own."""
-    _gl_context()
-    kept: _SharedContext | None = getattr(_local, "shared", None)
+    kept: _SharedDrawing | None = getattr(_local, "shared", None)
     settings = _context_settings(model)
     if shared_by is not None and kept is not None and kept.owner is shared_by and kept.settings == settings:
         kept.users += 1
-        return kept.context, True
-    context = mujoco.MjrContext(model, _FONT_SCALE)
+        return kept.drawing, True
+    drawing = _Drawing.make(model)
     if shared_by is None or (kept is not None and kept.users > 0):
-        return context, False
+        return drawing, False
     if kept is not None:
-        _free(kept.context)
-    _local.shared = _SharedContext(shared_by, settings, context, users=1)
-    return context, True
+        kept.drawing.free()
+    _local.shared = _SharedDrawing(shared_by, settings, drawing, users=1)
+    return drawing, True
 
 
-def _release_context(context: mujoco.MjrContext, shared: bool) -> None:
+def _release_drawing(drawing: _Drawing, shared: bool) -> None:
     if shared:
         _local.shared.users -= 1  # kept for the next world of its scene
     else:
-        _free(context)
+        drawing.free()
 
 
 class CameraRenderer:
     """RGB frames of a fixed camera of one model, as uint8 H x W x 3. Renderers given the same
-    `shared_by` (the scene the models were built from, the same robot attached) share a render context."""
+    `shared_by` (the scene the models were built from, the same robot attached) share a render context
+    and a scene of geoms."""
 
     def __init__(self, model: mujoco.MjModel, height_px: int, width_px: int, shared_by: object | None = None):
         if width_px > model.vis.global_.offwidth or height_px > model.vis.global_.offheight:
@@ -109,11 +128,12 @@ class CameraRenderer:
                 f"({model.vis.global_.offwidth} x {model.vis.global_.offheight})"
             )
         self.model = model
-        self._scene = mujoco.MjvScene(model=model, maxgeom=MAX_GEOM)
         self._option = mujoco.MjvOption()
         self._rect = mujoco.MjrRect(0, 0, width_px, height_px)
         self._shape = (height_px, width_px, 3)
-        self._context, self._shared = _acquire_context(model, shared_by)
+        drawing, self._shared = _acquire_drawing(model, shared_by)
+        self._drawing: _Drawing | None = drawing
+        self._context, self._scene = drawing.context, drawing.scene
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._context)
 
     def render(self, data: mujoco.MjData, camera: str) -> np.ndarray:
@@ -134,6 +154,6 @@ class CameraRenderer:
         return np.flipud(frame).copy()
 
     def close(self) -> None:
-        if self._context is not None:
-            _release_context(self._context, self._shared)
-            self._context = None
+        if self._drawing is not None:
+            _release_drawing(self._drawing, self._shared)
+            self._drawing = None

@@ -110,7 +110,7 @@ def test_cuda_kernels_match_the_dequantized_weight(config, dtype):
     cuda = torch.device("cuda")
     qw = quantize_rtn(_weight(d_out=256, d_in=512), config)
     held = QuantWeight(qw, dtype, cuda)
-    assert held.kernel == ("int8pack" if config.bits == 8 else "int4pack")
+    assert held.kernel == ("unpacked" if config.bits == 8 else "int4pack")  # module docstring: why
     for tokens in (1, 4, 64):
         x = torch.randn(tokens, 512, dtype=dtype, device=cuda)
         reference = F.linear(x.float(), qw.dequantize(dtype).float().to(cuda))

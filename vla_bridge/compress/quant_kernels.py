@@ -1,14 +1,17 @@
 """`QuantWeight`: a quantized weight in the form a kernel runs it, y = x W^T.
 
-* int8: torch's weight-only int8 GEMM, `torch._weight_int8pack_mm(x, codes, scale)` (int8 codes, one
-  scale per output channel in the model's dtype), on CPU and on CUDA.
+* int8 on CPU: torch's weight-only int8 GEMM, `torch._weight_int8pack_mm(x, codes, scale)` (int8 codes,
+  one scale per output channel in the model's dtype). Its CUDA kernel is not used: on an H200 (torch 2.11)
+  a 4096x4096 product took 130 us at 1 token and 74 ms at 2,048 against dense's 35 us and 99 us, slower
+  than dequantizing and calling cuBLAS (144 and 220 us) from 4 tokens on.
 * int4 on CPU: torch's int4 GEMM (the tinygemm layout of torchao), `torch._weight_int4pack_mm_for_cpu`,
   on codes packed by `torch._convert_weight_to_int4pack_for_cpu` (two to a byte) with a (groups, d_out, 2)
   table of scales and float zeros, w = (c - 8) * scale + zero_f. It takes groups of 32, 64, 128 or 256
   and a multiple of 16 outputs.
 * int4 on CUDA: the same maths in tinygemm's tensor-core kernel, `torch._weight_int4pack_mm`, on codes
   packed by `torch._convert_weight_to_int4pack` (bfloat16 only, compute capability 8.0 and up, outputs
-  a multiple of 8, inputs a multiple of 32).
+  a multiple of 8, inputs a multiple of 32). A decode kernel: on the H200, 4096x4096, 17 us at 1 to 4
+  tokens against dense's 21 us, but 81 us at 64 and 2.4 ms at 2,048 (dense 16 and 90 us).
 * Anywhere else: `unpacked`, the codes as held (int8, or int4 two to a byte) dequantized per call and a
   dense matmul. That is another device, an int4 shape the kernel refuses, and float32 models: torch 2.13's
   CPU kernels are vectorized for bfloat16 and float16 only, and in float32 ran a 1536x384 product 20 to
@@ -44,7 +47,7 @@ INT4_OPS = {
 INT8_OP = "_weight_int8pack_mm"
 QUANT_KERNELS = ("int8pack", "int4pack", "unpacked")
 #: model dtypes the kernels serve, per device type (float32 runs unpacked on CPU, see above)
-INT8_DTYPES = {"cpu": (torch.bfloat16, torch.float16), "cuda": (torch.bfloat16, torch.float16)}
+INT8_DTYPES = {"cpu": (torch.bfloat16, torch.float16)}
 INT4_DTYPES = {"cpu": (torch.bfloat16, torch.float16), "cuda": (torch.bfloat16,)}
 #: tinygemm's tensor-core kernel needs this compute capability
 INT4_CUDA_CAPABILITY = (8, 0)

@@ -12,6 +12,7 @@ import multiprocessing
 import multiprocessing.forkserver
 import os
 import signal
+import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -27,7 +28,6 @@ from scenes.errors import InputError
 
 #: BLAS/OpenMP thread pools of a worker: one each, the workers are the parallelism
 _SINGLE_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-
 
 
 def _run_inline(tasks: list[EpisodeTask], should_stop) -> Iterator[dict]:
@@ -83,6 +83,7 @@ def _worker_started(runner_pid: int, environ: dict[str, str]) -> None:
         lifetime.end_with_process(runner_pid, signal.SIGTERM)
     os.environ.clear()
     os.environ.update(environ)
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # the fork server's was SIG_IGN
     try:
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     except KeyboardInterrupt:  # a Ctrl-C came while it started: the run is stopping, quietly
@@ -126,7 +127,22 @@ def start_workers_early(spec: EvalSpec) -> None:
     _single_threaded()
     served_run = spec.navigator_server != served.OFF
     _worker_context(holds_model=not served_run and _loads_model(spec.navigator, None))
-    multiprocessing.forkserver.ensure_running()
+    _start_fork_server()
+
+
+def _start_fork_server() -> None:
+    """Start this process's fork server (once) with Ctrl-C ignored, a disposition it inherits (a blocked
+    signal would not survive its exec): a Ctrl-C during its seconds of preload would make it print a
+    traceback. Its workers take Ctrl-C back in `_worker_started`. Outside the main thread, where signal
+    handlers cannot be set, it starts as it is."""
+    if threading.current_thread() is not threading.main_thread():
+        multiprocessing.forkserver.ensure_running()
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        multiprocessing.forkserver.ensure_running()
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def run_pool(tasks: list, workers: int, should_stop, function: Callable = evaluate_task) -> Iterator[dict]:
@@ -135,11 +151,13 @@ def run_pool(tasks: list, workers: int, should_stop, function: Callable = evalua
     worker's interpreter takes a few tenths of a second to finalise): the run goes on to its
     summary meanwhile. Closed early (an error, a stop), it waits for the episodes in flight."""
     pending = iter(tasks)
+    context = _worker_context(
+        any(_loads_model(t.navigator, getattr(t, "navigator_url", None)) for t in tasks)
+    )
+    _start_fork_server()
     pool = cf.ProcessPoolExecutor(
         max_workers=workers,
-        mp_context=_worker_context(
-            any(_loads_model(t.navigator, getattr(t, "navigator_url", None)) for t in tasks)
-        ),
+        mp_context=context,
         initializer=_worker_started,
         initargs=(os.getpid(), dict(os.environ)),
     )

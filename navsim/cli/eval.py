@@ -22,6 +22,7 @@ from navsim.cli.options import (
     add_rerun_option,
     add_retry_errors,
     checked_spec,
+    run_options,
 )
 from navsim.engine.episode import LoopConfig, rxr_max_steps
 from navsim.run.runner import RunFailedError
@@ -114,25 +115,13 @@ def _eval(args) -> int:
         up_axis=args.up_axis,
         episodes=args.episodes,
         episode_ids=args.episode_ids,
-        languages=args.languages,
-        workers=args.workers,
-        backend=args.backend,
-        ray_address=args.address,
-        rerun=args.rerun,
         seed=args.seed,
-        out=args.out,
         max_steps=args.max_steps,
         success_distance_m=args.success_distance,
-        latency=args.latency,
-        while_thinking=args.while_thinking,
-        embodiment=args.embodiment,
         frame_size_px=args.frame_size_px,
         hfov_deg=args.hfov_deg,
-        navigator_server=args.navigator_server,
-        gpus=args.gpus,
-        retry_errors=args.retry_errors,
         video=args.video,
-        fidelity=args.fidelity == "on",
+        **run_options(args),
     )
     return run_and_summarise(spec)
 

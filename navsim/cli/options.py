@@ -140,3 +140,22 @@ def add_embodiment(parser: argparse.ArgumentParser) -> None:
         help=f"{' or '.join(embodiment.EMBODIMENTS)}: the robot with its learned controller, or each action "
         "executed exactly, as the reference VLA's training world does (its footprint test, no falls)",
     )
+
+
+def run_options(args) -> dict:
+    """checked_spec's fields that eval and study take from the same options."""
+    return dict(
+        languages=args.languages,
+        workers=args.workers,
+        backend=args.backend,
+        ray_address=args.address,
+        rerun=args.rerun,
+        out=args.out,
+        navigator_server=args.navigator_server,
+        gpus=args.gpus,
+        retry_errors=args.retry_errors,
+        fidelity=args.fidelity == "on",
+        latency=args.latency,
+        while_thinking=args.while_thinking,
+        embodiment=args.embodiment,
+    )

@@ -21,6 +21,7 @@ from navsim.cli.options import (
     add_rerun_option,
     add_retry_errors,
     checked_spec,
+    run_options,
 )
 from navsim.engine.episode import LoopConfig
 
@@ -67,19 +68,7 @@ def _study(args) -> int:
         variants=study.SHORT_VARIANTS if args.short else study.STUDY_VARIANTS,
         split=args.split,
         episodes=episodes,
-        languages=args.languages,
-        workers=args.workers,
-        backend=args.backend,
-        ray_address=args.address,
-        rerun=args.rerun,
-        out=args.out,
-        navigator_server=args.navigator_server,
-        gpus=args.gpus,
-        retry_errors=args.retry_errors,
-        fidelity=args.fidelity == "on",
-        latency=args.latency,
-        while_thinking=args.while_thinking,
-        embodiment=args.embodiment,
+        **run_options(args),
     )
     return run_and_summarise(spec)
 

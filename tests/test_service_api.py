@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import re
 import shutil
 import signal
@@ -18,6 +19,7 @@ import pytest
 from navsim.service.app import MAX_PAGE
 from navsim.service.config import InsecureBindError, ServiceConfig
 from navsim.service.jobs import JobStore
+from navsim.service.videos import VideoWriter, VideoWriterCrashed
 from tests.service_helpers import Service
 
 TOKEN = "s3cret-token"
@@ -502,3 +504,19 @@ def test_a_finished_episodes_video_is_served_under_the_run_files_rules(service, 
         (run_dir / "videos" / "dense__1.mp4").unlink()
         (run_dir / "videos" / "dense__1.mp4").symlink_to(outside)
         assert c.get(route).status_code == 404, "a video's real path must stay inside the run folder"
+
+
+def _die(run_dir, episode_id, variant):
+    """A video writer that crashes as a segfault in the renderer would (module-level: the writer's
+    spawned process imports it)."""
+    os.kill(os.getpid(), signal.SIGSEGV)
+
+
+def test_a_video_writer_that_crashes_fails_its_request_and_the_next_starts_a_new_one(tmp_path):
+    writer = VideoWriter(write=_die)
+    try:
+        for _ in range(2):  # the second request gets a new process, not the broken one's error
+            with pytest.raises(VideoWriterCrashed, match="episode '1'"):
+                writer.ensure(tmp_path / "dense__1.mp4", tmp_path, "1", "dense")
+    finally:
+        writer.close()

@@ -48,6 +48,7 @@ from navsim.service.openapi import (
 )
 from navsim.service.scheduler import Scheduler
 from navsim.service.spec import RunRequest, SpecRejected, to_eval_spec, warm_checks
+from navsim.service.videos import VideoWriter, VideoWriterCrashed
 from vla_bridge.remote.validate import (
     MAX_PATH_CHARS,
     NO_CONTROL_PATTERN,
@@ -291,6 +292,7 @@ def _allowed_methods(app: FastAPI, scope) -> list[str]:
 def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
     store = jobs.JobStore(config.runs_dir)
     scheduler = Scheduler(config, store)
+    videos = VideoWriter()
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI):
@@ -300,6 +302,7 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
         yield
         if start_scheduler:
             scheduler.stop()
+        videos.close()
 
     app = FastAPI(title="navsim evaluation service", version="1", lifespan=lifespan)
     generated = app.openapi
@@ -312,7 +315,7 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
         allow = ", ".join(_allowed_methods(app, request.scope))
         return _answer(405, "method not allowed", {"Allow": allow})
 
-    report_lock, video_lock = threading.Lock(), threading.Lock()
+    report_lock = threading.Lock()
     auth = security(config)
     run_answers = responses(config, 404, 422)
 
@@ -473,11 +476,10 @@ def create_app(config: ServiceConfig, start_scheduler: bool = True) -> FastAPI:
         if not _finished(run_dir, variant, episode_id):
             raise HTTPException(404, f"run {run_id} has no finished episode {episode_id!r} of {variant!r}")
         path = video_path(run_dir / VIDEOS_DIR, variant, episode_id)
-        with video_lock:
-            if not path.is_file():
-                from navsim.report.video import write_run_videos
-
-                write_run_videos(run_dir, [episode_id], variants=[variant])
+        try:
+            videos.ensure(path, run_dir, episode_id, variant)
+        except VideoWriterCrashed as error:
+            raise HTTPException(500, str(error)) from None
         served = _servable(run_dir, str(path.relative_to(run_dir)))
         if served is None:
             raise HTTPException(404, f"no video of episode {episode_id!r} in run {run_id}")

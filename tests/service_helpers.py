@@ -13,6 +13,10 @@ import httpx
 
 from tests.ports import free_port
 
+#: for a service whose tests submit no model navigator: it then imports no PyTorch at its start (its
+#: warm checks, seconds of CPU a service)
+NO_MODELS = ("--navigators", "oracle,forward,random")
+
 
 class Service:
     def __init__(self, runs_dir, *args: str, token: str | None = None, log=None):

@@ -100,14 +100,19 @@ def _cluster_processes(*folders: str) -> list[int]:
     ]
 
 
+#: how long a cluster's processes get to end after SIGTERM before SIGKILL: its log monitors and agents end
+#: at once, its GCS server and raylets not within 10 s, and none holds anything the tests read
+TERM_GRACE_S = 2.0
+
+
 def _stop_cluster(*folders: str) -> None:
     """Its processes, by id, terminated then killed: `ray stop` would stop every cluster on the machine."""
-    for sig in (signal.SIGTERM, signal.SIGKILL):
+    for sig, grace_s in ((signal.SIGTERM, TERM_GRACE_S), (signal.SIGKILL, 10.0)):
         pids = _cluster_processes(*folders)
         for pid in pids:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, sig)
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + grace_s
         while time.monotonic() < deadline and any(Path(f"/proc/{p}").exists() for p in pids):
             time.sleep(0.2)
 
@@ -222,7 +227,7 @@ def test_a_cluster_sharing_no_disk_gets_dataset_and_variants_through_ray(
     tmp_path, monkeypatch, capfd, two_node_cluster
 ):
     user = tmp_path / "user"
-    dataset_file = write_episodes(user / "mine.json.gz", load_dataset("builtin", "val_unseen").episodes[:2])
+    dataset_file = write_episodes(user / "mine.json.gz", load_dataset("builtin", "val_unseen").episodes[:1])
     kw = {
         "navigator": "reference",
         "variants": ("dense", "magnitude-2:4"),
@@ -247,7 +252,7 @@ def test_a_cluster_sharing_no_disk_gets_dataset_and_variants_through_ray(
     summary = run_eval(
         EvalSpec(out=str(tmp_path / "ray"), backend="ray", ray_address=address, workers=2, **kw)
     )
-    assert summary.errors == 0 and summary.ran == 4
+    assert summary.errors == 0 and summary.ran == 2  # a task each: one node has one CPU
     assert any("evaluate_shipped" in text for text in _worker_logs(worker_node_tmp, {}).values()), (
         "the second node ran episodes too"
     )
@@ -255,7 +260,7 @@ def test_a_cluster_sharing_no_disk_gets_dataset_and_variants_through_ray(
     assert _episodes(tmp_path / "ray") == _episodes(tmp_path / "local")
     recordings = sorted(p.name for p in (tmp_path / "ray" / RECORDINGS_DIR).glob("*.rrd"))
     assert recordings == sorted(p.name for p in (tmp_path / "local" / RECORDINGS_DIR).glob("*.rrd"))
-    assert len(recordings) == 4 and all(
+    assert len(recordings) == 2 and all(
         (tmp_path / "ray" / RECORDINGS_DIR / n).stat().st_size > 0 for n in recordings
     )
     token = _token(two_node_cluster)

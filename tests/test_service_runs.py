@@ -8,7 +8,7 @@ import json
 
 import pytest
 
-from tests.service_helpers import Service
+from tests.service_helpers import NO_MODELS, Service
 
 pytestmark = pytest.mark.slow
 
@@ -20,7 +20,7 @@ def _records(runs_dir, run_id) -> list[dict]:
 
 
 def test_submit_poll_and_read_the_report(tmp_path):
-    service = Service(tmp_path).start()
+    service = Service(tmp_path, *NO_MODELS).start()
     try:
         with service.client() as c:
             run_id = c.post("/runs", json={"navigator": "oracle", "episodes": 2, "rerun": "save"}).json()[
@@ -44,7 +44,7 @@ def test_submit_poll_and_read_the_report(tmp_path):
 
 
 def test_cancel_finishes_the_episode_in_flight_and_writes_nothing_half(tmp_path):
-    service = Service(tmp_path).start()
+    service = Service(tmp_path, *NO_MODELS).start()
     try:
         with service.client() as c:
             run_id = c.post("/runs", json={"navigator": "oracle", "episodes": 40, "rerun": "off"}).json()[
@@ -69,13 +69,13 @@ def test_cancel_finishes_the_episode_in_flight_and_writes_nothing_half(tmp_path)
 
 
 def test_a_killed_service_resumes_its_runs_without_losing_or_repeating_episodes(tmp_path):
-    service = Service(tmp_path).start()
+    service = Service(tmp_path, *NO_MODELS).start()
     with service.client() as c:
         run_id = c.post("/runs", json={"navigator": "oracle", "episodes": 10, "rerun": "off"}).json()["id"]
     service.wait_for(run_id, lambda r: r["recorded"] >= 1)
     service.kill()
     before = {r["key"]: r for r in _records(tmp_path, run_id)}
-    restarted = Service(tmp_path).start()
+    restarted = Service(tmp_path, *NO_MODELS).start()
     try:
         final = restarted.wait_for(run_id, lambda r: r["state"] in ("done", "failed"))
         assert final["state"] == "done", final["error"]
@@ -93,7 +93,7 @@ def test_a_job_whose_every_episode_failed_ends_failed_with_the_first_error(tmp_p
     flag = tmp_path / "broken"
     flag.touch()
     spec = f"py:tests.plugin_navigator:broken_while_flagged?flag={flag}"
-    service = Service(tmp_path / "runs", "--plugin", spec).start()
+    service = Service(tmp_path / "runs", *NO_MODELS, "--plugin", spec).start()
     try:
         with service.client() as c:
             body = {"navigator": spec, "episodes": 2, "rerun": "off"}
@@ -108,7 +108,7 @@ def test_a_job_whose_every_episode_failed_ends_failed_with_the_first_error(tmp_p
 
 
 def test_more_episodes_than_the_split_has_are_clamped_and_the_status_says_so(tmp_path):
-    service = Service(tmp_path).start()
+    service = Service(tmp_path, *NO_MODELS).start()
     try:
         with service.client() as c:
             body = {"navigator": "forward", "episodes": 5000, "rerun": "off"}

@@ -9,7 +9,7 @@ import json
 import pytest
 
 from tests.rxr_fixtures import HINDI, TELUGU, received, rxr_records
-from tests.service_helpers import Service
+from tests.service_helpers import NO_MODELS, Service
 
 pytestmark = pytest.mark.slow
 
@@ -27,7 +27,8 @@ def test_hindi_telugu_and_a_long_instruction_reach_the_navigator_byte_for_byte(t
     guide.write_bytes(gzip.compress(json.dumps(doc, ensure_ascii=False).encode("utf-8")))
     seen = tmp_path / "seen.txt"
     navigator = f"py:tests.rxr_fixtures:recorder?path={seen}"
-    service = Service(tmp_path / "runs", "--dataset-root", str(root), "--plugin", navigator).start()
+    args = ("--dataset-root", str(root), "--plugin", navigator)
+    service = Service(tmp_path / "runs", *NO_MODELS, *args).start()
     try:
         with service.client() as c:
             body = {"navigator": navigator, "dataset": str(guide), "languages": ["hi-IN", "te-IN"]}

@@ -357,25 +357,32 @@ class GeodesicField:
         while predecessor[node] >= 0:
             node = int(predecessor[node])
             cells.append(node)
-        w = g.shape[1]
-        return np.array([p] + [g.cell_centre(n // w, n % w) for n in cells] + [self.goal_xy])
+        cells = np.array(cells)
+        centres = g.origin_xy + g.resolution_m * np.stack([cells % g.shape[1], cells // g.shape[1]], axis=1)
+        return np.vstack([p, centres, self.goal_xy])
 
     def shortest_path_from(self, xy: np.ndarray) -> np.ndarray:
         """(K, 2) waypoints of the shortest path from xy to the goal (its length is `distance_m`)."""
         return simplify_path(self.grid, self._walk(xy, self.predecessor))
 
-    def path_from(self, xy: np.ndarray) -> np.ndarray:
+    def path_from(self, xy: np.ndarray, within_m: float | None = None) -> np.ndarray:
         """(K, 2) waypoints of the path to walk from xy to the goal: the planning field's, which keeps
         clear of obstacles where there is room (see the module docstring); simplified only where the
-        straight line costs no more than the cells it replaces."""
-        return simplify_path(self.grid, self._walk(xy, self._planning_predecessor), keep_cost=True)
+        straight line costs no more than the cells it replaces. With `within_m`, only its waypoints up to
+        the first at least that far along it (the same ones): for a planner that looks no further, as
+        simplifying costs per point."""
+        walk = self._walk(xy, self._planning_predecessor)
+        return simplify_path(self.grid, walk, keep_cost=True, within_m=within_m)
 
 
-def simplify_path(grid: NavGrid, pts: np.ndarray, keep_cost: bool = False) -> np.ndarray:
+def simplify_path(
+    grid: NavGrid, pts: np.ndarray, keep_cost: bool = False, within_m: float | None = None
+) -> np.ndarray:
     """Greedy line-of-sight shortcutting: from each kept point jump to the last point still in
     sight (stopping at the first one that is not). With `keep_cost`, a shortcut must also cost no
     more in the planning field than the points it replaces (within PLANNING_COST_SLACK), so that
-    shortcutting does not cut back into the band near obstacles the planning field kept out of."""
+    shortcutting does not cut back into the band near obstacles the planning field kept out of.
+    With `within_m`, it stops at the first kept point that far along the kept path."""
     pts = np.asarray(pts, dtype=float)[:, :2]
     n = len(pts)
     cumulative = None
@@ -385,9 +392,10 @@ def simplify_path(grid: NavGrid, pts: np.ndarray, keep_cost: bool = False) -> np
         legs = np.linalg.norm(np.diff(pts, axis=0), axis=1) * 0.5 * (cost[:-1] + cost[1:])
         cumulative = np.concatenate([[0.0], np.cumsum(legs)])
     out = [pts[0]]
-    i = 0
-    while i < n - 1:
+    i, kept_m = 0, 0.0
+    while i < n - 1 and (within_m is None or kept_m < within_m):
         j = i + 1 + _shortcuts_in_a_row(grid, pts, i, cumulative)
+        kept_m += float(np.linalg.norm(pts[j] - pts[i]))
         out.append(pts[j])
         i = j
     res = [out[0]]

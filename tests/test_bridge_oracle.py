@@ -37,6 +37,7 @@ class Rollout:
     stopped: bool
     actions: int
     collisions: int
+    taken: list  # the actions, in order
 
 
 @functools.cache
@@ -47,10 +48,9 @@ def body_clear(grid: NavGrid) -> np.ndarray:
 
 def segment_clear(grid: NavGrid, clear: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:
     n = max(2, int(np.linalg.norm(b - a) / (0.25 * grid.resolution_m)) + 1)
-    for p in a + np.linspace(0, 1, n)[:, None] * (b - a):
-        if not grid.in_bounds(p) or not clear[grid.cell_of(p)]:
-            return False
-    return True
+    points = a + np.linspace(0, 1, n)[:, None] * (b - a)
+    inside = grid.in_bounds(a) and grid.in_bounds(b)  # the grid is a rectangle: then so is the segment
+    return bool(inside and clear[grid.cells_of(points)].all())
 
 
 def roll_out(navigator, grid: NavGrid, start_xy, start_yaw_rad: float, goal_xy, goal_radius_m=3.0) -> Rollout:
@@ -60,12 +60,13 @@ def roll_out(navigator, grid: NavGrid, start_xy, start_yaw_rad: float, goal_xy, 
     xy, yaw = np.asarray(start_xy, dtype=float), float(start_yaw_rad)
     goal3 = np.array([goal_xy[0], goal_xy[1], 0.0])
     navigator.reset("go to the goal")
-    collisions = 0
+    collisions, taken = 0, []
     for step in range(MAX_ACTIONS):
         state = PrivilegedState(np.array([xy[0], xy[1], 0.0]), yaw, goal3, goal_radius_m, geodesic)
         action = navigator.act(Observation((_FRAME,), "go to the goal", 0.5 * step, state))
+        taken.append(action)
         if action.kind is ActionKind.STOP:
-            return Rollout(xy, yaw, True, step + 1, collisions)
+            return Rollout(xy, yaw, True, step + 1, collisions, taken)
         cmd = action.to_command()
         yaw = wrap_angle_rad(yaw + cmd.wz_radps * cmd.duration_s)
         new_xy = xy + cmd.vx_mps * cmd.duration_s * np.array([math.cos(yaw), math.sin(yaw)])
@@ -73,7 +74,7 @@ def roll_out(navigator, grid: NavGrid, start_xy, start_yaw_rad: float, goal_xy, 
             xy = new_xy
         else:
             collisions += 1
-    return Rollout(xy, yaw, False, MAX_ACTIONS, collisions)
+    return Rollout(xy, yaw, False, MAX_ACTIONS, collisions, taken)
 
 
 def two_rooms(door_width_m: float = 0.9) -> NavGrid:
@@ -193,3 +194,14 @@ def test_oracle_reaches_the_goal_of_every_builtin_episode(sweep, split):
         if not (out.stopped and final_m < episode.goal.radius_m and out.collisions == 0):
             failures.append((episode.episode_id, out.stopped, round(final_m, 2), out.collisions, out.actions))
     assert not failures, f"{len(failures)} of {len(dataset.episodes)} episodes failed: {failures[:10]}"
+
+
+def test_planning_two_metres_ahead_takes_the_actions_of_planning_to_the_goal():
+    from scenes import load_dataset
+
+    dataset = load_dataset("builtin", "val_unseen")
+    whole = OracleNavigator(OracleConfig(plan_within_m=None))
+    for episode in dataset.episodes[:6]:
+        grid, goal_xy = dataset.scene(episode.scene_id).grid, np.asarray(episode.goal.position)[:2]
+        start = (grid, episode.start_position[:2], episode.start_yaw_rad, goal_xy)
+        assert roll_out(OracleNavigator(), *start).taken == roll_out(whole, *start).taken, episode.episode_id

@@ -17,7 +17,7 @@ class _StraightLineGeodesic:
     def distance_m(self, xy):
         return float(np.linalg.norm(np.asarray(xy)[:2] - self.goal))
 
-    def path_from(self, xy):
+    def path_from(self, xy, within_m=None):
         return np.stack([np.asarray(xy)[:2], self.goal])
 
 

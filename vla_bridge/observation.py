@@ -14,7 +14,8 @@ class GeodesicOracle(Protocol):
 
     def distance_m(self, xy: np.ndarray) -> float: ...
 
-    def path_from(self, xy: np.ndarray) -> np.ndarray: ...  # (K, 2) metric waypoints, ending at the goal
+    def path_from(self, xy: np.ndarray, within_m: float | None = None) -> np.ndarray:
+        """(K, 2) metric waypoints ending at the goal; with `within_m`, at the first that far along."""
 
 
 @dataclass(frozen=True)

@@ -39,6 +39,10 @@ class OracleConfig:
     path_tube_m: float = 0.08
     #: the step is checked at points this far apart
     check_spacing_m: float = 0.05
+    #: how far along the path is planned at each query (None: to the goal); the target and the longest
+    #: step with its tube lie within 1 m, and a later leg of the path never comes back within the tube of
+    #: a step (obstacles keep its legs apart), so the actions are those of the whole path
+    plan_within_m: float | None = 2.0
 
 
 def wrap_angle_rad(angle_rad: float) -> float:
@@ -91,7 +95,7 @@ class OracleNavigator(Navigator):
         distance_m = state.geodesic.distance_m(xy)
         if distance_m < cfg.stop_distance_m:
             return STOP
-        path = state.geodesic.path_from(xy)
+        path = state.geodesic.path_from(xy, within_m=cfg.plan_within_m)
         target = next_target(path, cfg.min_lookahead_m)
         offset = target - xy
         error_rad = wrap_angle_rad(math.atan2(offset[1], offset[0]) - state.yaw_rad)

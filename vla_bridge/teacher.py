@@ -66,7 +66,7 @@ class PursuitTeacher(Navigator):
         distance_m = state.geodesic.distance_m(xy)
         if distance_m < cfg.stop_distance_m:
             return STOP
-        offset = point_along(state.geodesic.path_from(xy), cfg.carrot_m) - xy
+        offset = point_along(state.geodesic.path_from(xy, within_m=cfg.carrot_m), cfg.carrot_m) - xy
         error_rad = wrap_angle_rad(math.atan2(offset[1], offset[0]) - state.yaw_rad)
         if abs(math.degrees(error_rad)) > cfg.heading_tolerance_deg:
             return turn(math.degrees(abs(error_rad)), left=error_rad > 0)

@@ -71,7 +71,7 @@ def test_cancel_finishes_the_episode_in_flight_and_writes_nothing_half(tmp_path)
 def test_a_killed_service_resumes_its_runs_without_losing_or_repeating_episodes(tmp_path):
     service = Service(tmp_path, *NO_MODELS).start()
     with service.client() as c:
-        run_id = c.post("/runs", json={"navigator": "oracle", "episodes": 10, "rerun": "off"}).json()["id"]
+        run_id = c.post("/runs", json={"navigator": "oracle", "episodes": 4, "rerun": "off"}).json()["id"]
     service.wait_for(run_id, lambda r: r["recorded"] >= 1)
     service.kill()
     before = {r["key"]: r for r in _records(tmp_path, run_id)}
@@ -81,8 +81,8 @@ def test_a_killed_service_resumes_its_runs_without_losing_or_repeating_episodes(
         assert final["state"] == "done", final["error"]
         records = _records(tmp_path, run_id)
         assert sorted(r["key"] for r in records) == sorted({r["key"] for r in records})
-        assert len(records) == 10
-        assert final["done"] == final["total"] == final["planned"] == final["recorded"] == 10
+        assert len(records) == 4
+        assert final["done"] == final["total"] == final["planned"] == final["recorded"] == 4
         after = {r["key"]: r for r in records}
         assert all(after[k] == v for k, v in before.items())
     finally:

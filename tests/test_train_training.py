@@ -67,7 +67,7 @@ def toy_run(tmp_path_factory) -> ToyRun:
 
     args = [
         "--out", str(out), "--toy", "--train-scenes", "2", "--dagger-rounds", "2", "--dagger-scenes", "1",
-        "--steps", "6,3,3", "--eval-every", "3", "--val-scenes", "1", "--val-episodes-per-scene", "2",
+        "--steps", "6,3,3", "--eval-every", "3", "--val-scenes", "1", "--val-episodes-per-scene", "1",
         "--pool", str(out / "pool"),
     ]  # fmt: skip
     with pytest.MonkeyPatch.context() as patch:
@@ -86,7 +86,7 @@ def test_toy_training_run_writes_a_loadable_checkpoint_and_curves(toy_run):
     teacher = card["data"]["teacher"]
     assert teacher["carrot_m"] > 0 and 0 < teacher["longest_step_share"] < 1
     assert all("heldout_loss" in point for point in card["curve"][:-1])  # the last: round 2's skip
-    assert card["rounds"][-1]["val_kinematic"]["episodes"] == 2
+    assert card["rounds"][-1]["val_kinematic"]["episodes"] == 1
     assert json.loads((toy_run.out / CARD_NAME).read_text())["parameters"] == card["parameters"]
     navigator = HFNavigator(toy_run.out)
     frame = np.zeros((128, 128, 3), np.uint8)

@@ -158,8 +158,9 @@ class NavGrid:
         iy = np.clip(np.floor(f[:, 1] + 0.5), 0, self.shape[0] - 1).astype(int)
         return iy, ix
 
-    def cell_centre(self, iy: int, ix: int) -> np.ndarray:
-        return self.origin_xy + self.resolution_m * np.array([ix, iy], dtype=float)
+    def cell_centre(self, iy, ix) -> np.ndarray:
+        """The (2,) centre of cell (iy, ix), or the (N, 2) centres of arrays of them."""
+        return self.origin_xy + self.resolution_m * np.stack([ix, iy], axis=-1).astype(float)
 
     def in_bounds(self, xy: np.ndarray) -> bool:
         f = (np.asarray(xy, dtype=float)[:2] - self.origin_xy) / self.resolution_m
@@ -358,8 +359,7 @@ class GeodesicField:
             node = int(predecessor[node])
             cells.append(node)
         cells = np.array(cells)
-        centres = g.origin_xy + g.resolution_m * np.stack([cells % g.shape[1], cells // g.shape[1]], axis=1)
-        return np.vstack([p, centres, self.goal_xy])
+        return np.vstack([p, g.cell_centre(cells // g.shape[1], cells % g.shape[1]), self.goal_xy])
 
     def shortest_path_from(self, xy: np.ndarray) -> np.ndarray:
         """(K, 2) waypoints of the shortest path from xy to the goal (its length is `distance_m`)."""

@@ -1,8 +1,8 @@
 """The service's episode videos, written in a process of their own. Writing one renders with OpenGL
-(Mesa's llvmpipe on a CPU machine) and encodes with x264; the server's process has PyTorch and Triton
-loaded (model checks), and Triton's bundled LLVM beside llvmpipe's can crash a process, which in the
-server would take every run's status down with it. In a spawned process of its own a crash fails one
-request, and the next request starts a new writer."""
+(Mesa's llvmpipe on a CPU machine) and encodes with x264, native code that must not take the server
+down: the server's process holds PyTorch and Triton (model checks; Triton's bundled LLVM does not share
+a process safely with llvmpipe's) and request threads that come and go with their GL contexts. In a
+spawned process of its own a crash fails one request, and the next request starts a new writer."""
 
 from __future__ import annotations
 

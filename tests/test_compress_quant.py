@@ -17,6 +17,7 @@ from vla_bridge.compress import (
     memory_report,
     save_variant,
 )
+from vla_bridge.compress.kernels import triton_available
 from vla_bridge.compress.prune import check_nm
 from vla_bridge.compress.quant_kernels import QuantWeight
 from vla_bridge.compress.quantize import (
@@ -110,11 +111,13 @@ def test_cuda_kernels_match_the_dequantized_weight(config, dtype):
     cuda = torch.device("cuda")
     qw = quantize_rtn(_weight(d_out=256, d_in=512), config)
     held = QuantWeight(qw, dtype, cuda)
-    assert held.kernel == ("unpacked" if config.bits == 8 else "int4pack")  # module docstring: why
-    for tokens in (1, 4, 64):
+    int8 = "int8triton" if triton_available(cuda) else "unpacked"  # module docstring: why
+    assert held.kernel == (int8 if config.bits == 8 else "int4pack")
+    bias = torch.randn(256, dtype=dtype, device=cuda)
+    for tokens in (1, 4, 16, 64):  # int8triton: the Triton kernel up to 16 tokens, dequantized above
         x = torch.randn(tokens, 512, dtype=dtype, device=cuda)
-        reference = F.linear(x.float(), qw.dequantize(dtype).float().to(cuda))
-        torch.testing.assert_close(held(x).float(), reference, atol=2e-2, rtol=2e-2)
+        reference = F.linear(x.float(), qw.dequantize(dtype).float().to(cuda), bias.float())
+        torch.testing.assert_close(held(x, bias).float(), reference, atol=2e-2, rtol=2e-2)
     back = held.quantized()
     assert torch.equal(back.codes.cpu(), qw.codes)
 

@@ -91,7 +91,7 @@ def _block_k(d_in: int) -> int:
     return next(b for b in BLOCK_K_CHOICES if d_in % b == 0)
 
 
-def _configs(params: dict[str, tuple[int, ...]], warps: tuple[int, ...]) -> list:
+def autotune_configs(params: dict[str, tuple[int, ...]], warps: tuple[int, ...]) -> list:
     """Autotuning configs (the product of `params` and `warps`); one under the interpreter, which only
     checks results."""
     names = list(params)
@@ -179,7 +179,7 @@ if triton is not None:
         return acc
 
     @triton.autotune(
-        configs=_configs({"GROUPED": (1, 0), "BLOCK_N": (8, 4, 16, 32)}, (4, 2, 8)),
+        configs=autotune_configs({"GROUPED": (1, 0), "BLOCK_N": (8, 4, 16, 32)}, (4, 2, 8)),
         key=["d_out", "d_in", "rank"],
     )
     @triton.jit
@@ -236,7 +236,9 @@ if triton is not None:
             tl.store(counters + tl.arange(0, N_COUNTERS), tl.zeros((N_COUNTERS,), dtype=tl.int32))
 
     @triton.autotune(
-        configs=_configs({"GROUPED": (1, 0), "BLOCK_N": (8, 4, 16, 32), "BLOCK_P": (128, 64)}, (4, 8)),
+        configs=autotune_configs(
+            {"GROUPED": (1, 0), "BLOCK_N": (8, 4, 16, 32), "BLOCK_P": (128, 64)}, (4, 8)
+        ),
         key=["d_out", "d_in", "rank", "tokens"],
     )
     @triton.jit
@@ -282,7 +284,7 @@ if triton is not None:
             _finish(counters, proj, tokens * rank, blocks * tokens, N_COUNTERS, BLOCK_R)
 
     @triton.autotune(
-        configs=_configs({"GROUPED": (1, 0), "BLOCK_N": (16, 8, 32)}, (4, 8)),
+        configs=autotune_configs({"GROUPED": (1, 0), "BLOCK_N": (16, 8, 32)}, (4, 8)),
         key=["d_out", "d_in"],
     )
     @triton.jit

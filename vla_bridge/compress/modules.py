@@ -341,9 +341,7 @@ class CompressedLinear(nn.Module):
             if self.bias is not None:
                 y = y + self.bias
         elif self.quant is not None:
-            y = self.quant(x2)
-            if self.bias is not None:
-                y = y + self.bias
+            y = self.quant(x2, self.bias)
         elif self.weight is not None:
             y = F.linear(x2, self.weight, self.bias)
         else:

@@ -1,9 +1,13 @@
-"""`QuantWeight`: a quantized weight in the form a kernel runs it, y = x W^T.
+"""`QuantWeight`: a quantized weight in the form a kernel runs it, y = x W^T + b.
 
-* int8 on CPU: torch's weight-only int8 GEMM, `torch._weight_int8pack_mm(x, codes, scale)` (int8 codes,
-  one scale per output channel in the model's dtype). Its CUDA kernel is not used: on an H200 (torch 2.11)
-  a 4096x4096 product took 130 us at 1 token and 74 ms at 2,048 against dense's 35 us and 99 us, slower
-  than dequantizing and calling cuBLAS (144 and 220 us) from 4 tokens on.
+* int8 on CPU (`int8pack`): torch's weight-only int8 GEMM, `torch._weight_int8pack_mm(x, codes, scale)`
+  (int8 codes, one scale per output channel in the model's dtype).
+* int8 on CUDA (`int8triton`, bfloat16 and float16 models, where Triton is installed): our Triton kernel
+  (int8_kernel.py) up to INT8_KERNEL_MAX_TOKENS tokens, reading the codes once and dequantizing them in
+  registers; more tokens dequantize the codes straight into the model's dtype and call cuBLAS. torch's own
+  CUDA int8 kernel is not used: on an H200 (torch 2.11) a 4096x4096 product took 130 us at 1 token and
+  74 ms at 2,048 against dense's 35 us and 99 us, slower than dequantizing and calling cuBLAS (144 and
+  220 us) from 4 tokens on.
 * int4 on CPU: torch's int4 GEMM (the tinygemm layout of torchao), `torch._weight_int4pack_mm_for_cpu`,
   on codes packed by `torch._convert_weight_to_int4pack_for_cpu` (two to a byte) with a (groups, d_out, 2)
   table of scales and float zeros, w = (c - 8) * scale + zero_f. It takes groups of 32, 64, 128 or 256
@@ -13,10 +17,10 @@
   a multiple of 8, inputs a multiple of 32). A decode kernel: on the H200, 4096x4096, 17 us at 1 to 4
   tokens against dense's 21 us, but 81 us at 64 and 2.4 ms at 2,048 (dense 16 and 90 us).
 * Anywhere else: `unpacked`, the codes as held (int8, or int4 two to a byte) dequantized per call and a
-  dense matmul. That is another device, an int4 shape the kernel refuses, and float32 models: torch 2.13's
-  CPU kernels are vectorized for bfloat16 and float16 only, and in float32 ran a 1536x384 product 20 to
-  60 times slower than the dense float32 matmul on the 2-core AVX2 box they were timed on, while in
-  bfloat16 they beat the dense bfloat16 matmul at 16 and 256 tokens.
+  dense matmul. That is another device, int8 on CUDA without Triton, an int4 shape the kernel refuses, and
+  float32 models: torch 2.13's CPU kernels are vectorized for bfloat16 and float16 only, and in float32
+  ran a 1536x384 product 20 to 60 times slower than the dense float32 matmul on the 2-core AVX2 box they
+  were timed on, while in bfloat16 they beat the dense bfloat16 matmul at 16 and 256 tokens.
 
 The kernel form depends on the device and dtype, so moving the module (`.to`, `.cuda()`, `.half()`)
 forms it again from the codes. Scales are held in the model's dtype, as the kernels read them; the
@@ -29,6 +33,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from vla_bridge.compress.int8_kernel import INT8_KERNEL_MAX_TOKENS, int8_weight_matmul
+from vla_bridge.compress.kernels import triton_available
 from vla_bridge.compress.quantize import INT4_MAX, NIBBLE_BITS, QuantizedWeight, pack_nibbles, unpack_nibbles
 
 #: group sizes the int4 kernels accept, and the multiple of outputs each device's kernel takes
@@ -45,9 +51,9 @@ INT4_OPS = {
     "cuda": ("_convert_weight_to_int4pack", "_weight_int4pack_mm"),
 }
 INT8_OP = "_weight_int8pack_mm"
-QUANT_KERNELS = ("int8pack", "int4pack", "unpacked")
-#: model dtypes the kernels serve, per device type (float32 runs unpacked on CPU, see above)
-INT8_DTYPES = {"cpu": (torch.bfloat16, torch.float16)}
+QUANT_KERNELS = ("int8pack", "int8triton", "int4pack", "unpacked")
+#: model dtypes the kernels serve, per device type (float32 runs unpacked, see above)
+INT8_DTYPES = {"cpu": (torch.bfloat16, torch.float16), "cuda": (torch.bfloat16, torch.float16)}
 INT4_DTYPES = {"cpu": (torch.bfloat16, torch.float16), "cuda": (torch.bfloat16,)}
 #: tinygemm's tensor-core kernel needs this compute capability
 INT4_CUDA_CAPABILITY = (8, 0)
@@ -78,8 +84,13 @@ def int4_inner_k_tiles(device: torch.device, dtype: torch.dtype, shape: tuple[in
     return next((t for t in INT4_INNER_K_TILES[kind] if d_in % (t * INT4_K_TILE) == 0), None)
 
 
-def int8_kernel_fits(device: torch.device, dtype: torch.dtype) -> bool:
-    return dtype in INT8_DTYPES.get(device.type, ()) and has_kernel(INT8_OP, device)
+def int8_kernel(device: torch.device, dtype: torch.dtype) -> str:
+    """The form an int8 weight runs in on this device and dtype (module docstring: which and why)."""
+    if dtype not in INT8_DTYPES.get(device.type, ()):
+        return "unpacked"
+    if device.type == "cuda":
+        return "int8triton" if triton_available(device) else "unpacked"
+    return "int8pack" if has_kernel(INT8_OP, device) else "unpacked"
 
 
 class QuantWeight(nn.Module):
@@ -102,7 +113,7 @@ class QuantWeight(nn.Module):
         self.codes = self.scale = self.zero = self.scale_zeros = None
         tiles = None if self.bits == 8 else int4_inner_k_tiles(device, dtype, qw.shape, self.group_size)
         if self.bits == 8:
-            self.kernel = "int8pack" if int8_kernel_fits(device, dtype) else "unpacked"
+            self.kernel = int8_kernel(device, dtype)
             self.codes, self.scale = qw.codes.to(device), scale
         elif tiles is not None:
             self.kernel = "int4pack"
@@ -121,12 +132,20 @@ class QuantWeight(nn.Module):
         self._form(qw, target.dtype, target.device)
         return self
 
-    def forward(self, x2: torch.Tensor) -> torch.Tensor:
+    def forward(self, x2: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
+        """x2 W^T + bias for x2 (tokens, d_in); the bias goes into the kernels that take one."""
+        if self.kernel == "int8triton":
+            scale = self.scale.to(x2.dtype)
+            if x2.shape[0] <= INT8_KERNEL_MAX_TOKENS:
+                return int8_weight_matmul(x2, self.codes, scale, bias)
+            return F.linear(x2, self.codes * scale[:, None], bias)  # dequantized in x2's dtype, one pass
         if self.kernel == "int8pack":
-            return torch._weight_int8pack_mm(x2, self.codes, self.scale.to(x2.dtype))
-        if self.kernel == "int4pack":
-            return _int4_mm(x2, self.codes, self.group_size, self.scale_zeros.to(x2.dtype))
-        return F.linear(x2, self.dequantize(x2.dtype))
+            y = torch._weight_int8pack_mm(x2, self.codes, self.scale.to(x2.dtype))
+        elif self.kernel == "int4pack":
+            y = _int4_mm(x2, self.codes, self.group_size, self.scale_zeros.to(x2.dtype))
+        else:
+            return F.linear(x2, self.dequantize(x2.dtype), bias)
+        return y if bias is None else y + bias
 
     def quantized(self) -> QuantizedWeight:
         """The codes, scales and zero points back (exactly) from the kernel form."""

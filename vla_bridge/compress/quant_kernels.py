@@ -144,7 +144,7 @@ class QuantWeight(nn.Module):
         elif self.kernel == "int4pack":
             y = _int4_mm(x2, self.codes, self.group_size, self.scale_zeros.to(x2.dtype))
         else:
-            return F.linear(x2, self.dequantize(x2.dtype), bias)
+            y = F.linear(x2, self.dequantize(x2.dtype))
         return y if bias is None else y + bias
 
     def quantized(self) -> QuantizedWeight:

@@ -1,7 +1,8 @@
 """The install's lock (constraints/lock.txt): every distribution `make install` puts into .venv, pinned
 with its file's hash, as pip's own resolver picks them from pyproject.toml (the dev and ray extras),
 constraints/cpu.txt and the indexes and local wheels pip is configured with here (the CPU torch build).
-pip resolves it because pip installs it: the resolver that sees exactly the files the install will see.
+pip resolves it because pip's configuration names the files: uv installs them from the same sources
+(tools/install.py), and the hashes hold it to exactly these.
 
 `python -m tools.lock` (make lock) regenerates the file; `read_lock` is how a test reads it back."""
 
@@ -22,8 +23,8 @@ LOCK = REPO / "constraints" / "lock.txt"
 CONSTRAINTS = REPO / "constraints" / "cpu.txt"
 #: the extras `make install` installs
 EXTRAS = ("dev", "ray")
-#: the venv's installer, seeded by `python -m venv` and then upgraded to the lock's version
-TOOLING = ("pip",)
+#: the venv's installers: pip (seeded by `python -m venv`, then the lock's) installs uv, and uv the rest
+TOOLING = ("pip", "uv")
 PIN = re.compile(r"^([A-Za-z0-9][A-Za-z0-9._-]*)==(\S+)")
 
 

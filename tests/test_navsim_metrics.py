@@ -1,6 +1,8 @@
 """Navigation metrics against hand-computed examples (definitions: arXiv:1807.06757, arXiv:1907.05446)."""
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -91,6 +93,44 @@ def test_bootstrap_interval_is_seeded_and_brackets_the_mean():
     assert a == m.bootstrap_interval(values, seed=3)
     assert a[0] < np.mean(values) < a[1]
     assert m.bootstrap_interval([2.5] * 7, seed=0) == (2.5, 2.5)
+
+
+def test_intervals_are_scipys_without_its_import():
+    """The intervals are written out (scipy.stats costs each summarising process a second of CPU to
+    import); they are scipy.stats's own, to the last few bits, on every count up to 60 and on samples of
+    each kind a run has (rates as 0/1 values, spread metrics, ties)."""
+    from scipy import stats
+
+    for n in range(1, 61):
+        for k in range(n + 1):
+            ci = stats.binomtest(k, n).proportion_ci(confidence_level=m.CONFIDENCE, method="wilson")
+            assert m.wilson_interval(k, n) == pytest.approx((ci.low, ci.high), rel=1e-12, abs=1e-15)
+    rng = np.random.default_rng(0)
+    samples = [
+        (rng.uniform(size=40) < 0.2).astype(float),
+        rng.normal(3.0, 2.0, size=200),
+        np.round(rng.exponential(1.0, size=17), 1),
+    ]
+    for seed, values in enumerate(samples):
+        ci = stats.bootstrap(
+            (values,),
+            np.mean,
+            n_resamples=m.BOOTSTRAP_RESAMPLES,
+            confidence_level=m.CONFIDENCE,
+            method="percentile",
+            rng=np.random.default_rng(seed),
+        ).confidence_interval
+        assert m.bootstrap_interval(values, seed) == pytest.approx((ci.low, ci.high), rel=1e-12)
+
+
+def test_summarising_a_run_does_not_import_scipy_stats():
+    code = (
+        "import sys; from navsim.engine import metrics as m; "
+        "m.rate([True, False, True]); m.mean([1.0, 2.0, 4.0], seed=0); "
+        "assert 'scipy.stats' not in sys.modules, sorted(k for k in sys.modules if k.startswith('scipy'))"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
 
 
 def test_aggregate_reports_rates_means_and_errors_apart():

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
+from statistics import NormalDist
 
 import numpy as np
 
@@ -193,41 +194,42 @@ class Estimate:
         return {"value": self.value, "low": self.low, "high": self.high, "n": self.n}
 
 
-#: the library the intervals come from, imported when first needed (it takes a second or two to load)
-STATISTICS_MODULE = "scipy.stats"
+#: the normal quantile of a two-sided 95% interval
+_Z = NormalDist().inv_cdf(0.5 + 0.5 * CONFIDENCE)
 
 
 def wilson_interval(successes: int, n: int) -> tuple[float, float]:
-    """Wilson score interval for a binomial rate (well behaved at 0% and 100%, unlike the normal one)."""
+    """Wilson score interval for a binomial rate (well behaved at 0% and 100%, unlike the normal one), in
+    Newcombe's (1998) form as scipy.stats.binomtest's proportion_ci computes it, written out here: the
+    import of scipy.stats costs every process that summarises a run a second of CPU."""
     if n == 0:
         return (math.nan, math.nan)
-    from scipy import stats  # imported when needed: it takes a second or two to load
-
-    ci = stats.binomtest(successes, n).proportion_ci(confidence_level=CONFIDENCE, method="wilson")
-    return (float(ci.low), float(ci.high))
+    p = successes / n
+    denom = 2 * (n + _Z**2)
+    center = (2 * n * p + _Z**2) / denom
+    delta = _Z / denom * math.sqrt(4 * n * p * (1 - p) + _Z**2)
+    low = 0.0 if successes == 0 else center - delta
+    high = 1.0 if successes == n else center + delta
+    return (low, high)
 
 
 def bootstrap_interval(
     values: Sequence[float], seed: int, resamples: int = BOOTSTRAP_RESAMPLES
 ) -> tuple[float, float]:
-    """Percentile bootstrap interval of the mean, seeded so a report is reproducible. It resamples by
-    position: callers pass the values in a fixed order (episode id), never in the order episodes ended."""
+    """Percentile bootstrap interval of the mean, seeded so a report is reproducible: the resamples and
+    quantiles of scipy.stats.bootstrap(method="percentile") with the same generator (its result, without
+    its import). It resamples by position: callers pass the values in a fixed order (episode id), never in
+    the order episodes ended."""
     v = np.asarray(values, dtype=np.float64)
     if v.size == 0:
         return (math.nan, math.nan)
-    if np.all(v == v[0]):  # one value or all alike: no spread to resample (scipy warns and gives NaN)
+    if np.all(v == v[0]):  # one value or all alike: no spread to resample
         return (float(v[0]), float(v[0]))
-    from scipy import stats
-
-    result = stats.bootstrap(
-        (v,),
-        np.mean,
-        n_resamples=resamples,
-        confidence_level=CONFIDENCE,
-        method="percentile",
-        rng=np.random.default_rng(seed),
-    )
-    return (float(result.confidence_interval.low), float(result.confidence_interval.high))
+    rng = np.random.default_rng(seed)
+    means = v[rng.integers(0, v.size, (resamples, v.size))].mean(axis=-1)
+    alpha = (1 - CONFIDENCE) / 2
+    low, high = np.quantile(means, [alpha, 1 - alpha])
+    return (float(low), float(high))
 
 
 def rate(values: Sequence[bool]) -> Estimate:

@@ -7,10 +7,7 @@ episode, so a killed batch resumes where it stopped. Workers write their own rer
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
 import logging
-import threading
 import time
 from collections.abc import Callable
 from contextlib import closing
@@ -21,7 +18,7 @@ from locomotion.gl import configure_gl
 from navsim.engine import metrics
 from navsim.engine.rerun_mode import RerunMode
 from navsim.run import navigator_server as served
-from navsim.run.backends import check_inline_gl, run_pool, run_tasks, runs_inline, start_workers_early
+from navsim.run.backends import check_inline_gl, run_pool, run_tasks, start_workers_early
 from navsim.run.devices import ServerPlan, describe, server_plan
 from navsim.run.preflight import check_start
 from navsim.run.results import (
@@ -250,12 +247,6 @@ def _fidelity_stage(spec: EvalSpec, store: RunStore, weights, chosen: list[Episo
     return done < len(tasks)
 
 
-def _import_in_background(module: str) -> None:
-    """Import `module` in a thread while the episodes run elsewhere: the summary's statistics library
-    takes a second or two to load, otherwise spent after the last episode has ended."""
-    threading.Thread(target=importlib.import_module, args=(module,), name=f"import {module}").start()
-
-
 def run_eval(
     spec: EvalSpec,
     progress: Callable[[Progress], None] | None = None,
@@ -301,8 +292,6 @@ def _run_eval(
     else:  # each variant's server builds it
         weights = dict.fromkeys(spec.variants)
     tasks, skipped = _tasks(spec, store, weights, episodes)
-    if tasks and not runs_inline(spec):  # this process only waits for records
-        _import_in_background(metrics.STATISTICS_MODULE)
     successes = finished_ok = done = 0
     # closed on error: the servers stop with it
     with closing(run_tasks(spec, tasks, should_stop, plan)) as stream:

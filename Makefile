@@ -11,7 +11,7 @@ LOCK := constraints/lock.txt
 $(BIN)/activate:
 	$(PY) -m venv $(VENV)
 
-$(VENV)/.installed: $(BIN)/activate $(LOCK) pyproject.toml tools/install.py
+$(VENV)/.installed: $(BIN)/activate $(LOCK) pyproject.toml tools/install.py tools/lock.py
 	$(BIN)/python -m tools.install
 	touch $@
 

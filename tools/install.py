@@ -21,8 +21,8 @@ import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-LOCK = REPO / "constraints" / "lock.txt"
+from tools.lock import LOCK, PIN, REPO, canonical
+
 INSTALLER = "uv"
 #: what is byte-compiled besides the venv's packages
 PROJECT_DIRS = ("navsim", "scenes", "locomotion", "vla_bridge", "bench", "tests", "tools")
@@ -72,7 +72,8 @@ def locked_entry(name: str, lock_text: str) -> str:
     """One distribution's requirement lines (pin and hashes) from the lock, for pip to install it alone."""
     lines = lock_text.splitlines()
     for i, line in enumerate(lines):
-        if line.startswith(f"{name}=="):
+        pin = PIN.match(line)
+        if pin and canonical(pin.group(1)) == canonical(name):
             entry = [line]
             while entry[-1].endswith("\\"):
                 entry.append(lines[i + len(entry)])

@@ -43,19 +43,22 @@ if _WORKERS > 1:
     torch.set_num_threads(max(1, (os.cpu_count() or 1) // _WORKERS))
 
 
-#: the test files that take longest (pytest --durations=0 on 2 cores, 2026-12-18: 68 s down to 24 s), in
+#: the test files that take longest (pytest --durations=0 on 2 cores, 2026-12-24: 141 s down to 20 s), in
 #: that order. pytest-xdist (--dist loadfile --no-loadscope-reorder, as the Makefile runs it) hands out
 #: whole files in collection order, so these go first and the short ones fill in around them
 LONGEST_FILES = (
     "test_docs.py",
-    "test_train_pathways.py",
     "test_navsim_ray_cluster.py",
-    "test_train_training.py",
+    "test_bench_entry_points.py",
     "test_navsim_navigator_server.py",
+    "test_train_pathways.py",
+    "test_service_api.py",
     "test_service_runs.py",
-    "test_navsim_cli.py",
-    "test_bridge_oracle.py",
     "test_navsim_runner.py",
+    "test_train_training.py",
+    "test_navsim_cli.py",
+    "test_bridge_hf_families.py",
+    "test_bridge_oracle.py",
 )
 
 

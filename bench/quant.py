@@ -7,9 +7,9 @@ Variants, built through `compress_` layer by layer: dense; int8; int4-g128; 2:4;
 has no calibration data). Prefill and decode (KV cache, batch 1) are timed as in `bench.compress`
 (replayed as CUDA graphs on CUDA, eagerly on the CPU), in bfloat16, where the quantized kernels run
 (quant_kernels.py: torch's int8 and int4 kernels on CPU, our Triton int8 kernel and tinygemm's int4 one
-on CUDA); each row names the kernels its layers ran. The
-weight bytes are those of the tensors held. The layer widths are multiples of 128, so that int4's groups
-divide every linear; on CUDA the layers are LLaMA-7B's (8 of its 32, so that six variants fit one GPU).
+on CUDA); each row names the kernels its layers ran. The weight bytes are those of the tensors held. The
+layer widths are multiples of 128, so that int4's groups divide every linear; on CUDA the layers are
+LLaMA-7B's (8 of its 32, so that six variants fit one GPU).
 """
 
 from __future__ import annotations

@@ -10,10 +10,11 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 REPORT = ROOT / "docs" / "study" / "report.csv"
 
-#: README table heading -> the section it sits under, and for each column the report's field and scale
+#: the README heading a table sits under -> for each of its columns, the report's field and the scale shown
 TABLES = {
     "## The study": {
         "SR %": ("success", 100),
+        "ΔSR (paired)": ("delta_success", 100),
         "unsafe %": ("unsafe", 100),
         "path length m": ("path_length_m", 1),
         "model MB": ("model_mb", 1),
@@ -58,6 +59,8 @@ def test_the_readme_shows_the_generated_reports_figures(section):
     for row in rows:
         assert row["variant"] in report, f"README.md {section}: {row['variant']} is not in {REPORT.name}"
         for column, (field, scale) in TABLES[section].items():
+            if not row[column]:  # dense's own delta is left empty
+                continue
             value, decimals = _shown(row[column])
             expected = round(float(report[row["variant"]][field]) * scale, decimals)
             assert value == pytest.approx(expected, abs=1e-9), (section, row["variant"], column)

@@ -3,15 +3,16 @@
     python -m bench.episodes [--quick] [--workers 2] [--episodes N] [--frame-sizes 128,384,512]
 
 Wall time covers the whole batch as a user runs it (worker start-up, variant preparation, writing the run
-folder, the rerun files), so episodes_per_hour is what `navsim eval` delivers. The per-episode breakdown
-is the mean over episodes of the time each part took inside its worker; overhead_s is the rest of a
-worker's time per episode (worker start, dataset load, world assembly and settling, scheduling):
-wall_s x workers / episodes - episode_loop_s - recording_s, of which world_s is the world's assembly and
-settling, measured in the worker. loop_bound_episodes_per_hour is what the loop alone would allow
-(workers x 3600 / episode_loop_s); of_loop_bound, the share of it reached. The rendering cost of one
-head-camera frame is measured apart, at each of `--frame-sizes` (a real VLA's processor takes 384 px,
-NaVILA-Bench renders 512 px); the episodes render at the navigator's stated size, 128 px for the oracle.
-The last line is JSON.
+folder, the rerun files), so episodes_per_hour is what `navsim eval` delivers; as there, the run's fork
+server starts when its options are checked, and what is left of its imports after the check is counted.
+The per-episode breakdown is the mean over episodes of the time each part took inside its worker;
+overhead_s is the rest of a worker's time per episode (worker start, dataset load, world assembly and
+settling, scheduling): wall_s x workers / episodes - episode_loop_s - recording_s, of which world_s is
+the world's assembly and settling, measured in the worker. loop_bound_episodes_per_hour is what the loop
+alone would allow (workers x 3600 / episode_loop_s); of_loop_bound, the share of it reached. The
+rendering cost of one head-camera frame is measured apart, at each of `--frame-sizes` (a real VLA's
+processor takes 384 px, NaVILA-Bench renders 512 px); the episodes render at the navigator's stated size,
+128 px for the oracle. The last line is JSON.
 """
 
 from __future__ import annotations

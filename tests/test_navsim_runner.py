@@ -249,6 +249,51 @@ def test_workers_start_with_the_episode_code_imported_by_a_fork_server_started_b
     assert records == [preloaded] * 2
 
 
+_FORK_SERVER_PROBE = """
+import os, sys
+from pathlib import Path
+from navsim.cli import options
+
+def fork_server_running():
+    for proc in Path("/proc").iterdir():
+        try:
+            ppid = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            if ppid == os.getpid() and b"forkserver" in (proc / "cmdline").read_bytes():
+                return True
+        except (OSError, ValueError, IndexError):
+            pass
+    return False
+
+checked = options.eval_spec
+def eval_spec(**kw):
+    print("dataset read with a fork server running:", fork_server_running(), "scenes.dataset" in sys.modules)
+    return checked(**kw)
+options.eval_spec = eval_spec
+try:
+    options.checked_spec(navigator="oracle", workers=int(sys.argv[1]), out=sys.argv[2])
+except options.InputError as exc:
+    print("refused:", exc)
+"""
+
+
+@pytest.mark.parametrize(
+    ("workers", "started"), [(2, True), (1, False), (0, False)], ids=["workers", "inline", "bad option"]
+)
+def test_a_command_starts_its_fork_server_before_the_dataset_is_read(tmp_path, workers, started):
+    """So that the server's imports overlap the spec's check and the command's own imports; a run in the
+    command's process, or options that make no spec, start none."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    out = subprocess.run(
+        [sys.executable, "-c", _FORK_SERVER_PROBE, str(workers), str(tmp_path / "run")],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert f"dataset read with a fork server running: {started} False" in out
+    assert ("refused: workers must be >= 1" in out) == (workers == 0)
+
+
 def test_asking_for_more_episodes_than_the_split_has_says_so(caplog):
     from navsim.run.preflight import chosen_episodes
 

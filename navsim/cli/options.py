@@ -8,7 +8,9 @@ import argparse
 
 from navsim.engine import embodiment, latency
 from navsim.engine.rerun_mode import MODES, RerunMode
-from navsim.run.spec import BACKENDS, EvalSpec, eval_spec
+from navsim.run.backends import start_workers_early
+from navsim.run.spec import BACKENDS, EvalSpec, eval_spec, variant_list
+from navsim.run.variants import DENSE
 from navsim.support.argtypes import port
 from navsim.view import viewer
 from scenes.errors import InputError
@@ -22,12 +24,32 @@ LANGUAGES_HELP = f"comma-separated RxR languages to run ({', '.join(LANGUAGES)};
 RERUN_HELP = f"where recordings go: {'|'.join(MODES)} (connect takes a viewer's URL)"
 
 
+#: the options that decide a run's worker processes and what their fork server imports
+WORKER_OPTIONS = ("navigator", "variants", "workers", "backend", "navigator_server")
+
+
 def checked_spec(**options) -> EvalSpec:
-    """`eval_spec` for a command: the options' own checks (workers, variants, ...) are the user's to fix."""
+    """`eval_spec` for a command that runs it: the options' own checks (workers, variants, ...) are the
+    user's to fix. The run's worker processes are started on first, from the options alone: their fork
+    server's imports (about a second, several with a model) then overlap the dataset read that checks the
+    spec and the command's own imports, instead of following them."""
+    _start_workers(options)
     try:
         return eval_spec(**options)
     except ValueError as exc:
         raise InputError(str(exc)) from exc
+
+
+def _start_workers(options: dict) -> None:
+    """`start_workers_early` for the run `options` describe; options that make no spec start nothing
+    (eval_spec says what is wrong with them)."""
+    plan = {key: options[key] for key in WORKER_OPTIONS if options.get(key) is not None}
+    plan["variants"] = variant_list(plan.get("variants", DENSE))
+    try:
+        spec = EvalSpec(**{**plan, "navigator": plan["navigator"].strip()})
+    except (ValueError, InputError):
+        return
+    start_workers_early(spec)
 
 
 def add_rerun_option(parser: argparse.ArgumentParser) -> None:

@@ -177,6 +177,13 @@ def parse_gpus(gpus: str | Sequence[int] | None) -> tuple[int, ...]:
     return tuple(int(p) for p in parts)
 
 
+def variant_list(variants: str | Sequence[str]) -> tuple[str, ...]:
+    """Variants as a comma-separated string (`dense,wanda-2:4`) or a sequence, as a tuple."""
+    if isinstance(variants, str):
+        return tuple(v.strip() for v in variants.split(",") if v.strip())
+    return tuple(variants)
+
+
 def eval_spec(
     *,
     navigator: str,
@@ -202,8 +209,7 @@ def eval_spec(
     RxR dataset; latency and while_thinking in parse_latency's words; embodiment walking or kinematic);
     `run` takes EvalSpec's other fields (episodes, workers, backend, ray_address, rerun, seed, out,
     frame_size_px, hfov_deg)."""
-    if isinstance(variants, str):
-        variants = [v.strip() for v in variants.split(",") if v.strip()]
+    variants = variant_list(variants)
     if isinstance(episode_ids, str):
         episode_ids = episode_ids.split(",") if episode_ids else ()
     if any(not str(e).strip() for e in episode_ids or ()):
@@ -216,7 +222,7 @@ def eval_spec(
     rxr = (max_steps is None or success_distance_m is None) and _is_rxr(source)
     return EvalSpec(
         navigator=navigator.strip(),
-        variants=tuple(variants),
+        variants=variants,
         dataset=source,
         episode_ids=tuple(episode_ids or ()),
         languages=parse_languages(languages),

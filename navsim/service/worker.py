@@ -22,8 +22,7 @@ _STOP_POLL_S = 0.5
 def run_job(config: ServiceConfig, job_id: str, parent_pid: int, shutdown) -> None:
     """`shutdown` (an Event) is set when the service stops: the job ends after its episodes in flight and
     stays `running`, so the next start resumes it; so it does when the service is killed (`parent_pid`)."""
-    from navsim.report.tables import write_report
-    from navsim.run.runner import run_eval
+    from navsim.run.backends import start_workers_early
     from navsim.run.sources import load_episodes
     from navsim.service.spec import to_eval_spec
 
@@ -35,6 +34,10 @@ def run_job(config: ServiceConfig, job_id: str, parent_pid: int, shutdown) -> No
         orphaned = lambda: shutdown.is_set() or os.getppid() != parent_pid  # noqa: E731
         try:
             spec = to_eval_spec(RunRequest(**job.spec), config, run_dir)
+            start_workers_early(spec)  # the fork server's imports overlap the runner's and the report's
+            from navsim.report.tables import write_report
+            from navsim.run.runner import run_eval
+
             selected = spec.episode_ids or load_episodes(spec.dataset)[: spec.episodes]
             store.progress(job_id, planned=len(selected) * len(spec.variants))
             last = {"t": 0.0, "stop": False}

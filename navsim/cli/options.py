@@ -30,9 +30,9 @@ WORKER_OPTIONS = ("navigator", "variants", "workers", "backend", "navigator_serv
 
 def checked_spec(**options) -> EvalSpec:
     """`eval_spec` for a command that runs it: the options' own checks (workers, variants, ...) are the
-    user's to fix. The run's worker processes are started on first, from the options alone: their fork
-    server's imports (about a second, several with a model) then overlap the dataset read that checks the
-    spec and the command's own imports, instead of following them."""
+    user's to fix. The run's fork server is started first, from the options alone: its imports (about a
+    second, several with a model) then overlap the dataset read that checks the spec and the command's own
+    imports, instead of following them."""
     _start_workers(options)
     try:
         return eval_spec(**options)

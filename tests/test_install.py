@@ -1,8 +1,13 @@
-"""`make install` passes uv the sources pip is configured with, and installs uv from the lock."""
+"""`make install` passes uv the sources pip is configured with, installs uv from the lock, and byte-compiles
+what is imported."""
+
+import re
+import sysconfig
+from pathlib import Path
 
 import pytest
 
-from tools.install import INSTALLER, LOCK, locked_entry, pip_settings, uv_options
+from tools.install import INSTALLER, LOCK, NOT_COMPILED, locked_entry, pip_settings, uv_options
 
 LISTING = """\
 :env:.find-links='/srv/wheels'
@@ -48,3 +53,14 @@ def test_the_installer_comes_from_the_lock_pinned_and_hashed():
     assert digest.strip().startswith("--hash=sha256:")
     with pytest.raises(SystemExit, match="pins no absent-tool"):
         locked_entry("absent-tool", LOCK.read_text())
+
+
+def test_byte_compiling_leaves_out_only_the_packages_own_test_suites():
+    """Nothing imports a package's tests; its `testing` modules and the project's tests are imported."""
+    skipped = re.compile(NOT_COMPILED).search
+    site = Path(sysconfig.get_paths()["purelib"])
+    assert skipped(str(site / "scipy" / "linalg" / "tests" / "test_basic.py"))
+    assert skipped(str(site / "setuptools" / "test" / "test_egg.py"))
+    assert not skipped(str(site / "torch" / "testing" / "_internal" / "common_utils.py"))
+    assert not skipped(str(site / "numpy" / "testing" / "__init__.py"))
+    assert not skipped(str(Path("tests") / "test_install.py"))

@@ -26,6 +26,8 @@ from tools.lock import LOCK, PIN, REPO, canonical
 INSTALLER = "uv"
 #: what is byte-compiled besides the venv's packages
 PROJECT_DIRS = ("navsim", "scenes", "locomotion", "vla_bridge", "bench", "tests", "tools")
+#: the packages' own test suites, which nothing imports, are not byte-compiled (8 of the 35 s it took here)
+NOT_COMPILED = r"site-packages[/\\].*[/\\]tests?[/\\]"
 #: pip configuration keys whose values are lists (whitespace-separated in `pip config list`)
 _LISTS = {"extra-index-url": "--extra-index-url", "find-links": "--find-links"}
 _SETTING = re.compile(r"^(?P<scope>[^.\s]*)\.(?P<key>[a-z-]+)='(?P<value>.*)'$")
@@ -104,7 +106,7 @@ def main() -> None:
     venv_lib = str(Path(python).parents[1] / "lib")
     # as pip does, a file this Python cannot compile (torch ships a 3.12-only one) fails only if imported
     subprocess.run(
-        [python, "-m", "compileall", "-q", "-j", "0", venv_lib, *PROJECT_DIRS],
+        [python, "-m", "compileall", "-q", "-j", "0", "-x", NOT_COMPILED, venv_lib, *PROJECT_DIRS],
         cwd=REPO,
         stdout=subprocess.DEVNULL,
         check=False,

@@ -20,6 +20,7 @@ from navsim.run.runner import RunFailedError, run_eval
 from navsim.run.sources import DatasetSpec, load_episodes
 from navsim.run.spec import EvalSpec
 from scenes.errors import InputError
+from tests.processes import alive, children_of
 
 ROOT = Path(__file__).resolve().parents[1]
 SHORT = LoopConfig(max_steps=100)  # 2 s episodes: the tests check bookkeeping, not navigation
@@ -251,18 +252,12 @@ def test_workers_start_with_the_episode_code_imported_by_a_fork_server_started_b
 
 _FORK_SERVER_PROBE = """
 import os, sys
-from pathlib import Path
 from navsim.cli import options
 
+from tests.processes import children_of
+
 def fork_server_running():
-    for proc in Path("/proc").iterdir():
-        try:
-            ppid = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            if ppid == os.getpid() and b"forkserver" in (proc / "cmdline").read_bytes():
-                return True
-        except (OSError, ValueError, IndexError):
-            pass
-    return False
+    return bool(children_of(os.getpid(), b"forkserver"))
 
 checked = options.eval_spec
 def eval_spec(**kw):
@@ -303,30 +298,9 @@ def test_asking_for_more_episodes_than_the_split_has_says_so(caplog):
     assert f"has {available} loadable episodes: running all, not {available + 1}" in caplog.text
 
 
-def _alive(pid: int) -> bool:
-    try:
-        return "State:\tZ" not in Path(f"/proc/{pid}/status").read_text()  # a zombie has ended
-    except OSError:
-        return False
-
-
-def _children_of(pid: int, marker: bytes) -> list[int]:
-    """Live processes whose parent is `pid` and whose command line holds `marker`."""
-    found = []
-    for proc in Path("/proc").iterdir():
-        try:
-            cmdline = (proc / "cmdline").read_bytes()
-            status = (proc / "status").read_text()
-        except OSError:
-            continue
-        if marker in cmdline and f"\nPPid:\t{pid}\n" in status and _alive(int(proc.name)):
-            found.append(int(proc.name))
-    return found
-
-
 def _workers_of(pid: int) -> list[int]:
     """The run's worker processes: the children of the fork server that the runner `pid` started."""
-    return [w for server in _children_of(pid, b"forkserver") for w in _children_of(server, b"forkserver")]
+    return [w for server in children_of(pid, b"forkserver") for w in children_of(server, b"forkserver")]
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="the parent-death signal is Linux's")
@@ -338,13 +312,13 @@ def test_workers_end_with_a_runner_killed_outright(tmp_path):
         deadline = time.monotonic() + 120
         while len(_workers_of(runner.pid)) < 2 and time.monotonic() < deadline:
             time.sleep(0.1)
-        workers = _workers_of(runner.pid) + _children_of(runner.pid, b"forkserver")
+        workers = _workers_of(runner.pid) + children_of(runner.pid, b"forkserver")
         assert len(workers) == 3, "the run started its fork server and two workers"
         runner.kill()  # SIGKILL: no cleanup code runs in the runner
         runner.wait()
         deadline = time.monotonic() + 30
-        while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+        while any(alive(w) for w in workers) and time.monotonic() < deadline:
             time.sleep(0.1)
-        assert not [w for w in workers if _alive(w)], "workers outlived their runner"
+        assert not [w for w in workers if alive(w)], "workers outlived their runner"
     finally:
         runner.kill()

@@ -30,9 +30,7 @@ from locomotion.gl import configure_gl
 configure_gl()  # an entry point: the OpenGL backend, before mujoco is imported
 
 from bench.entry import description  # noqa: E402
-from navsim.cli.options import add_rerun_option, checked_spec, rerun_mode  # noqa: E402
 from navsim.run.results import EPISODES_FILE, STATUS_OK, read_episodes  # noqa: E402
-from navsim.run.runner import run_eval  # noqa: E402
 from navsim.support.argtypes import at_least  # noqa: E402
 
 PARTS = ("physics_s", "controller_s", "render_s", "navigator_s", "recording_s")
@@ -88,6 +86,11 @@ def _frame_sizes(text: str) -> tuple[int, ...]:
 
 
 def main(argv: list[str] | None = None) -> dict:
+    # imported here, not above: each worker process imports this module again (multiprocessing's
+    # __mp_main__) and needs neither the command line's options nor the runner
+    from navsim.cli.options import add_rerun_option, checked_spec, rerun_mode
+    from navsim.run.runner import run_eval
+
     parser = argparse.ArgumentParser(description=description(__doc__))
     parser.add_argument("--quick", action="store_true", help="6 episodes instead of 20")
     parser.add_argument("--episodes", type=at_least(1), default=None, help="default 20 (--quick: 6)")

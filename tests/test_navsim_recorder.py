@@ -70,6 +70,27 @@ def test_episode_recording_holds_every_entity_with_the_right_counts(tmp_path):
     assert {"step", "sim_time"} <= timelines["/world/dense/robot"]
 
 
+def test_recorded_times_are_the_nanoseconds_rerun_rounds_a_time_to(tmp_path):
+    """Past 2 s of control steps, k x 2 ms in nanoseconds falls just below a whole number as often as not:
+    the poses, frames and actions carry the rounded times that rr.set_time gives, not truncated ones."""
+    result = _result()
+    late_s = [(1000 + i) * 0.002 for i in range(len(result.trace.times_s))]
+    result.trace.times_s[:] = late_s
+    result.trace.frames[:] = [(step, late_s[step], frame) for step, _, frame in result.trace.frames]
+    path = tmp_path / "late.rrd"
+    record_episode(
+        RerunMode("save"), "run:dense:late", path, episode((0, 0), 0, (2, 0)), result, None, "dense"
+    )
+    times = {}
+    for chunk in RrdReader(path).stream():
+        if "sim_time" in chunk.timeline_names:
+            column = chunk.to_record_batch().column("sim_time").cast("int64").to_pylist()
+            times.setdefault(str(chunk.entity_path), []).extend(column)
+    assert times["/world/dense/robot"] == [round(t * 1e9) for t in late_s]
+    assert times["/camera/dense"] == [round(late_s[step] * 1e9) for step, _, _ in result.trace.frames]
+    assert any(int(t * 1e9) != round(t * 1e9) for t in late_s), "the case where truncating would differ"
+
+
 def test_comparison_overlays_variants_under_their_own_prefixes(tmp_path):
     path = tmp_path / "compare.rrd"
     results = {"dense": EpisodeResult.from_json(_result().to_json()), "wanda": _result(0.5)}

@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import math
 import os
 import signal
 import subprocess
@@ -13,13 +14,15 @@ import pytest
 
 from navsim.engine.episode import LoopConfig
 from navsim.engine.metrics import RATE_METRICS, TIMING_METRICS
+from navsim.run import backends
 from navsim.run import spec as run_spec
 from navsim.run import task as run_task
 from navsim.run.results import EPISODES_FILE, SUMMARY_FILE, ConfigMismatchError, read_episodes
-from navsim.run.runner import RunFailedError, run_eval
+from navsim.run.runner import RunFailedError, run_eval, run_order
 from navsim.run.sources import DatasetSpec, load_episodes
 from navsim.run.spec import EvalSpec
 from scenes.errors import InputError
+from tests.navsim_fixtures import episode
 from tests.processes import alive, children_of
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -109,6 +112,31 @@ def test_same_configuration_gives_the_same_metrics_inline_and_in_workers(tmp_pat
         return out
 
     assert metrics(tmp_path / "a") == metrics(tmp_path / "b")
+
+
+def test_workers_take_each_scenes_episodes_longest_first_and_one_worker_the_splits_order():
+    def ep(episode_id, scene_id, length_m):
+        return dataclasses.replace(
+            episode((0, 0), 0.0, (1, 0), episode_id, scene_id), geodesic_distance_m=length_m
+        )
+
+    split = [ep("1", "b", 3.0), ep("2", "b", 9.0), ep("3", "a", 5.0), ep("4", "b", math.nan)]
+    split.append(ep("5", "a", 7.0))
+
+    def ids(episodes):
+        return [e.episode_id for e in episodes]
+
+    assert ids(run_order(split, workers=2)) == ["2", "1", "4", "5", "3"]  # b first, as in the split
+    assert ids(run_order(split, workers=1)) == ["1", "2", "3", "4", "5"]
+
+
+def test_workers_that_fill_the_cores_render_without_mesas_own_threads(monkeypatch):
+    monkeypatch.delenv("LP_NUM_THREADS", raising=False)
+    monkeypatch.setattr(backends, "_cores", lambda: 4)
+    assert backends.worker_environ(4)["LP_NUM_THREADS"] == "0"
+    assert "LP_NUM_THREADS" not in backends.worker_environ(2)  # spare cores: Mesa's threads use them
+    monkeypatch.setenv("LP_NUM_THREADS", "3")
+    assert backends.worker_environ(8)["LP_NUM_THREADS"] == "3"  # the user's choice
 
 
 def _lines(path: Path) -> list[bytes]:

@@ -161,10 +161,7 @@ def _log_pose_columns(rec: rr.RecordingStream, entity: str, trace: EpisodeTrace)
     quats = np.asarray(trace.quats_wxyz, dtype=np.float64)
     rec.send_columns(
         entity,
-        indexes=[
-            rr.TimeColumn("step", sequence=trace.steps),
-            rr.TimeColumn("sim_time", duration=trace.times_s),
-        ],
+        indexes=_time_columns(trace.steps, trace.times_s),
         columns=rr.Transform3D.columns(
             translation=np.asarray(trace.positions, dtype=np.float64), quaternion=quats[:, [1, 2, 3, 0]]
         ),
@@ -181,13 +178,22 @@ def _log_stored_positions(rec: rr.RecordingStream, entity: str, result: EpisodeR
     )
     rec.send_columns(
         entity,
-        indexes=[rr.TimeColumn("sim_time", duration=traj[:, 0])],
+        indexes=[rr.TimeColumn("sim_time", duration=_durations(traj[:, 0]))],
         columns=rr.Transform3D.columns(translation=traj[:, 1:4], quaternion=quats_xyzw),
     )
 
 
+def _durations(times_s: Sequence[float]) -> np.ndarray:
+    """Seconds as the nanoseconds rr.set_time(duration=...) rounds them to, in one array: a list of floats
+    is converted by rr.TimeColumn one element at a time (a fifth of a recording's cost)."""
+    return np.round(np.asarray(times_s, dtype=np.float64) * 1e9).astype(np.int64).astype("timedelta64[ns]")
+
+
 def _time_columns(steps: Sequence[int], times_s: Sequence[float]) -> list[rr.TimeColumn]:
-    return [rr.TimeColumn("step", sequence=steps), rr.TimeColumn("sim_time", duration=times_s)]
+    return [
+        rr.TimeColumn("step", sequence=np.asarray(steps, dtype=np.int64)),
+        rr.TimeColumn("sim_time", duration=_durations(times_s)),
+    ]
 
 
 def _jpeg(frame: np.ndarray) -> bytes:

@@ -55,6 +55,24 @@ def _run_local(tasks: list[EpisodeTask], workers: int, should_stop) -> Iterator[
         yield from run_pool(list(group), workers, should_stop)
 
 
+def worker_environ(workers: int) -> dict[str, str]:
+    """The environment a pool's workers take (`_worker_started`): this process's, and where the workers
+    fill the machine's cores, Mesa's software renderer without rasterizer threads of its own
+    (LP_NUM_THREADS=0: they would only contend with the other workers, and the frames are the same). A
+    value the user set is kept; other drivers ignore the variable."""
+    environ = dict(os.environ)
+    if workers >= _cores():
+        environ.setdefault("LP_NUM_THREADS", "0")
+    return environ
+
+
+def _cores() -> int:
+    """The cores this process may run on (its affinity, where the system has one)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
 def _single_threaded() -> None:
     """Workers and their fork server inherit it: two 1-thread workers, not two 2-thread ones, and a
     server whose imports start no BLAS threads (a process is forked safely only without threads)."""
@@ -159,7 +177,7 @@ def run_pool(tasks: list, workers: int, should_stop, function: Callable = evalua
         max_workers=workers,
         mp_context=context,
         initializer=_worker_started,
-        initargs=(os.getpid(), dict(os.environ)),
+        initargs=(os.getpid(), worker_environ(workers)),
     )
     in_flight: set[cf.Future] = set()
     try:

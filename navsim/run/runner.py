@@ -8,6 +8,7 @@ episode, so a killed batch resumes where it stopped. Workers write their own rer
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable
 from contextlib import closing
@@ -100,11 +101,30 @@ def _episode_task(spec: EvalSpec, **fields) -> EpisodeTask:
     )
 
 
+def run_order(episodes: list[Episode], workers: int) -> list[Episode]:
+    """The order in which a run's workers take its episodes. With several workers, each scene's episodes
+    longest first (by geodesic distance), the scenes in the split's order: the run ends on its shortest
+    episodes, so no worker waits long at the end for another's last one, and a worker's next episode is
+    mostly in the scene it has loaded (its mesh and render context kept). One worker keeps the split's
+    order."""
+    if workers <= 1:
+        return list(episodes)
+    scene_rank: dict[str, int] = {}
+    for episode in episodes:
+        scene_rank.setdefault(episode.scene_id, len(scene_rank))
+
+    def length_m(episode: Episode) -> float:
+        d = episode.geodesic_distance_m
+        return d if math.isfinite(d) else 0.0
+
+    return sorted(episodes, key=lambda e: (scene_rank[e.scene_id], -length_m(e)))
+
+
 def _tasks(
     spec: EvalSpec, store: RunStore, weights: dict[str, str | None], chosen: list[Episode]
 ) -> tuple[list[EpisodeTask], list[str]]:
     """The chosen episodes' tasks (as the start check chose them) not yet finished, or recorded as errors
-    when retried; the skipped keys."""
+    when retried, in `run_order`; the skipped keys."""
     index = {e.episode_id: i for i, e in enumerate(load_episodes(spec.dataset))}
     mode = RerunMode.parse(spec.rerun)
     run_name = Path(spec.out).resolve().name
@@ -112,7 +132,7 @@ def _tasks(
     keep_states = replayable(spec)
     tasks, skipped = [], []
     for variant in spec.variants:
-        for episode in chosen:
+        for episode in run_order(chosen, spec.workers):
             episode_id, i = episode.episode_id, index[episode.episode_id]
             key = episode_key(variant, episode_id)
             if key in finished:

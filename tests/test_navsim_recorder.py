@@ -1,5 +1,6 @@
 """Recordings read back with rerun's own reader: entities, counts, timelines, distinct recording ids."""
 
+import os
 import subprocess
 import sys
 from collections import Counter
@@ -89,6 +90,23 @@ def test_recorded_times_are_the_nanoseconds_rerun_rounds_a_time_to(tmp_path):
     assert times["/world/dense/robot"] == [round(t * 1e9) for t in late_s]
     assert times["/camera/dense"] == [round(late_s[step] * 1e9) for step, _, _ in result.trace.frames]
     assert any(int(t * 1e9) != round(t * 1e9) for t in late_s), "the case where truncating would differ"
+
+
+def _threads() -> int:
+    return len(os.listdir("/proc/self/task"))
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="counts threads in /proc (Linux)")
+def test_a_process_that_records_many_episodes_keeps_no_thread_of_the_finished_ones(tmp_path):
+    """rerun keeps a finished recording's streams (their threads and buffers) unless they are freed: a
+    worker would grow with every episode it records, and so would the memory its later episodes report."""
+    result, ep = _result(), episode((0, 0), 0, (2, 0))
+    record_episode(RerunMode("save"), "run:dense:0", tmp_path / "0.rrd", ep, result, None, "dense")
+    after_one = _threads()
+    for i in range(1, 11):
+        record_episode(RerunMode("save"), f"run:dense:{i}", tmp_path / f"{i}.rrd", ep, result, None, "dense")
+    assert _threads() == after_one
+    assert RrdReader(tmp_path / "10.rrd").blueprints(), "each file still carries the layout"
 
 
 def test_comparison_overlays_variants_under_their_own_prefixes(tmp_path):

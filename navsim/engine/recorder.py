@@ -43,6 +43,24 @@ def variant_color(index: int) -> tuple[int, int, int]:
     return PALETTE[index % len(PALETTE)]
 
 
+class _Layout(rrb.Blueprint):
+    """A blueprint that keeps the stream rerun writes it into to send it with a recording's sink. rerun
+    0.41 holds that stream and its memory sink in a cycle, so each one (two threads, about a megabyte)
+    would stay for the life of the process, a worker's memory growing with every episode it records:
+    `release` disconnects it once the layout is sent."""
+
+    _stream: rr.RecordingStream | None = None
+
+    def _log_to_stream(self, stream: rr.RecordingStream) -> None:
+        self._stream = stream
+        super()._log_to_stream(stream)
+
+    def release(self) -> None:
+        if self._stream is not None:
+            self._stream.disconnect()
+            self._stream = None
+
+
 def blueprint(prefixes: Sequence[str]) -> rrb.Blueprint:
     """3D view of the world beside the camera(s), command and distance plots, and the action log."""
     side = [rrb.Spatial2DView(origin=f"/camera/{p}", name=f"camera {p}") for p in prefixes[:2]]
@@ -50,7 +68,7 @@ def blueprint(prefixes: Sequence[str]) -> rrb.Blueprint:
         rrb.TimeSeriesView(origin="/plots", name="commands and distance to goal"),
         rrb.TextLogView(origin="/actions", name="actions"),
     ]
-    return rrb.Blueprint(
+    return _Layout(
         rrb.Horizontal(
             rrb.Spatial3DView(origin="/world", name="world"), rrb.Vertical(*side), column_shares=[3, 2]
         ),
@@ -61,20 +79,26 @@ def blueprint(prefixes: Sequence[str]) -> rrb.Blueprint:
 def open_stream(
     mode: RerunMode, recording_id: str, path: Path | None, prefixes: Sequence[str]
 ) -> rr.RecordingStream:
-    """A recording stream with its sink attached; create it inside the worker that logs to it."""
-    rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
-    bp = blueprint(prefixes)
-    if mode.kind == "save":
-        if path is None:
-            raise ValueError("--rerun save needs a file path")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        rec.save(path, default_blueprint=bp)
-    elif mode.kind == "spawn":
-        rec.connect_grpc(rerun_process.spawn_live(), default_blueprint=bp)
-    elif mode.kind == "connect":
-        rec.connect_grpc(mode.url, default_blueprint=bp)
-    else:
+    """A recording stream with its sink attached; create it inside the worker that logs to it. rerun
+    keeps the streams of finished recordings until `rr.init` frees them, which it is called for here
+    (it starts no recording of its own), so that a process holds at most the last one."""
+    rr.init(APPLICATION_ID, init_logging=False)
+    if mode.kind == "off":
         raise ValueError("no recording stream for --rerun off")
+    if mode.kind == "save" and path is None:
+        raise ValueError("--rerun save needs a file path")
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
+    layout = blueprint(prefixes)
+    try:
+        if mode.kind == "save":
+            path.parent.mkdir(parents=True, exist_ok=True)
+            rec.save(path, default_blueprint=layout)
+        elif mode.kind == "spawn":
+            rec.connect_grpc(rerun_process.spawn_live(), default_blueprint=layout)
+        else:
+            rec.connect_grpc(mode.url, default_blueprint=layout)
+    finally:
+        layout.release()
     return rec
 
 

@@ -114,6 +114,15 @@ def test_same_configuration_gives_the_same_metrics_inline_and_in_workers(tmp_pat
     assert metrics(tmp_path / "a") == metrics(tmp_path / "b")
 
 
+def test_a_recording_workers_first_episode_reports_its_memory_with_rerun_resident_as_the_later_ones(tmp_path):
+    """rerun (about 75 MB) is imported before a recording worker's first episode, not after it: every
+    episode's peak memory then counts it, and the workers' first episodes do not stand out."""
+    summary = run_eval(_spec(tmp_path, episodes=4, workers=2, rerun="save"))
+    assert summary.errors == 0
+    peaks = [r["result"]["metrics"]["peak_rss_mb"] for r in read_episodes(tmp_path / EPISODES_FILE).records]
+    assert max(peaks) - min(peaks) < 45, peaks
+
+
 def test_workers_take_each_scenes_episodes_longest_first_and_one_worker_the_splits_order():
     def ep(episode_id, scene_id, length_m):
         return dataclasses.replace(

@@ -105,6 +105,19 @@ def world_class(embodiment: str) -> type:
     return World
 
 
+def _writers(mode: RerunMode, task: EpisodeTask) -> tuple:
+    """The recorder module and the video writer the task needs (None where it needs neither), imported
+    before its episode starts: every episode of a worker then has them resident in its peak memory
+    alike, where imported after its first episode, rerun (about 75 MB) would count in every episode's
+    peak but the first's. Only runs that record import rerun."""
+    recorder = write_video = None
+    if mode.kind != "off":
+        from navsim.engine import recorder
+    if task.video_path is not None:
+        from navsim.engine.episode_video import write_from_trace as write_video
+    return recorder, write_video
+
+
 def evaluate_task(task: EpisodeTask) -> dict:
     """Run one episode and return its record for `episodes.jsonl`; any exception becomes an error record."""
     from navsim.engine.episode import run_episode, with_timings
@@ -119,6 +132,8 @@ def evaluate_task(task: EpisodeTask) -> dict:
             base.update(language=episode.language, instruction_id=episode.instruction_id)
         scene = load_scene(task.dataset, episode.scene_id)
         navigator = _navigator(task)
+        mode = RerunMode.parse(task.rerun)
+        recorder, write_video = _writers(mode, task)
         _seed_everything(task.seed)
         t0 = time.perf_counter()
         world = world_class(task.loop.embodiment)(
@@ -131,8 +146,7 @@ def evaluate_task(task: EpisodeTask) -> dict:
         try:
             geodesic = scene.grid.geodesic_field(np.asarray(episode.goal.position)[:2])
             world_s = time.perf_counter() - t0  # assembly, settling and the goal's geodesic field
-            mode = RerunMode.parse(task.rerun)
-            keep_trace = mode.kind != "off" or task.video_path is not None
+            keep_trace = recorder is not None or write_video is not None
             result = with_timings(
                 run_episode(
                     world,
@@ -147,20 +161,16 @@ def evaluate_task(task: EpisodeTask) -> dict:
             )
         finally:
             world.close()
-        if mode.kind != "off":
-            from navsim.engine import recorder  # rerun: only for runs that record
-
+        if recorder is not None:
             t0 = time.perf_counter()
             path = Path(task.recording_path) if task.recording_path else None
             recorder.record_episode(
                 mode, task.recording_id, path, episode, result, scene.glb_path, task.variant
             )
             result = with_timings(result, recording_s=time.perf_counter() - t0)
-        if task.video_path is not None:
-            from navsim.engine.episode_video import write_from_trace
-
+        if write_video is not None:
             t0 = time.perf_counter()
-            write_from_trace(Path(task.video_path), task.variant, episode, result, scene.grid)
+            write_video(Path(task.video_path), task.variant, episode, result, scene.grid)
             result = with_timings(result, video_s=time.perf_counter() - t0)
         return {**base, "status": STATUS_OK, "result": result.to_json()}
     except Exception as exc:  # noqa: BLE001 - recorded as this episode's error; the batch goes on

@@ -130,9 +130,10 @@ def _tasks(
     run_name = Path(spec.out).resolve().name
     finished = store.finished() - (store.errored() if spec.retry_errors else set())
     keep_states = replayable(spec)
+    order = run_order(chosen, spec.workers)
     tasks, skipped = [], []
     for variant in spec.variants:
-        for episode in run_order(chosen, spec.workers):
+        for episode in order:
             episode_id, i = episode.episode_id, index[episode.episode_id]
             key = episode_key(variant, episode_id)
             if key in finished:

@@ -82,11 +82,11 @@ def open_stream(
     """A recording stream with its sink attached; create it inside the worker that logs to it. rerun
     keeps the streams of finished recordings until `rr.init` frees them, which it is called for here
     (it starts no recording of its own), so that a process holds at most the last one."""
-    rr.init(APPLICATION_ID, init_logging=False)
     if mode.kind == "off":
         raise ValueError("no recording stream for --rerun off")
     if mode.kind == "save" and path is None:
         raise ValueError("--rerun save needs a file path")
+    rr.init(APPLICATION_ID, init_logging=False)
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
     layout = blueprint(prefixes)
     try:

@@ -10,8 +10,10 @@ import sys
 import time
 import traceback
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 
@@ -105,7 +107,7 @@ def world_class(embodiment: str) -> type:
     return World
 
 
-def _writers(mode: RerunMode, task: EpisodeTask) -> tuple:
+def _writers(mode: RerunMode, task: EpisodeTask) -> tuple[ModuleType | None, Callable | None]:
     """The recorder module and the video writer the task needs (None where it needs neither), imported
     before its episode starts: every episode of a worker then has them resident in its peak memory
     alike, where imported after its first episode, rerun (about 75 MB) would count in every episode's
